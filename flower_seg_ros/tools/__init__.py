@@ -1,0 +1,1 @@
+"""Offline tools behind the ``flower-seg`` command line, one module per sub-command."""

@@ -1,0 +1,27 @@
+# Sourced by the set-up scripts: creates or reuses .venv with the pinned dependencies and sets
+# the environment every ROS process here needs (ament index, loopback-only DDS).
+# Usage: . scripts/env.sh [requirements file]
+FLOWER_SEG_ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+FLOWER_SEG_VENV="${FLOWER_SEG_VENV:-$FLOWER_SEG_ROOT/.venv}"
+_requirements="${1:-$FLOWER_SEG_ROOT/requirements.txt}"
+
+if [ ! -x "$FLOWER_SEG_VENV/bin/python" ]; then
+  echo "[setup] creating virtual environment $FLOWER_SEG_VENV"
+  python3 -m venv "$FLOWER_SEG_VENV" || return 1
+fi
+# Reinstall only when the requirements changed since the last successful install.
+_stamp="$FLOWER_SEG_VENV/.installed-$(basename "$_requirements")"
+_hash="$(cat "$FLOWER_SEG_ROOT"/requirements*.txt "$FLOWER_SEG_ROOT/setup.py" | sha256sum | cut -d' ' -f1)"
+if [ ! -f "$_stamp" ] || [ "$(cat "$_stamp")" != "$_hash" ]; then
+  echo "[setup] installing pinned dependencies from $(basename "$_requirements")"
+  "$FLOWER_SEG_VENV/bin/python" -m pip install -q --upgrade pip || return 1
+  "$FLOWER_SEG_VENV/bin/python" -m pip install -q -r "$_requirements" || return 1
+  "$FLOWER_SEG_VENV/bin/python" -m pip install -q --no-deps --no-build-isolation -e "$FLOWER_SEG_ROOT" \
+    || return 1
+  echo "$_hash" > "$_stamp"
+fi
+. "$FLOWER_SEG_VENV/bin/activate"
+export AMENT_PREFIX_PATH="$VIRTUAL_ENV${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}"
+export FASTRTPS_DEFAULT_PROFILES_FILE="$FLOWER_SEG_ROOT/config/fastdds_loopback.xml"
+unset ROS_AUTOMATIC_DISCOVERY_RANGE
+export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-42}"
