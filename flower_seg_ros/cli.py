@@ -15,6 +15,7 @@ SUBCOMMANDS = {
     'evaluate': 'evaluate',
     'train': 'train',
     'bench': 'bench',
+    'bench-node': 'bench_node',
     'synth': 'synth',
 }
 
