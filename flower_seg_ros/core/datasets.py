@@ -1,0 +1,308 @@
+"""Image + mask datasets on disk: the USDA flower release as laid out, or plain folders.
+
+Two layouts are understood by :func:`find_dataset`:
+
+* The USDA release (Dias, Tabb, Medeiros 2018; doi:10.15482/USDA.ADC/1423466) as it unpacks::
+
+    ROOT/AppleA/FlowerImages/IMG_NNNN.JPG
+    ROOT/AppleALabels_Train/Masks_Train/NNN.png     (AppleA training split)
+    ROOT/AppleA_Labels/NNN.png                      (AppleA validation split)
+    ROOT/AppleB/N.bmp            + ROOT/AppleB_Labels/N.png
+    ROOT/Peach/PeachSelected/N.bmp + ROOT/PeachLabels/N.png
+    ROOT/Pear/Pear/K_N.bmp       + ROOT/PearLabels/K_N.png
+
+  AppleA photographs and masks are matched by number (``IMG_0251.JPG`` <-> ``251.png``); the
+  other species by file stem. AppleB, Peach and Pear are evaluation sets only (split ``val``).
+  Any subset of the species folders may be present.
+
+* Plain folders: ``ROOT/images/*`` with ``ROOT/masks/*`` matched by file stem (the mask may
+  have any image extension, for example ``a.jpg`` <-> ``a.png``), optionally split into
+  ``ROOT/<split>/images`` + ``ROOT/<split>/masks``. Without ``masks/`` the samples carry
+  ``mask_path=None``.
+
+Masks are binary images, 0/255 or 0/1 (one channel, or three equal channels).
+"""
+
+from dataclasses import dataclass
+from pathlib import Path
+import re
+
+import cv2
+import numpy as np
+
+USDA_SPECIES = ('AppleA', 'AppleB', 'Peach', 'Pear')
+SPLITS = ('train', 'val')
+IMAGE_EXTENSIONS = ('.png', '.jpg', '.jpeg', '.bmp', '.tif', '.tiff', '.webp')
+
+# species -> list of (split, image folder, label folder) relative to the release root.
+_USDA_LAYOUT = {
+    'AppleA': [('train', 'AppleA/FlowerImages', 'AppleALabels_Train/Masks_Train'),
+               ('val', 'AppleA/FlowerImages', 'AppleA_Labels')],
+    'AppleB': [('val', 'AppleB', 'AppleB_Labels')],
+    'Peach': [('val', 'Peach/PeachSelected', 'PeachLabels')],
+    'Pear': [('val', 'Pear/Pear', 'PearLabels')],
+}
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One image of a dataset and its flower mask (``None`` when the image is unlabelled)."""
+
+    name: str
+    image_path: Path
+    mask_path: Path | None
+    species: str | None = None   # USDA species name; None for plain folders
+    split: str | None = None     # 'train' / 'val' for the USDA layout or a split sub-folder
+
+
+def list_images(folder):
+    """Return the image files (by extension, case-insensitive) directly inside ``folder``."""
+    folder = Path(folder)
+    return sorted(p for p in folder.iterdir()
+                  if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS
+                  and not p.name.startswith('.'))
+
+
+def is_usda_layout(root):
+    """Return True if ``root`` holds at least one species folder pair of the USDA release."""
+    root = Path(root)
+    return any((root / img).is_dir() and (root / lab).is_dir()
+               for entries in _USDA_LAYOUT.values() for _, img, lab in entries)
+
+
+def find_dataset(root, species=None, split=None):
+    """List the samples of a dataset folder.
+
+    Args:
+        root: the USDA release root, or a folder with ``images/`` (+ ``masks/``), or a folder
+            with ``<split>/images`` sub-folders.
+        species: USDA only: one of ``USDA_SPECIES`` (or a sequence of them); None = all present.
+        split: ``'train'`` or ``'val'``; None = all. USDA: AppleA has both, the other species
+            only ``'val'``. Plain folders: selects ``ROOT/<split>/``.
+
+    Returns:
+        A list of :class:`Sample`, sorted by species, split and name.
+
+    Raises:
+        ValueError (message starting with the argument name) for a missing folder, an unknown
+        layout, species or split, masks without a matching image (or images without a mask in
+        a plain folder that has ``masks/``), or when nothing is found.
+    """
+    if split is not None and split not in SPLITS:
+        raise ValueError(f'split: must be one of {SPLITS} or None, got {split!r}')
+    root = Path(root)
+    if not root.is_dir():
+        raise ValueError(f'root: {root} is not a folder')
+    if is_usda_layout(root):
+        samples = _find_usda(root, _species_list(species), split)
+    elif (root / 'images').is_dir() or (split is not None and (root / split).is_dir()):
+        if species is not None:
+            raise ValueError(f'species: only the USDA layout has species; {root} holds plain '
+                             f'images/ + masks/ folders')
+        samples = _find_plain(root, split)
+    elif any((root / s / 'images').is_dir() for s in SPLITS):
+        if species is not None:
+            raise ValueError(f'species: only the USDA layout has species; {root} holds plain '
+                             f'<split>/images folders')
+        samples = []
+        for s in SPLITS:
+            if (root / s / 'images').is_dir():
+                samples += _find_plain(root, s)
+    else:
+        raise ValueError(
+            f'root: {root} holds neither the USDA release layout (e.g. AppleA/FlowerImages + '
+            f'AppleA_Labels, AppleB + AppleB_Labels, Peach/PeachSelected + PeachLabels, '
+            f'Pear/Pear + PearLabels) nor an images/ (+ masks/) folder')
+    if not samples:
+        what = ', '.join(x for x in (
+            f'species {species}' if species is not None else '',
+            f'split {split!r}' if split is not None else '') if x)
+        raise ValueError(f'root: no labelled images found in {root}' +
+                         (f' for {what}' if what else ''))
+    return samples
+
+
+def _species_list(species):
+    if species is None:
+        return list(USDA_SPECIES)
+    names = [species] if isinstance(species, str) else list(species)
+    for name in names:
+        if name not in USDA_SPECIES:
+            raise ValueError(f'species: must be one of {USDA_SPECIES}, got {name!r}')
+    return names
+
+
+def _number(stem):
+    """Return the last run of digits in ``stem`` as int (``IMG_0251`` -> 251), or None."""
+    found = re.findall(r'\d+', stem)
+    return int(found[-1]) if found else None
+
+
+def _find_usda(root, species_names, split):
+    samples = []
+    for species in species_names:
+        for entry_split, image_dir, label_dir in _USDA_LAYOUT[species]:
+            if split is not None and entry_split != split:
+                continue
+            image_dir, label_dir = root / image_dir, root / label_dir
+            if not label_dir.is_dir():
+                continue
+            if not image_dir.is_dir():
+                raise ValueError(f'root: {label_dir} exists but its image folder {image_dir} '
+                                 f'does not')
+            images = list_images(image_dir)
+            if species == 'AppleA':
+                # Photographs IMG_NNNN.JPG, masks NNN.png: match by number.
+                key = _number
+            else:
+                def key(stem):
+                    return stem
+            by_key = {}
+            for path in images:
+                by_key.setdefault(key(path.stem), path)
+            orphans = []
+            for mask_path in list_images(label_dir):
+                image_path = by_key.get(key(mask_path.stem))
+                if image_path is None:
+                    orphans.append(mask_path)
+                    continue
+                samples.append(Sample(name=f'{species}_{entry_split}_{mask_path.stem}',
+                                      image_path=image_path, mask_path=mask_path,
+                                      species=species, split=entry_split))
+            if orphans:
+                shown = ', '.join(str(p) for p in orphans[:5])
+                more = f' (and {len(orphans) - 5} more)' if len(orphans) > 5 else ''
+                raise ValueError(f'root: {len(orphans)} mask(s) in {label_dir} have no image '
+                                 f'in {image_dir}: {shown}{more}')
+    samples.sort(key=lambda s: (USDA_SPECIES.index(s.species), SPLITS.index(s.split),
+                                _natural_key(s.mask_path.stem)))
+    return samples
+
+
+def _natural_key(text):
+    return [int(part) if part.isdigit() else part for part in re.split(r'(\d+)', text)]
+
+
+def _find_plain(root, split):
+    base = root if split is None else root / split
+    image_dir, mask_dir = base / 'images', base / 'masks'
+    if not image_dir.is_dir():
+        raise ValueError(f'root: {image_dir} does not exist (plain layout: images/ + masks/'
+                         + ('' if split is None else f', split {split!r} -> {split}/images/')
+                         + ')')
+    images = list_images(image_dir)
+    if not images:
+        raise ValueError(f'root: no images found in {image_dir}')
+    stems = {}
+    for path in images:
+        if path.stem in stems:
+            raise ValueError(f'root: two images share the stem {path.stem!r}: '
+                             f'{stems[path.stem]} and {path}')
+        stems[path.stem] = path
+    masks = {}
+    if mask_dir.is_dir():
+        for path in list_images(mask_dir):
+            if path.stem in masks:
+                raise ValueError(f'root: two masks share the stem {path.stem!r}: '
+                                 f'{masks[path.stem]} and {path}')
+            masks[path.stem] = path
+        no_image = sorted(set(masks) - set(stems))
+        no_mask = sorted(set(stems) - set(masks))
+        if no_image:
+            raise ValueError(f'root: mask(s) without an image in {image_dir}: '
+                             + ', '.join(str(masks[s]) for s in no_image[:5]))
+        if no_mask:
+            raise ValueError(f'root: image(s) without a mask in {mask_dir}: '
+                             + ', '.join(str(stems[s]) for s in no_mask[:5]))
+    return [Sample(name=stem, image_path=stems[stem], mask_path=masks.get(stem),
+                   species=None, split=split)
+            for stem in sorted(stems, key=_natural_key)]
+
+
+def _read(path, what):
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f'path: {what} file {path} does not exist')
+    data = np.fromfile(str(path), dtype=np.uint8)
+    array = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+    if array is None or array.size == 0:
+        raise ValueError(f'path: {path} is not a readable image')
+    return path, array
+
+
+def load_image(path):
+    """Read an image file as ``uint8`` H×W×3 RGB.
+
+    Alpha is dropped, grey images are expanded to three channels and 16-bit images are
+    scaled to 8 bits. EXIF orientation is ignored (pixels as stored, like the masks).
+
+    Raises:
+        ValueError naming the file if it is missing or cannot be decoded.
+    """
+    path, image = _read(path, 'image')
+    if image.dtype == np.uint16:
+        image = ((image.astype(np.uint32) + 128) // 257).astype(np.uint8)
+    elif image.dtype != np.uint8:
+        raise ValueError(f'path: {path} has unsupported pixel type {image.dtype} '
+                         f'(expected 8- or 16-bit)')
+    if image.ndim == 2:
+        image = cv2.cvtColor(image, cv2.COLOR_GRAY2RGB)
+    elif image.ndim == 3 and image.shape[2] == 1:
+        image = cv2.cvtColor(image[:, :, 0], cv2.COLOR_GRAY2RGB)
+    elif image.ndim == 3 and image.shape[2] == 3:
+        image = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+    elif image.ndim == 3 and image.shape[2] == 4:
+        image = cv2.cvtColor(image, cv2.COLOR_BGRA2RGB)
+    else:
+        raise ValueError(f'path: {path} has unsupported shape {image.shape}')
+    return np.ascontiguousarray(image)
+
+
+def load_mask(path, shape=None, image_path=None):
+    """Read a binary mask file (0/255 or 0/1) as a bool H×W array.
+
+    Args:
+        path: the mask file.
+        shape: optional (H, W[, C]) the mask must match (the image's shape).
+        image_path: optional image file named in the size-mismatch message.
+
+    Raises:
+        ValueError naming the file if it is unreadable, not binary (values other than 0/255 or
+        0/1, or differing colour channels), or of a different size than ``shape`` (naming the
+        image too when ``image_path`` is given).
+    """
+    path, mask = _read(path, 'mask')
+    if mask.ndim == 3:
+        channels = mask[:, :, :3] if mask.shape[2] >= 3 else mask
+        if mask.shape[2] == 4 and np.any(mask[:, :, 3] != mask[:, :, 3].flat[0]):
+            raise ValueError(f'path: mask {path} has a varying alpha channel; expected a '
+                             f'single-channel binary mask')
+        first = channels[:, :, 0]
+        if any(np.any(channels[:, :, c] != first) for c in range(1, channels.shape[2])):
+            raise ValueError(f'path: mask {path} is a colour image (its channels differ); '
+                             f'expected a binary mask (0/255 or 0/1)')
+        mask = first
+    values = np.unique(mask)
+    value_set = set(values.tolist())
+    if not (value_set <= {0, 1} or value_set <= {0, 255}):
+        shown = values[:8].tolist()
+        raise ValueError(f'path: mask {path} is not binary: holds values {shown}'
+                         + (' ...' if values.size > 8 else '') + ' (expected 0/255 or 0/1)')
+    if shape is not None and tuple(mask.shape) != tuple(shape[:2]):
+        image_text = f'image {image_path}' if image_path is not None else 'the image'
+        raise ValueError(
+            f'path: mask {path} is {mask.shape[1]}x{mask.shape[0]} (WxH) but {image_text} is '
+            f'{shape[1]}x{shape[0]}')
+    return mask > 0
+
+
+def load_sample(sample):
+    """Load ``(image, mask)`` of a :class:`Sample`; ``mask`` is None for unlabelled samples.
+
+    A mask whose size differs from the image raises ValueError naming both files.
+    """
+    image = load_image(sample.image_path)
+    if sample.mask_path is None:
+        return image, None
+    mask = load_mask(sample.mask_path, shape=image.shape, image_path=sample.image_path)
+    return image, mask
