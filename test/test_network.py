@@ -1,0 +1,185 @@
+"""Tests of the flower network: ImageNet encoder, DeepLab-style head, surgery, weights files."""
+
+from flower_seg_ros.core import network
+from flower_seg_ros.core.network import (
+    build_flower_net, count_flops, default_model_path, EfficientNetLite0, FlowerNet,
+    load_flower_net, load_imagenet_encoder, ModelFileError, save_flower_net, surgery,
+    TorchPortraitScorer)
+import numpy as np
+import pytest
+from skimage import data
+import torch
+from torch import nn
+import torch.nn.functional as F
+
+torch.set_num_threads(2)
+
+
+def _imagenet_input(image):
+    x = torch.from_numpy(image).permute(2, 0, 1)[None].float() / 255.0
+    h, w = x.shape[2:]
+    s = 256.0 / min(h, w)
+    x = F.interpolate(x, size=(round(h * s), round(w * s)), mode='bilinear',
+                      antialias=True, align_corners=False)
+    h, w = x.shape[2:]
+    y0, x0 = (h - 224) // 2, (w - 224) // 2
+    x = x[:, :, y0:y0 + 224, x0:x0 + 224]
+    mean = torch.tensor(network.IMAGENET_MEAN).view(1, 3, 1, 1)
+    std = torch.tensor(network.IMAGENET_STD).view(1, 3, 1, 1)
+    return (x - mean) / std
+
+
+def test_imagenet_weights_load_strictly_and_classify_chelsea():
+    model = EfficientNetLite0()
+    load_imagenet_encoder(model)  # strict=True inside
+    state = torch.load(network.imagenet_weights_path(), map_location='cpu', weights_only=True)
+    assert set(state) == set(model.state_dict())
+    model.eval()
+    with torch.no_grad():
+        logits = model(_imagenet_input(data.chelsea()))
+    top3 = logits[0].topk(3).indices.tolist()
+    assert any(281 <= c <= 285 for c in top3), top3
+    assert 281 <= top3[0] <= 285
+
+
+def test_flower_net_encoder_matches_imagenet_weights():
+    net = build_flower_net(num_classes=7)
+    state = torch.load(network.imagenet_weights_path(), map_location='cpu', weights_only=True)
+    own = net.encoder.state_dict()
+    assert set(own) == {k for k in state if not k.startswith(('_conv_head', '_bn1', '_fc'))}
+    for k, v in own.items():
+        assert torch.equal(v, state[k]), k
+
+
+@pytest.mark.parametrize('shape', [(37, 50), (65, 33), (129, 97)])
+def test_output_shape_matches_odd_inputs(shape):
+    net = build_flower_net(num_classes=3, pretrained_encoder=False).eval()
+    with torch.inference_mode():
+        out = net(torch.randn(2, 3, *shape))
+    assert out.shape == (2, 3) + shape
+    assert torch.isfinite(out).all()
+
+
+def test_output_stride_16_uses_dilation():
+    net = FlowerNet(num_classes=2)
+    blocks = net.encoder._blocks
+    strides = [b._depthwise_conv.stride[0] for b in blocks]
+    assert strides.count(2) == 3  # stem (2) x 3 blocks (8) -> 16
+    assert blocks[12]._depthwise_conv.dilation == (2, 2)
+    assert blocks[11]._depthwise_conv.dilation == (1, 1)
+
+
+def test_surgery_keeps_exactly_the_leaf_and_flower_branches():
+    names = ('sky', 'leaf', 'branch', 'ground', 'panel', 'flower', 'bud')
+    net = build_flower_net(num_classes=7, class_names=names, pretrained_encoder=False)
+    with torch.no_grad():
+        net.classifier.weight.normal_()
+        net.classifier.bias.normal_()
+    two = surgery(net, ('leaf', 'flower'))
+    assert two.num_classes == 2 and two.class_names == ('background', 'flower')
+    assert torch.equal(two.classifier.weight[0], net.classifier.weight[1])
+    assert torch.equal(two.classifier.weight[1], net.classifier.weight[5])
+    assert torch.equal(two.classifier.bias, net.classifier.bias[[1, 5]])
+    old = net.state_dict()
+    for k, v in two.state_dict().items():
+        if not k.startswith('classifier.'):
+            assert torch.equal(v, old[k]), k
+    net.eval()
+    two.eval()
+    x = torch.randn(1, 3, 41, 43)
+    with torch.no_grad():
+        assert torch.allclose(two(x), net(x)[:, [1, 5]], atol=1e-5)
+    with pytest.raises(ValueError, match='^keep'):
+        surgery(net, ('leaf', 'tulip'))
+
+
+def test_save_and_load_round_trip(tmp_path):
+    net = build_flower_net(pretrained_encoder=False).eval()
+    path = save_flower_net(net, tmp_path / 'net.pt', training={'steps': 3})
+    loaded = load_flower_net(path)
+    assert loaded.arch == net.arch and loaded.class_names == ('background', 'flower')
+    assert loaded.training_info == {'steps': 3}
+    x = torch.randn(1, 3, 33, 35)
+    with torch.no_grad():
+        assert torch.allclose(loaded(x), net(x), atol=5e-2)
+    assert path.stat().st_size < 10e6
+
+
+def test_missing_weights_file_names_path(tmp_path):
+    path = tmp_path / 'nothing.pt'
+    with pytest.raises(ModelFileError, match='nothing.pt.*not found') as info:
+        load_flower_net(path)
+    assert isinstance(info.value, ValueError)
+    assert info.value.path == path
+
+
+def test_corrupt_weights_file_names_path(tmp_path):
+    path = tmp_path / 'corrupt.pt'
+    path.write_bytes(b'this is not a torch file' * 10)
+    with pytest.raises(ModelFileError, match='corrupt.pt.*cannot be read'):
+        load_flower_net(path)
+    good = save_flower_net(build_flower_net(pretrained_encoder=False), tmp_path / 'g.pt')
+    truncated = tmp_path / 'truncated.pt'
+    truncated.write_bytes(good.read_bytes()[:5000])
+    with pytest.raises(ModelFileError, match='truncated.pt'):
+        load_flower_net(truncated)
+
+
+def test_incompatible_weights_file_names_path(tmp_path):
+    net = build_flower_net(pretrained_encoder=False)
+    path = save_flower_net(net, tmp_path / 'wrong.pt')
+    payload = torch.load(path, weights_only=True)
+    payload['arch']['aspp_channels'] = 64
+    torch.save(payload, path)
+    with pytest.raises(ModelFileError, match='wrong.pt.*do not fit'):
+        load_flower_net(path)
+    torch.save({'hello': torch.zeros(2)}, path)
+    with pytest.raises(ModelFileError, match='wrong.pt.*no state_dict'):
+        load_flower_net(path)
+
+
+def test_imagenet_loader_reports_bad_file(tmp_path):
+    path = tmp_path / 'imagenet.pth'
+    torch.save({'_conv_stem.weight': torch.zeros(32, 3, 3, 3)}, path)
+    with pytest.raises(ModelFileError, match='imagenet.pth.*does not fit'):
+        load_imagenet_encoder(EfficientNetLite0(), path)
+
+
+def test_scorer_shapes_and_channels():
+    net = build_flower_net(pretrained_encoder=False).eval()
+    scorer = TorchPortraitScorer(net, batch_size=2)
+    rng = np.random.default_rng(0)
+    portraits = rng.integers(0, 256, (3, 45, 45, 3), dtype=np.uint8)
+    out = scorer(portraits)
+    assert out.shape == (3, 2, 45, 45) and out.dtype == np.float32
+    x = network.normalise_batch(portraits)
+    with torch.no_grad():
+        ref = net(x).numpy()
+    np.testing.assert_allclose(out, ref, atol=1e-4)
+    with pytest.raises(ValueError, match='^portraits'):
+        scorer(portraits.astype(np.float32))
+    with pytest.raises(ValueError, match='^portraits'):
+        scorer(portraits[0])
+    with pytest.raises(ValueError, match='^model'):
+        TorchPortraitScorer(build_flower_net(num_classes=3, pretrained_encoder=False))
+    with pytest.raises(ValueError, match='^batch_size'):
+        TorchPortraitScorer(net, batch_size=0)
+
+
+def test_count_flops_on_known_layers():
+    model = nn.Sequential(nn.Conv2d(3, 8, 3, padding=1), nn.Conv2d(8, 8, 3, padding=1,
+                                                                   groups=8))
+    macs, per = count_flops(model, (1, 3, 10, 10))
+    assert per['0'] == 8 * 100 * 3 * 9
+    assert per['1'] == 8 * 100 * 9
+    assert macs == per['0'] + per['1']
+
+
+def test_shipped_weights_load_and_score():
+    path = default_model_path()
+    assert path.is_file(), f'shipped weights missing: {path}'
+    assert path.stat().st_size < 20e6
+    model = load_flower_net()
+    assert model.num_classes == 2 and model.class_names == ('background', 'flower')
+    out = TorchPortraitScorer(model)(np.zeros((1, 65, 65, 3), dtype=np.uint8))
+    assert out.shape == (1, 2, 65, 65) and np.isfinite(out).all()
