@@ -118,6 +118,14 @@ def _reflect_indices(start, size, length):
     return np.where(idx >= length, period - idx, idx)
 
 
+def _reflect_past_end(count, length):
+    """Return an index (slice when possible) for ``count`` pixels reflected past the end."""
+    if count <= length - 1:
+        stop = length - 2 - count
+        return slice(length - 2, stop if stop >= 0 else None, -1)
+    return _reflect_indices(length, count, length)
+
+
 def _check_image(image, name='image'):
     if not isinstance(image, np.ndarray):
         raise ValueError(f'{name}: expected a numpy array, got {type(image).__name__}')
@@ -153,12 +161,17 @@ def split_portraits(image, size=321, overlap=0.10):
         hy = min(r, height - oy)
         hx = min(r, width - ox)
         out[i, :hy, :hx] = image[oy:oy + hy, ox:ox + hx]
-        rows = _reflect_indices(oy, r, height)
-        cols = _reflect_indices(ox, r, width)
         if hx < r:
-            out[i, :hy, hx:] = image[oy:oy + hy][:, cols[hx:]]
+            out[i, :hy, hx:] = image[oy:oy + hy, _reflect_past_end(r - hx, width)]
         if hy < r:
-            out[i, hy:, :] = image[rows[hy:]][:, cols]
+            # Rows past the bottom edge are reflections of the portrait's own rows (already
+            # filled above, including their right-hand padding) when the image is tall enough.
+            rows = _reflect_indices(oy + hy, r - hy, height) - oy
+            if rows.min() >= 0:
+                out[i, hy:] = out[i, rows]
+            else:
+                cols = _reflect_indices(ox, r, width)
+                out[i, hy:] = image[(oy + rows)[:, None], cols[None, :]]
     return out, layout
 
 
