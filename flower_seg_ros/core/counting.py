@@ -1,0 +1,159 @@
+"""Flower counting (bloom intensity) from a refined flower mask.
+
+Instances are the 8-connected components of the mask with at least ``min_area`` pixels.
+Optionally, components made of several touching flowers are split: the Euclidean distance
+transform of the component has one regional maximum per roughly round flower, and maxima
+that stand out by at least ``split_depth`` pixels above the saddle that joins them seed a
+watershed of the negated distance (Beucher's classic distance-transform watershed). A
+split is accepted only if every piece keeps at least ``min_area`` pixels; otherwise the
+component stays whole.
+"""
+
+from dataclasses import dataclass
+
+from flower_seg_ros.core.validation import check_binary_mask, check_int, check_range
+import numpy as np
+from scipy import ndimage
+
+_EIGHT = np.ones((3, 3), dtype=bool)
+
+
+@dataclass(frozen=True)
+class FlowerInstance:
+    """One counted flower."""
+
+    area: int  # pixels
+    centroid: tuple  # (row, col) float
+    bbox: tuple  # (y0, x0, y1, x1), half-open
+
+
+@dataclass(frozen=True)
+class FlowerCount:
+    """The flower instances found in a mask."""
+
+    count: int
+    instances: tuple  # of FlowerInstance, in label order (label i + 1 = instances[i])
+    labels: np.ndarray  # int32 H×W, 0 = background, i + 1 = instances[i]
+
+    @property
+    def areas(self):
+        """Return the instance areas as an int64 array."""
+        return np.array([inst.area for inst in self.instances], dtype=np.int64)
+
+    @property
+    def centroids(self):
+        """Return the instance centroids as an (n, 2) float64 array of (row, col)."""
+        return np.array([inst.centroid for inst in self.instances],
+                        dtype=np.float64).reshape(-1, 2)
+
+
+def count_flowers(mask, min_area=30, split_touching=False, split_depth=2.0, max_area=None):
+    """Count flowers as connected components of ``mask``.
+
+    Args:
+        mask: H×W bool (or 0/1, 0/255) flower mask.
+        min_area: smallest component (pixels) counted as a flower; smaller specks are
+            removed from ``labels`` too.
+        split_touching: split components of several touching flowers at the saddles of
+            their distance transform (watershed).
+        split_depth: how far (pixels of distance) a distance-transform maximum must rise
+            above the saddle to its neighbour to seed its own flower; larger values split
+            less. Only used with ``split_touching``.
+        max_area: optional largest component kept (pixels, before splitting); None keeps all.
+
+    Returns:
+        :class:`FlowerCount` with the count, per-instance area, centroid and bounding box,
+        and the int32 label image.
+    """
+    mask = check_binary_mask(mask, name='mask')
+    min_area = check_int(min_area, 'min_area', 1)
+    if max_area is not None:
+        max_area = check_int(max_area, 'max_area', min_area)
+    if not isinstance(split_touching, (bool, np.bool_)):
+        raise ValueError(f'split_touching: expected a bool, got {split_touching!r}')
+    split_depth = check_range(split_depth, 'split_depth', 0.0, np.inf, low_open=True)
+
+    labels, n = ndimage.label(mask, structure=_EIGHT)
+    labels = labels.astype(np.int32, copy=False)
+    if n == 0:
+        return FlowerCount(0, (), labels)
+    flat = labels.reshape(-1)
+    where = np.flatnonzero(flat)  # flowers cover a few percent of the image: work on those
+    areas = np.bincount(flat[where], minlength=n + 1)
+    keep = areas >= min_area
+    if max_area is not None:
+        keep &= areas <= max_area
+    keep[0] = False
+    if not keep[1:].all():
+        # Drop the rejected components and renumber the rest 1..k in order.
+        lut = np.zeros(n + 1, dtype=np.int32)
+        lut[keep] = np.arange(1, int(keep.sum()) + 1, dtype=np.int32)
+        flat[where] = lut[flat[where]]
+        where = where[flat[where] > 0]
+    if split_touching:
+        labels = _split_touching(labels, min_area, split_depth)
+        where = None
+    return _describe(labels, where)
+
+
+def _split_touching(labels, min_area, depth):
+    """Split each labelled component at the saddles of its distance transform."""
+    from skimage.morphology import h_maxima
+    from skimage.segmentation import watershed
+
+    out = np.zeros_like(labels)
+    next_label = 1
+    for index, box in enumerate(ndimage.find_objects(labels), start=1):
+        if box is None:
+            continue
+        # Pad by one pixel so the distance transform sees the background around the crop.
+        y0, y1 = max(box[0].start - 1, 0), min(box[0].stop + 1, labels.shape[0])
+        x0, x1 = max(box[1].start - 1, 0), min(box[1].stop + 1, labels.shape[1])
+        region = labels[y0:y1, x0:x1] == index
+        pieces = None
+        if region.sum() >= 2 * min_area:
+            dist = ndimage.distance_transform_edt(np.pad(region, 1))[1:-1, 1:-1]
+            # h-maxima on a fixed-point copy: maxima rising more than ``depth`` pixels.
+            quant = np.round(dist * 16.0).astype(np.int32)
+            peaks = h_maxima(quant, max(int(round(depth * 16.0)), 1)).astype(bool) & region
+            markers, n_peaks = ndimage.label(peaks, structure=_EIGHT)
+            if n_peaks > 1:
+                pieces = watershed(-dist, markers, mask=region)
+                areas = np.bincount(pieces.ravel(), minlength=n_peaks + 1)[1:]
+                if (areas < min_area).any() or (pieces[region] == 0).any():
+                    pieces = None
+        target = out[y0:y1, x0:x1]
+        if pieces is None:
+            target[region] = next_label
+            next_label += 1
+        else:
+            target[region] = pieces[region] + (next_label - 1)
+            next_label += int(pieces.max())
+    return out
+
+
+def _describe(labels, where=None):
+    """Return the :class:`FlowerCount` of a label image numbered 1..n without gaps.
+
+    ``where``: the flat indices of the labelled pixels, when already known.
+    """
+    flat = labels.reshape(-1)
+    if where is None:
+        where = np.flatnonzero(flat)
+    which = flat[where]
+    n = int(which.max()) if which.size else 0
+    if n == 0:
+        return FlowerCount(0, (), labels)
+    rows, cols = np.divmod(where, labels.shape[1])
+    areas = np.bincount(which, minlength=n + 1)
+    row_sum = np.bincount(which, weights=rows, minlength=n + 1)
+    col_sum = np.bincount(which, weights=cols, minlength=n + 1)
+    boxes = ndimage.find_objects(labels, max_label=n)
+    instances = []
+    for i in range(1, n + 1):
+        box = boxes[i - 1]
+        instances.append(FlowerInstance(
+            area=int(areas[i]),
+            centroid=(float(row_sum[i] / areas[i]), float(col_sum[i] / areas[i])),
+            bbox=(box[0].start, box[1].start, box[0].stop, box[1].stop)))
+    return FlowerCount(n, tuple(instances), labels)

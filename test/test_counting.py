@@ -1,0 +1,136 @@
+"""Tests for flower counting on known instance layouts."""
+
+from flower_seg_ros.core.counting import count_flowers, FlowerCount
+import numpy as np
+import pytest
+
+
+def disc_mask(shape, discs):
+    """Draw filled discs ``(row, col, radius)`` into a bool mask."""
+    rows, cols = np.ogrid[:shape[0], :shape[1]]
+    mask = np.zeros(shape, dtype=bool)
+    for r, c, rad in discs:
+        mask |= (rows - r) ** 2 + (cols - c) ** 2 <= rad ** 2
+    return mask
+
+
+def test_empty_mask_counts_zero():
+    result = count_flowers(np.zeros((50, 60), bool))
+    assert isinstance(result, FlowerCount)
+    assert result.count == 0 and result.instances == ()
+    assert result.labels.shape == (50, 60) and result.labels.dtype == np.int32
+    assert not result.labels.any()
+
+
+def test_n_separate_discs():
+    discs = [(20, 20, 8), (20, 70, 10), (60, 30, 6), (70, 90, 12), (110, 50, 9)]
+    mask = disc_mask((130, 120), discs)
+    result = count_flowers(mask, min_area=30)
+    assert result.count == 5
+    assert result.labels.max() == 5
+    found = sorted((round(i.centroid[0]), round(i.centroid[1])) for i in result.instances)
+    assert found == sorted((r, c) for r, c, _ in discs)
+    for inst in result.instances:
+        r, c, rad = min(discs, key=lambda d: (d[0] - inst.centroid[0]) ** 2
+                        + (d[1] - inst.centroid[1]) ** 2)
+        assert inst.area == int(disc_mask((130, 120), [(r, c, rad)]).sum())
+        assert inst.bbox == (r - rad, c - rad, r + rad + 1, c + rad + 1)
+    np.testing.assert_array_equal(result.labels > 0, mask)
+
+
+def test_labels_match_instances():
+    mask = disc_mask((80, 80), [(20, 20, 7), (55, 55, 9)])
+    result = count_flowers(mask, min_area=10)
+    for i, inst in enumerate(result.instances, start=1):
+        ys, xs = np.nonzero(result.labels == i)
+        assert inst.area == ys.size
+        assert inst.centroid == pytest.approx((ys.mean(), xs.mean()))
+        assert inst.bbox == (ys.min(), xs.min(), ys.max() + 1, xs.max() + 1)
+    np.testing.assert_array_equal(result.areas, [i.area for i in result.instances])
+    assert result.centroids.shape == (2, 2)
+
+
+def test_hand_computed_small_components():
+    mask = np.zeros((6, 8), bool)
+    mask[0:2, 0:3] = True          # area 6, centroid (0.5, 1)
+    mask[4, 6] = mask[5, 7] = True  # diagonal pair: one component under 8-connectivity
+    result = count_flowers(mask, min_area=1)
+    assert result.count == 2
+    a, b = result.instances
+    assert (a.area, a.centroid, a.bbox) == (6, (0.5, 1.0), (0, 0, 2, 3))
+    assert (b.area, b.centroid, b.bbox) == (2, (4.5, 6.5), (4, 6, 6, 8))
+
+
+def test_tiny_specks_are_filtered():
+    mask = disc_mask((100, 100), [(30, 30, 10), (70, 70, 10)])
+    mask[5, 90] = True
+    mask[90, 5:8] = True
+    mask[50:53, 90:93] = True  # 9 pixels
+    result = count_flowers(mask, min_area=30)
+    assert result.count == 2
+    assert not result.labels[5, 90] and not result.labels[90, 5:8].any()
+    assert not result.labels[50:53, 90:93].any()
+    assert count_flowers(mask, min_area=9).count == 3
+    assert count_flowers(mask, min_area=1).count == 5
+
+
+def test_max_area_drops_large_blobs():
+    mask = disc_mask((120, 120), [(30, 30, 8), (80, 80, 30)])
+    assert count_flowers(mask, min_area=10, max_area=500).count == 1
+    assert count_flowers(mask, min_area=10).count == 2
+
+
+def test_two_touching_discs_split_only_when_asked():
+    mask = disc_mask((80, 120), [(40, 40, 15), (40, 68, 15)])  # overlap of 2 px
+    assert count_flowers(mask, min_area=30).count == 1
+    result = count_flowers(mask, min_area=30, split_touching=True)
+    assert result.count == 2
+    cols = sorted(i.centroid[1] for i in result.instances)
+    assert cols[0] == pytest.approx(40, abs=1.5) and cols[1] == pytest.approx(68, abs=1.5)
+    np.testing.assert_array_equal(result.labels > 0, mask)
+
+
+def test_cluster_of_three_touching_discs():
+    mask = disc_mask((120, 120), [(40, 40, 14), (40, 66, 14), (63, 53, 14)])
+    assert count_flowers(mask).count == 1
+    assert count_flowers(mask, split_touching=True).count == 3
+
+
+def test_split_does_not_cut_single_round_or_elongated_flowers():
+    rows, cols = np.ogrid[:100, :160]
+    ellipse = ((rows - 50) / 15.0) ** 2 + ((cols - 80) / 40.0) ** 2 <= 1.0
+    mask = ellipse | disc_mask((100, 160), [(20, 20, 10)])
+    result = count_flowers(mask, min_area=30, split_touching=True)
+    assert result.count == 2
+
+
+def test_split_keeps_separate_discs_and_filters_specks():
+    mask = disc_mask((100, 200), [(50, 30, 12), (50, 100, 12), (50, 124, 12)])
+    mask[5, 5] = True
+    result = count_flowers(mask, min_area=30, split_touching=True)
+    assert result.count == 3
+    one = int(disc_mask((100, 200), [(50, 30, 12)]).sum())
+    assert np.all(np.abs(result.areas - one) <= 0.1 * one)
+    assert result.labels.max() == 3 and not result.labels[5, 5]
+
+
+def test_zero_one_and_uint8_masks_accepted():
+    mask = disc_mask((40, 40), [(20, 20, 8)])
+    assert count_flowers(mask.astype(np.uint8)).count == 1
+    assert count_flowers(mask.astype(np.uint8) * 255).count == 1
+
+
+@pytest.mark.parametrize('kwargs,name', [
+    ({'min_area': 0}, 'min_area'), ({'min_area': 2.5}, 'min_area'),
+    ({'max_area': 5, 'min_area': 10}, 'max_area'), ({'split_touching': 'yes'}, 'split_touching'),
+    ({'split_depth': 0.0}, 'split_depth')])
+def test_bad_parameters_raise(kwargs, name):
+    with pytest.raises(ValueError, match=f'^{name}'):
+        count_flowers(np.zeros((10, 10), bool), **kwargs)
+
+
+@pytest.mark.parametrize('mask', [np.zeros((0, 4), bool), np.zeros((3, 4, 2), bool),
+                                  np.full((4, 4), 3, np.uint8), 'mask'])
+def test_bad_masks_raise(mask):
+    with pytest.raises(ValueError, match='^mask'):
+        count_flowers(mask)
