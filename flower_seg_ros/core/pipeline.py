@@ -1,0 +1,170 @@
+"""The segmentation pipeline of the paper's Algorithm 1, free of ROS.
+
+Data flows one way::
+
+    image -> resize by ``scale`` -> portraits -> scorer (CNN) -> fusion (Eq. 1)
+          -> resize back to the image size -> softmax (Eq. 2) -> RGR refinement -> counting
+
+:class:`FlowerSegmenter` runs it with any scorer that maps uint8 portraits n×r×r×3 to raw
+scores n×2×r×r (channel 0 = m_B, channel 1 = m_F), normally
+:class:`flower_seg_ros.core.network.TorchPortraitScorer`. Every stage is timed; the
+timings (seconds) are returned with the result.
+"""
+
+from dataclasses import dataclass, field
+import time
+
+from flower_seg_ros.core.counting import count_flowers, FlowerCount
+from flower_seg_ros.core.normalization import softmax_scores
+from flower_seg_ros.core.portraits import (
+    check_overlap, check_portrait_size, check_scale, fuse_portraits, resize_image,
+    resize_scores, score_portraits, split_portraits)
+from flower_seg_ros.core.refinement import refine_rgr, RGRParams
+from flower_seg_ros.core.validation import check_int, check_rgb_image, check_score_map
+import numpy as np
+
+
+@dataclass
+class PipelineConfig:
+    """Parameters of :class:`FlowerSegmenter`; validated on construction.
+
+    ``scale`` is the linear factor from image pixels to network pixels (0.5 for
+    2704×1520 GoPro-like frames, 0.25 for 5184×3456 AppleA-like ones).
+    """
+
+    portrait_size: int = 321
+    overlap: float = 0.10
+    scale: float = 0.5
+    batch_size: int = 8
+    rgr: RGRParams = field(default_factory=RGRParams)
+    min_flower_area: int = 30
+    split_touching: bool = False
+
+    def __post_init__(self):
+        check_portrait_size(self.portrait_size, 'portrait_size')
+        check_overlap(self.overlap, 'overlap')
+        check_scale(self.scale, 'scale')
+        check_int(self.batch_size, 'batch_size', 1)
+        if not isinstance(self.rgr, RGRParams):
+            raise ValueError(f'rgr: expected an RGRParams, got {type(self.rgr).__name__}')
+        check_int(self.min_flower_area, 'min_flower_area', 1)
+        if not isinstance(self.split_touching, (bool, np.bool_)):
+            raise ValueError(f'split_touching: expected a bool, got {self.split_touching!r}')
+
+
+@dataclass
+class ScoreMaps:
+    """Fused score maps at image resolution."""
+
+    m_b: np.ndarray  # raw background scores M_B, float32 H×W
+    m_f: np.ndarray  # raw foreground scores M_F, float32 H×W
+    bg: np.ndarray  # softmax-normalised background probability (Eq. 2)
+    fg: np.ndarray  # softmax-normalised flower probability (Eq. 2)
+    timings: dict = field(default_factory=dict)  # stage -> seconds for computing these maps
+
+    @property
+    def shape(self):
+        """Return the (H, W) of the maps."""
+        return tuple(self.fg.shape)
+
+
+@dataclass
+class SegmentationResult:
+    """Output of :meth:`FlowerSegmenter.segment` / :meth:`FlowerSegmenter.refine`."""
+
+    mask: np.ndarray  # bool H×W, refined flower mask
+    count: FlowerCount  # flower instances in ``mask``
+    scores: ScoreMaps
+    mean_vote: np.ndarray  # float32 H×W, RGR mean cluster vote
+    spread: np.ndarray  # float32 H×W, RGR vote spread (uncertainty)
+    timings: dict  # stage name -> seconds, in pipeline order
+
+    @property
+    def total_time(self):
+        """Return the sum of the stage timings in seconds."""
+        return float(sum(self.timings.values()))
+
+
+class FlowerSegmenter:
+    """Segment and count flowers: portraits -> CNN -> fusion -> softmax -> RGR -> count."""
+
+    def __init__(self, scorer, config=None):
+        if not callable(scorer):
+            raise ValueError(f'scorer: expected a callable, got {type(scorer).__name__}')
+        if config is None:
+            config = PipelineConfig()
+        if not isinstance(config, PipelineConfig):
+            raise ValueError(f'config: expected a PipelineConfig, got {type(config).__name__}')
+        self.scorer = scorer
+        self.config = config
+
+    @classmethod
+    def from_model_file(cls, path=None, device='cpu', config=None):
+        """Build a segmenter around the network weights at ``path`` (default: shipped ones)."""
+        from flower_seg_ros.core import network  # lazy: torch is heavy
+
+        if config is None:
+            config = PipelineConfig()
+        if not isinstance(config, PipelineConfig):
+            raise ValueError(f'config: expected a PipelineConfig, got {type(config).__name__}')
+        model = network.load_flower_net(path, device=device)
+        scorer = network.TorchPortraitScorer(model, device=device, batch_size=config.batch_size)
+        return cls(scorer, config)
+
+    def score(self, image):
+        """Return the fused and normalised :class:`ScoreMaps` of an RGB uint8 image."""
+        check_rgb_image(image, 'image')
+        cfg = self.config
+        timings = {}
+        clock = time.perf_counter()
+
+        def lap(name):
+            nonlocal clock
+            now = time.perf_counter()
+            timings[name] = now - clock
+            clock = now
+
+        scaled = resize_image(image, cfg.scale)
+        lap('resize')
+        portraits, layout = split_portraits(scaled, cfg.portrait_size, cfg.overlap)
+        lap('split')
+        raw = score_portraits(portraits, self.scorer, cfg.batch_size)
+        lap('network')
+        if raw.shape[1] != 2:
+            raise ValueError(
+                f'scorer: expected 2 score channels (m_B, m_F), got {raw.shape[1]}')
+        if not np.isfinite(raw).all():
+            raise ValueError('scorer: returned NaN or inf scores')
+        fused = fuse_portraits(raw, layout)
+        lap('fuse')
+        fused = resize_scores(fused, image.shape[:2])
+        lap('resize_back')
+        bg, fg = softmax_scores(fused[0], fused[1])
+        lap('softmax')
+        return ScoreMaps(m_b=fused[0], m_f=fused[1], bg=bg, fg=fg, timings=timings)
+
+    def refine(self, image, scores, rgr=None):
+        """Refine ``scores`` of ``image`` with RGR (``rgr`` overrides the config) and count."""
+        check_rgb_image(image, 'image')
+        if not isinstance(scores, ScoreMaps):
+            raise ValueError(f'scores: expected ScoreMaps, got {type(scores).__name__}')
+        check_score_map(scores.fg, shape=image.shape, name='scores.fg', unit_interval=True)
+        if rgr is None:
+            rgr = self.config.rgr
+        if not isinstance(rgr, RGRParams):
+            raise ValueError(f'rgr: expected an RGRParams, got {type(rgr).__name__}')
+        timings = dict(scores.timings)
+        start = time.perf_counter()
+        refined = refine_rgr(image, scores.fg, rgr)
+        mid = time.perf_counter()
+        count = count_flowers(refined.mask, min_area=self.config.min_flower_area,
+                              split_touching=self.config.split_touching)
+        timings['refine'] = mid - start
+        timings['count'] = time.perf_counter() - mid
+        return SegmentationResult(mask=refined.mask, count=count, scores=scores,
+                                  mean_vote=refined.mean_vote, spread=refined.spread,
+                                  timings=timings)
+
+    def segment(self, image):
+        """Run the whole pipeline on an RGB uint8 image."""
+        return self.refine(image, self.score(image))

@@ -1,0 +1,183 @@
+"""Tests for the ROS-free pipeline with a deterministic colour-based test scorer."""
+
+import cv2
+from flower_seg_ros.core.metrics import confusion, segmentation_scores
+from flower_seg_ros.core.pipeline import (
+    FlowerSegmenter, PipelineConfig, ScoreMaps, SegmentationResult)
+from flower_seg_ros.core.refinement import RGRParams
+import numpy as np
+import pytest
+
+DISCS = [(60, 80, 14), (70, 300, 12), (200, 150, 16), (250, 420, 13), (330, 60, 11),
+         (150, 520, 15), (340, 300, 12)]
+
+
+def whiteness_scorer(portraits):
+    """Score portraits by whiteness: bright, unsaturated pixels get a high m_F."""
+    p = portraits.astype(np.float32) / 255.0
+    white = p.min(axis=3)
+    m_f = 12.0 * (white - 0.55)
+    m_b = np.zeros_like(m_f)
+    return np.stack([m_b, m_f], axis=1)
+
+
+def scene(shape=(400, 600), discs=DISCS, seed=0):
+    """Render white discs on a textured green background; return (image, truth mask)."""
+    rng = np.random.default_rng(seed)
+    noise = rng.normal(size=(shape[0] // 8 + 1, shape[1] // 8 + 1, 3)).astype(np.float32)
+    noise = cv2.resize(noise, (shape[1], shape[0]), interpolation=cv2.INTER_CUBIC)
+    image = np.empty(shape + (3,), np.float32)
+    image[:] = (60, 120, 40)
+    image += 18.0 * noise
+    truth = np.zeros(shape, np.uint8)
+    for r, c, rad in discs:
+        cv2.circle(truth, (c, r), rad, 1, -1)
+    flower = np.array([235, 232, 225], np.float32) + 8.0 * rng.normal(size=shape + (3,))
+    image = np.where(truth[:, :, None] > 0, flower, image)
+    return np.clip(image, 0, 255).astype(np.uint8), truth.astype(bool)
+
+
+def small_config(**kw):
+    args = {'portrait_size': 64, 'overlap': 0.1, 'scale': 0.5, 'batch_size': 3,
+            'rgr': RGRParams(n_sets=3, far_margin=20), 'min_flower_area': 30}
+    args.update(kw)
+    return PipelineConfig(**args)
+
+
+def test_pipeline_finds_white_discs():
+    image, truth = scene()
+    seg = FlowerSegmenter(whiteness_scorer, small_config())
+    result = seg.segment(image)
+    assert isinstance(result, SegmentationResult)
+    assert result.mask.shape == truth.shape and result.mask.dtype == bool
+    assert result.count.count == len(DISCS)
+    scores = segmentation_scores(confusion(result.mask, truth))
+    assert scores['iou'] > 0.85, scores
+    found = sorted((round(i.centroid[0]), round(i.centroid[1])) for i in result.count.instances)
+    for (r, c), (tr, tc, _) in zip(found, sorted((d[0], d[1], d[2]) for d in DISCS)):
+        assert abs(r - tr) <= 2 and abs(c - tc) <= 2
+    assert result.mean_vote.shape == truth.shape and result.spread.shape == truth.shape
+    for stage in ('resize', 'split', 'network', 'fuse', 'resize_back', 'softmax', 'refine',
+                  'count'):
+        assert stage in result.timings and result.timings[stage] >= 0.0
+    assert result.total_time == pytest.approx(sum(result.timings.values()))
+
+
+def test_score_maps_are_normalised_and_image_sized():
+    image, truth = scene()
+    scores = FlowerSegmenter(whiteness_scorer, small_config()).score(image)
+    assert isinstance(scores, ScoreMaps)
+    for name in ('m_b', 'm_f', 'bg', 'fg'):
+        arr = getattr(scores, name)
+        assert arr.shape == truth.shape and arr.dtype == np.float32
+    np.testing.assert_allclose(scores.bg + scores.fg, 1.0, atol=1e-6)
+    assert scores.fg[truth].mean() > 0.9
+    assert scores.fg[~truth].mean() < 0.1
+
+
+def test_fusion_at_scale_one_equals_whole_image_scoring():
+    # The test scorer is per-pixel, so portraits + fusion must equal scoring the whole image.
+    image, _ = scene((123, 257))
+    cfg = small_config(scale=1.0, portrait_size=40, overlap=0.25)
+    scores = FlowerSegmenter(whiteness_scorer, cfg).score(image)
+    whole = whiteness_scorer(image[None])[0]
+    np.testing.assert_array_equal(scores.m_b, whole[0])
+    np.testing.assert_array_equal(scores.m_f, whole[1])
+
+
+def test_refine_with_other_rgr_params_reuses_scores():
+    image, truth = scene()
+    seg = FlowerSegmenter(whiteness_scorer, small_config())
+    scores = seg.score(image)
+    a = seg.refine(image, scores)
+    b = seg.refine(image, scores, rgr=RGRParams(tau0=0.6, n_sets=2, far_margin=20))
+    assert a.scores is scores and b.scores is scores
+    assert a.count.count == b.count.count == len(DISCS)
+    again = seg.refine(image, scores)
+    np.testing.assert_array_equal(a.mask, again.mask)  # deterministic for a seed
+
+
+def test_image_smaller_than_a_portrait():
+    image, truth = scene((50, 70), discs=[(25, 35, 10)])
+    result = FlowerSegmenter(whiteness_scorer, small_config(scale=1.0)).segment(image)
+    assert result.mask.shape == (50, 70)
+    assert result.count.count == 1
+
+
+def test_split_touching_option_is_used():
+    discs = [(100, 100, 18), (100, 134, 18)]
+    image, _ = scene((200, 240), discs=discs)
+    plain = FlowerSegmenter(whiteness_scorer, small_config(scale=1.0)).segment(image)
+    split = FlowerSegmenter(whiteness_scorer,
+                            small_config(scale=1.0, split_touching=True)).segment(image)
+    assert plain.count.count == 1
+    assert split.count.count == 2
+
+
+@pytest.mark.parametrize('image', [np.zeros((40, 40), np.uint8),
+                                   np.zeros((40, 40, 3), np.float32),
+                                   np.zeros((0, 40, 3), np.uint8),
+                                   np.zeros((40, 40, 4), np.uint8), 'image.png'])
+def test_bad_images_raise(image):
+    seg = FlowerSegmenter(whiteness_scorer, small_config())
+    with pytest.raises(ValueError, match='^image'):
+        seg.segment(image)
+
+
+def test_score_shape_mismatch_raises():
+    image, _ = scene()
+    seg = FlowerSegmenter(whiteness_scorer, small_config())
+    scores = seg.score(image)
+    with pytest.raises(ValueError, match='^scores'):
+        seg.refine(image[:, :-1], scores)
+    with pytest.raises(ValueError, match='^scores'):
+        seg.refine(image, (scores.bg, scores.fg))
+    bad = ScoreMaps(scores.m_b, scores.m_f, scores.bg, scores.fg * 2.0)
+    with pytest.raises(ValueError, match='^scores'):
+        seg.refine(image, bad)
+    with pytest.raises(ValueError, match='^rgr'):
+        seg.refine(image, scores, rgr={'tau0': 0.3})
+
+
+def test_bad_scorer_output_raises():
+    image, _ = scene((100, 100))
+    one_channel = FlowerSegmenter(lambda p: whiteness_scorer(p)[:, 1:], small_config())
+    with pytest.raises(ValueError, match='^scorer'):
+        one_channel.score(image)
+
+    def nan_scorer(p):
+        out = whiteness_scorer(p)
+        out[0, 1, 3, 3] = np.nan
+        return out
+
+    with pytest.raises(ValueError, match='^scorer'):
+        FlowerSegmenter(nan_scorer, small_config()).score(image)
+    wrong_size = FlowerSegmenter(lambda p: whiteness_scorer(p)[:, :, 1:], small_config())
+    with pytest.raises(ValueError, match='^scorer'):
+        wrong_size.score(image)
+    with pytest.raises(ValueError, match='^scorer'):
+        FlowerSegmenter(None)
+
+
+@pytest.mark.parametrize('field,value', [
+    ('portrait_size', 15), ('portrait_size', 64.0), ('overlap', 0.5), ('overlap', -0.1),
+    ('scale', 0.0), ('scale', -1.0), ('batch_size', 0), ('rgr', None),
+    ('min_flower_area', 0), ('split_touching', 1)])
+def test_config_validation_names_the_field(field, value):
+    with pytest.raises(ValueError, match=f'^{field}'):
+        PipelineConfig(**{field: value})
+
+
+def test_default_config():
+    cfg = PipelineConfig()
+    assert (cfg.portrait_size, cfg.overlap, cfg.scale, cfg.batch_size) == (321, 0.10, 0.5, 8)
+    assert cfg.rgr == RGRParams() and cfg.min_flower_area == 30 and not cfg.split_touching
+    with pytest.raises(ValueError, match='^config'):
+        FlowerSegmenter(whiteness_scorer, config={'scale': 0.5})
+
+
+def test_from_model_file_missing_path_raises(tmp_path):
+    pytest.importorskip('torch')
+    missing = tmp_path / 'no_such_model.pt'
+    with pytest.raises(ValueError, match='no_such_model'):
+        FlowerSegmenter.from_model_file(missing)
