@@ -1,0 +1,178 @@
+"""``flower-seg segment INPUT... -o OUT``: segment and count flowers in image files or folders.
+
+For every image the full pipeline runs (portraits -> network -> fusion -> softmax -> RGR ->
+counting) and the tool writes ``OUT/<stem>_mask.png`` (0/255, the input's size), with
+``--overlay`` also ``OUT/<stem>_overlay.jpg`` (flowers tinted, instance centroids marked), and
+``OUT/counts.csv`` with one row per input (file, flower_count, flower_pixel_fraction, seconds,
+status, error, mask). An unreadable or otherwise failing file is reported on stderr and in its
+CSV row; the other files are still processed and the exit code is 1.
+"""
+
+import csv
+from pathlib import Path
+import sys
+import time
+
+HELP = 'Segment and count flowers in image files or folders (CNN + RGR); writes masks + CSV.'
+
+CSV_FIELDS = ('file', 'flower_count', 'flower_pixel_fraction', 'seconds', 'status', 'error',
+              'mask')
+
+
+def add_arguments(parser):
+    parser.add_argument('inputs', nargs='+', metavar='INPUT',
+                        help='image files and/or folders of images')
+    parser.add_argument('-o', '--output', required=True, metavar='OUT',
+                        help='output folder (created if needed)')
+    parser.add_argument('--model', default=None, metavar='PATH',
+                        help='network weights file (default: the weights shipped in the package)')
+    parser.add_argument('--tau0', type=float, default=None,
+                        help='RGR vote threshold tau0 in (0, 1) (default 0.3, as in the paper); '
+                             'tau_F = 1.25 tau0')
+    parser.add_argument('--scale', type=float, default=None,
+                        help='image-to-network scale factor (default 0.5, for 2704x1520 '
+                             'GoPro-like frames; use 0.25 for 5184x3456 AppleA-like photos)')
+    parser.add_argument('--portrait-size', type=int, default=None,
+                        help='portrait side r in network pixels (default 321)')
+    parser.add_argument('--overlap', type=float, default=None,
+                        help='portrait overlap fraction s in [0, 0.5) (default 0.10)')
+    parser.add_argument('--sets', type=int, default=None,
+                        help='number of RGR Monte Carlo sets (default 10)')
+    parser.add_argument('--seed', type=int, default=None, help='RGR random seed (default 0)')
+    parser.add_argument('--min-area', type=int, default=None,
+                        help='smallest flower counted, in image pixels (default 30)')
+    parser.add_argument('--split-touching', action='store_true',
+                        help='split touching flowers when counting')
+    parser.add_argument('--device', default='cpu', help="torch device, e.g. 'cpu' or 'cuda'")
+    parser.add_argument('--batch-size', type=int, default=None,
+                        help='portraits per network batch (default 8)')
+    parser.add_argument('--overlay', action='store_true',
+                        help='also write <stem>_overlay.jpg (tinted flowers + centroids)')
+    parser.add_argument('--recursive', action='store_true',
+                        help='look for images in sub-folders of folder inputs too')
+    parser.add_argument('--no-progress', action='store_true', help='no progress bar')
+
+
+def collect_inputs(inputs, recursive=False):
+    """Expand files and folders into a list of paths (folders: image files by extension).
+
+    Explicit files are kept whatever their extension (a bad one is reported later); a missing
+    path or a folder without images is returned as ``(path, reason)`` in the second list.
+    """
+    from flower_seg_ros.core.datasets import IMAGE_EXTENSIONS
+
+    files, problems = [], []
+    for item in inputs:
+        path = Path(item)
+        if path.is_dir():
+            pattern = '**/*' if recursive else '*'
+            found = sorted(p for p in path.glob(pattern)
+                           if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS
+                           and not p.name.startswith('.'))
+            if not found:
+                problems.append((path, 'folder holds no image files'))
+            files.extend(found)
+        elif path.is_file():
+            files.append(path)
+        else:
+            problems.append((path, 'no such file or folder'))
+    return files, problems
+
+
+def output_stems(files):
+    """Return a unique output stem per input file (``x``, ``x_2``, ... for repeated stems)."""
+    used, stems = set(), []
+    for path in files:
+        stem, n = path.stem, 1
+        while stem in used:
+            n += 1
+            stem = f'{path.stem}_{n}'
+        used.add(stem)
+        stems.append(stem)
+    return stems
+
+
+def build_config(args):
+    """Return the PipelineConfig for the parsed arguments (None = the pipeline's defaults)."""
+    import dataclasses
+
+    from flower_seg_ros.core.pipeline import PipelineConfig
+    from flower_seg_ros.core.refinement import RGRParams
+
+    rgr_changes = {name: value for name, value in (
+        ('tau0', args.tau0), ('n_sets', args.sets), ('seed', args.seed)) if value is not None}
+    rgr = dataclasses.replace(RGRParams(), **rgr_changes)
+    changes = {name: value for name, value in (
+        ('portrait_size', args.portrait_size), ('overlap', args.overlap), ('scale', args.scale),
+        ('batch_size', args.batch_size), ('min_flower_area', args.min_area)) if value is not None}
+    if args.split_touching:
+        changes['split_touching'] = True
+    return dataclasses.replace(PipelineConfig(), rgr=rgr, **changes)
+
+
+def run(args):
+    import cv2
+    import numpy as np
+    from tqdm import tqdm
+
+    from flower_seg_ros.core.datasets import load_image
+    from flower_seg_ros.core.pipeline import FlowerSegmenter
+    from flower_seg_ros.tools.overlays import detection_overlay, write_rgb
+
+    try:
+        config = build_config(args)
+    except ValueError as error:
+        print(f'flower-seg segment: {error}', file=sys.stderr)
+        return 2
+    files, problems = collect_inputs(args.inputs, args.recursive)
+    out_dir = Path(args.output)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rows = [{'file': str(path), 'status': 'error', 'error': reason} for path, reason in problems]
+    for path, reason in problems:
+        print(f'flower-seg segment: skipping {path}: {reason}', file=sys.stderr)
+    if files:
+        try:
+            segmenter = FlowerSegmenter.from_model_file(args.model, device=args.device,
+                                                        config=config)
+        except ValueError as error:       # ModelFileError is a ValueError
+            print(f'flower-seg segment: {error}', file=sys.stderr)
+            return 2
+    bar = tqdm(list(zip(files, output_stems(files))), desc='segment', unit='image',
+               file=sys.stderr, disable=args.no_progress)
+    for path, stem in bar:
+        try:
+            image = load_image(path)
+            start = time.perf_counter()
+            result = segmenter.segment(image)
+            seconds = time.perf_counter() - start
+            mask = np.asarray(result.mask, dtype=bool)
+            if mask.shape != image.shape[:2]:
+                raise RuntimeError(f'pipeline returned a {mask.shape} mask for a '
+                                   f'{image.shape[:2]} image')
+            mask_path = out_dir / f'{stem}_mask.png'
+            if not cv2.imwrite(str(mask_path), mask.astype(np.uint8) * 255):
+                raise ValueError(f'path: could not write {mask_path}')
+            if args.overlay:
+                centroids = [inst.centroid for inst in result.count.instances]
+                write_rgb(out_dir / f'{stem}_overlay.jpg',
+                          detection_overlay(image, mask, centroids, count=result.count.count))
+            rows.append({'file': str(path), 'flower_count': result.count.count,
+                         'flower_pixel_fraction': f'{mask.mean():.6f}',
+                         'seconds': f'{seconds:.3f}', 'status': 'ok', 'error': '',
+                         'mask': str(mask_path)})
+        except Exception as error:          # report the file, finish the others
+            message = str(error) or type(error).__name__
+            tqdm.write(f'flower-seg segment: skipping {path}: {message}', file=sys.stderr)
+            rows.append({'file': str(path), 'status': 'error', 'error': message})
+    bar.close()
+    csv_path = out_dir / 'counts.csv'
+    with open(csv_path, 'w', newline='') as stream:
+        writer = csv.DictWriter(stream, fieldnames=CSV_FIELDS, restval='')
+        writer.writeheader()
+        writer.writerows(rows)
+    failed = [row for row in rows if row['status'] != 'ok']
+    done = len(rows) - len(failed)
+    print(f'{done} image(s) segmented, {len(failed)} failed; wrote {csv_path}', file=sys.stderr)
+    for row in failed:
+        print(f'  failed: {row["file"]}: {row["error"]}', file=sys.stderr)
+    return 1 if failed else 0

@@ -1,0 +1,101 @@
+"""`flower-seg segment` end to end: two tiny images, one corrupt file, masks + CSV."""
+
+import argparse
+import csv
+
+import cv2
+from flower_seg_ros.core.network import default_model_path
+from flower_seg_ros.tools import segment
+import numpy as np
+import pytest
+
+
+def main(argv):
+    """Run ``flower-seg segment`` (argv without the program name) and return its exit code."""
+    assert argv[0] == 'segment'
+    parser = argparse.ArgumentParser(prog='flower-seg segment')
+    segment.add_arguments(parser)
+    return segment.run(parser.parse_args(argv[1:]))
+
+
+@pytest.fixture(scope='module')
+def model_path(tmp_path_factory):
+    """Return the shipped weights once present, else a random FlowerNet saved the same way."""
+    shipped = default_model_path()
+    if shipped.is_file():
+        return shipped
+    import torch
+
+    from flower_seg_ros.core.network import build_flower_net, save_flower_net
+    torch.manual_seed(0)
+    model = build_flower_net(pretrained_encoder=False)
+    return save_flower_net(model, tmp_path_factory.mktemp('model') / 'random.pt',
+                           training={'note': 'random weights for the segment-tool test'})
+
+
+def _scene(h, w, seed):
+    rng = np.random.default_rng(seed)
+    image = np.zeros((h, w, 3), np.uint8)
+    image[:] = (40, 110, 40)                               # leaf green
+    image += rng.integers(0, 30, (h, w, 3), dtype=np.uint8)
+    for _ in range(4):
+        y, x = rng.integers(10, h - 10), rng.integers(10, w - 10)
+        cv2.circle(image, (int(x), int(y)), 6, (250, 250, 245), -1)   # white blossoms
+    return image
+
+
+def test_segment_two_images_and_a_corrupt_file(tmp_path, model_path, capsys):
+    inputs = tmp_path / 'in'
+    inputs.mkdir()
+    sizes = {'a': (70, 90), 'b': (53, 61)}
+    for i, (stem, (h, w)) in enumerate(sizes.items()):
+        cv2.imwrite(str(inputs / f'{stem}.png'), cv2.cvtColor(_scene(h, w, i), cv2.COLOR_RGB2BGR))
+    (inputs / 'broken.jpg').write_bytes(b'\xff\xd8 not really a jpeg')
+    out = tmp_path / 'out'
+    rc = main(['segment', str(inputs), '-o', str(out), '--model', str(model_path),
+               '--scale', '1.0', '--portrait-size', '32', '--sets', '2', '--overlay',
+               '--no-progress'])
+    captured = capsys.readouterr()
+    assert rc == 1                                   # one file failed
+    assert 'broken.jpg' in captured.err
+    for stem, shape in sizes.items():
+        mask = cv2.imread(str(out / f'{stem}_mask.png'), cv2.IMREAD_UNCHANGED)
+        assert mask is not None and mask.shape == shape and mask.dtype == np.uint8
+        assert set(np.unique(mask).tolist()) <= {0, 255}
+        overlay = cv2.imread(str(out / f'{stem}_overlay.jpg'))
+        assert overlay is not None and overlay.shape[:2] == shape
+    assert not (out / 'broken_mask.png').exists()
+    with open(out / 'counts.csv', newline='') as stream:
+        rows = {row['file'].rsplit('/', 1)[-1]: row for row in csv.DictReader(stream)}
+    assert set(rows) == {'a.png', 'b.png', 'broken.jpg'}
+    assert rows['broken.jpg']['status'] == 'error'
+    assert 'broken.jpg' in rows['broken.jpg']['error']
+    for name in ('a.png', 'b.png'):
+        row = rows[name]
+        assert row['status'] == 'ok'
+        assert int(row['flower_count']) >= 0
+        fraction = float(row['flower_pixel_fraction'])
+        assert 0.0 <= fraction <= 1.0
+        stem = name[:-4]
+        mask = cv2.imread(str(out / f'{stem}_mask.png'), cv2.IMREAD_UNCHANGED)
+        assert fraction == pytest.approx((mask > 0).mean(), abs=1e-6)
+        assert float(row['seconds']) > 0
+
+
+def test_segment_reports_missing_input_and_bad_options(tmp_path, model_path, capsys):
+    good = tmp_path / 'a.png'
+    cv2.imwrite(str(good), _scene(40, 40, 3))
+    out = tmp_path / 'out'
+    rc = main(['segment', str(good), str(tmp_path / 'missing.png'), '-o', str(out),
+               '--model', str(model_path), '--scale', '1.0', '--portrait-size', '32',
+               '--sets', '1', '--no-progress'])
+    assert rc == 1
+    assert (out / 'a_mask.png').is_file()
+    assert 'missing.png' in capsys.readouterr().err
+    rc = main(['segment', str(good), '-o', str(out), '--model', str(model_path),
+               '--tau0', '1.5'])
+    assert rc == 2
+    assert 'tau0' in capsys.readouterr().err
+    rc = main(['segment', str(good), '-o', str(out), '--model', str(tmp_path / 'nope.pt')])
+    assert rc == 2
+    assert 'nope.pt' in capsys.readouterr().err
