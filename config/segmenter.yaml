@@ -1,0 +1,24 @@
+# Parameters of the segmenter node (flower_seg_ros/segmenter_node.py); the defaults below are
+# the node's built-in defaults. Use:
+#   ros2 run flower_seg_ros segmenter --ros-args --params-file config/segmenter.yaml
+# '/**' applies the block to the node whatever its name or namespace.
+/**:
+  ros__parameters:
+    # RGR (dynamic: a change re-refines and republishes the last frame at once)
+    tau0: 0.3              # seed threshold on the normalised flower score, in (0, 1)
+    tau_b: 0.1             # background threshold tau_B
+    tau_f_factor: 1.25     # tau_F = tau_f_factor * tau0
+    mc_sets: 10            # Monte Carlo seed sets
+    min_flower_area: 30    # image pixels; smaller components are not counted
+    split_touching: false  # split touching flowers when counting
+    # Scoring (dynamic: applies from the next frame)
+    portrait_size: 321     # portrait side r, network pixels
+    overlap: 0.1           # portrait overlap s, in [0, 0.5)
+    scale: 0.5             # image -> network pixels; 0.5 for 2704x1520 vehicle frames
+    max_input_pixels: 20000000  # larger frames are skipped and counted as bad
+    # Read-only (start-up only)
+    model_path: ''         # empty = weights shipped with the package
+    device: cpu            # torch device, e.g. cpu or cuda:0
+    # Input QoS (sensor data: best effort, keep last 1) can be overridden, e.g.:
+    # qos_overrides./image.subscription.reliability: reliable
+    # qos_overrides./image.subscription.depth: 1

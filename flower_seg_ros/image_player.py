@@ -1,0 +1,171 @@
+"""The ``image_player`` node: publishes image files as ``sensor_msgs/Image`` (rgb8).
+
+Parameters:
+    path: a folder of images or one image file; empty = the sample frames bundled with the
+        package (``flower_seg_ros/data/samples``).
+    rate: frames per second (> 0).
+    loop: start over after the last file.
+    frame_id: ``header.frame_id`` of the published images.
+    max_frames: stop (and exit) after this many frames; 0 = no limit.
+    wait_for_subscribers: do not start publishing before the ``image`` topic has a
+        subscriber (so the first frames are not lost while a segmenter loads its network).
+    resize_width: if > 0, resize each image to this width (keeping the aspect ratio).
+
+Images are decoded once at start-up and published with ``header.stamp`` = the time of
+publication. The topic (relative ``image``) uses sensor-data QoS (best effort, depth 1),
+overridable through ``qos_overrides./image.publisher.*``.
+"""
+
+import array
+import copy
+import pathlib
+import sys
+
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+from rclpy.qos_overriding_options import QoSOverridingOptions
+from sensor_msgs.msg import Image
+
+IMAGE_SUFFIXES = ('.png', '.jpg', '.jpeg', '.bmp', '.tif', '.tiff', '.ppm')
+
+
+def samples_dir():
+    """Return the folder of the sample frames bundled with the package."""
+    return pathlib.Path(__file__).resolve().parent / 'data' / 'samples'
+
+
+def list_images(path):
+    """Return the image files at ``path`` (a folder, sorted by name, or a single file)."""
+    path = pathlib.Path(path)
+    if path.is_file():
+        return [path]
+    if not path.is_dir():
+        raise ValueError(f'path: {path} is neither an image file nor a folder')
+    files = sorted(p for p in path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    if not files:
+        raise ValueError(f'path: no image files ({", ".join(IMAGE_SUFFIXES)}) in {path}')
+    return files
+
+
+def read_rgb(path, resize_width=0):
+    """Read an image file as an H×W×3 uint8 RGB array (optionally resized to a width)."""
+    import cv2
+    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise ValueError(f'path: cannot read image file {path}')
+    if resize_width and resize_width != bgr.shape[1]:
+        height = max(1, round(bgr.shape[0] * resize_width / bgr.shape[1]))
+        bgr = cv2.resize(bgr, (resize_width, height), interpolation=cv2.INTER_AREA)
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def rgb_message(image, frame_id=''):
+    """Return a ``sensor_msgs/Image`` (rgb8) holding an H×W×3 uint8 array (stamp unset)."""
+    msg = Image()
+    msg.header.frame_id = frame_id
+    msg.height, msg.width = int(image.shape[0]), int(image.shape[1])
+    msg.encoding = 'rgb8'
+    msg.is_bigendian = 0
+    msg.step = msg.width * 3
+    msg.data = array.array('B', image.tobytes())
+    return msg
+
+
+class ImagePlayer(Node):
+    """Publishes a list of image files on ``image`` at a fixed rate."""
+
+    def __init__(self, **kwargs):
+        super().__init__('image_player', **kwargs)
+        self.declare_parameter('path', '', ParameterDescriptor(
+            description='Folder of images or one image file; empty = bundled samples.',
+            read_only=True))
+        self.declare_parameter('rate', 1.0, ParameterDescriptor(
+            description='Frames per second.', read_only=True,
+            floating_point_range=[FloatingPointRange(from_value=0.001, to_value=1000.0)]))
+        self.declare_parameter('loop', True, ParameterDescriptor(
+            description='Start over after the last file.'))
+        self.declare_parameter('frame_id', 'camera', ParameterDescriptor(
+            description='header.frame_id of the published images.'))
+        self.declare_parameter('max_frames', 0, ParameterDescriptor(
+            description='Stop after this many frames; 0 = no limit.',
+            integer_range=[IntegerRange(from_value=0, to_value=2**31 - 1, step=1)]))
+        self.declare_parameter('wait_for_subscribers', False, ParameterDescriptor(
+            description='Hold the first frame until the image topic has a subscriber.'))
+        self.declare_parameter('resize_width', 0, ParameterDescriptor(
+            description='Resize images to this width (0 = keep size).', read_only=True,
+            integer_range=[IntegerRange(from_value=0, to_value=100_000, step=1)]))
+
+        path = self.get_parameter('path').value or str(samples_dir())
+        width = self.get_parameter('resize_width').value
+        files = list_images(path)
+        self._messages = [rgb_message(read_rgb(f, width)) for f in files]
+        self._names = [f.name for f in files]
+        self._index = 0
+        self.published = 0
+        self.finished = False
+
+        qos = copy.copy(qos_profile_sensor_data)
+        qos.depth = 1
+        self._pub = self.create_publisher(
+            Image, 'image', qos,
+            qos_overriding_options=QoSOverridingOptions.with_default_policies())
+        rate = self.get_parameter('rate').value
+        self._timer = self.create_timer(1.0 / rate, self._tick)
+        self.get_logger().info(f'publishing {len(files)} image(s) from {path} at {rate} Hz '
+                               f'on {self._pub.topic_name}')
+
+    def _tick(self):
+        if self.finished:
+            return
+        if (self.get_parameter('wait_for_subscribers').value
+                and self._pub.get_subscription_count() == 0):
+            return
+        max_frames = self.get_parameter('max_frames').value
+        if self._index >= len(self._messages):
+            if not self.get_parameter('loop').value:
+                self._finish('end of the image list')
+                return
+            self._index = 0
+        msg = self._messages[self._index]
+        msg.header.frame_id = self.get_parameter('frame_id').value
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self._pub.publish(msg)
+        self.get_logger().debug(f'published {self._names[self._index]}')
+        self._index += 1
+        self.published += 1
+        if max_frames and self.published >= max_frames:
+            self._finish(f'{max_frames} frame(s) published')
+
+    def _finish(self, why):
+        self.finished = True
+        self._timer.cancel()
+        self.get_logger().info(f'done: {why}')
+
+
+def main(args=None):
+    """Entry point of ``ros2 run flower_seg_ros image_player``."""
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = ImagePlayer()
+        while rclpy.ok() and not node.finished:
+            rclpy.spin_once(node, timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as error:
+        if rclpy.ok():
+            print(f'[image_player] error: {error}', file=sys.stderr)
+            code = 1
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())

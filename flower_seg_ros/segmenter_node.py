@@ -1,0 +1,438 @@
+"""The ``segmenter`` node: a thin ROS 2 layer over :class:`FlowerSegmenter`.
+
+Topics (relative names, so namespaces and ``-r`` remapping work):
+
+- subscribes ``image`` (sensor_msgs/Image), sensor-data QoS with depth 1, overridable with the
+  ``qos_overrides./image.subscription.*`` parameters;
+- publishes ``mask`` (mono8, 0/255, input size and header), ``bloom_count``
+  (std_msgs/UInt32), ``flowers`` (geometry_msgs/PoseArray, input header, one pose per counted
+  flower at its centroid in pixel coordinates: the stamped count is ``len(poses)``),
+  ``diagnostics`` (diagnostic_msgs/DiagnosticArray), and, only while subscribed, ``overlay``
+  (rgb8) and ``uncertainty`` (32FC1, the spread of the Monte Carlo votes, in [0, 0.5]).
+
+The subscription callback only checks the message layout and parks the frame in a one-slot
+mailbox; a worker thread runs the pipeline on the newest frame. A frame that replaces one still
+waiting in the mailbox is counted as dropped. Changing an RGR or counting parameter (``tau0``
+and friends) re-refines the last frame from its cached scores on the worker thread and
+republishes it with the same header.
+"""
+
+import array
+import collections
+import copy
+import sys
+import threading
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from flower_seg_ros import image_codec
+from geometry_msgs.msg import Pose, PoseArray
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+import rclpy
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import (HistoryPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy)
+from rclpy.qos_overriding_options import QoSOverridingOptions
+from sensor_msgs.msg import Image
+from std_msgs.msg import UInt32
+
+
+NODE_NAME = 'segmenter'
+
+# Parameters that only change refinement and counting: a change re-refines the last frame.
+REFINE_PARAMETERS = ('tau0', 'tau_b', 'tau_f_factor', 'mc_sets', 'min_flower_area',
+                     'split_touching')
+
+
+def _float_range(low, high):
+    return [FloatingPointRange(from_value=float(low), to_value=float(high), step=0.0)]
+
+
+def _int_range(low, high):
+    return [IntegerRange(from_value=int(low), to_value=int(high), step=1)]
+
+
+# name -> (default, descriptor keyword arguments). Defaults equal config/segmenter.yaml.
+PARAMETERS = {
+    'tau0': (0.3, {
+        'description': 'RGR seed threshold tau0 on the normalised flower score, in the open '
+                       'interval (0, 1). Dynamic: a change applies to the next frame and '
+                       're-refines and republishes the last frame at once.',
+        'floating_point_range': _float_range(0.0, 1.0)}),
+    'tau_b': (0.1, {
+        'description': 'RGR background threshold tau_B: pixels with flower score below it are '
+                       'background seeds.',
+        'floating_point_range': _float_range(0.0, 1.0)}),
+    'tau_f_factor': (1.25, {
+        'description': 'RGR sure-foreground threshold tau_F as a multiple of tau0 '
+                       '(tau_F = factor * tau0; the paper uses 1.25).',
+        'floating_point_range': _float_range(1.0, 4.0)}),
+    'mc_sets': (10, {
+        'description': 'Number of Monte Carlo seed sets of RGR.',
+        'integer_range': _int_range(1, 100)}),
+    'portrait_size': (321, {
+        'description': 'Portrait side r in network pixels (after scaling).',
+        'integer_range': _int_range(16, 2048)}),
+    'overlap': (0.10, {
+        'description': 'Portrait overlap s, the fraction of each neighbour covered, in [0, 0.5).',
+        'floating_point_range': _float_range(0.0, 0.5)}),
+    'scale': (0.5, {
+        'description': 'Linear factor from image pixels to network pixels (0.5 for 2704x1520 '
+                       'vehicle frames, 0.25 for 5184x3456).',
+        'floating_point_range': _float_range(0.01, 4.0)}),
+    'min_flower_area': (30, {
+        'description': 'Minimum connected-component area (image pixels) counted as a flower.',
+        'integer_range': _int_range(1, 10_000_000)}),
+    'split_touching': (False, {
+        'description': 'Split touching flowers (distance-transform peaks) when counting.'}),
+    'model_path': ('', {
+        'description': 'Network weights file; empty = the weights shipped with the package.',
+        'read_only': True}),
+    'device': ('cpu', {
+        'description': 'Torch device for the network, e.g. cpu or cuda:0.',
+        'read_only': True}),
+    'max_input_pixels': (20_000_000, {
+        'description': 'Frames with more pixels (height x width) are skipped and counted as bad.',
+        'integer_range': _int_range(1, 1_000_000_000)}),
+}
+
+
+class _Frame:
+    __slots__ = ('msg', 'received')
+
+    def __init__(self, msg, received):
+        self.msg = msg
+        self.received = received
+
+
+class SegmenterNode(Node):
+    """ROS 2 node wrapping :class:`flower_seg_ros.core.pipeline.FlowerSegmenter`."""
+
+    def __init__(self, scorer=None, **kwargs):
+        """Create the node; ``scorer`` replaces the network (else loaded from ``model_path``)."""
+        super().__init__(NODE_NAME, **kwargs)
+        for name, (default, descriptor) in PARAMETERS.items():
+            self.declare_parameter(name, default, ParameterDescriptor(**descriptor))
+        self._values = {name: self.get_parameter(name).value for name in PARAMETERS}
+        # Validates the start-up values (ValueError naming the field).
+        self._config = self._make_config(self._values)
+
+        if scorer is None:
+            from flower_seg_ros.core.pipeline import FlowerSegmenter
+            self._segmenter = FlowerSegmenter.from_model_file(
+                self._values['model_path'] or None, device=self._values['device'],
+                config=self._config)
+            self._scorer = self._segmenter.scorer
+        else:
+            self._scorer = scorer
+            self._segmenter = self._make_segmenter(self._config)
+
+        self._lock = threading.Lock()
+        self._wakeup = threading.Condition(self._lock)
+        self._pending = None          # newest frame waiting for the worker
+        self._refine_requested = False
+        self._stop = False
+        self._last = None             # (header, image, scores) of the last processed frame
+        self._stats = collections.Counter()
+        self._bad_reasons = collections.Counter()
+        self._latencies = collections.deque(maxlen=100)
+        self._last_frame = {}
+
+        image_qos = copy.copy(qos_profile_sensor_data)
+        image_qos.depth = 1
+        out_qos = QoSProfile(depth=2, history=HistoryPolicy.KEEP_LAST,
+                             reliability=ReliabilityPolicy.RELIABLE)
+        overridable = QoSOverridingOptions.with_default_policies
+        self._mask_pub = self.create_publisher(Image, 'mask', out_qos,
+                                               qos_overriding_options=overridable())
+        self._count_pub = self.create_publisher(UInt32, 'bloom_count', 10)
+        self._flowers_pub = self.create_publisher(PoseArray, 'flowers', 10)
+        self._overlay_pub = self.create_publisher(Image, 'overlay', out_qos,
+                                                  qos_overriding_options=overridable())
+        self._uncertainty_pub = self.create_publisher(Image, 'uncertainty', out_qos,
+                                                      qos_overriding_options=overridable())
+        self._diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
+        self._sub = self.create_subscription(Image, 'image', self._on_image, image_qos,
+                                             qos_overriding_options=overridable())
+        self.add_on_set_parameters_callback(self._check_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+        self._diag_timer = self.create_timer(1.0, self._publish_diagnostics)
+
+        self._worker = threading.Thread(target=self._run_worker, name='segmenter-worker',
+                                        daemon=True)
+        self._worker.start()
+        self.get_logger().info(
+            f'ready: subscribed to {self._sub.topic_name}, scale={self._values["scale"]}, '
+            f'tau0={self._values["tau0"]}, device={self._values["device"]}')
+
+    # ----------------------------------------------------------------- configuration
+    @staticmethod
+    def _make_config(values):
+        from flower_seg_ros.core.pipeline import PipelineConfig
+        from flower_seg_ros.core.refinement import RGRParams
+        tau0 = float(values['tau0'])
+        rgr = RGRParams(tau0=tau0, tau_b=float(values['tau_b']),
+                        tau_f=float(values['tau_f_factor']) * tau0,
+                        n_sets=int(values['mc_sets']))
+        return PipelineConfig(portrait_size=int(values['portrait_size']),
+                              overlap=float(values['overlap']), scale=float(values['scale']),
+                              rgr=rgr, min_flower_area=int(values['min_flower_area']),
+                              split_touching=bool(values['split_touching']))
+
+    def _make_segmenter(self, config):
+        from flower_seg_ros.core.pipeline import FlowerSegmenter
+        return FlowerSegmenter(self._scorer, config)
+
+    def _check_parameters(self, parameters):
+        values = dict(self._values)
+        for parameter in parameters:
+            if parameter.name in values:
+                values[parameter.name] = parameter.value
+        try:
+            self._make_config(values)
+        except ValueError as error:
+            return SetParametersResult(successful=False, reason=str(error))
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, parameters):
+        with self._lock:
+            changed = {p.name for p in parameters
+                       if p.name in self._values and self._values[p.name] != p.value}
+            if not changed:
+                return
+            for parameter in parameters:
+                if parameter.name in changed:
+                    self._values[parameter.name] = parameter.value
+            self._config = self._make_config(self._values)
+            self._segmenter = self._make_segmenter(self._config)
+            if changed & set(REFINE_PARAMETERS):
+                self._refine_requested = True
+                self._wakeup.notify()
+        self.get_logger().info('parameters set: ' + ', '.join(
+            f'{name}={self._values[name]}' for name in sorted(changed)))
+
+    # ----------------------------------------------------------------- input
+    def _on_image(self, msg):
+        received = time.monotonic()
+        with self._lock:
+            self._stats['received'] += 1
+            cap = int(self._values['max_input_pixels'])
+        try:
+            image_codec.check_layout(msg.encoding, msg.height, msg.width, msg.step,
+                                     len(msg.data), max_pixels=cap)
+        except image_codec.ImageFormatError as error:
+            self._count_bad(error)
+            return
+        with self._lock:
+            if self._pending is not None:
+                self._stats['dropped'] += 1
+            self._pending = _Frame(msg, received)
+            self._wakeup.notify()
+
+    def _count_bad(self, error):
+        with self._lock:
+            self._stats['bad'] += 1
+            self._bad_reasons[error.reason] += 1
+            total = self._stats['bad']
+        self.get_logger().warning(f'skipping bad frame ({total} so far): {error}',
+                                  throttle_duration_sec=5.0)
+
+    # ----------------------------------------------------------------- worker
+    def _run_worker(self):
+        while True:
+            with self._lock:
+                while not (self._stop or self._pending is not None or self._refine_requested):
+                    self._wakeup.wait()
+                if self._stop:
+                    return
+                if self._refine_requested:
+                    self._refine_requested = False
+                    job, frame = 'refine', None
+                else:
+                    job, frame = 'frame', self._pending
+                    self._pending = None
+                segmenter = self._segmenter
+            try:
+                if job == 'refine':
+                    self._refine_last(segmenter)
+                else:
+                    self._process(frame, segmenter)
+            except image_codec.ImageFormatError as error:
+                self._count_bad(error)
+            except Exception as error:  # noqa: B902 - keep the node running, report it
+                if self._stop or not self.context.ok():
+                    return
+                with self._lock:
+                    self._stats['errors'] += 1
+                self.get_logger().error(f'pipeline failed on a frame: {error!r}',
+                                        throttle_duration_sec=5.0)
+
+    def _process(self, frame, segmenter):
+        msg = frame.msg
+        started = time.monotonic()
+        image = image_codec.decode_rgb(msg.encoding, msg.height, msg.width, msg.step, msg.data,
+                                       is_bigendian=bool(msg.is_bigendian))
+        scores = segmenter.score(image)
+        result = segmenter.refine(image, scores)
+        if self._stop:
+            return
+        self._publish_result(msg.header, image, result)
+        published = time.monotonic()
+        with self._lock:
+            self._last = (msg.header, image, scores)
+            self._stats['processed'] += 1
+            self._latencies.append(published - frame.received)
+            self._last_frame = {
+                'last_stamp': f'{msg.header.stamp.sec}.{msg.header.stamp.nanosec:09d}',
+                'last_latency_s': published - frame.received,
+                'last_queue_wait_s': started - frame.received,
+                'last_processing_s': published - started,
+                'last_count': result.count.count,
+            }
+        self._publish_diagnostics()
+
+    def _refine_last(self, segmenter):
+        with self._lock:
+            last = self._last
+        if last is None:
+            return
+        header, image, scores = last
+        started = time.monotonic()
+        result = segmenter.refine(image, scores)
+        if self._stop:
+            return
+        self._publish_result(header, image, result)
+        with self._lock:
+            self._stats['republished'] += 1
+            self._last_frame['last_count'] = result.count.count
+            self._last_frame['last_refine_s'] = time.monotonic() - started
+        self._publish_diagnostics()
+
+    def _publish_result(self, header, image, result):
+        self._mask_pub.publish(_image_msg(header, image_codec.encode_mono8(result.mask)))
+        count = int(result.count.count)
+        self._count_pub.publish(UInt32(data=count))
+        flowers = PoseArray(header=header)
+        for instance in result.count.instances:
+            pose = Pose()
+            pose.position.x = float(instance.centroid[1])
+            pose.position.y = float(instance.centroid[0])
+            flowers.poses.append(pose)
+        self._flowers_pub.publish(flowers)
+        if self._overlay_pub.get_subscription_count() > 0:
+            overlay = image_codec.overlay_rgb(image, result.mask)
+            self._overlay_pub.publish(_image_msg(header, image_codec.encode_rgb8(overlay)))
+            with self._lock:
+                self._stats['overlays'] += 1
+        if self._uncertainty_pub.get_subscription_count() > 0:
+            self._uncertainty_pub.publish(
+                _image_msg(header, image_codec.encode_32fc1(result.spread)))
+            with self._lock:
+                self._stats['uncertainty'] += 1
+
+    # ----------------------------------------------------------------- diagnostics
+    def diagnostics_values(self):
+        """Return the current counters and latency figures as a name -> value dict."""
+        with self._lock:
+            latencies = list(self._latencies)
+            values = {
+                'frames_received': self._stats['received'],
+                'frames_processed': self._stats['processed'],
+                'frames_dropped': self._stats['dropped'],
+                'frames_bad': self._stats['bad'],
+                'frames_republished': self._stats['republished'],
+                'pipeline_errors': self._stats['errors'],
+                'overlays_published': self._stats['overlays'],
+                'uncertainty_published': self._stats['uncertainty'],
+            }
+            for reason in ('unknown_encoding', 'bad_step', 'bad_data_length', 'zero_size',
+                           'too_large'):
+                values['bad_' + reason] = self._bad_reasons[reason]
+            values.update(self._last_frame)
+            values['tau0'] = self._values['tau0']
+        if latencies:
+            values['latency_mean_s'] = sum(latencies) / len(latencies)
+            values['latency_max_s'] = max(latencies)
+        return values
+
+    def _publish_diagnostics(self):
+        if self._stop:
+            return
+        values = self.diagnostics_values()
+        status = DiagnosticStatus()
+        status.name = f'{self.get_fully_qualified_name()}: flower segmentation'
+        status.hardware_id = self.get_fully_qualified_name()
+        if values['pipeline_errors']:
+            status.level, status.message = DiagnosticStatus.ERROR, 'pipeline errors'
+        elif values['frames_bad']:
+            status.level, status.message = DiagnosticStatus.WARN, 'bad frames skipped'
+        else:
+            status.level, status.message = DiagnosticStatus.OK, 'ok'
+        status.values = [KeyValue(key=key, value=_format(value))
+                         for key, value in values.items()]
+        array_msg = DiagnosticArray(status=[status])
+        array_msg.header.stamp = self.get_clock().now().to_msg()
+        try:
+            self._diag_pub.publish(array_msg)
+        except Exception:  # noqa: B902 - the context may be shutting down
+            if not self._stop and self.context.ok():
+                raise
+
+    # ----------------------------------------------------------------- shutdown
+    def stop(self, timeout=1.5):
+        """Stop the worker thread and wait up to ``timeout`` s; return True when it ended."""
+        with self._lock:
+            self._stop = True
+            self._wakeup.notify_all()
+        self._worker.join(timeout)
+        return not self._worker.is_alive()
+
+
+def _image_msg(header, fields):
+    msg = Image(header=header)
+    msg.height = fields['height']
+    msg.width = fields['width']
+    msg.encoding = fields['encoding']
+    msg.is_bigendian = int(fields['is_bigendian'])
+    msg.step = fields['step']
+    msg.data = array.array('B', fields['data'])
+    return msg
+
+
+def _format(value):
+    if isinstance(value, float):
+        return f'{value:.6g}'
+    return str(value)
+
+
+def main(args=None):
+    """Entry point of ``ros2 run flower_seg_ros segmenter``."""
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = SegmenterNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (ValueError, ParameterException) as error:
+        # Invalid start-up parameter or model file: one clear line, no traceback.
+        if rclpy.ok():
+            print(f'[segmenter] error: {error}', file=sys.stderr)
+            code = 1
+    except Exception:
+        if rclpy.ok():
+            raise
+    finally:
+        if node is not None:
+            if not node.stop():
+                node.get_logger().warning('worker still busy at shutdown; exiting anyway')
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())

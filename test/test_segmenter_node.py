@@ -1,0 +1,296 @@
+"""The segmenter node over real DDS on loopback (ROS_DOMAIN_ID 61).
+
+The node runs as a subprocess (``python -m flower_seg_ros.segmenter_node`` with
+``config/segmenter.yaml``) with the shipped network; this process publishes small frames and
+talks to the node's parameter services as ``ros2 param set/get`` do. The image subscription
+is switched to reliable with depth 20 through its QoS override parameters, so every frame
+published here reaches the node's callback (the node's own one-frame mailbox does the
+dropping) and the frame counters are exact.
+"""
+
+import time
+
+from flower_seg_ros.image_codec import encode_array
+import numpy as np
+import pytest
+import ros_harness as rh
+
+DOMAIN_ID = 61
+NODE = '/segmenter'
+
+
+@pytest.fixture(scope='module')
+def ros():
+    process = rh.start_segmenter(DOMAIN_ID, [
+        '-p', 'scale:=1.0',
+        '-p', 'qos_overrides./image.subscription.reliability:=reliable',
+        '-p', 'qos_overrides./image.subscription.depth:=20'])
+    client = rh.Client(DOMAIN_ID)
+    try:
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import Image
+        publisher = client.node.create_publisher(
+            Image, 'image', QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+        outputs = rh.Outputs(client)
+        names = client.list_parameters(NODE, timeout=60.0)
+        assert 'tau0' in names
+        assert client.spin_until(
+            lambda: publisher.get_subscription_count() > 0
+            and outputs.subs[0].get_publisher_count() > 0, 20.0), 'node not matched'
+        yield _Ros(process, client, publisher, outputs)
+    finally:
+        client.close()
+        elapsed, code, out, err = rh.stop_process(process)
+        print(out[-3000:], err[-3000:])
+
+
+class _Ros:
+    def __init__(self, process, client, publisher, outputs):
+        self.process, self.client, self.publisher, self.outputs = (
+            process, client, publisher, outputs)
+        self._stamp = int(time.time() * 1e9)
+
+    def next_stamp(self):
+        self._stamp += 1_000_000
+        return self._stamp
+
+    def publish(self, image, encoding='rgb8', frame_id='camera', **fields):
+        stamp = self.next_stamp()
+        msg = rh.image_msg(image, stamp, frame_id=frame_id, encoding=encoding)
+        for name, value in fields.items():
+            setattr(msg, name, value)
+        self.publisher.publish(msg)
+        return msg
+
+    def wait_mask(self, stamp, after=0, timeout=30.0):
+        """Wait for a mask with ``stamp`` among the masks after index ``after``."""
+        def find():
+            for msg in self.outputs.masks[after:]:
+                if rh.stamp_ns(msg.header) == stamp:
+                    return msg
+            return None
+        self.client.spin_until(lambda: find() is not None, timeout)
+        found = find()
+        assert found is not None, f'no mask for stamp {stamp} within {timeout} s'
+        return found
+
+    def wait_diag(self, predicate, timeout=15.0):
+        ok = self.client.spin_until(
+            lambda: predicate(self.outputs.last_diagnostics()), timeout)
+        assert ok, f'diagnostics never matched; last: {self.outputs.last_diagnostics()}'
+        return self.outputs.last_diagnostics()
+
+    def flowers_for(self, stamp, timeout=10.0):
+        def find():
+            matches = [m for m in self.outputs.flowers if rh.stamp_ns(m.header) == stamp]
+            return matches[-1] if matches else None
+        self.client.spin_until(lambda: find() is not None, timeout)
+        return find()
+
+    def alive(self):
+        assert self.process.poll() is None, 'segmenter process died'
+
+
+def _int(diag, key):
+    return int(diag.get(key, 0))
+
+
+def _fmt(stamp):
+    """Format a stamp in ns as the node writes it in diagnostics ('sec.nanosec')."""
+    return f'{stamp // 10**9}.{stamp % 10**9:09d}'
+
+
+def test_image_in_mask_and_count_out_with_input_header(ros):
+    frame = rh.flower_frame()
+    sent = ros.publish(frame, frame_id='orchard_cam')
+    stamp = rh.stamp_ns(sent.header)
+    mask = ros.wait_mask(stamp)
+    assert mask.header.frame_id == 'orchard_cam'
+    assert (mask.header.stamp.sec, mask.header.stamp.nanosec) == (
+        sent.header.stamp.sec, sent.header.stamp.nanosec)
+    assert (mask.height, mask.width, mask.encoding) == (240, 320, 'mono8')
+    assert mask.step == 320 and len(mask.data) == 240 * 320
+    values = set(np.unique(rh.mask_array(mask)).tolist())
+    assert values <= {0, 255}
+    flowers = ros.flowers_for(stamp)
+    assert flowers is not None and flowers.header.frame_id == 'orchard_cam'
+    assert ros.client.spin_until(lambda: len(ros.outputs.counts) > 0, 5.0)
+    assert ros.outputs.counts[-1].data == len(flowers.poses)
+    for pose in flowers.poses:   # centroids in pixel coordinates, inside the mask
+        col, row = int(round(pose.position.x)), int(round(pose.position.y))
+        assert 0 <= row < 240 and 0 <= col < 320
+    diag = ros.wait_diag(lambda d: d.get('last_stamp') == _fmt(stamp))
+    assert float(diag['last_latency_s']) >= float(diag['last_processing_s']) > 0.0
+
+
+def test_encodings_through_the_node_give_the_same_mask(ros):
+    frame = rh.flower_frame(seed=5)
+    reference = ros.wait_mask(rh.stamp_ns(ros.publish(frame).header))
+    bgr = ros.publish(np.ascontiguousarray(frame[:, :, ::-1]), encoding='bgr8')
+    np.testing.assert_array_equal(rh.mask_array(ros.wait_mask(rh.stamp_ns(bgr.header))),
+                                  rh.mask_array(reference))
+    rgba = np.dstack([frame, np.full(frame.shape[:2], 255, np.uint8)])
+    sent = ros.publish(rgba, encoding='rgba8')
+    np.testing.assert_array_equal(rh.mask_array(ros.wait_mask(rh.stamp_ns(sent.header))),
+                                  rh.mask_array(reference))
+    gray16 = (frame.mean(axis=2) * 257).astype(np.uint16)
+    fields = encode_array('mono16', gray16)
+    sent = ros.publish(np.frombuffer(fields['data'], np.uint8).reshape(240, 640),
+                       encoding='mono16', width=320, step=640)
+    assert ros.wait_mask(rh.stamp_ns(sent.header)).width == 320
+    mosaic = np.zeros(frame.shape[:2], np.uint8)
+    mosaic[0::2, 0::2] = frame[0::2, 0::2, 0]
+    mosaic[0::2, 1::2] = frame[0::2, 1::2, 1]
+    mosaic[1::2, 0::2] = frame[1::2, 0::2, 1]
+    mosaic[1::2, 1::2] = frame[1::2, 1::2, 2]
+    sent = ros.publish(mosaic, encoding='bayer_rggb8')
+    mask = ros.wait_mask(rh.stamp_ns(sent.header))
+    assert (mask.height, mask.width) == (240, 320)
+
+
+def test_tau0_set_through_parameter_service_rerefines_and_republishes(ros):
+    frame = rh.flower_frame(seed=7, n_flowers=12)
+    assert ros.client.set_parameter(NODE, 'tau0', 0.3).successful
+    ros.client.spin_for(0.3)
+    first = ros.publish(frame)
+    stamp = rh.stamp_ns(first.header)
+    mask_low = rh.mask_array(ros.wait_mask(stamp))
+    diag = ros.wait_diag(lambda d: d.get('last_stamp') == _fmt(stamp))
+    republished_before = _int(diag, 'frames_republished')
+    processed_before = _int(diag, 'frames_processed')
+
+    index = len(ros.outputs.masks)
+    result = ros.client.set_parameter(NODE, 'tau0', 0.7)
+    assert result.successful, result.reason
+    assert ros.client.get_parameter(NODE, 'tau0') == pytest.approx(0.7)
+    # The last frame comes again, same header, refined at the new tau0 - no new frame sent.
+    republished = ros.wait_mask(stamp, after=index)
+    assert republished.header.frame_id == first.header.frame_id
+    mask_high = rh.mask_array(republished)
+    assert (mask_high != mask_low).any(), 'tau0 0.3 -> 0.7 did not change the mask'
+    diag = ros.wait_diag(lambda d: _int(d, 'frames_republished') > republished_before)
+    assert _int(diag, 'frames_processed') == processed_before   # from cached scores
+
+    # The next frame uses the new tau0: the same image gives the republished mask.
+    again = ros.publish(frame)
+    np.testing.assert_array_equal(rh.mask_array(ros.wait_mask(rh.stamp_ns(again.header))),
+                                  mask_high)
+    # And back: re-refining that frame at 0.3 gives the first mask again.
+    index = len(ros.outputs.masks)
+    assert ros.client.set_parameter(NODE, 'tau0', 0.3).successful
+    back = ros.wait_mask(rh.stamp_ns(again.header), after=index)
+    np.testing.assert_array_equal(rh.mask_array(back), mask_low)
+
+
+@pytest.mark.parametrize('value', [1.5, 0.0, 1.0, -0.2, 'high'])
+def test_invalid_tau0_refused_with_reason_and_old_value_kept(ros, value):
+    assert ros.client.set_parameter(NODE, 'tau0', 0.3).successful
+    result = ros.client.set_parameter(NODE, 'tau0', value)
+    assert not result.successful
+    assert result.reason
+    assert ros.client.get_parameter(NODE, 'tau0') == pytest.approx(0.3)
+
+
+def test_read_only_and_ranged_parameters(ros):
+    result = ros.client.set_parameter(NODE, 'model_path', '/tmp/other.pt')
+    assert not result.successful and 'read-only' in result.reason.lower().replace('_', '-')
+    assert not ros.client.set_parameter(NODE, 'device', 'cuda:0').successful
+    assert not ros.client.set_parameter(NODE, 'mc_sets', 0).successful
+    assert not ros.client.set_parameter(NODE, 'overlap', 0.5).successful
+    descriptor = ros.client.describe_parameter(NODE, 'tau0')
+    assert descriptor.description and descriptor.floating_point_range
+    assert descriptor.floating_point_range[0].to_value == pytest.approx(1.0)
+    assert ros.client.describe_parameter(NODE, 'model_path').read_only
+    # Values come from config/segmenter.yaml, except the scale overridden on the command line.
+    assert ros.client.get_parameter(NODE, 'mc_sets') == 10
+    assert ros.client.get_parameter(NODE, 'scale') == pytest.approx(1.0)
+
+
+def test_malformed_frames_are_counted_and_skipped(ros):
+    before = ros.wait_diag(lambda d: 'frames_bad' in d)
+    frame = rh.flower_frame(height=40, width=40, n_flowers=2, radius=5)
+    ros.publish(frame, encoding='yuv422')
+    ros.publish(frame, step=100)                        # row shorter than width * 3
+    ros.publish(frame, step=130)                        # data shorter than step * height
+    ros.publish(np.zeros((0, 0, 3), np.uint8))          # zero size
+    ros.wait_diag(lambda d: _int(d, 'frames_bad') >= _int(before, 'frames_bad') + 4)
+    assert ros.client.set_parameter(NODE, 'max_input_pixels', 1000).successful
+    try:
+        ros.publish(frame)                              # 1600 pixels > 1000
+        diag = ros.wait_diag(lambda d: _int(d, 'frames_bad') >= _int(before, 'frames_bad') + 5)
+    finally:
+        assert ros.client.set_parameter(NODE, 'max_input_pixels', 20_000_000).successful
+    for key in ('bad_unknown_encoding', 'bad_bad_step', 'bad_bad_data_length',
+                'bad_zero_size', 'bad_too_large'):
+        assert _int(diag, key) == _int(before, key) + 1, key
+    ros.alive()
+    good = ros.publish(rh.flower_frame())
+    assert ros.wait_mask(rh.stamp_ns(good.header)).width == 320
+
+
+def test_overlay_and_uncertainty_only_while_subscribed(ros):
+    frame = rh.flower_frame(seed=11)
+    sent = ros.publish(frame)
+    ros.wait_mask(rh.stamp_ns(sent.header))
+    diag = ros.wait_diag(lambda d: d.get('last_stamp') == _fmt(rh.stamp_ns(sent.header)))
+    assert _int(diag, 'overlays_published') == 0
+    assert _int(diag, 'uncertainty_published') == 0
+
+    extra = rh.Outputs(ros.client, overlay=True, uncertainty=True)
+    try:
+        assert ros.client.spin_until(
+            lambda: extra.subs[-1].get_publisher_count() > 0
+            and extra.subs[-2].get_publisher_count() > 0, 10.0)
+        ros.client.spin_for(0.5)
+        sent = ros.publish(frame)
+        stamp = rh.stamp_ns(sent.header)
+        assert ros.client.spin_until(lambda: extra.overlays and extra.uncertainty, 30.0)
+        overlay, spread = extra.overlays[-1], extra.uncertainty[-1]
+        assert rh.stamp_ns(overlay.header) == stamp == rh.stamp_ns(spread.header)
+        assert (overlay.encoding, overlay.height, overlay.width) == ('rgb8', 240, 320)
+        assert (spread.encoding, spread.height, spread.width) == ('32FC1', 240, 320)
+        values = np.frombuffer(spread.data, '<f4')
+        assert np.isfinite(values).all() and values.min() >= 0.0 and values.max() <= 0.5
+        pixels = np.frombuffer(overlay.data, np.uint8).reshape(240, 320, 3)
+        mask = rh.mask_array(ros.wait_mask(stamp)) > 0
+        np.testing.assert_array_equal(pixels[~mask], frame[~mask])
+    finally:
+        for sub in extra.subs:
+            ros.client.node.destroy_subscription(sub)
+
+
+def test_30hz_publisher_keeps_latency_bounded_and_processes_newest(ros):
+    frame = rh.flower_frame(seed=13)
+    ros.client.spin_for(0.3)
+    before = ros.wait_diag(lambda d: 'frames_received' in d)
+    index = len(ros.outputs.masks)
+    diag_index = len(ros.outputs.diagnostics)
+    sent = []
+    period = 1.0 / 30.0
+    next_time = time.monotonic()
+    for _ in range(60):
+        sent.append(rh.stamp_ns(ros.publish(frame).header))
+        next_time += period
+        while time.monotonic() < next_time:
+            ros.client.executor.spin_once(timeout_sec=max(0.0, next_time - time.monotonic()))
+    received0 = _int(before, 'frames_received')
+    diag = ros.wait_diag(
+        lambda d: _int(d, 'frames_received') == received0 + 60
+        and _int(d, 'frames_processed') + _int(d, 'frames_dropped')
+        == _int(before, 'frames_processed') + _int(before, 'frames_dropped') + 60
+        and d.get('last_stamp') == _fmt(sent[-1]), 60.0)
+    processed = _int(diag, 'frames_processed') - _int(before, 'frames_processed')
+    dropped = _int(diag, 'frames_dropped') - _int(before, 'frames_dropped')
+    assert dropped > 0 and processed + dropped == 60
+    # The newest frame is always the one processed: the last one sent is among the outputs,
+    # outputs come in publishing order, and no frame waits for more than a few frame periods.
+    ros.wait_mask(sent[-1], after=index)
+    stamps = [rh.stamp_ns(m.header) for m in ros.outputs.masks[index:]]
+    assert stamps == sorted(stamps) and set(stamps) <= set(sent)
+    waits = [float(d['last_queue_wait_s']) for d in ros.outputs.diagnostics[diag_index:]
+             if 'last_queue_wait_s' in d]
+    assert waits and max(waits) < 0.5, waits
+    # Receipt-to-mask latency = one processing time plus that short wait, frame by frame.
+    for d in ros.outputs.diagnostics[diag_index:]:
+        if 'last_latency_s' in d:
+            assert float(d['last_latency_s']) < float(d['last_processing_s']) + 0.5, d
