@@ -1,0 +1,151 @@
+"""Synthetic orchard scenes: determinism, labels, coverage, scaling, layouts, HSV calibration."""
+
+import cv2
+from flower_seg_ros.core.synthetic import (
+    FLOWER_MASK_CLASSES, load_layout_mask, NATIVE_SHAPE, render_scene, SCENE_CLASSES, SPECIES,
+    usda_mask_paths)
+from flower_seg_ros.core.synthetic.hsv_stats import hsv_statistics
+import numpy as np
+import pytest
+
+SMALL = {'AppleA': (216, 324), 'AppleB': (190, 338), 'Peach': (190, 338), 'Pear': (190, 338)}
+
+
+def test_contract_constants():
+    assert SCENE_CLASSES == ('sky', 'leaf', 'branch', 'ground', 'panel', 'flower', 'bud')
+    assert SPECIES == ('AppleA', 'AppleB', 'Peach', 'Pear')
+    assert NATIVE_SHAPE['AppleA'] == (3456, 5184)
+    assert all(NATIVE_SHAPE[s] == (1520, 2704) for s in ('AppleB', 'Peach', 'Pear'))
+
+
+def test_deterministic_per_seed():
+    a = render_scene('AppleA', 5, (120, 180))
+    b = render_scene('AppleA', 5, (120, 180))
+    c = render_scene('AppleA', 6, (120, 180))
+    np.testing.assert_array_equal(a.image, b.image)
+    np.testing.assert_array_equal(a.labels, b.labels)
+    np.testing.assert_array_equal(a.flower_mask, b.flower_mask)
+    assert np.abs(a.image.astype(int) - c.image.astype(int)).mean() > 5
+
+
+@pytest.mark.parametrize('species', SPECIES)
+def test_labels_and_mask_consistent(species):
+    shape = SMALL[species]
+    scene = render_scene(species, 1, shape)
+    assert scene.image.shape == shape + (3,) and scene.image.dtype == np.uint8
+    assert scene.labels.shape == shape and scene.labels.dtype == np.uint8
+    assert scene.flower_mask.shape == shape and scene.flower_mask.dtype == bool
+    assert scene.labels.max() < len(SCENE_CLASSES)
+    np.testing.assert_array_equal(scene.flower_mask, np.isin(scene.labels, FLOWER_MASK_CLASSES))
+    present = set(np.unique(scene.labels).tolist())
+    assert SCENE_CLASSES.index('leaf') in present
+    assert SCENE_CLASSES.index('flower') in present
+    if species == 'AppleB':
+        # The background panel fills most of an AppleB frame.
+        assert (scene.labels == SCENE_CLASSES.index('panel')).mean() > 0.5
+    else:
+        assert SCENE_CLASSES.index('panel') not in present
+
+
+def test_native_shape_default():
+    scene = render_scene('Pear', 0)
+    assert scene.image.shape == (1520, 2704, 3)
+
+
+def test_coverage_plausible():
+    # Paper: AppleA flowers cover 2.5 % of the image on average.
+    cover = [render_scene('AppleA', s, SMALL['AppleA']).flower_mask.mean() for s in range(6)]
+    assert all(0.003 < c < 0.08 for c in cover), cover
+    assert 0.012 < np.mean(cover) < 0.045, cover
+
+
+def test_smaller_shape_is_same_scene_scaled():
+    big = render_scene('AppleA', 3, (432, 648))
+    small = render_scene('AppleA', 3, (216, 324))
+    down = cv2.resize(big.flower_mask.astype(np.float32), (324, 216),
+                      interpolation=cv2.INTER_AREA) > 0.5
+    inter = np.logical_and(down, small.flower_mask).sum()
+    union = np.logical_or(down, small.flower_mask).sum()
+    assert union > 0 and inter / union > 0.6
+    assert abs(big.flower_mask.mean() - small.flower_mask.mean()) < 0.3 * big.flower_mask.mean()
+    # Same colours too: the downscaled image is close to the small render.
+    img = cv2.resize(big.image, (324, 216), interpolation=cv2.INTER_AREA).astype(float)
+    assert np.abs(img - small.image).mean() < 20
+
+
+def test_layout_from_mask_places_flowers_there():
+    mask = np.zeros((300, 450), bool)
+    cv2.circle(mask.view(np.uint8), (100, 80), 30, 1, -1)
+    cv2.circle(mask.view(np.uint8), (350, 220), 22, 1, -1)
+    scene = render_scene('AppleA', 2, (300, 450), layout_mask=mask)
+    flowers = scene.labels == SCENE_CLASSES.index('flower')
+    near = cv2.dilate(mask.astype(np.uint8), np.ones((25, 25), np.uint8)) > 0
+    assert flowers.sum() > 0.4 * mask.sum()
+    assert flowers[near].sum() / flowers.sum() > 0.97
+    assert flowers[60:100, 80:120].mean() > 0.3      # inside the first disc
+    assert flowers[205:235, 335:365].mean() > 0.3    # inside the second one
+
+
+def test_layout_from_real_usda_mask():
+    try:
+        paths = usda_mask_paths()
+    except ValueError:
+        pytest.skip('shared USDA masks not available')
+    mask = load_layout_mask(paths[0])
+    shape = (216, 324)
+    scene = render_scene('AppleA', 0, shape, layout_mask=mask)
+    small = cv2.resize(mask.astype(np.uint8), (shape[1], shape[0]),
+                       interpolation=cv2.INTER_AREA) > 0
+    near = cv2.dilate(small.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+    flowers = scene.labels == SCENE_CLASSES.index('flower')
+    assert flowers.sum() > 0.3 * small.sum()
+    assert flowers[near].sum() / flowers.sum() > 0.9
+    n, comp = cv2.connectedComponents(small.astype(np.uint8))
+    hit = [flowers[comp == k].any() for k in range(1, n)]
+    assert np.mean(hit) > 0.8
+
+
+def test_bad_input():
+    with pytest.raises(ValueError, match='^species'):
+        render_scene('Cherry', 0, (64, 64))
+    with pytest.raises(ValueError, match='^seed'):
+        render_scene('AppleA', -1, (64, 64))
+    with pytest.raises(ValueError, match='^shape'):
+        render_scene('AppleA', 0, (8, 64))
+    with pytest.raises(ValueError, match='^layout_mask'):
+        render_scene('AppleA', 0, (64, 64), layout_mask=np.full((10, 10), 7, np.uint8))
+    with pytest.raises(ValueError, match='^root'):
+        usda_mask_paths('/nonexistent/folder')
+
+
+def test_hsv_statistics_known_values():
+    pixels = np.array([[0, 0, 0], [90, 50, 50], [180, 100, 100], [270, 100, 100]], float)
+    mu_h, iqr_h, mu_s, iqr_s, mu_v, iqr_v = hsv_statistics(pixels)
+    assert mu_h == pytest.approx(135.0) and iqr_h == pytest.approx(135.0)
+    assert mu_s == pytest.approx(62.5) and iqr_v == pytest.approx(62.5)
+
+
+def test_synth_tool_writes_dataset(tmp_path):
+    import argparse
+
+    from flower_seg_ros.tools import synth
+    out = tmp_path / 'set'
+    parser = argparse.ArgumentParser()
+    synth.add_arguments(parser)
+    args = parser.parse_args(['--species', 'AppleA', '--split', 'val', '--count', '2',
+                              '--seed', '4', '--shape', '96', '144', '-o', str(out)])
+    rc = synth.run(args)
+    assert rc == 0
+    names = sorted(p.stem for p in (out / 'images').glob('*.jpg'))
+    assert names == ['AppleA_val_00000', 'AppleA_val_00001']
+    for name in names:
+        image = cv2.imread(str(out / 'images' / f'{name}.jpg'))
+        mask = cv2.imread(str(out / 'masks' / f'{name}.png'), cv2.IMREAD_UNCHANGED)
+        labels = cv2.imread(str(out / 'labels' / f'{name}.png'), cv2.IMREAD_UNCHANGED)
+        assert image.shape == (96, 144, 3) and mask.shape == labels.shape == (96, 144)
+        assert set(np.unique(mask).tolist()) <= {0, 255}
+        np.testing.assert_array_equal(mask > 0, np.isin(labels, FLOWER_MASK_CLASSES))
+    # Same as rendering directly (val seeds are offset by 1,000,000).
+    scene = render_scene('AppleA', 1_000_004, (96, 144))
+    mask = cv2.imread(str(out / 'masks' / 'AppleA_val_00000.png'), cv2.IMREAD_UNCHANGED)
+    np.testing.assert_array_equal(mask > 0, scene.flower_mask)
