@@ -20,6 +20,7 @@ republishes it with the same header.
 import array
 import collections
 import copy
+import os
 import sys
 import threading
 import time
@@ -27,6 +28,7 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from flower_seg_ros import image_codec
 from geometry_msgs.msg import Pose, PoseArray
+import numpy as np
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 import rclpy
@@ -129,6 +131,8 @@ class SegmenterNode(Node):
             self._scorer = scorer
             self._segmenter = self._make_segmenter(self._config)
 
+        self._warm_up()
+
         self._lock = threading.Lock()
         self._wakeup = threading.Condition(self._lock)
         self._pending = None          # newest frame waiting for the worker
@@ -180,6 +184,20 @@ class SegmenterNode(Node):
                               overlap=float(values['overlap']), scale=float(values['scale']),
                               rgr=rgr, min_flower_area=int(values['min_flower_area']),
                               split_touching=bool(values['split_touching']))
+
+    def _warm_up(self):
+        """Run the pipeline once on a small synthetic frame before subscribing.
+
+        This loads (or compiles) the numba kernels of RGR and initialises torch, so the first
+        real frame has a normal latency and a shutdown never waits for a JIT compilation.
+        """
+        started = time.monotonic()
+        yy, xx = np.mgrid[0:96, 0:96]
+        frame = np.empty((96, 96, 3), dtype=np.uint8)
+        frame[:] = (60, 110, 45)
+        frame[(yy - 48) ** 2 + (xx - 40) ** 2 < 100] = (245, 240, 245)
+        self._segmenter.segment(frame)
+        self.get_logger().info(f'pipeline warmed up in {time.monotonic() - started:.2f} s')
 
     def _make_segmenter(self, config):
         from flower_seg_ros.core.pipeline import FlowerSegmenter
@@ -407,8 +425,14 @@ def _format(value):
     return str(value)
 
 
-def main(args=None):
-    """Entry point of ``ros2 run flower_seg_ros segmenter``."""
+def main(args=None, fast_exit=True):
+    """Entry point of ``ros2 run flower_seg_ros segmenter``.
+
+    After a clean shutdown (worker joined, node destroyed, ROS context shut down) the process
+    leaves with ``os._exit`` when ``fast_exit`` is true: tearing down torch and the other
+    extension modules in the interpreter's finalisation takes seconds on a busy machine, and
+    there is nothing left to release.
+    """
     rclpy.init(args=args)
     node = None
     code = 0
@@ -431,6 +455,10 @@ def main(args=None):
                 node.get_logger().warning('worker still busy at shutdown; exiting anyway')
             node.destroy_node()
         rclpy.try_shutdown()
+    if fast_exit:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
     return code
 
 
