@@ -1,0 +1,59 @@
+"""Tests for the ``flower-seg bench`` command (small sizes; no timing asserts)."""
+
+import argparse
+
+from flower_seg_ros.tools import bench
+import numpy as np
+import pytest
+
+
+def parse(argv):
+    parser = argparse.ArgumentParser()
+    bench.add_arguments(parser)
+    return parser.parse_args(argv)
+
+
+def test_parse_sizes():
+    assert bench.parse_sizes('2704x1520,5184x3456') == [(1520, 2704), (3456, 5184)]
+    assert bench.parse_sizes(' 64X32 ') == [(32, 64)]
+    for bad in ['', '2704', '27x15x3', 'axb', '8x8']:
+        with pytest.raises(ValueError, match='^sizes'):
+            bench.parse_sizes(bad)
+
+
+def test_bench_input_is_deterministic_with_realistic_coverage():
+    image, truth, m_b, m_f = bench.make_bench_input((380, 676), seed=3)
+    again = bench.make_bench_input((380, 676), seed=3)
+    np.testing.assert_array_equal(image, again[0])
+    np.testing.assert_array_equal(m_f, again[3])
+    assert image.shape == (380, 676, 3) and image.dtype == np.uint8
+    assert truth.shape == (380, 676) and truth.dtype == bool
+    assert m_b.dtype == np.float32 and m_f.shape == truth.shape
+    assert 0.02 <= truth.mean() <= 0.05
+    # Flowers are white-ish, the scores are higher on flowers, with an uncertain band.
+    assert image[truth].mean() > 180 > image[~truth].mean()
+    fg = 1.0 / (1.0 + np.exp(m_b - m_f))
+    assert fg[truth].mean() > 0.6 and fg[~truth].mean() < 0.15
+    band = (fg > 0.1) & (fg <= 0.375)
+    assert 0.005 < band.mean() < 0.2
+
+
+def test_bench_runs_and_prints_every_stage(capsys):
+    rc = bench.run(parse(['--sizes', '400x240', '--repeat', '1', '--sets', '2',
+                          '--no-network']))
+    assert rc == 0
+    out = capsys.readouterr().out
+    for stage in ('split', 'fuse', 'split+fuse', 'resize', 'resize_back', 'softmax',
+                  'rgr (2 sets)', 'count', 'count (split touching)'):
+        assert f'400x240    {stage} ' in out
+    assert 'peak RSS' in out and 'MP/s' in out
+    assert 'network: not timed' in out
+
+
+def test_bench_rejects_bad_arguments(capsys):
+    assert bench.run(parse(['--sizes', 'big'])) == 2
+    assert bench.run(parse(['--repeat', '0'])) == 2
+    assert bench.run(parse(['--scale', '0'])) == 2
+    assert bench.run(parse(['--sizes', '64x64', '--model', '/nonexistent/flower_net.pt'])) == 1
+    err = capsys.readouterr().err
+    assert 'sizes' in err and 'repeat' in err and 'scale' in err
