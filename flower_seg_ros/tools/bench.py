@@ -43,6 +43,9 @@ def add_arguments(parser):
     parser.add_argument('--model', default=None, metavar='PATH',
                         help='network weights to time (default: the shipped weights if present)')
     parser.add_argument('--no-network', action='store_true', help='do not time the network')
+    parser.add_argument('--untrained-network', action='store_true',
+                        help='if no weights file is available, time a freshly built network of '
+                             'the same architecture (random weights: same speed, no scores)')
     parser.add_argument('--scale', type=float, default=None,
                         help='image-to-network scale for resize and the network '
                              '(default: the pipeline default, 0.5)')
@@ -345,16 +348,22 @@ def run(args):
 
     scorer = None
     model_path, why_not = _resolve_model(args)
-    if model_path is not None:
-        from flower_seg_ros.core.network import load_flower_net, TorchPortraitScorer
+    if model_path is not None or (args.untrained_network and not args.no_network):
+        from flower_seg_ros.core.network import (
+            build_flower_net, load_flower_net, TorchPortraitScorer)
 
-        try:
-            model = load_flower_net(model_path, device=args.device)
-        except ValueError as exc:
-            print(f'flower-seg bench: {exc}', file=sys.stderr)
-            return 1
+        if model_path is not None:
+            try:
+                model = load_flower_net(model_path, device=args.device)
+            except ValueError as exc:
+                print(f'flower-seg bench: {exc}', file=sys.stderr)
+                return 1
+            print(f'network: {model_path}')
+        else:
+            model = build_flower_net(pretrained_encoder=False).eval()
+            print(f'network: UNTRAINED FlowerNet with random weights ({why_not}); '
+                  'timing only')
         scorer = TorchPortraitScorer(model, device=args.device, batch_size=config.batch_size)
-        print(f'network: {model_path}')
     else:
         print(f'network: not timed, {why_not}')
 
