@@ -36,19 +36,19 @@ class PortraitLayout:
 
     @property
     def count(self):
-        """Number of portraits."""
+        """Return the number of portraits."""
         return int(self.origins.shape[0])
 
     @property
     def grid_shape(self):
-        """Number of portrait rows and columns."""
+        """Return the number of portrait rows and columns."""
         rows = np.unique(self.origins[:, 0]).size
         cols = np.unique(self.origins[:, 1]).size
         return rows, cols
 
     @property
     def stride(self):
-        """Distance between the origins of two neighbouring portraits."""
+        """Return the distance between the origins of two neighbouring portraits."""
         return portrait_stride(self.size, self.overlap)
 
 
