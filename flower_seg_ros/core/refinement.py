@@ -35,8 +35,8 @@ import cv2
 from flower_seg_ros.core.validation import (
     check_int, check_open_interval, check_range, check_rgb_image, check_score_map)
 import numba
+from numba.cpython.unsafe.numbers import trailing_zeros
 import numpy as np
-from skimage.morphology import skeletonize
 
 #: Iterations of the 3x3 cross erosion that thins ``R_F`` (reference value).
 FG_EROSION_ITERATIONS = 10
@@ -47,8 +47,7 @@ BG_DILATION_ITERATIONS = 10
 #: ``BG_DILATION_ITERATIONS`` matters, the rest of ``R_B`` is background anyway.
 BG_SKELETON_BAND = 3 * BG_DILATION_ITERATIONS
 
-GROW_TILE = int(os.environ.get('RGR_TILE', '0'))
-_CROSS = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+_BLOCK = 8
 _BLOCKED = -2
 _FREE = -1
 
@@ -172,40 +171,57 @@ class RGRRegions:
 
 
 def _far_background(fg_score, params):
-    """Return ``(detections dilated, R_B distance part, far)`` as uint8 images."""
-    det = (fg_score > params.tau_b).astype(np.uint8)
-    near_det = cv2.dilate(det, _CROSS, iterations=BG_DILATION_ITERATIONS)
-    rb_dist = (near_det == 0).astype(np.uint8)
+    """Return ``(dist, far)``: L1 distance to ``S > tau_b`` (float32) and far (uint8).
+
+    ``dist > 10`` is the distance part of ``R_B``: an L1 (city block) distance above ``n``
+    is exactly "not reached by ``n`` dilations with the 3x3 cross". ``None, None`` when no
+    pixel has ``S > tau_b`` (everything is far background).
+    """
+    clear = (fg_score <= params.tau_b).astype(np.uint8)
+    if clear.all():
+        return None, None
+    dist = cv2.distanceTransform(clear, cv2.DIST_L1, 3)
+    rb_dist = (dist > BG_DILATION_ITERATIONS).astype(np.uint8)
     if params.far_margin > 1:
         kernel = np.ones((params.far_margin, params.far_margin), np.uint8)
         far = cv2.erode(rb_dist, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=1)
     else:
-        far = rb_dist.copy()
-    return det, rb_dist, far
-
-
-def _crop_regions(score, det, rb_dist, params):
-    """Return ``(R_F thinned, R_B)`` as bool arrays on one crop of the score map."""
-    rf = (score > params.tau_f_value).astype(np.uint8)
-    rf_thin = cv2.erode(rf, _CROSS, iterations=FG_EROSION_ITERATIONS,
-                        borderType=cv2.BORDER_CONSTANT, borderValue=1) > 0
-    if rf.any():
-        rf_thin |= skeletonize(rf > 0)
-    band = cv2.dilate(det, _CROSS, iterations=BG_SKELETON_BAND) > 0
-    band &= score <= params.tau_b
-    rb = rb_dist > 0
-    if band.any():
-        rb |= skeletonize(band)
-    return rf_thin, rb
+        far = rb_dist
+    return dist, far
 
 
 def _non_far_components(far):
-    """Label the 8-connected components of the non-far region; return (labels, boxes)."""
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(
-        (far == 0).astype(np.uint8), connectivity=8, ltype=cv2.CV_32S)
-    boxes = [(int(y), int(y + h), int(x), int(x + w))
-             for x, y, w, h, _ in stats[1:n]]
+    """Group the non-far region into crops; return ``(block labels, boxes)``.
+
+    The non-far mask is reduced to 8x8 blocks (a block is non-far if any pixel is) and the
+    blocks' 8-connected components are labelled: each pixel-level component lies inside
+    one block component, so growth never crosses from one crop to another. ``boxes`` rows
+    are ``(y0, y1, x0, x1, label)`` in pixels.
+    """
+    h, w = far.shape
+    hb, wb = -(-h // _BLOCK), -(-w // _BLOCK)
+    non_far = cv2.copyMakeBorder((far == 0).astype(np.uint8) * 255, 0, hb * _BLOCK - h, 0,
+                                 wb * _BLOCK - w, cv2.BORDER_CONSTANT, value=0)
+    blocks = (cv2.resize(non_far, (wb, hb), interpolation=cv2.INTER_AREA) > 0).astype(np.uint8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(blocks, connectivity=8,
+                                                           ltype=cv2.CV_32S)
+    boxes = np.array([(y * _BLOCK, min(h, (y + bh) * _BLOCK), x * _BLOCK,
+                       min(w, (x + bw) * _BLOCK), label)
+                      for label, (x, y, bw, bh, _) in enumerate(stats[1:n], start=1)],
+                     np.int64).reshape(-1, 5)
     return labels, boxes
+
+
+def _crop_regions(score, dist, params):
+    """Return ``(R_F thinned, R_B)`` as bool arrays on one crop."""
+    rf = (score > params.tau_f_value).astype(np.uint8)
+    # Erosion by the cross, n times == L1 distance to the nearest non-R_F pixel above n
+    # (outside the image counts as R_F, as for cv2.erode's default border).
+    rf_thin = cv2.distanceTransform(rf, cv2.DIST_L1, 3) > FG_EROSION_ITERATIONS
+    rf_thin |= _thin(rf)
+    band = ((score <= params.tau_b) & (dist <= BG_SKELETON_BAND)).astype(np.uint8)
+    rb = (dist > BG_DILATION_ITERATIONS) | _thin(band)
+    return rf_thin, rb
 
 
 def rgr_regions(fg_score, params=RGRParams()):
@@ -231,85 +247,73 @@ def rgr_regions(fg_score, params=RGRParams()):
 
     Notes
     -----
-    The skeleton of ``S <= tau_b`` is computed on that set intersected with
-    ``BG_SKELETON_BAND`` (30) cross dilations of ``S > tau_b``, and only inside the crops
-    around the non-far components. This bounds the thinning to a few iterations; only the
-    skeleton's part within ``BG_DILATION_ITERATIONS`` (10) of ``S > tau_b`` can change
-    ``R_B``, and there the band's skeleton follows the full skeleton (the medial lines of
-    gaps narrower than about 20 px between detections). The far background is the erosion
-    of the distance part of ``R_B`` only: a skeleton pixel lies within 10 px of a pixel
-    with ``S > tau_b``, so for ``far_margin > 21`` it cannot change the erosion anyway.
+    Skeletons are Zhang-Suen thinnings (:func:`thin`). The skeleton of ``S <= tau_b`` is
+    computed on that set intersected with ``BG_SKELETON_BAND`` (30) cross dilations of
+    ``S > tau_b``, and only inside the crops around the non-far region. This bounds the
+    thinning to a few iterations; only the skeleton's part within
+    ``BG_DILATION_ITERATIONS`` (10) of ``S > tau_b`` can change ``R_B``, and there the
+    band's skeleton follows the full one (the medial lines of gaps narrower than about
+    20 px between detections). The far background is the erosion of the distance part of
+    ``R_B`` only: a skeleton pixel lies within 10 px of a pixel with ``S > tau_b``, so for
+    ``far_margin > 21`` it could not change the erosion anyway.
     """
     check_score_map(fg_score, name='fg_score', unit_interval=True)
     _check_params(params)
-    det, rb_dist, far = _far_background(fg_score, params)
-    labels, boxes = _non_far_components(far)
-    foreground, background = _seed_regions(fg_score, det, rb_dist, boxes, params)
+    shape = fg_score.shape
+    foreground = np.zeros(shape, bool)
+    dist, far = _far_background(fg_score, params)
+    if dist is None:
+        background = np.ones(shape, bool)
+        return RGRRegions(vote=np.zeros(shape, bool), foreground=foreground,
+                          background=background, far=background.copy(),
+                          seeds=np.zeros(shape, bool))
+    background = dist > BG_DILATION_ITERATIONS
+    _, boxes = _non_far_components(far)
+    for y0, y1, x0, x1, _ in boxes:
+        rf_thin, rb = _crop_regions(fg_score[y0:y1, x0:x1], dist[y0:y1, x0:x1], params)
+        foreground[y0:y1, x0:x1] |= rf_thin
+        background[y0:y1, x0:x1] |= rb
     far = far > 0
     seeds = (background & ~far) | foreground
     return RGRRegions(vote=fg_score > params.tau0, foreground=foreground,
                       background=background, far=far, seeds=seeds)
 
 
-def _seed_regions(fg_score, det, rb_dist, boxes, params):
-    """Return ``(R_F thinned, R_B)``; the skeletons are computed inside ``boxes`` only."""
-    foreground = np.zeros(fg_score.shape, bool)
-    background = rb_dist > 0
-    for y0, y1, x0, x1 in boxes:
-        rf_thin, rb = _crop_regions(fg_score[y0:y1, x0:x1], det[y0:y1, x0:x1],
-                                    rb_dist[y0:y1, x0:x1], params)
-        foreground[y0:y1, x0:x1] |= rf_thin
-        background[y0:y1, x0:x1] |= rb
-    return foreground, background
+def thin(mask):
+    """Skeletonise a binary mask by Zhang-Suen thinning.
+
+    Parameters
+    ----------
+    mask : (H, W) ndarray of bool or uint8
+        The set to thin; pixels outside the array count as background.
+
+    Returns
+    -------
+    skeleton : (H, W) ndarray of bool
+        A one-pixel-wide, 8-connected subset of ``mask`` with the topology of ``mask``.
+
+    Notes
+    -----
+    Zhang and Suen, "A fast parallel algorithm for thinning digital patterns", CACM 1984.
+    Only pixels on the current boundary are examined in each sub-iteration, so the cost
+    follows the area removed rather than ``H * W`` times the number of iterations.
+    """
+    return _thin(np.asarray(mask).astype(np.uint8))
 
 
 # ---------------------------------------------------------------------------------------------
 # Compiled kernels
 
 
-_LOW32 = np.uint64(0xFFFFFFFF)
-_SHIFT32 = np.uint64(32)
-
-
-@numba.njit(cache=True, nogil=True)
-def _heap_push(heap, size, item):
-    """Insert ``item`` into the 4-ary min-heap ``heap[:size]``; return the new size."""
-    slot = size
-    while slot > 0:
-        parent = (slot - 1) >> 2
-        if heap[parent] <= item:
-            break
-        heap[slot] = heap[parent]
-        slot = parent
-    heap[slot] = item
-    return size + 1
-
-
-@numba.njit(cache=True, nogil=True)
-def _heap_pop(heap, size):
-    """Remove the root of the 4-ary min-heap ``heap[:size]``; return the new size."""
-    size -= 1
-    if size == 0:
-        return size
-    item = heap[size]
-    slot = 0
-    while True:
-        first = 4 * slot + 1
-        if first >= size:
-            break
-        best = first
-        value = heap[first]
-        last = min(first + 4, size)
-        for c in range(first + 1, last):
-            if heap[c] < value:
-                value = heap[c]
-                best = c
-        if value >= item:
-            break
-        heap[slot] = value
-        slot = best
-    heap[slot] = item
-    return size
+#: Bucket queue: a key ``d`` goes to bucket ``(bits(float32(d)) >> 16) - _BUCKET_BASE``,
+#: i.e. buckets are 1/128 of an octave of ``d`` wide (0.8 %, 0.4 % in colour distance)
+#: between ``2**-10`` and ``2**22``; smaller keys share bucket 0, larger the last one.
+_N_BUCKETS = 32 * 128
+_BUCKET_BASE = 117 << 7
+_DY = (-1, -1, -1, 0, 0, 1, 1, 1)
+_DX = (-1, 0, 1, -1, 1, -1, 0, 1)
+#: OpenCV's 8-bit L is ``L * 255 / 100``; squared scale back to CIE units.
+_L_SCALE2 = (100.0 / 255.0) ** 2
 
 
 @numba.njit(cache=True, nogil=True)
@@ -328,132 +332,167 @@ def _draw_seeds(n_candidates, uniforms):
 
 
 @numba.njit(cache=True, nogil=True)
-def _enlarge(heap):
-    bigger = np.empty(2 * heap.shape[0], heap.dtype)
-    bigger[:heap.shape[0]] = heap
+def _enlarge(array):
+    bigger = np.empty(2 * array.shape[0], array.dtype)
+    bigger[:array.shape[0]] = array
     return bigger
 
 
 @numba.njit(cache=True, nogil=True)
-def _offer(i, k, c0, c1, c2, c3, c4, w, state, best, tent, feat, stride, heap, size, key32,
-           key_bits):
-    """Offer the free 8-neighbours of pixel ``i`` to cluster ``k``; return the heap size."""
-    st = stride[i]
-    for o in range(8):
-        if o == 0:
-            j = i - st - 1
-        elif o == 1:
-            j = i - st
-        elif o == 2:
-            j = i - st + 1
-        elif o == 3:
-            j = i - 1
-        elif o == 4:
-            j = i + 1
-        elif o == 5:
-            j = i + st - 1
-        elif o == 6:
-            j = i + st
-        else:
-            j = i + st + 1
-        if state[j] != _FREE:
-            continue
-        d0 = feat[j, 0] - c0
-        d1 = feat[j, 1] - c1
-        d2 = feat[j, 2] - c2
-        d3 = feat[j, 3] - c3
-        d4 = feat[j, 4] - c4
-        d = d0 * d0 + d1 * d1 + d2 * d2 + w * (d3 * d3 + d4 * d4)
-        if d < best[j]:
-            best[j] = d
-            tent[j] = k
-            key32[0] = d
-            item = (np.uint64(key_bits[0]) << _SHIFT32) | np.uint64(j)
-            size = _heap_push(heap, size, item)
-    return size
-
-
-@numba.njit(cache=True, nogil=True)
-def _grow_set(template, feat, vflag, stride, offsets, candidates, uniforms, spatial_weight,
-              out):
+def _grow_set(template, colour, coords, crops, candidates, uniforms, spatial_weight, out):
     """Grow one Monte Carlo set and write each pixel's cluster vote into ``out``.
 
     ``template`` holds ``_BLOCKED`` (-2) for pixels that may not be grown into and
-    ``_FREE`` (-1) for the others; ``feat`` is (P, 5) float32 (L, a, b, x, y); ``stride`` is
-    the row stride of each pixel's crop and ``offsets`` the start of each crop. Pixels never
-    reached get their own vote ``vflag``.
+    ``_FREE`` (-1) for the others; ``colour`` packs the 8-bit Lab colour and the vote flag
+    of each pixel as ``L | a << 8 | b << 16 | v << 24`` and ``coords`` its crop coordinates
+    as ``y << 16 | x``; ``crops`` rows are
+    ``(start, stop, row stride)`` of each crop in the packed arrays. Pixels never reached get
+    their own vote.
 
-    The queue is a lazy 4-ary heap of ``(float32 key bits << 32) | pixel`` (non-negative
-    float32 keys order like their bit patterns): a pixel is pushed only when an offer beats
-    its best offer so far (``best``, cluster in ``tent``), and stale entries of labelled
-    pixels are skipped when popped. The first pop of a pixel is therefore its smallest
-    offer, as in SNIC. Crops are independent (growth cannot leave a component), so they are
-    grown one after the other, which keeps the heap small and the memory access local.
+    Per pixel the set keeps ``state`` (``>= 0``: cluster label; -1: free; -2: blocked;
+    ``-3 - k``: offered to cluster ``k``) and ``best`` (the smallest offer so far),
+    interleaved in one (P, 2) array for locality. An offer is queued only when it beats
+    ``best``, so the first time a pixel leaves the queue it carries its smallest offer and
+    its cluster is the one in ``state``; later (stale) entries are skipped, as in SNIC.
+    The queue is a bucket queue with 0.8 % wide buckets in ``d`` (last in, first out within
+    a bucket): it orders pixels as SNIC's exact queue except between offers that differ by
+    less than a bucket width (0.4 % in colour distance, finer than the 8-bit Lab input).
+    Crops do not touch (growth cannot leave a component), so they are grown one by one.
     """
     n_pix = template.shape[0]
-    state = template.copy()
-    best = np.full(n_pix, np.inf, np.float32)
-    tent = np.empty(n_pix, np.int32)
+    rec = np.empty((n_pix, 2), np.int32)
+    recf = rec.view(np.float32)
+    for i in range(n_pix):
+        rec[i, 0] = template[i]
+        recf[i, 1] = np.inf
     seeds = candidates[_draw_seeds(candidates.shape[0], uniforms)]
     k_seeds = seeds.shape[0]
-    cent = np.zeros((k_seeds, 5), np.float32)
-    count = np.zeros(k_seeds, np.int32)
-    votes = np.zeros(k_seeds, np.int32)
+    # Cluster record: L, a, b (8-bit Lab units), x, y (crop coordinates), count, votes.
+    cent = np.zeros((k_seeds, 8), np.float32)
     for s in range(k_seeds):
-        i = seeds[s]
-        state[i] = s
-        count[s] = 1
-        votes[s] = vflag[i]
-        for f in range(5):
-            cent[s, f] = feat[i, f]
+        rec[seeds[s], 0] = s
     key32 = np.zeros(1, np.float32)
-    key_bits = key32.view(np.uint32)
+    key_bits = key32.view(np.int32)
     w = np.float32(spatial_weight)
-    heap = np.empty(max(16, n_pix // 4), np.uint64)
-    for c in range(offsets.shape[0] - 1):
-        size = 0
-        for i in range(offsets[c], offsets[c + 1]):
-            k = state[i]
-            if k < 0:
-                continue
-            if size + 8 > heap.shape[0]:
-                heap = _enlarge(heap)
-            size = _offer(i, k, cent[k, 0], cent[k, 1], cent[k, 2], cent[k, 3], cent[k, 4], w,
-                          state, best, tent, feat, stride, heap, size, key32, key_bits)
-        while size > 0:
-            i = np.int64(heap[0] & _LOW32)
-            size = _heap_pop(heap, size)
-            if state[i] != _FREE:
-                continue
-            k = tent[i]
-            state[i] = k
-            n = count[k] + 1
-            count[k] = n
-            votes[k] += vflag[i]
-            inv = np.float32(1.0) / np.float32(n)
-            c0 = cent[k, 0] + (feat[i, 0] - cent[k, 0]) * inv
-            c1 = cent[k, 1] + (feat[i, 1] - cent[k, 1]) * inv
-            c2 = cent[k, 2] + (feat[i, 2] - cent[k, 2]) * inv
-            c3 = cent[k, 3] + (feat[i, 3] - cent[k, 3]) * inv
-            c4 = cent[k, 4] + (feat[i, 4] - cent[k, 4]) * inv
-            cent[k, 0] = c0
-            cent[k, 1] = c1
-            cent[k, 2] = c2
-            cent[k, 3] = c3
-            cent[k, 4] = c4
-            if size + 8 > heap.shape[0]:
-                heap = _enlarge(heap)
-            size = _offer(i, k, c0, c1, c2, c3, c4, w, state, best, tent, feat, stride, heap,
-                          size, key32, key_bits)
+    ls2 = np.float32(_L_SCALE2)
+    head = np.full(_N_BUCKETS, -1, np.int32)
+    nonempty = np.zeros(_N_BUCKETS // 64, np.uint64)
+    one = np.uint64(1)
+    all_bits = ~np.uint64(0)
+    epix = np.empty(1024, np.int32)
+    enext = np.empty(1024, np.int32)
+    for c in range(crops.shape[0]):
+        start, stop, stride = crops[c, 0], crops[c, 1], crops[c, 2]
+        n_alloc = 0
+        free_entry = -1
+        live = 0
+        cur = _N_BUCKETS
+        # Seeds leave the queue first (key 0); then the queue holds the offers.
+        first = True
+        i = start
+        while True:
+            if first:
+                while i < stop and rec[i, 0] < 0:
+                    i += 1
+                if i == stop:
+                    first = False
+                    continue
+                k = rec[i, 0]
+                col = colour[i]
+                yx = coords[i]
+                cent[k, 0] = col & 255
+                cent[k, 1] = (col >> 8) & 255
+                cent[k, 2] = (col >> 16) & 255
+                cent[k, 3] = yx & 65535
+                cent[k, 4] = yx >> 16
+                cent[k, 5] = 1.0
+                cent[k, 6] = (col >> 24) & 255
+                pix = i
+                i += 1
+            else:
+                if live == 0:
+                    break
+                word_index = cur >> 6
+                word = nonempty[word_index] & (all_bits << np.uint64(cur & 63))
+                while word == 0:
+                    word_index += 1
+                    word = nonempty[word_index]
+                cur = (word_index << 6) + trailing_zeros(word)
+                e = head[cur]
+                head[cur] = enext[e]
+                if enext[e] < 0:
+                    nonempty[word_index] &= ~(one << np.uint64(cur & 63))
+                pix = epix[e]
+                enext[e] = free_entry
+                free_entry = e
+                live -= 1
+                v = rec[pix, 0]
+                if v >= 0:
+                    continue
+                k = -3 - v
+                rec[pix, 0] = k
+                col = colour[pix]
+                yx = coords[pix]
+                n = cent[k, 5] + np.float32(1.0)
+                inv = np.float32(1.0) / n
+                cent[k, 0] += (np.float32(col & 255) - cent[k, 0]) * inv
+                cent[k, 1] += (np.float32((col >> 8) & 255) - cent[k, 1]) * inv
+                cent[k, 2] += (np.float32((col >> 16) & 255) - cent[k, 2]) * inv
+                cent[k, 3] += (np.float32(yx & 65535) - cent[k, 3]) * inv
+                cent[k, 4] += (np.float32(yx >> 16) - cent[k, 4]) * inv
+                cent[k, 5] = n
+                cent[k, 6] += np.float32((col >> 24) & 255)
+            c0 = cent[k, 0]
+            c1 = cent[k, 1]
+            c2 = cent[k, 2]
+            py = np.float32(yx >> 16) - cent[k, 4]
+            px = np.float32(yx & 65535) - cent[k, 3]
+            for o in range(8):
+                j = pix + _DY[o] * stride + _DX[o]
+                v = rec[j, 0]
+                if v >= 0 or v == _BLOCKED:
+                    continue
+                col = colour[j]
+                d0 = np.float32(col & 255) - c0
+                d1 = np.float32((col >> 8) & 255) - c1
+                d2 = np.float32((col >> 16) & 255) - c2
+                dy = py + _DY[o]
+                dx = px + _DX[o]
+                d = ls2 * d0 * d0 + d1 * d1 + d2 * d2 + w * (dx * dx + dy * dy)
+                if d < recf[j, 1]:
+                    recf[j, 1] = d
+                    rec[j, 0] = -3 - k
+                    key32[0] = d
+                    b = (key_bits[0] >> 16) - _BUCKET_BASE
+                    if b < 0:
+                        b = 0
+                    elif b >= _N_BUCKETS:
+                        b = _N_BUCKETS - 1
+                    if free_entry >= 0:
+                        e = free_entry
+                        free_entry = enext[e]
+                    else:
+                        if n_alloc == epix.shape[0]:
+                            epix = _enlarge(epix)
+                            enext = _enlarge(enext)
+                        e = n_alloc
+                        n_alloc += 1
+                    epix[e] = j
+                    enext[e] = head[b]
+                    head[b] = e
+                    nonempty[b >> 6] |= one << np.uint64(b & 63)
+                    live += 1
+                    if b < cur:
+                        cur = b
     frac = np.empty(k_seeds, np.float32)
     for s in range(k_seeds):
-        frac[s] = np.float32(votes[s]) / np.float32(count[s])
+        frac[s] = cent[s, 6] / cent[s, 5]
     for i in range(n_pix):
-        v = state[i]
+        v = rec[i, 0]
         if v >= 0:
             out[i] = frac[v]
-        elif v == _FREE:
-            out[i] = np.float32(vflag[i])
+        elif v != _BLOCKED:
+            out[i] = np.float32((colour[i] >> 24) & 255)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -479,78 +518,131 @@ def _combine(votes, template, flat_index, mean_out, spread_out, start, stop):
 
 
 @numba.njit(cache=True, nogil=True)
-def _pack(image, vote, seeds, labels, boxes, offsets, template, rgb, vflag, feat, stride,
-          flat_index):
-    """Copy each component's crop (with a one-pixel blocked border) into the packed arrays."""
-    width = image.shape[1]
+def _thin(mask):
+    """Zhang-Suen thinning of a uint8 mask (outside is background); bool skeleton."""
+    h, w = mask.shape
+    wp = w + 2
+    img = np.zeros((h + 2) * wp, np.uint8)
+    n_set = 0
+    for y in range(h):
+        for x in range(w):
+            if mask[y, x]:
+                img[(y + 1) * wp + x + 1] = 1
+                n_set += 1
+    listed = np.zeros(img.shape[0], np.uint8)
+    cand = np.empty(n_set, np.int64)
     n_cand = 0
-    for c in range(boxes.shape[0]):
-        y0, y1, x0, x1 = boxes[c, 0], boxes[c, 1], boxes[c, 2], boxes[c, 3]
-        wp = x1 - x0 + 2
-        base = offsets[c]
-        for yy in range(y1 - y0 + 2):
-            for xx in range(wp):
-                p = base + yy * wp + xx
-                stride[p] = wp
-                y = y0 + yy - 1
-                x = x0 + xx - 1
-                if yy == 0 or xx == 0 or y >= y1 or x >= x1 or labels[y, x] != boxes[c, 4]:
-                    template[p] = _BLOCKED
-                    continue
-                template[p] = _FREE
-                rgb[p, 0] = image[y, x, 0]
-                rgb[p, 1] = image[y, x, 1]
-                rgb[p, 2] = image[y, x, 2]
-                vflag[p] = vote[y, x]
-                feat[p, 3] = x
-                feat[p, 4] = y
-                flat_index[p] = y * width + x
-                if seeds[y, x]:
+    offs = np.array([-wp, -wp + 1, 1, wp + 1, wp, wp - 1, -1, -wp - 1])
+    for p in range(img.shape[0]):
+        if img[p]:
+            for o in range(8):
+                if not img[p + offs[o]]:
+                    cand[n_cand] = p
                     n_cand += 1
-    candidates = np.empty(n_cand, np.int32)
-    n = 0
-    for p in range(template.shape[0]):
+                    listed[p] = 1
+                    break
+    delete = np.empty(n_set, np.int64)
+    nb = np.empty(8, np.uint8)
+    changed = True
+    while changed:
+        changed = False
+        for step in range(2):
+            n_del = 0
+            for c in range(n_cand):
+                p = cand[c]
+                count = 0
+                for o in range(8):
+                    nb[o] = img[p + offs[o]]
+                    count += nb[o]
+                if count < 2 or count > 6:
+                    continue
+                transitions = 0
+                for o in range(8):
+                    if nb[o] == 0 and nb[(o + 1) % 8] == 1:
+                        transitions += 1
+                if transitions != 1:
+                    continue
+                # nb: 0 = P2 (north), 1 = P3, 2 = P4 (east), 3 = P5, 4 = P6 (south), 5 = P7,
+                # 6 = P8 (west), 7 = P9.
+                if step == 0:
+                    if nb[0] * nb[2] * nb[4] or nb[2] * nb[4] * nb[6]:
+                        continue
+                else:
+                    if nb[0] * nb[2] * nb[6] or nb[0] * nb[4] * nb[6]:
+                        continue
+                delete[n_del] = p
+                n_del += 1
+            if n_del == 0:
+                continue
+            changed = True
+            for d in range(n_del):
+                img[delete[d]] = 0
+            # Keep the surviving candidates, then add the set neighbours of removed pixels.
+            kept = 0
+            for c in range(n_cand):
+                if img[cand[c]]:
+                    cand[kept] = cand[c]
+                    kept += 1
+            n_cand = kept
+            for d in range(n_del):
+                p = delete[d]
+                for o in range(8):
+                    q = p + offs[o]
+                    if img[q] and not listed[q]:
+                        listed[q] = 1
+                        cand[n_cand] = q
+                        n_cand += 1
+    out = np.empty((h, w), np.bool_)
+    for y in range(h):
+        for x in range(w):
+            out[y, x] = img[(y + 1) * wp + x + 1] != 0
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _pack_box(image, vote, seeds, far, block_labels, label, y0, x0, base, template, rgb,
+              seed_flag, vflag, coords, flat_index, width):
+    """Copy one crop into the packed arrays at ``base``, with a one-pixel blocked border.
+
+    The crop starts at ``(y0, x0)`` of the full-size ``image`` and ``far`` and has the shape
+    of its own ``vote`` and ``seeds``.
+    """
+    h, w = vote.shape
+    wp = w + 2
+    for yy in range(h + 2):
+        for xx in range(wp):
+            p = base + yy * wp + xx
+            coords[p] = (yy << 16) | xx
+            y = yy - 1
+            x = xx - 1
+            if (yy == 0 or xx == 0 or y == h or x == w or far[y0 + y, x0 + x]
+                    or block_labels[(y0 + y) // 8, (x0 + x) // 8] != label):
+                template[p] = _BLOCKED
+                continue
+            template[p] = _FREE
+            rgb[p, 0] = image[y0 + y, x0 + x, 0]
+            rgb[p, 1] = image[y0 + y, x0 + x, 1]
+            rgb[p, 2] = image[y0 + y, x0 + x, 2]
+            vflag[p] = vote[y, x]
+            seed_flag[p] = seeds[y, x]
+            flat_index[p] = (y0 + y) * width + x0 + x
+
+
+@numba.njit(cache=True, nogil=True)
+def _pack_colour(lab, vflag, template, colour):
+    for p in range(colour.shape[0]):
         if template[p] == _FREE:
-            y = flat_index[p] // width
-            x = flat_index[p] - y * width
-            if seeds[y, x]:
-                candidates[n] = p
-                n += 1
-    return candidates
+            colour[p] = (np.int32(lab[p, 0]) | (np.int32(lab[p, 1]) << 8)
+                         | (np.int32(lab[p, 2]) << 16) | (np.int32(vflag[p]) << 24))
 
 
 # ---------------------------------------------------------------------------------------------
 # Driver
 
 
-def _tile_boxes(boxes, tile):
-    """Split component boxes into tiles; rows ``(y0, y1, x0, x1, component label)``."""
-    rows = []
-    for label, (y0, y1, x0, x1) in enumerate(boxes, start=1):
-        step = tile if tile > 0 else max(y1 - y0, x1 - x0)
-        for ty in range(y0, y1, step):
-            for tx in range(x0, x1, step):
-                rows.append((ty, min(ty + step, y1), tx, min(tx + step, x1), label))
-    return np.asarray(rows, np.int64).reshape(-1, 5)
-
-
 def _check_params(params):
     if not isinstance(params, RGRParams):
         raise ValueError(f'params: expected RGRParams, got {type(params).__name__}')
-
-
-def _lab(rgb):
-    """CIELAB of packed uint8 RGB pixels, (P, 3) float32 in CIE units.
-
-    OpenCV's 8-bit conversion stores ``L * 255 / 100`` and ``a + 128``, ``b + 128``; we undo
-    that scaling, so L lies in [0, 100] and a, b in about [-128, 127] (quantised to about
-    0.4 and 1 unit, far below the colour differences that matter here).
-    """
-    lab = cv2.cvtColor(rgb.reshape(-1, 1, 3), cv2.COLOR_RGB2LAB).reshape(-1, 3)
-    out = lab.astype(np.float32)
-    out[:, 0] *= np.float32(100.0 / 255.0)
-    out[:, 1:] -= np.float32(128.0)
-    return out
 
 
 def _n_threads(n_sets):
@@ -643,28 +735,35 @@ def _refine(image, fg_score, params, timings=None):
     height, width = fg_score.shape
     mean_vote = np.zeros((height, width), np.float32)
     spread = np.zeros((height, width), np.float32)
-    det, rb_dist, far = _far_background(fg_score, params)
-    if far.all():
+    dist, far = _far_background(fg_score, params)
+    if dist is None or far.all():
+        clock('regions')
         return RGRResult(mask=mean_vote > 0.5, mean_vote=mean_vote, spread=spread)
-    labels, boxes = _non_far_components(far)
-    foreground, background = _seed_regions(fg_score, det, rb_dist, boxes, params)
-    seeds = (background & (far == 0)) | foreground
-    vote = fg_score > params.tau0
-    clock('regions')
-    box_arr = _tile_boxes(boxes, GROW_TILE)
-    sizes = (box_arr[:, 1] - box_arr[:, 0] + 2) * (box_arr[:, 3] - box_arr[:, 2] + 2)
+    block_labels, boxes = _non_far_components(far)
+    sizes = (boxes[:, 1] - boxes[:, 0] + 2) * (boxes[:, 3] - boxes[:, 2] + 2)
     offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
     n_pix = int(offsets[-1])
     template = np.empty(n_pix, np.int32)
     rgb = np.zeros((n_pix, 3), np.uint8)
+    seed_flag = np.zeros(n_pix, np.uint8)
     vflag = np.zeros(n_pix, np.uint8)
-    feat = np.zeros((n_pix, 5), np.float32)
-    stride = np.empty(n_pix, np.int64)
+    coords = np.empty(n_pix, np.int32)
     flat_index = np.zeros(n_pix, np.int64)
-    candidates = _pack(np.ascontiguousarray(image), vote, seeds, labels, box_arr, offsets,
-                       template, rgb, vflag, feat, stride, flat_index)
-    clock('pack')
-    feat[:, :3] = _lab(rgb)
+    image = np.ascontiguousarray(image)
+    for (y0, y1, x0, x1, label), base in zip(boxes, offsets):
+        score = fg_score[y0:y1, x0:x1]
+        rf_thin, rb = _crop_regions(score, dist[y0:y1, x0:x1], params)
+        far_crop = far[y0:y1, x0:x1]
+        seeds = rf_thin | (rb & (far_crop == 0))
+        _pack_box(image, score > params.tau0, seeds, far, block_labels,
+                  label, y0, x0, base, template, rgb, seed_flag, vflag, coords, flat_index,
+                  width)
+    candidates = np.flatnonzero(seed_flag).astype(np.int32)
+    clock('regions')
+    lab = cv2.cvtColor(rgb.reshape(-1, 1, 3), cv2.COLOR_RGB2LAB).reshape(-1, 3)
+    colour = np.zeros(n_pix, np.int32)
+    _pack_colour(lab, vflag, template, colour)
+    crops = np.stack([offsets[:-1], offsets[1:], boxes[:, 3] - boxes[:, 2] + 2], 1)
     clock('lab')
     n_cand = candidates.shape[0]
     k_seeds = -(-n_cand // params.cell_size)
@@ -674,8 +773,8 @@ def _refine(image, fg_score, params, timings=None):
     votes = np.empty((params.n_sets, n_pix), np.float32)
 
     def grow(s):
-        _grow_set(template, feat, vflag, stride, offsets, candidates, uniforms[s],
-                  spatial_weight, votes[s])
+        _grow_set(template, colour, coords, crops, candidates, uniforms[s], spatial_weight,
+                  votes[s])
 
     n_threads = _n_threads(params.n_sets)
     mean_flat = mean_vote.reshape(-1)
