@@ -46,7 +46,7 @@ def small_config(**kw):
 
 def test_pipeline_finds_white_discs():
     image, truth = scene()
-    seg = FlowerSegmenter(whiteness_scorer, small_config())
+    seg = FlowerSegmenter(whiteness_scorer, small_config(rgr=RGRParams()))  # paper's 10 sets
     result = seg.segment(image)
     assert isinstance(result, SegmentationResult)
     assert result.mask.shape == truth.shape and result.mask.dtype == bool
@@ -95,6 +95,22 @@ def test_refine_with_other_rgr_params_reuses_scores():
     assert a.count.count == b.count.count == len(DISCS)
     again = seg.refine(image, scores)
     np.testing.assert_array_equal(a.mask, again.mask)  # deterministic for a seed
+
+
+@pytest.mark.parametrize('scale', [0.5, 1.0])
+def test_repeated_frames_do_not_overwrite_earlier_results(scale):
+    # The segmenter reuses work arrays between same-sized frames; results must stay intact.
+    first_image, _ = scene(seed=1)
+    second_image, _ = scene(seed=2, discs=DISCS[:3])
+    seg = FlowerSegmenter(whiteness_scorer, small_config(scale=scale))
+    first = seg.score(first_image)
+    saved = {name: getattr(first, name).copy() for name in ('m_b', 'm_f', 'bg', 'fg')}
+    second = seg.score(second_image)
+    for name, value in saved.items():
+        np.testing.assert_array_equal(getattr(first, name), value)
+    assert not np.array_equal(first.fg, second.fg)
+    fresh = FlowerSegmenter(whiteness_scorer, small_config(scale=scale)).score(second_image)
+    np.testing.assert_array_equal(second.fg, fresh.fg)
 
 
 def test_image_smaller_than_a_portrait():

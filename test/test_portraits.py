@@ -235,3 +235,37 @@ def test_bad_resize_scores_inputs_raise():
         resize_scores(np.zeros((5, 5), np.float32), (10, 10))
     with pytest.raises(ValueError, match='^shape'):
         resize_scores(np.zeros((2, 5, 5), np.float32), (0, 10))
+
+
+def test_output_arrays_can_be_reused():
+    image = random_image((100, 150), seed=12)
+    portraits, layout = split_portraits(image, size=40, overlap=0.2)
+    buf = np.full_like(portraits, 7)
+    again, _ = split_portraits(image, size=40, overlap=0.2, out=buf)
+    assert again is buf
+    np.testing.assert_array_equal(buf, portraits)
+    scores = identity_scorer(portraits)
+    fused_buf = np.full((3, 100, 150), -1.0, np.float32)
+    fused = fuse_portraits(scores, layout, out=fused_buf)
+    assert fused is fused_buf
+    np.testing.assert_array_equal(fused, image.transpose(2, 0, 1))
+    raw_buf = np.zeros(scores.shape, np.float32)
+    assert score_portraits(portraits, identity_scorer, 4, out=raw_buf) is raw_buf
+    np.testing.assert_array_equal(raw_buf, scores)
+
+
+def test_bad_output_arrays_raise():
+    image = random_image((100, 150), seed=12)
+    portraits, layout = split_portraits(image, size=40, overlap=0.2)
+    with pytest.raises(ValueError, match='^out'):
+        split_portraits(image, size=40, overlap=0.2, out=portraits[:-1])
+    with pytest.raises(ValueError, match='^out'):
+        split_portraits(image, size=40, overlap=0.2, out=portraits.astype(np.float32))
+    with pytest.raises(ValueError, match='^out'):
+        fuse_portraits(identity_scorer(portraits), layout, out=np.zeros((3, 150, 100)))
+    strided = np.zeros((3, 100, 300), np.float32)[:, :, ::2]
+    with pytest.raises(ValueError, match='^out'):
+        fuse_portraits(identity_scorer(portraits), layout, out=strided)
+    with pytest.raises(ValueError, match='^scorer'):
+        score_portraits(portraits, identity_scorer, 4,
+                        out=np.zeros((layout.count, 2, 40, 40), np.float32))

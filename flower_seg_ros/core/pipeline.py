@@ -12,13 +12,14 @@ timings (seconds) are returned with the result.
 """
 
 from dataclasses import dataclass, field
+import threading
 import time
 
 from flower_seg_ros.core.counting import count_flowers, FlowerCount
 from flower_seg_ros.core.normalization import softmax_scores
 from flower_seg_ros.core.portraits import (
-    check_overlap, check_portrait_size, check_scale, fuse_portraits, resize_image,
-    resize_scores, score_portraits, split_portraits)
+    check_overlap, check_portrait_size, check_scale, fuse_portraits, make_layout,
+    resize_image, resize_scores, score_portraits, split_portraits)
 from flower_seg_ros.core.refinement import refine_rgr, RGRParams
 from flower_seg_ros.core.validation import check_int, check_rgb_image, check_score_map
 import numpy as np
@@ -97,6 +98,19 @@ class FlowerSegmenter:
             raise ValueError(f'config: expected a PipelineConfig, got {type(config).__name__}')
         self.scorer = scorer
         self.config = config
+        # Work arrays reused across same-sized frames (portraits, raw scores and, when the
+        # maps are resized back, the fused maps): fresh multi-megabyte allocations cost
+        # page faults that would otherwise dominate split and fusion. None of them is part
+        # of a returned result. The lock makes concurrent score() calls safe.
+        self._buffers = {}
+        self._lock = threading.Lock()
+
+    def _buffer(self, name, shape, dtype):
+        buf = self._buffers.get(name)
+        if buf is None or buf.shape != tuple(shape) or buf.dtype != np.dtype(dtype):
+            buf = np.empty(shape, dtype=dtype)
+            self._buffers[name] = buf
+        return buf
 
     @classmethod
     def from_model_file(cls, path=None, device='cpu', config=None):
@@ -114,6 +128,10 @@ class FlowerSegmenter:
     def score(self, image):
         """Return the fused and normalised :class:`ScoreMaps` of an RGB uint8 image."""
         check_rgb_image(image, 'image')
+        with self._lock:
+            return self._score(image)
+
+    def _score(self, image):
         cfg = self.config
         timings = {}
         clock = time.perf_counter()
@@ -126,16 +144,22 @@ class FlowerSegmenter:
 
         scaled = resize_image(image, cfg.scale)
         lap('resize')
-        portraits, layout = split_portraits(scaled, cfg.portrait_size, cfg.overlap)
+        layout = make_layout(scaled.shape, cfg.portrait_size, cfg.overlap)
+        r = layout.size
+        portraits, _ = split_portraits(
+            scaled, r, cfg.overlap,
+            out=self._buffer('portraits', (layout.count, r, r, 3), np.uint8))
         lap('split')
-        raw = score_portraits(portraits, self.scorer, cfg.batch_size)
+        raw = score_portraits(portraits, self.scorer, cfg.batch_size,
+                              out=self._buffer('raw', (layout.count, 2, r, r), np.float32))
         lap('network')
-        if raw.shape[1] != 2:
-            raise ValueError(
-                f'scorer: expected 2 score channels (m_B, m_F), got {raw.shape[1]}')
         if not np.isfinite(raw).all():
             raise ValueError('scorer: returned NaN or inf scores')
-        fused = fuse_portraits(raw, layout)
+        resized = scaled.shape[:2] != image.shape[:2]
+        # The fused maps become the result unless they are resized back: reuse only then.
+        fused_out = (self._buffer('fused', (2,) + scaled.shape[:2], np.float32)
+                     if resized else None)
+        fused = fuse_portraits(raw, layout, out=fused_out)
         lap('fuse')
         fused = resize_scores(fused, image.shape[:2])
         lap('resize_back')

@@ -136,13 +136,32 @@ def _check_image(image, name='image'):
     return image
 
 
-def split_portraits(image, size=321, overlap=0.10):
+def check_out(out, shape, dtype, name='out'):
+    """Return ``out`` if it is a writeable C-contiguous array of ``shape`` and ``dtype``.
+
+    ``out=None`` allocates a new array. Reusing output arrays across same-sized frames avoids
+    the page faults of fresh allocations, which dominate split and fusion on many systems.
+    """
+    if out is None:
+        return np.empty(shape, dtype=dtype)
+    if not isinstance(out, np.ndarray):
+        raise ValueError(f'{name}: expected a numpy array, got {type(out).__name__}')
+    if out.shape != tuple(shape) or out.dtype != np.dtype(dtype):
+        raise ValueError(f'{name}: expected shape {tuple(shape)} and dtype {np.dtype(dtype)}, '
+                         f'got {out.shape} {out.dtype}')
+    if not out.flags.c_contiguous or not out.flags.writeable:
+        raise ValueError(f'{name}: must be a writeable C-contiguous array')
+    return out
+
+
+def split_portraits(image, size=321, overlap=0.10, out=None):
     """Split ``image`` into overlapping ``size×size`` portraits.
 
     Args:
         image: H×W×C or H×W array of any dtype.
         size: portrait side ``r`` in pixels (at least 16).
         overlap: fraction ``s`` in [0, 0.5) of a portrait shared with each neighbour.
+        out: optional n×r×r×C array (image dtype) to fill instead of allocating one.
 
     Returns:
         ``(portraits, layout)``: portraits is n×r×r×C (or n×r×r), the same dtype as the
@@ -152,7 +171,7 @@ def split_portraits(image, size=321, overlap=0.10):
     layout = make_layout(image.shape, size, overlap)
     height, width = layout.image_shape
     r = layout.size
-    out = np.empty((layout.count, r, r) + image.shape[2:], dtype=image.dtype)
+    out = check_out(out, (layout.count, r, r) + image.shape[2:], image.dtype)
     for i, (oy, ox) in enumerate(layout.origins.tolist()):
         if oy + r <= height and ox + r <= width:
             out[i] = image[oy:oy + r, ox:ox + r]
@@ -175,13 +194,14 @@ def split_portraits(image, size=321, overlap=0.10):
     return out, layout
 
 
-def fuse_portraits(scores, layout):
+def fuse_portraits(scores, layout, out=None):
     """Fuse per-portrait score maps into image-sized maps (Eq. 1).
 
     Args:
         scores: n×C×r×r array of per-portrait scores (any real dtype), in the order of
             ``layout.origins``.
         layout: the :class:`PortraitLayout` returned by :func:`split_portraits`.
+        out: optional C×H×W float32 array to fill instead of allocating one.
 
     Returns:
         C×H×W float32 array; each pixel comes from the keep box of exactly one portrait.
@@ -200,7 +220,7 @@ def fuse_portraits(scores, layout):
     if not (np.issubdtype(scores.dtype, np.floating) or np.issubdtype(scores.dtype, np.integer)):
         raise ValueError(f'scores: expected a real-valued array, got {scores.dtype}')
     height, width = layout.image_shape
-    fused = np.empty((scores.shape[1], height, width), dtype=np.float32)
+    fused = check_out(out, (scores.shape[1], height, width), np.float32)
     for i, ((oy, ox), (y0, y1, x0, x1)) in enumerate(
             zip(layout.origins.tolist(), layout.keep.tolist())):
         fused[:, y0:y1, x0:x1] = scores[i, :, y0 - oy:y1 - oy, x0 - ox:x1 - ox]
@@ -227,19 +247,21 @@ def iter_batches(portraits, batch_size):
         yield start, stop, portraits[start:stop]
 
 
-def score_portraits(portraits, scorer, batch_size=8):
+def score_portraits(portraits, scorer, batch_size=8, out=None):
     """Run ``scorer`` on ``portraits`` in batches and return n×C×r×r float32 scores.
 
     ``scorer`` maps a batch b×r×r×3 (uint8) to a b×C×r×r real array (for example
     :class:`flower_seg_ros.core.network.TorchPortraitScorer`). Its output is checked: the
     batch size and portrait size must match and C must stay the same for every batch.
+    ``out``: optional n×C×r×r float32 array to fill; the scorer must then return C channels.
     """
     if not callable(scorer):
         raise ValueError(f'scorer: expected a callable, got {type(scorer).__name__}')
     if not isinstance(portraits, np.ndarray) or portraits.ndim < 3:
         raise ValueError('portraits: expected an n×r×r(×C) array')
     n, r = portraits.shape[0], portraits.shape[1]
-    out = None
+    if n == 0:
+        raise ValueError('portraits: no portraits to score')
     for start, stop, batch in iter_batches(portraits, batch_size):
         result = np.asarray(scorer(batch))
         expected = (stop - start, r, r)
@@ -247,15 +269,16 @@ def score_portraits(portraits, scorer, batch_size=8):
             raise ValueError(
                 f'scorer: returned shape {result.shape} for a batch of shape {batch.shape}; '
                 f'expected ({stop - start}, C, {r}, {r})')
-        if out is None:
-            out = np.empty((n, result.shape[1], r, r), dtype=np.float32)
+        if start == 0:
+            if out is not None and out.ndim == 4 and out.shape[1] != result.shape[1]:
+                raise ValueError(f'scorer: returned {result.shape[1]} channels, expected '
+                                 f'{out.shape[1]} (the channels of out)')
+            out = check_out(out, (n, result.shape[1], r, r), np.float32)
         elif result.shape[1] != out.shape[1]:
             raise ValueError(
                 f'scorer: returned {result.shape[1]} channels, earlier batches had '
                 f'{out.shape[1]}')
         out[start:stop] = result
-    if out is None:
-        raise ValueError('portraits: no portraits to score')
     return out
 
 
