@@ -1,0 +1,134 @@
+"""``flower-seg train``: the paper's training recipe on synthetic scenes, or fine-tuning on data.
+
+Without ``--data``: render (and cache) synthetic scenes, pretrain a 7-class network, keep the
+leaf and flower branches (surgery), fine-tune on 100 synthetic AppleA scenes laid out like the
+real USDA AppleA training masks, and compare against a fresh two-class head. With
+``--data ROOT`` (the USDA release as laid out, or ``images/`` + ``masks/`` folders): fine-tune
+a two-branch network (``--init``, default the shipped weights) on those photographs.
+Checkpoints go to ``--out``; ``--resume`` (the default) continues an interrupted run.
+"""
+
+import json
+import pathlib
+import sys
+
+HELP = 'train the flower network (synthetic recipe, or fine-tune on labelled photos)'
+
+
+def add_arguments(parser):
+    parser.add_argument('--out', default='runs/train',
+                        help='run folder: scene cache, checkpoints, log, report '
+                             '(default: %(default)s)')
+    parser.add_argument('--data', default=None, metavar='ROOT',
+                        help='fine-tune on labelled photographs in ROOT instead of the '
+                             'synthetic recipe')
+    parser.add_argument('--species', default=None,
+                        help='with --data on the USDA layout: species to use (e.g. AppleA)')
+    parser.add_argument('--split', default='train',
+                        help='with --data: split to train on (train, val or all; '
+                             'default: %(default)s)')
+    parser.add_argument('--init', default=None, metavar='WEIGHTS',
+                        help='with --data: starting two-branch weights (default: shipped)')
+    parser.add_argument('--scale', type=float, default=None,
+                        help='with --data: image-to-network scale (default 0.25 for '
+                             '≥4000 px wide photos, else 0.5)')
+    parser.add_argument('--steps', type=int, default=None,
+                        help='fine-tuning steps (default: 1500 synthetic, 500 with --data)')
+    parser.add_argument('--pretrain-steps', type=int, default=600)
+    parser.add_argument('--pretrain-scenes', type=int, default=40)
+    parser.add_argument('--finetune-scenes', type=int, default=100)
+    parser.add_argument('--compare-steps', type=int, default=150,
+                        help='steps of the surgery vs fresh-head comparison (0: skip)')
+    parser.add_argument('--val-scenes', type=int, default=4,
+                        help='held-out synthetic AppleA and Peach scenes for the sanity F1')
+    parser.add_argument('--eval-every', type=int, default=250)
+    parser.add_argument('--batch-size', type=int, default=8)
+    parser.add_argument('--lr', type=float, default=1e-4, help='fine-tuning base LR')
+    parser.add_argument('--seed', type=int, default=0)
+    parser.add_argument('--threads', type=int, default=0, help='torch threads (0: all CPUs)')
+    parser.add_argument('--render-workers', type=int, default=2)
+    parser.add_argument('--scene-size', type=int, nargs=2, default=None, metavar=('H', 'W'),
+                        help='synthetic scene shape at network resolution (default 864 1296)')
+    parser.add_argument('--deadline', default=None, metavar='HH:MM',
+                        help='UTC time by which the synthetic recipe must end: the fine-tuning '
+                             'length N is chosen from the measured step time to fit')
+    parser.add_argument('--checkpoint-every', type=int, default=50)
+    parser.add_argument('--no-augment', action='store_true', help='no photometric augmentation')
+    parser.add_argument('--no-resume', action='store_true',
+                        help='start over even if checkpoints exist in --out')
+    parser.add_argument('--install', action='store_true',
+                        help='copy the result to the package weights '
+                             '(flower_seg_ros/models/flower_net.pt)')
+    parser.add_argument('--output', default=None, metavar='PATH',
+                        help='also copy the resulting weights to PATH')
+    parser.add_argument('--no-progress', action='store_true', help='no progress bars')
+
+
+def _positive(value, name):
+    if value is not None and value < 1:
+        raise ValueError(f'{name}: must be at least 1, got {value}')
+
+
+def parse_deadline(text, now=None):
+    """Return the ``time.time()`` value of the next UTC wall-clock time ``HH:MM``."""
+    import time
+    try:
+        hours, minutes = (int(v) for v in text.split(':'))
+        if not (0 <= hours < 24 and 0 <= minutes < 60):
+            raise ValueError
+    except ValueError:
+        raise ValueError(f'--deadline: expected HH:MM (UTC), got {text!r}') from None
+    now = time.time() if now is None else now
+    day = now - now % 86400
+    when = day + hours * 3600 + minutes * 60
+    return when if when > now else when + 86400
+
+
+def run(args):
+    from flower_seg_ros.core import network, training
+    try:
+        for name in ('steps', 'pretrain_steps', 'pretrain_scenes', 'finetune_scenes',
+                     'batch_size', 'val_scenes', 'eval_every', 'checkpoint_every'):
+            _positive(getattr(args, name), '--' + name.replace('_', '-'))
+        if args.compare_steps < 0:
+            raise ValueError(f'--compare-steps: must be ≥ 0, got {args.compare_steps}')
+        if not args.lr > 0:
+            raise ValueError(f'--lr: must be positive, got {args.lr}')
+        final = None
+        if args.install:
+            final = network.default_model_path()
+        if args.output:
+            final = pathlib.Path(args.output)
+        if args.data:
+            from flower_seg_ros.core.datasets import find_dataset
+            split = None if args.split == 'all' else args.split
+            samples = find_dataset(args.data, species=args.species, split=split)
+            report = training.finetune_real(
+                samples, args.out, init=args.init, steps=args.steps or 500,
+                batch_size=args.batch_size, lr=args.lr, seed=args.seed, scale=args.scale,
+                augment=not args.no_augment, checkpoint_every=args.checkpoint_every,
+                resume=not args.no_resume, progress=not args.no_progress, final_path=final)
+            if args.install and args.output:
+                network.default_model_path().write_bytes(pathlib.Path(args.output).read_bytes())
+        else:
+            cfg = training.RecipeConfig(
+                out_dir=args.out, seed=args.seed, batch_size=args.batch_size,
+                pretrain_scenes=args.pretrain_scenes, pretrain_steps=args.pretrain_steps,
+                finetune_scenes=args.finetune_scenes, finetune_steps=args.steps or 1500,
+                finetune_lr=args.lr, compare_steps=args.compare_steps,
+                val_scenes=args.val_scenes, eval_every=args.eval_every,
+                checkpoint_every=args.checkpoint_every, augment=not args.no_augment,
+                render_workers=args.render_workers, threads=args.threads,
+                progress=not args.no_progress,
+                deadline=parse_deadline(args.deadline) if args.deadline else 0.0,
+                scene_shape=tuple(args.scene_size) if args.scene_size
+                else training.APPLEA_NET_SHAPE)
+            report = training.run_recipe(cfg, resume=not args.no_resume, final_path=final)
+            if args.install and args.output:
+                network.default_model_path().write_bytes(pathlib.Path(args.output).read_bytes())
+            report = {k: report[k] for k in ('timings', 'final_eval', 'compare') if k in report}
+    except (ValueError, network.ModelFileError) as exc:
+        print(f'flower-seg train: error: {exc}', file=sys.stderr)
+        return 2
+    print(json.dumps(report, indent=1))
+    return 0

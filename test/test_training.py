@@ -1,0 +1,193 @@
+"""Tests of the training recipe: portraits, schedule, training steps, checkpoints, resume."""
+
+import cv2
+from flower_seg_ros.core import network, training
+import numpy as np
+import pytest
+import torch
+
+torch.set_num_threads(2)
+
+
+def _toy_scene(seed, shape=(90, 120)):
+    """Return an image with bright discs (flowers) on a green background, and its mask."""
+    rng = np.random.default_rng(seed)
+    image = np.zeros(shape + (3,), np.uint8)
+    image[...] = (40, 110, 40)
+    image = np.clip(image + rng.normal(0, 12, image.shape), 0, 255).astype(np.uint8)
+    mask = np.zeros(shape, np.uint8)
+    for _ in range(4):
+        c = (int(rng.integers(10, shape[1] - 10)), int(rng.integers(10, shape[0] - 10)))
+        cv2.circle(image, c, 7, (245, 240, 235), -1)
+        cv2.circle(mask, c, 7, 1, -1)
+    return image, mask
+
+
+def test_poly_lr_matches_paper_formula():
+    assert training.poly_lr(1e-4, 0, 10000) == pytest.approx(1e-4)
+    assert training.poly_lr(1e-4, 5000, 10000) == pytest.approx(1e-4 * 0.5 ** 0.9)
+    assert training.poly_lr(1e-4, 10000, 10000) == 0.0
+    with pytest.raises(ValueError, match='^total'):
+        training.poly_lr(1e-4, 0, 0)
+
+
+def test_portrait_index_tiles_scales_and_mirrors_flower_portraits():
+    mask = np.zeros((400, 700), np.uint8)
+    mask[10:30, 10:30] = 1          # flowers only in the top-left corner
+    index = training.portrait_index([mask], scales=(0.5, 1.0), size=321)
+    # scale 0.5: 200×350 -> 1×2 tiles; scale 1.0: 400×700 -> 2×3 tiles
+    plain = index[index[:, 4] == 0]
+    assert len(plain[plain[:, 1] == 0]) == 2 and len(plain[plain[:, 1] == 1]) == 6
+    flower = plain[plain[:, 5] == 1]
+    assert {(int(r[1]), int(r[2]), int(r[3])) for r in flower} == {(0, 0, 0), (1, 0, 0)}
+    # each flower portrait is also listed mirrored horizontally and vertically
+    assert len(index) == len(plain) + 2 * len(flower)
+    assert sorted(index[index[:, 5] == 1][:, 4].tolist()) == [0, 0, 1, 1, 2, 2]
+    assert plain[:, 2].max() == 400 - 321 and plain[:, 3].max() == 700 - 321
+
+
+def test_extract_portrait_scale_flip_and_padding():
+    rng = np.random.default_rng(1)
+    image = rng.integers(0, 256, (50, 60, 3), dtype=np.uint8)
+    target = (rng.random((50, 60)) > 0.5).astype(np.uint8)
+    img, tgt = training.extract_portrait(image, target, 1.0, 5, 7, size=20)
+    np.testing.assert_array_equal(img, image[5:25, 7:27])
+    np.testing.assert_array_equal(tgt, target[5:25, 7:27])
+    img_h, _ = training.extract_portrait(image, target, 1.0, 5, 7, size=20, flip=1)
+    np.testing.assert_array_equal(img_h, image[5:25, 7:27][:, ::-1])
+    img_v, tgt_v = training.extract_portrait(image, target, 1.0, 5, 7, size=20, flip=2)
+    np.testing.assert_array_equal(tgt_v, target[5:25, 7:27][::-1])
+    big, big_t = training.extract_portrait(image, target, 1.5, 0, 0, size=101)
+    assert big.shape == (101, 101, 3) and big_t.shape == (101, 101)
+    assert set(np.unique(big_t).tolist()) <= {0, 1}
+    small, _ = training.extract_portrait(image, target, 0.5, 0, 0, size=20)
+    assert small.shape == (20, 20, 3)
+
+
+def test_augmentation_keeps_shape_and_is_seeded():
+    image, mask = _toy_scene(0)
+    a = training.augment_photometric(image, mask > 0, np.random.default_rng(5))
+    b = training.augment_photometric(image, mask > 0, np.random.default_rng(5))
+    c = training.augment_photometric(image, mask > 0, np.random.default_rng(6))
+    assert a.shape == image.shape and a.dtype == np.uint8
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)
+
+
+def _tiny_setup(seed=0, steps=6):
+    scenes = [_toy_scene(i) for i in range(3)]
+    bank = training.SceneBank.from_arrays([s[0] for s in scenes], [s[1] for s in scenes])
+    index = training.portrait_index(bank.flowers, scales=(1.0,), size=65)
+    batch_fn = training.portrait_batches(bank, index, 4, seed, augment=False, scales=(1.0,),
+                                         size=65)
+    torch.manual_seed(seed)
+    model = network.build_flower_net(num_classes=2)
+    opt = training.make_optimizer(model, 1e-3, 0.0)
+    return model, opt, batch_fn
+
+
+def test_training_steps_reduce_loss_on_fixed_batch(tmp_path):
+    model, opt, batch_fn = _tiny_setup()
+    fixed = batch_fn(0)
+    logger = training.Logger(tmp_path, echo=False)
+    losses = training.run_phase('t', model, opt, lambda step: fixed, 12, 2e-3,
+                                tmp_path / 'c.ckpt', logger, progress=False)
+    assert len(losses) == 12
+    assert np.mean(losses[-3:]) < 0.7 * np.mean(losses[:2])
+    # frozen stem and blocks did not move; encoder BN statistics stay ImageNet's
+    ref = network.build_flower_net(num_classes=2).state_dict()
+    now = model.state_dict()
+    assert torch.equal(now['encoder._conv_stem.weight'], ref['encoder._conv_stem.weight'])
+    assert torch.equal(now['encoder._blocks.2._project_conv.weight'],
+                       ref['encoder._blocks.2._project_conv.weight'])
+    assert torch.equal(now['encoder._blocks.10._bn1.running_mean'],
+                       ref['encoder._blocks.10._bn1.running_mean'])
+    assert not torch.equal(now['encoder._blocks.10._project_conv.weight'],
+                           ref['encoder._blocks.10._project_conv.weight'])
+
+
+def test_checkpoint_and_resume_continue_the_schedule(tmp_path):
+    logger = training.Logger(tmp_path, echo=False)
+    model, opt, batch_fn = _tiny_setup()
+    full = training.run_phase('p', model, opt, batch_fn, 4, 1e-3, tmp_path / 'full.ckpt',
+                              logger, checkpoint_every=2, progress=False)
+    model_a, opt_a, batch_fn = _tiny_setup()
+    first = training.run_phase('p', model_a, opt_a, batch_fn, 4, 1e-3, tmp_path / 'r.ckpt',
+                               logger, checkpoint_every=2, stop_at=2, progress=False)
+    assert len(first) == 2
+    ckpt = torch.load(tmp_path / 'r.ckpt', weights_only=True)
+    assert ckpt['step'] == 2 and ckpt['steps'] == 4
+    model_b, opt_b, batch_fn = _tiny_setup()   # a fresh process would start like this
+    resumed = training.run_phase('p', model_b, opt_b, batch_fn, 4, 1e-3, tmp_path / 'r.ckpt',
+                                 logger, checkpoint_every=2, progress=False)
+    assert len(resumed) == 4
+    np.testing.assert_allclose(resumed, full, rtol=1e-4, atol=1e-5)
+    # the learning rate continued the polynomial schedule (step 3 of 4)
+    assert opt_b.param_groups[1]['lr'] == pytest.approx(training.poly_lr(1e-3, 3, 4))
+    for k, v in model.state_dict().items():
+        if v.is_floating_point():
+            assert torch.allclose(v, model_b.state_dict()[k], atol=1e-5), k
+    with pytest.raises(ValueError, match='^resume'):
+        training.run_phase('other', model_b, opt_b, batch_fn, 4, 1e-3, tmp_path / 'r.ckpt',
+                           logger, progress=False)
+
+
+def test_fresh_head_differs_only_in_classifier():
+    names = ('sky', 'leaf', 'branch', 'ground', 'panel', 'flower', 'bud')
+    net = network.build_flower_net(7, class_names=names, pretrained_encoder=False)
+    two = network.surgery(net, training.SURGERY_KEEP)
+    fresh = training.fresh_head(two, 0)
+    a, b = two.state_dict(), fresh.state_dict()
+    for k in a:
+        assert torch.equal(a[k], b[k]) == (not k.startswith('classifier.')), k
+
+
+def test_pixel_f1():
+    pred = np.array([[1, 1, 0, 0]], bool)
+    truth = np.array([[1, 0, 1, 0]], bool)
+    s = training.pixel_f1(pred, truth)
+    assert s['f1'] == pytest.approx(0.5) and s['precision'] == 0.5 and s['recall'] == 0.5
+
+
+def test_finetune_real_on_plain_folders(tmp_path):
+    root = tmp_path / 'data'
+    (root / 'images').mkdir(parents=True)
+    (root / 'masks').mkdir()
+    for i in range(2):
+        image, mask = _toy_scene(10 + i)
+        cv2.imwrite(str(root / 'images' / f'im{i}.png'), image[..., ::-1])
+        cv2.imwrite(str(root / 'masks' / f'im{i}.png'), mask * 255)
+    init = network.save_flower_net(network.build_flower_net(), tmp_path / 'init.pt')
+    from flower_seg_ros.core.datasets import find_dataset
+    samples = find_dataset(root)
+    report = training.finetune_real(samples, tmp_path / 'run', init=init, steps=2,
+                                    batch_size=2, scale=1.0, progress=False)
+    assert report['images'] == 2 and report['steps'] == 2
+    model = network.load_flower_net(tmp_path / 'run' / 'flower_net.pt')
+    assert model.training_info['real_finetune']['steps'] == 2
+    with pytest.raises(network.ModelFileError, match='missing.pt'):
+        training.finetune_real(samples, tmp_path / 'run2', init=tmp_path / 'missing.pt',
+                               steps=1, progress=False)
+
+
+def test_recipe_end_to_end_tiny(tmp_path):
+    """Pretrain -> surgery -> fine-tune -> fresh-head comparison on tiny synthetic scenes."""
+    cfg = training.RecipeConfig(
+        out_dir=str(tmp_path / 'run'), batch_size=2, pretrain_scenes=2, pretrain_steps=2,
+        pretrain_crop=65, finetune_scenes=2, finetune_steps=3, compare_steps=2, val_scenes=1,
+        eval_every=100, checkpoint_every=1, scene_shape=(64, 96), portrait_size=65,
+        val_shape=(64, 96), render_workers=1, threads=2, progress=False)
+    report = training.run_recipe(cfg, final_path=tmp_path / 'final.pt')
+    model = network.load_flower_net(tmp_path / 'final.pt')
+    assert model.num_classes == 2
+    assert model.training_info['finetune_steps'] == 3
+    pre = network.load_flower_net(tmp_path / 'run' / 'pretrain.pt')
+    from flower_seg_ros.core.synthetic import SCENE_CLASSES
+    assert pre.class_names == tuple(SCENE_CLASSES)
+    assert len(report['pretrain']['losses_every_10']) == 1
+    assert set(report['final_eval']) == {'AppleA', 'Peach'}
+    assert report['compare']['steps'] == 2
+    assert 'eval' in report['compare']['surgery'] and 'eval' in report['compare']['fresh']
+    # a second call resumes from the finished files without training again
+    again = training.run_recipe(cfg)
+    assert again['finetune'] == report['finetune']
