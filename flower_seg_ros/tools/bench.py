@@ -8,7 +8,9 @@ width across, like the paper's photos) together with network-like score maps: co
 flowers scored weakly, and a few false-positive blobs. The stages are then timed on it:
 
 - split / fuse: portraits of the full-resolution image (r = 321, s = 10 %) and fusion of
-  2-channel float32 portrait scores; ``split+fuse`` is their sum;
+  2-channel float32 portrait scores; ``split+fuse`` is their sum; once into freshly
+  allocated arrays and once into reused ``out=`` arrays, as :class:`FlowerSegmenter` does
+  for a stream of same-sized frames (fresh multi-megabyte arrays cost page faults);
 - resize / resize_back: image to network scale and the fused maps back;
 - softmax (Eq. 2) on full-resolution maps;
 - RGR with ``--sets`` Monte Carlo sets on the full-resolution image and scores;
@@ -282,11 +284,22 @@ def bench_size(shape, args, config, scorer=None, out=print):
     fused, t_fuse = _time(lambda sc=scores: fuse_portraits(sc, layout), repeat)
     if not (np.array_equal(fused[0], m_b) and np.array_equal(fused[1], m_f)):
         raise RuntimeError('fusion did not reproduce the score maps')
-    del scores, maps
+    del maps
     add('fuse', t_fuse, '2-channel float32 scores')
-    add('split+fuse', [a + b for a, b in zip(t_split, t_fuse)], 'issue target >= 100 MP/s')
-    del portraits
+    add('split+fuse', [a + b for a, b in zip(t_split, t_fuse)],
+        'fresh arrays; issue target >= 100 MP/s')
+    # The pipeline reuses its work arrays across same-sized frames: time that too.
+    fused_buf = np.empty_like(fused)
+    _, t_split_r = _time(lambda p=portraits: split_portraits(image, r, s, out=p), repeat)
+    add('split (reused out)', t_split_r, 'out= buffer, as FlowerSegmenter does')
+    _, t_fuse_r = _time(lambda sc=scores, fb=fused_buf: fuse_portraits(sc, layout, out=fb),
+                        repeat)
+    add('fuse (reused out)', t_fuse_r, 'out= buffer')
+    add('split+fuse (reused out)', [a + b for a, b in zip(t_split_r, t_fuse_r)],
+        'issue target >= 100 MP/s')
+    del portraits, fused_buf
 
+    del scores
     small, t_resize = _time(lambda: resize_image(image, config.scale), repeat)
     add('resize', t_resize, f'to scale {config.scale:g} ({small.shape[1]}x{small.shape[0]})')
     small_maps = resize_scores(np.stack([m_b, m_f]), small.shape[:2])
