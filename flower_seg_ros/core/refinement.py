@@ -212,16 +212,27 @@ def _non_far_components(far):
     return labels, boxes
 
 
-def _crop_regions(score, dist, params):
-    """Return ``(R_F thinned, R_B)`` as bool arrays on one crop."""
-    rf = (score > params.tau_f_value).astype(np.uint8)
-    # Erosion by the cross, n times == L1 distance to the nearest non-R_F pixel above n
-    # (outside the image counts as R_F, as for cv2.erode's default border).
-    rf_thin = cv2.distanceTransform(rf, cv2.DIST_L1, 3) > FG_EROSION_ITERATIONS
-    rf_thin |= _thin(rf)
-    band = ((score <= params.tau_b) & (dist <= BG_SKELETON_BAND)).astype(np.uint8)
-    rb = (dist > BG_DILATION_ITERATIONS) | _thin(band)
-    return rf_thin, rb
+def _crop_regions(fg_score, dist, box, params):
+    """Return ``(R_F thinned, band skeleton)`` as bool arrays on the crop ``box``.
+
+    ``R_B`` on the crop is ``dist > BG_DILATION_ITERATIONS`` OR the band skeleton.
+    """
+    dtype = fg_score.dtype.type
+    top, bottom, left, right = (int(v) for v in box[:4])
+    rf, band, box = _box_masks(fg_score, dist, top, bottom, left, right,
+                               dtype(params.tau_f_value), dtype(params.tau_b),
+                               BG_SKELETON_BAND)
+    rf_thin = np.zeros(rf.shape, bool)
+    y0, y1, x0, x1 = box
+    if y1 > y0:
+        # On the tight box of R_F (plus a ring of non-R_F pixels where the crop allows) the
+        # erosion and the thinning are the same as on the whole crop. Erosion by the cross,
+        # n times == L1 distance to the nearest non-R_F pixel above n (outside the image
+        # counts as R_F, as for cv2.erode's default border).
+        sub = np.ascontiguousarray(rf[y0:y1, x0:x1])
+        rf_thin[y0:y1, x0:x1] = ((cv2.distanceTransform(sub, cv2.DIST_L1, 3)
+                                  > FG_EROSION_ITERATIONS) | _thin(sub))
+    return rf_thin, _thin(band)
 
 
 def rgr_regions(fg_score, params=RGRParams()):
@@ -259,6 +270,7 @@ def rgr_regions(fg_score, params=RGRParams()):
     """
     check_score_map(fg_score, name='fg_score', unit_interval=True)
     _check_params(params)
+    fg_score = _as_score(fg_score)
     shape = fg_score.shape
     foreground = np.zeros(shape, bool)
     dist, far = _far_background(fg_score, params)
@@ -270,9 +282,9 @@ def rgr_regions(fg_score, params=RGRParams()):
     background = dist > BG_DILATION_ITERATIONS
     _, boxes = _non_far_components(far)
     for y0, y1, x0, x1, _ in boxes:
-        rf_thin, rb = _crop_regions(fg_score[y0:y1, x0:x1], dist[y0:y1, x0:x1], params)
+        rf_thin, band_skeleton = _crop_regions(fg_score, dist, (y0, y1, x0, x1), params)
         foreground[y0:y1, x0:x1] |= rf_thin
-        background[y0:y1, x0:x1] |= rb
+        background[y0:y1, x0:x1] |= band_skeleton
     far = far > 0
     seeds = (background & ~far) | foreground
     return RGRRegions(vote=fg_score > params.tau0, foreground=foreground,
@@ -320,7 +332,9 @@ _L_SCALE2 = (100.0 / 255.0) ** 2
 def _draw_seeds(n_candidates, uniforms):
     """Partial Fisher-Yates: ``len(uniforms)`` distinct indices below ``n_candidates``."""
     k = uniforms.shape[0]
-    perm = np.arange(n_candidates).astype(np.int32)
+    perm = np.empty(n_candidates, np.int32)
+    for i in range(n_candidates):
+        perm[i] = i
     for i in range(k):
         j = i + int(uniforms[i] * (n_candidates - i))
         if j >= n_candidates:
@@ -600,32 +614,66 @@ def _thin(mask):
 
 
 @numba.njit(cache=True, nogil=True)
-def _pack_box(image, vote, seeds, far, block_labels, label, y0, x0, base, template, rgb,
-              seed_flag, vflag, coords, flat_index, width):
+def _box_masks(score, dist, top, bottom, left, right, tau_f, tau_b, band_width):
+    """Return the crop masks ``S > tau_f`` and ``S <= tau_b and dist <= band_width``.
+
+    Both are uint8 arrays of the crop ``[top:bottom, left:right]``; the third output is the
+    box ``(y0, y1, x0, x1)`` of the first mask grown by one pixel (empty when it is empty).
+    """
+    h, w = bottom - top, right - left
+    rf = np.zeros((h, w), np.uint8)
+    band = np.zeros((h, w), np.uint8)
+    y0, y1, x0, x1 = h, -1, w, -1
+    for y in range(h):
+        for x in range(w):
+            v = score[top + y, left + x]
+            if v > tau_f:
+                rf[y, x] = 1
+                y0 = min(y0, y)
+                y1 = max(y1, y)
+                x0 = min(x0, x)
+                x1 = max(x1, x)
+            elif v <= tau_b and dist[top + y, left + x] <= band_width:
+                band[y, x] = 1
+    if y1 < 0:
+        return rf, band, (0, 0, 0, 0)
+    return rf, band, (max(0, y0 - 1), min(h, y1 + 2), max(0, x0 - 1), min(w, x1 + 2))
+
+
+@numba.njit(cache=True, nogil=True)
+def _pack_box(image, fg_score, tau0, dist, far, block_labels, label, rf_thin, band_skeleton,
+              y0, x0, base, template, rgb, seed_flag, vflag, coords, flat_index):
     """Copy one crop into the packed arrays at ``base``, with a one-pixel blocked border.
 
-    The crop starts at ``(y0, x0)`` of the full-size ``image`` and ``far`` and has the shape
-    of its own ``vote`` and ``seeds``.
+    The crop starts at ``(y0, x0)`` of the full-size arrays and has the shape of
+    ``rf_thin``. A pixel is free when it is not far and its 8x8 block has ``label``; it is
+    a seed candidate when it is in ``R_F`` (thinned) or ``R_B``.
     """
-    h, w = vote.shape
+    h, w = rf_thin.shape
     wp = w + 2
+    width = image.shape[1]
     for yy in range(h + 2):
         for xx in range(wp):
             p = base + yy * wp + xx
             coords[p] = (yy << 16) | xx
-            y = yy - 1
-            x = xx - 1
-            if (yy == 0 or xx == 0 or y == h or x == w or far[y0 + y, x0 + x]
-                    or block_labels[(y0 + y) // 8, (x0 + x) // 8] != label):
-                template[p] = _BLOCKED
+            template[p] = _BLOCKED
+    for y in range(h):
+        gy = y0 + y
+        by = gy >> 3
+        row = base + (y + 1) * wp + 1
+        for x in range(w):
+            gx = x0 + x
+            if far[gy, gx] or block_labels[by, gx >> 3] != label:
                 continue
+            p = row + x
             template[p] = _FREE
-            rgb[p, 0] = image[y0 + y, x0 + x, 0]
-            rgb[p, 1] = image[y0 + y, x0 + x, 1]
-            rgb[p, 2] = image[y0 + y, x0 + x, 2]
-            vflag[p] = vote[y, x]
-            seed_flag[p] = seeds[y, x]
-            flat_index[p] = (y0 + y) * width + x0 + x
+            rgb[p, 0] = image[gy, gx, 0]
+            rgb[p, 1] = image[gy, gx, 1]
+            rgb[p, 2] = image[gy, gx, 2]
+            vflag[p] = fg_score[gy, gx] > tau0
+            seed_flag[p] = (rf_thin[y, x] or band_skeleton[y, x]
+                            or dist[gy, gx] > BG_DILATION_ITERATIONS)
+            flat_index[p] = gy * width + gx
 
 
 @numba.njit(cache=True, nogil=True)
@@ -638,6 +686,13 @@ def _pack_colour(lab, vflag, template, colour):
 
 # ---------------------------------------------------------------------------------------------
 # Driver
+
+
+def _as_score(fg_score):
+    """C-contiguous float32 or float64 view or copy (other float types become float64)."""
+    if fg_score.dtype not in (np.float32, np.float64):
+        fg_score = fg_score.astype(np.float64)
+    return np.ascontiguousarray(fg_score)
 
 
 def _check_params(params):
@@ -661,10 +716,11 @@ def warm_up():
             return
         image = np.zeros((8, 8, 3), np.uint8)
         image[2:6, 2:6] = 255
-        score = np.zeros((8, 8), np.float32)
-        score[2:6, 2:6] = 0.9
-        score[1, 1] = 0.2
-        _refine(image, score, RGRParams(n_sets=2, far_margin=2))
+        for dtype in (np.float32, np.float64):
+            score = np.zeros((8, 8), dtype)
+            score[2:6, 2:6] = 0.9
+            score[1, 1] = 0.2
+            _refine(image, score, RGRParams(n_sets=2, far_margin=2))
         _warmed = True
 
 
@@ -712,7 +768,7 @@ def refine_rgr(image, fg_score, params=RGRParams()):
     check_score_map(fg_score, shape=image.shape, name='fg_score', unit_interval=True)
     _check_params(params)
     warm_up()
-    return _refine(image, fg_score, params)
+    return _refine(np.ascontiguousarray(image), _as_score(fg_score), params)
 
 
 class _Clock:
@@ -749,15 +805,19 @@ def _refine(image, fg_score, params, timings=None):
     vflag = np.zeros(n_pix, np.uint8)
     coords = np.empty(n_pix, np.int32)
     flat_index = np.zeros(n_pix, np.int64)
-    image = np.ascontiguousarray(image)
-    for (y0, y1, x0, x1, label), base in zip(boxes, offsets):
-        score = fg_score[y0:y1, x0:x1]
-        rf_thin, rb = _crop_regions(score, dist[y0:y1, x0:x1], params)
-        far_crop = far[y0:y1, x0:x1]
-        seeds = rf_thin | (rb & (far_crop == 0))
-        _pack_box(image, score > params.tau0, seeds, far, block_labels,
-                  label, y0, x0, base, template, rgb, seed_flag, vflag, coords, flat_index,
-                  width)
+    tau0 = fg_score.dtype.type(params.tau0)
+
+    def pack(c):
+        y0, y1, x0, x1, label = boxes[c]
+        rf_thin, band_skeleton = _crop_regions(fg_score, dist, (y0, y1, x0, x1), params)
+        _pack_box(image, fg_score, tau0, dist, far, block_labels, label, rf_thin,
+                  band_skeleton, y0, x0, offsets[c], template, rgb, seed_flag, vflag, coords,
+                  flat_index)
+
+    n_threads = _n_threads(params.n_sets)
+    with ThreadPoolExecutor(n_threads) as pool:
+        # Largest crops first, so that the threads finish together.
+        list(pool.map(pack, np.argsort(-sizes, kind='stable')))
     candidates = np.flatnonzero(seed_flag).astype(np.int32)
     clock('regions')
     lab = cv2.cvtColor(rgb.reshape(-1, 1, 3), cv2.COLOR_RGB2LAB).reshape(-1, 3)
@@ -776,7 +836,6 @@ def _refine(image, fg_score, params, timings=None):
         _grow_set(template, colour, coords, crops, candidates, uniforms[s], spatial_weight,
                   votes[s])
 
-    n_threads = _n_threads(params.n_sets)
     mean_flat = mean_vote.reshape(-1)
     spread_flat = spread.reshape(-1)
     bounds = np.linspace(0, n_pix, n_threads + 1).astype(np.int64)
@@ -784,15 +843,9 @@ def _refine(image, fg_score, params, timings=None):
     def combine(t):
         _combine(votes, template, flat_index, mean_flat, spread_flat, bounds[t], bounds[t + 1])
 
-    if n_threads == 1:
-        for s in range(params.n_sets):
-            grow(s)
+    with ThreadPoolExecutor(n_threads) as pool:
+        list(pool.map(grow, range(params.n_sets)))
         clock('grow')
-        combine(0)
-    else:
-        with ThreadPoolExecutor(n_threads) as pool:
-            list(pool.map(grow, range(params.n_sets)))
-            clock('grow')
-            list(pool.map(combine, range(n_threads)))
+        list(pool.map(combine, range(n_threads)))
     clock('combine')
     return RGRResult(mask=mean_vote > 0.5, mean_vote=mean_vote, spread=spread)
