@@ -126,6 +126,13 @@ def test_grid_search_finds_coloured_flowers_with_hue_wrap():
     assert not segment_hsv(images[0], thresholds)[40, 60]
 
 
+def test_grid_search_accepts_a_single_image_or_a_stack():
+    image, truth = disc_scene(4)
+    single, f1_single = grid_search_hsv(image, truth, min_areas=(0, 30))
+    stacked, f1_stacked = grid_search_hsv(image[None], truth[None], min_areas=(0, 30))
+    assert single == stacked and f1_single == f1_stacked > 0.9
+
+
 def test_search_space_size():
     assert hsv_search_space_size(36, 20, 20) == (36 * 35 + 1) * 20 * 20
     assert hsv_search_space_size(4, 3, 2, True, True) == (4 * 3 + 1) * 6 * 3

@@ -136,8 +136,9 @@ def grid_search_hsv(images, masks, hue_bins=36, sat_bins=20, val_bins=20,
         ``(thresholds, f1)``: the best :class:`HSVThresholds` and its F1 on the training
         set, from summed TP/FP/FN over all images.
     """
-    images = list(images) if not isinstance(images, np.ndarray) else [images]
-    masks = list(masks) if not isinstance(masks, np.ndarray) else [masks]
+    # A single image / mask may be passed as such; anything else is a sequence of them.
+    images = [images] if isinstance(images, np.ndarray) and images.ndim == 3 else list(images)
+    masks = [masks] if isinstance(masks, np.ndarray) and masks.ndim == 2 else list(masks)
     if not images:
         raise ValueError('images: no training images given')
     if len(masks) != len(images):
