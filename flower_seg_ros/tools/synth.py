@@ -40,10 +40,8 @@ def add_arguments(parser):
 
 
 def _write_scene(out, name, scene, cv2):
-    quality = scene.meta.get('jpeg_quality', 92)
     ok = cv2.imwrite(str(out / 'images' / f'{name}.jpg'),
-                     cv2.cvtColor(scene.image, cv2.COLOR_RGB2BGR),
-                     [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+                     cv2.cvtColor(scene.image, cv2.COLOR_RGB2BGR), scene.meta['jpeg_params'])
     ok &= cv2.imwrite(str(out / 'masks' / f'{name}.png'), scene.flower_mask.astype('uint8') * 255)
     ok &= cv2.imwrite(str(out / 'labels' / f'{name}.png'), scene.labels)
     if not ok:

@@ -1,13 +1,29 @@
 """Species profiles: what a scene of each dataset looks like (Tables 1-3 of the paper).
 
 Sizes are in native pixels of the species' camera (``NATIVE_SHAPE``); colours are HSV with
-hue in degrees [0, 360) and saturation / value in [0, 1]. The colour parameters were tuned so
-that rendered sets reproduce the image-level (Table 2) and flower-level (Table 3) HSV means and
-interquartile ranges; ``TABLE2`` / ``TABLE3`` hold the paper's numbers for the tests and the
-calibration report.
+hue in degrees [0, 360) and saturation / value in [0, 1]; ranges are ``(lo, hi)``, sampled
+uniformly. The colour parameters were tuned so that rendered sets reproduce the image-level
+(Table 2) and flower-level (Table 3) HSV means and interquartile ranges (measured as described
+in :mod:`.hsv_stats`); ``TABLE2`` / ``TABLE3`` hold the paper's numbers for the tests and the
+calibration report (``flower-seg synth --calibrate N``).
+
+What the tables say about the scenes, and how the profiles follow:
+
+- AppleA (sunny, hand-held, Canon 5184×3456): mostly yellow-green sunlit foliage (image hue
+  74.6), a little sky and ground; white blossoms whose hue is spread over the whole circle
+  (IQR 205.5) with low saturation (6.3 %): warm (stamens, cream), cool (shadow, sky light) and
+  pink-tinged whites.
+- AppleB (sunny, vehicle with a background panel, GoPro 2704×1520): the blue panel fills most
+  of the frame (image hue 219.6, IQR only 21.1, saturation 88.6 %); the flowers are brighter
+  (value 86.7 %) and warm (hue 56.3); many buds.
+- Peach (overcast, GoPro): dull, low-saturation frames (11.8 %) with bright grey sky and dark
+  reddish bark and soil (value IQR 46.6, hue spread 199.9); few leaves at bloom; pink flowers
+  (hue 325.2) that are darker (50.2 %) and more saturated (21.2 %).
+- Pear (overcast, GoPro): cluttered grey branches and dull green ground, little sky (value
+  42.4, IQR 20.8); white flowers with a cool cast (hue 215.4) and red-purple anthers.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 SPECIES = ('AppleA', 'AppleB', 'Peach', 'Pear')
 
@@ -38,131 +54,136 @@ TABLE3 = {
 class SpeciesProfile:
     """Everything species-specific the renderer needs.
 
-    Hue mixtures are tuples of ``(weight, hue_deg, hue_spread_deg)``; ranges are ``(lo, hi)``.
+    Hue mixtures are tuples of ``(weight, hue_deg, hue_spread_deg)``.
     """
 
     name: str
     sunny: bool
     panel: bool
     # --- flowers -------------------------------------------------------------------------
-    flower_radius: float            # median open-flower radius, native px
-    flower_radius_sigma: float      # log-normal spread of the radius
-    coverage: tuple                 # target visible-flower fraction of the image (lo, hi)
-    cluster_size: tuple             # flowers per cluster (lo, hi) inclusive
-    bud_fraction: float             # buds per open flower
-    petal_hues: tuple               # hue mixture of the petal tint
-    petal_sat: tuple
-    petal_val: tuple
-    bud_hue: tuple                  # (hue, spread)
-    bud_sat: tuple
-    bud_val: tuple
-    centre_hue: float               # flower centre / stamens
-    petal_shape: tuple              # (radial, tangential) petal half-axes, fraction of r
+    flower_radius: float = 52.0             # median open-flower radius, native px
+    flower_radius_sigma: float = 0.45       # log-normal spread of the radius
+    coverage: tuple = (0.01, 0.045)         # target visible-flower fraction of the image
+    visible_fraction: float = 0.25          # visible share of the drawn disc area (measured)
+    cluster_size: tuple = (2, 6)            # flowers per cluster, inclusive
+    bud_fraction: float = 0.15              # buds per open flower
+    petal_hues: tuple = ((0.45, 40.0, 20.0), (0.25, 215.0, 30.0), (0.3, 345.0, 20.0))
+    petal_sat: tuple = (0.0, 0.07)          # skewed: lo + (hi - lo) * u^2
+    petal_val: tuple = (0.85, 1.0)
+    pink_prob: float = 0.35                 # share of flowers with pink-tinged petals
+    pink_amount: tuple = (0.1, 0.3)
+    shade_tint: float = 0.25                # sky-blue tint of flowers in shadow (sunny)
+    aged_fraction: float = 0.04             # browning flowers (some petals tan)
+    inner_tint: float = 0.15                # centre colour bleeding into the petal bases
+    centre_hue: float = 62.0                # flower centre (receptacle)
+    centre_scale: tuple = (0.1, 0.16)       # centre disc radius, fraction of r
+    stamen_hue: float = 50.0                # anthers
+    stamen_sat: float = 0.35
+    centre_sat: float = 0.25
+    stamen_count: int = 7
+    bud_hue: tuple = (345.0, 10.0)          # (hue, spread)
+    bud_sat: tuple = (0.25, 0.55)
+    bud_val: tuple = (0.65, 0.9)
+    petal_shape: tuple = (0.50, 0.40)       # (radial, tangential) petal half-axes / r
     # --- tree ----------------------------------------------------------------------------
-    leaf_cover: float               # total leaf area / image area (before overlaps)
-    leaf_length: float              # median leaf length, native px
-    leaf_hue: tuple                 # (hue, spread)
-    leaf_sat: tuple
-    leaf_val: tuple
-    shadow_fraction: float          # fraction of leaves in shadow (darker)
-    specular_fraction: float        # fraction of leaves with a bright reflection
-    branch_count: tuple             # main branches (lo, hi)
-    twig_count: tuple               # thin side shoots per main branch (lo, hi)
-    branch_width: float             # main branch width, native px
-    branch_val: tuple
-    branch_hue: float
-    branch_sat: tuple
+    leaf_cover: float = 1.6                 # total leaf area / image area (before overlaps)
+    canopy_bias: float = 0.6                # density field offset (higher: fuller canopy)
+    leaf_length: float = 210.0              # median leaf length, native px
+    leaf_hue: tuple = (62.0, 28.0)          # (hue, spread)
+    leaf_sat: tuple = (0.15, 0.7)
+    leaf_val: tuple = (0.5, 1.0)
+    shadow_fraction: float = 0.25           # fraction of leaves in shadow
+    shadow_gain: float = 0.42               # brightness of shadowed leaves
+    shadow_hue: float = 35.0                # hue shift of shadowed leaves (bluer)
+    specular_fraction: float = 0.18         # fraction of leaves with a bright reflection
+    trunk_count: tuple = (1, 2)
+    branch_count: tuple = (3, 6)            # main branches
+    twig_count: tuple = (2, 5)              # thin side shoots per main branch
+    branch_width: float = 42.0              # main branch width, native px
+    branch_hue: tuple = (30.0, 10.0)
+    branch_sat: tuple = (0.2, 0.4)
+    branch_val: tuple = (0.25, 0.5)
+    wires: bool = True                      # trellis wires
+    front_leaves: float = 2.0               # mean number of big defocused leaves at the lens
     # --- background ----------------------------------------------------------------------
-    horizon: tuple                  # horizon height as image fraction from top (lo, hi)
-    sky_hue: float
-    sky_sat: tuple
-    sky_val: tuple
-    far_val: tuple                  # far orchard rows brightness
-    ground_hue: float
-    ground_sat: tuple
-    ground_val: tuple
-    panel_hue: float
-    panel_sat: tuple
-    panel_val: tuple
+    horizon: tuple = (0.45, 0.8)            # horizon height as image fraction from top
+    far_band: tuple = (0.4, 0.65)           # far rows height, image fraction
+    sky_hue: float = 210.0
+    sky_sat: tuple = (0.2, 0.45)
+    sky_val: tuple = (0.8, 0.97)
+    clouds: tuple = (0.0, 0.7)
+    far_hue: tuple = (70.0, 12.0)
+    far_sat: tuple = (0.25, 0.5)
+    far_val: tuple = (0.35, 0.6)
+    far_blossoms: bool = True               # far rows in bloom (blurred white specks)
+    ground_hues: tuple = ((0.5, 42.0, 10.0), (0.5, 30.0, 8.0))
+    ground_sat: tuple = (0.2, 0.4)
+    ground_val: tuple = (0.4, 0.65)
+    panel_hue: float = 236.0
+    panel_sat: tuple = (1.0, 1.15)          # before clipping: most of the panel saturates
+    panel_sat_spread: tuple = (0.1, 0.3)
+    panel_val: tuple = (0.42, 0.52)
+    panel_cover: tuple = (-0.05, 0.03, 0.97, 1.05)   # top lo/hi, bottom lo/hi
     # --- camera --------------------------------------------------------------------------
-    saturation_gain: tuple          # global saturation multiplier (lo, hi)
-    gamma: tuple                    # global tone curve exponent (lo, hi)
-    noise_sigma: float              # sensor noise std at native resolution (0..1 units)
-    blur_sigma: tuple               # global defocus, native px
-    motion_blur: tuple              # motion-blur length, native px
-    jpeg_quality: tuple
+    cast: tuple = (1.0, 1.0, 1.0)           # white-balance cast (R, G, B gains)
+    saturation_gain: tuple = (0.85, 1.05)   # global saturation multiplier
+    gamma: tuple = (0.9, 1.1)               # tone curve exponent
+    noise_sigma: float = 0.012              # sensor noise std at native resolution (0..1)
+    blur_sigma: tuple = (0.5, 3.0)          # global defocus, native px
+    motion_blur: tuple = (0.0, 6.0)         # motion-blur length, native px
+    jpeg_quality: tuple = (80, 95)
 
 
-PROFILES = {
-    'AppleA': SpeciesProfile(
-        name='AppleA', sunny=True, panel=False,
-        flower_radius=52.0, flower_radius_sigma=0.45, coverage=(0.012, 0.045),
-        cluster_size=(2, 6), bud_fraction=0.15,
-        petal_hues=((0.45, 45.0, 25.0), (0.35, 215.0, 30.0), (0.20, 345.0, 15.0)),
-        petal_sat=(0.02, 0.09), petal_val=(0.70, 0.97),
-        bud_hue=(345.0, 10.0), bud_sat=(0.25, 0.55), bud_val=(0.65, 0.9),
-        centre_hue=62.0, petal_shape=(0.50, 0.40),
-        leaf_cover=1.6, leaf_length=210.0, leaf_hue=(85.0, 14.0),
-        leaf_sat=(0.35, 0.75), leaf_val=(0.30, 0.75),
-        shadow_fraction=0.35, specular_fraction=0.18,
-        branch_count=(3, 6), twig_count=(2, 5), branch_width=42.0,
-        branch_val=(0.20, 0.45), branch_hue=28.0, branch_sat=(0.2, 0.45),
-        horizon=(0.30, 0.65), sky_hue=212.0, sky_sat=(0.25, 0.5), sky_val=(0.80, 0.97),
-        far_val=(0.30, 0.55), ground_hue=45.0, ground_sat=(0.25, 0.45), ground_val=(0.35, 0.6),
-        panel_hue=220.0, panel_sat=(0.9, 0.98), panel_val=(0.4, 0.5),
-        saturation_gain=(0.9, 1.1), gamma=(0.9, 1.1), noise_sigma=0.012,
-        blur_sigma=(0.5, 3.0), motion_blur=(0.0, 6.0), jpeg_quality=(80, 95)),
-    'AppleB': SpeciesProfile(
-        name='AppleB', sunny=True, panel=True,
-        flower_radius=24.0, flower_radius_sigma=0.40, coverage=(0.01, 0.04),
-        cluster_size=(2, 6), bud_fraction=0.6,
-        petal_hues=((0.75, 50.0, 25.0), (0.15, 200.0, 30.0), (0.10, 345.0, 15.0)),
-        petal_sat=(0.02, 0.10), petal_val=(0.82, 1.0),
-        bud_hue=(348.0, 10.0), bud_sat=(0.3, 0.6), bud_val=(0.7, 0.95),
-        centre_hue=58.0, petal_shape=(0.50, 0.40),
-        leaf_cover=0.30, leaf_length=90.0, leaf_hue=(88.0, 14.0),
-        leaf_sat=(0.4, 0.8), leaf_val=(0.25, 0.7),
-        shadow_fraction=0.3, specular_fraction=0.25,
-        branch_count=(3, 5), twig_count=(2, 4), branch_width=16.0,
-        branch_val=(0.18, 0.4), branch_hue=28.0, branch_sat=(0.2, 0.45),
-        horizon=(0.0, 0.08), sky_hue=210.0, sky_sat=(0.3, 0.5), sky_val=(0.8, 0.95),
-        far_val=(0.3, 0.5), ground_hue=40.0, ground_sat=(0.3, 0.5), ground_val=(0.35, 0.55),
-        panel_hue=221.0, panel_sat=(0.93, 1.0), panel_val=(0.40, 0.50),
-        saturation_gain=(0.95, 1.05), gamma=(0.95, 1.05), noise_sigma=0.015,
-        blur_sigma=(0.4, 1.2), motion_blur=(0.0, 8.0), jpeg_quality=(75, 92)),
-    'Peach': SpeciesProfile(
-        name='Peach', sunny=False, panel=False,
-        flower_radius=20.0, flower_radius_sigma=0.35, coverage=(0.01, 0.04),
-        cluster_size=(1, 3), bud_fraction=0.5,
-        petal_hues=((1.0, 326.0, 8.0),), petal_sat=(0.15, 0.30), petal_val=(0.42, 0.62),
-        bud_hue=(330.0, 8.0), bud_sat=(0.35, 0.6), bud_val=(0.35, 0.55),
-        centre_hue=20.0, petal_shape=(0.50, 0.38),
-        leaf_cover=0.05, leaf_length=60.0, leaf_hue=(85.0, 12.0),
-        leaf_sat=(0.2, 0.45), leaf_val=(0.2, 0.45),
-        shadow_fraction=0.2, specular_fraction=0.0,
-        branch_count=(5, 9), twig_count=(4, 8), branch_width=12.0,
-        branch_val=(0.10, 0.30), branch_hue=15.0, branch_sat=(0.15, 0.35),
-        horizon=(0.45, 0.75), sky_hue=215.0, sky_sat=(0.02, 0.08), sky_val=(0.65, 0.85),
-        far_val=(0.2, 0.35), ground_hue=35.0, ground_sat=(0.1, 0.25), ground_val=(0.2, 0.4),
-        panel_hue=220.0, panel_sat=(0.9, 0.98), panel_val=(0.4, 0.5),
-        saturation_gain=(0.8, 1.0), gamma=(1.0, 1.15), noise_sigma=0.015,
-        blur_sigma=(0.4, 1.2), motion_blur=(0.0, 3.0), jpeg_quality=(75, 92)),
-    'Pear': SpeciesProfile(
-        name='Pear', sunny=False, panel=False,
-        flower_radius=22.0, flower_radius_sigma=0.35, coverage=(0.015, 0.05),
-        cluster_size=(3, 8), bud_fraction=0.2,
-        petal_hues=((0.3, 60.0, 30.0), (0.5, 210.0, 35.0), (0.2, 300.0, 30.0)),
-        petal_sat=(0.02, 0.07), petal_val=(0.75, 0.97),
-        bud_hue=(60.0, 20.0), bud_sat=(0.05, 0.2), bud_val=(0.75, 0.95),
-        centre_hue=330.0, petal_shape=(0.48, 0.42),
-        leaf_cover=0.25, leaf_length=70.0, leaf_hue=(80.0, 12.0),
-        leaf_sat=(0.25, 0.5), leaf_val=(0.25, 0.5),
-        shadow_fraction=0.2, specular_fraction=0.0,
-        branch_count=(6, 10), twig_count=(4, 8), branch_width=12.0,
-        branch_val=(0.2, 0.38), branch_hue=30.0, branch_sat=(0.08, 0.2),
-        horizon=(0.05, 0.25), sky_hue=210.0, sky_sat=(0.02, 0.08), sky_val=(0.6, 0.8),
-        far_val=(0.3, 0.45), ground_hue=60.0, ground_sat=(0.1, 0.25), ground_val=(0.3, 0.45),
-        panel_hue=220.0, panel_sat=(0.9, 0.98), panel_val=(0.4, 0.5),
-        saturation_gain=(0.85, 1.0), gamma=(1.0, 1.1), noise_sigma=0.015,
-        blur_sigma=(0.4, 1.2), motion_blur=(0.0, 3.0), jpeg_quality=(75, 92)),
-}
+APPLE_A = SpeciesProfile(name='AppleA', sunny=True, panel=False)
+
+APPLE_B = replace(
+    APPLE_A, name='AppleB', panel=True,
+    flower_radius=24.0, flower_radius_sigma=0.4, coverage=(0.01, 0.04), visible_fraction=0.3,
+    bud_fraction=0.6, petal_hues=((0.9, 50.0, 12.0), (0.1, 20.0, 15.0)),
+    petal_sat=(0.03, 0.09), petal_val=(0.92, 1.0), pink_prob=0.05, shade_tint=0.0,
+    centre_hue=58.0, leaf_cover=0.22, canopy_bias=-0.5, leaf_length=90.0,
+    leaf_hue=(88.0, 14.0), leaf_sat=(0.35, 0.7), leaf_val=(0.3, 0.7),
+    specular_fraction=0.25, branch_count=(3, 5), twig_count=(2, 4), branch_width=16.0,
+    front_leaves=0.3, horizon=(0.0, 0.08), far_blossoms=False, panel_sat=(1.05, 1.2),
+    panel_sat_spread=(0.3, 0.5),
+    noise_sigma=0.015, blur_sigma=(0.4, 1.2), motion_blur=(0.0, 3.0), jpeg_quality=(75, 92))
+
+PEACH = replace(
+    APPLE_A, name='Peach', sunny=False,
+    flower_radius=20.0, flower_radius_sigma=0.35, coverage=(0.01, 0.04), visible_fraction=0.3,
+    cluster_size=(1, 3), bud_fraction=0.5, petal_hues=((1.0, 327.0, 6.0),),
+    petal_sat=(0.15, 0.28), petal_val=(0.55, 0.72), pink_prob=0.0, shade_tint=0.0,
+    aged_fraction=0.03, inner_tint=0.2, centre_hue=340.0, centre_scale=(0.15, 0.22),
+    stamen_hue=345.0, stamen_sat=0.45, stamen_count=8, centre_sat=0.4,
+    bud_hue=(332.0, 6.0), bud_sat=(0.35, 0.55), bud_val=(0.35, 0.55), petal_shape=(0.5, 0.38),
+    leaf_cover=0.05, canopy_bias=-1.0, leaf_length=60.0, leaf_hue=(80.0, 10.0),
+    leaf_sat=(0.2, 0.4), leaf_val=(0.25, 0.45), specular_fraction=0.0, trunk_count=(0, 1),
+    branch_count=(5, 9), twig_count=(4, 8), branch_width=12.0, branch_hue=(355.0, 12.0),
+    branch_sat=(0.12, 0.3), branch_val=(0.12, 0.3), wires=False, front_leaves=0.1,
+    horizon=(0.45, 0.7), far_band=(0.1, 0.25), sky_hue=250.0, sky_sat=(0.05, 0.1),
+    sky_val=(0.7, 0.85), clouds=(0.0, 0.25), far_hue=(320.0, 20.0), far_sat=(0.04, 0.12),
+    far_val=(0.25, 0.4), ground_hues=((0.6, 345.0, 10.0), (0.4, 30.0, 10.0)),
+    ground_sat=(0.1, 0.22), ground_val=(0.2, 0.35),
+    saturation_gain=(0.8, 1.0), gamma=(1.0, 1.15), noise_sigma=0.015,
+    blur_sigma=(0.4, 1.2), motion_blur=(0.0, 3.0), jpeg_quality=(75, 92))
+
+PEAR = replace(
+    APPLE_A, name='Pear', sunny=False,
+    flower_radius=22.0, flower_radius_sigma=0.35, coverage=(0.015, 0.05), visible_fraction=0.3,
+    cluster_size=(3, 8), bud_fraction=0.2,
+    petal_hues=((0.25, 50.0, 25.0), (0.6, 215.0, 25.0), (0.15, 290.0, 25.0)),
+    petal_sat=(0.0, 0.05), petal_val=(0.82, 1.0), pink_prob=0.0, shade_tint=0.0,
+    aged_fraction=0.03, inner_tint=0.1, centre_hue=70.0, stamen_hue=340.0, stamen_sat=0.55,
+    bud_hue=(60.0, 20.0), bud_sat=(0.05, 0.2), bud_val=(0.75, 0.95), petal_shape=(0.48, 0.42),
+    leaf_cover=0.25, canopy_bias=0.0, leaf_length=70.0, leaf_hue=(78.0, 10.0),
+    leaf_sat=(0.25, 0.45), leaf_val=(0.3, 0.55), specular_fraction=0.0, trunk_count=(0, 1),
+    branch_count=(6, 10), twig_count=(4, 8), branch_width=12.0, branch_hue=(215.0, 15.0),
+    branch_sat=(0.04, 0.12), branch_val=(0.25, 0.4), wires=False, front_leaves=0.3,
+    horizon=(0.05, 0.25), far_band=(0.05, 0.2), sky_hue=210.0, sky_sat=(0.02, 0.08),
+    sky_val=(0.6, 0.75), clouds=(0.0, 0.25), far_hue=(215.0, 15.0), far_sat=(0.05, 0.12),
+    far_val=(0.35, 0.55), ground_hues=((0.5, 45.0, 12.0), (0.3, 20.0, 10.0), (0.2, 220.0, 15.0)),
+    ground_sat=(0.08, 0.25), ground_val=(0.3, 0.55),
+    saturation_gain=(0.85, 1.0), gamma=(1.0, 1.1), noise_sigma=0.015,
+    blur_sigma=(0.4, 1.2), motion_blur=(0.0, 3.0), jpeg_quality=(75, 92))
+
+PROFILES = {p.name: p for p in (APPLE_A, APPLE_B, PEACH, PEAR)}

@@ -29,9 +29,6 @@ FLOWER_MASK_CLASSES = (FLOWER, BUD)
 
 _SHIFT = 3                      # sub-pixel bits for cv2 drawing
 _ONE = 1 << _SHIFT
-# Visible share of a drawn flower's disc area (foreshortening, cluster overlap, occlusion),
-# measured on rendered AppleA sets; turns a target coverage into a number of flowers.
-_VISIBLE_FRACTION = 0.25
 
 
 @dataclass
@@ -64,7 +61,21 @@ def hsv_to_rgb(h, s, v):
 
 
 def _color255(rgb):
-    return tuple(float(c) for c in np.clip(np.asarray(rgb) * 255.0, 0, 255))
+    return tuple(min(255.0, max(0.0, float(c) * 255.0)) for c in rgb)
+
+
+def gaussian_blur(image, sigma):
+    """Gaussian blur; large sigmas run on a downscaled copy (same look, a fraction of the cost)."""
+    if sigma < 0.3:
+        return image
+    if sigma <= 4.0:
+        return cv2.GaussianBlur(image, (0, 0), sigma)
+    h, w = image.shape[:2]
+    f = sigma / 2.0
+    small = cv2.resize(image, (max(1, int(round(w / f))), max(1, int(round(h / f)))),
+                       interpolation=cv2.INTER_AREA)
+    small = cv2.GaussianBlur(small, (0, 0), sigma / f * 0.9)
+    return cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
 
 
 def _sample_mixture(rng, mixture, n):
@@ -81,19 +92,26 @@ def _uniform(rng, lo_hi, n=None):
 
 # ------------------------------------------------------------------------------- shapes
 
-def _leaf_template(k=18):
-    t = np.linspace(0, 2 * np.pi, k, endpoint=False)
-    x = np.cos(t)
-    # Pointed tip at +x, rounded base at -x.
-    y = np.sin(t) * (1.0 - np.abs(x) ** 2) ** 0.35 * (1.0 - 0.3 * x)
-    return np.stack([x, y], axis=1) * 0.5          # length 1, width ~1 before aspect
+def _leaf_outline(t, tip, base):
+    """Return a leaf outline (length 1 along x, tip at +x).
 
-
-def _half_leaf_template(k=10):
-    t = np.linspace(0, np.pi, k)
+    ``tip`` sharpens the tip; ``base`` widens the base side (ovate) or, negative, the tip side.
+    """
     x = np.cos(t)
-    y = np.sin(t) * (1.0 - np.abs(x) ** 2) ** 0.35 * (1.0 - 0.3 * x)
+    y = np.sin(t) * (1.0 - np.abs(x) ** 2) ** tip * (1.0 - base * x)
     return np.stack([x, y], axis=1) * 0.5
+
+
+# Elliptic, ovate and lanceolate leaves: (tip sharpness, base width skew).
+_LEAF_KINDS = ((0.35, 0.3), (0.45, 0.45), (0.6, 0.1))
+
+
+def _leaf_templates(k=18, half_k=10):
+    full = np.stack([_leaf_outline(np.linspace(0, 2 * np.pi, k, endpoint=False), *kind)
+                     for kind in _LEAF_KINDS])
+    half = np.stack([_leaf_outline(np.linspace(0, np.pi, half_k), *kind)
+                     for kind in _LEAF_KINDS])
+    return full, half
 
 
 def _ellipse_template(k=16):
@@ -101,8 +119,7 @@ def _ellipse_template(k=16):
     return np.stack([np.cos(t), np.sin(t)], axis=1)
 
 
-_LEAF = _leaf_template()
-_HALF_LEAF = _half_leaf_template()
+_LEAF, _HALF_LEAF = _leaf_templates()
 _CIRCLE = _ellipse_template(16)
 _CIRCLE_SMALL = _ellipse_template(10)
 
@@ -143,11 +160,10 @@ def _describe_trees(rng, prof, hn, wn):
     bw = prof.branch_width
 
     def colour():
-        hue = prof.branch_hue + 10 * rng.standard_normal()
+        hue = prof.branch_hue[0] + prof.branch_hue[1] * rng.standard_normal()
         return hsv_to_rgb(hue, _uniform(rng, prof.branch_sat), _uniform(rng, prof.branch_val))
 
-    n_trunks = int(rng.integers(1, 3)) if prof.name in ('AppleA', 'AppleB') else int(
-        rng.integers(0, 2))
+    n_trunks = int(rng.integers(prof.trunk_count[0], prof.trunk_count[1] + 1))
     trunk_x = []
     for _ in range(n_trunks):
         x0 = rng.uniform(0.15, 0.85) * wn
@@ -239,7 +255,7 @@ def _describe_flowers(rng, prof, hn, wn, spurs, layout_mask):
             ys.append(c[1] + dist * np.sin(ang))
             rs.append(rr)
             cl.append(np.full(n, k))
-            area += float(np.sum(np.pi * rr ** 2)) * _VISIBLE_FRACTION
+            area += float(np.sum(np.pi * rr ** 2)) * prof.visible_fraction
             k += 1
         cx = np.concatenate(xs) if xs else np.zeros(0)
         cy = np.concatenate(ys) if ys else np.zeros(0)
@@ -252,14 +268,17 @@ def _describe_flowers(rng, prof, hn, wn, spurs, layout_mask):
         'tilt': np.clip(np.sqrt(rng.uniform(0.05, 1.0, n)), 0.25, 1.0),
         'tilt_axis': rng.uniform(0, np.pi, n),
         'hue': _sample_mixture(rng, prof.petal_hues, n),
-        'sat': _uniform(rng, prof.petal_sat, n),
+        # Skewed towards the low end: most petals near white, a tail of tinted ones.
+        'sat': prof.petal_sat[0] + (prof.petal_sat[1] - prof.petal_sat[0]) * rng.random(n) ** 2,
         'val': _uniform(rng, prof.petal_val, n),
         'z': rng.uniform(0.55, 1.0, n),
         'petal_jitter': rng.normal(0, 0.12, (n, 5)),
         'petal_scale': np.exp(rng.normal(0, 0.08, (n, 5))),
         'petal_val': rng.normal(0, 0.03, (n, 5)),
-        'centre_scale': rng.uniform(0.18, 0.28, n),
-        'aged': rng.random(n) < (0.15 if prof.name.startswith('Apple') else 0.05),
+        'centre_scale': _uniform(rng, prof.centre_scale, n),
+        'aged': rng.random(n) < prof.aged_fraction,
+        'pinkness': np.where(rng.random(n) < prof.pink_prob, _uniform(rng, prof.pink_amount, n),
+                             0.0),
         'stamen_seed': rng.integers(0, 2 ** 31, n),
     }
     # Buds near the flower clusters (and some on their own on spurs).
@@ -341,8 +360,27 @@ def _describe_leaves(rng, prof, hn, wn, spurs, flowers, density):
         'squash': np.clip(np.sqrt(rng.uniform(0.05, 1.0, n)), 0.2, 1.0),
         'squash_axis': rng.uniform(0, np.pi, n), 'hue': hue,
         'sat': _uniform(rng, prof.leaf_sat, n), 'val': _uniform(rng, prof.leaf_val, n),
-        'z': z, 'kind': kind, 'half_gain': rng.uniform(0.75, 1.1, n),
+        'z': z, 'kind': kind, 'shape': rng.integers(0, len(_LEAF_KINDS), n),
+        'half_gain': rng.uniform(0.75, 1.1, n),
         'spec_strength': rng.uniform(0.45, 0.9, n), 'spec_hue': rng.normal(170, 30, n)}
+
+
+def _describe_front_leaves(rng, prof, hn, wn):
+    """Big, defocused leaves right in front of the lens (hand-held shots)."""
+    n = int(rng.poisson(prof.front_leaves))
+    side = rng.integers(0, 4, n)
+    u = rng.random(n)
+    x = np.where(side == 0, 0.0, np.where(side == 1, 1.0, u)) * wn
+    y = np.where(side == 2, 0.0, np.where(side == 3, 1.0, u)) * hn
+    x += rng.normal(0, 0.08, n) * wn
+    y += rng.normal(0, 0.08, n) * hn
+    return {
+        'cx': x, 'cy': y, 'length': prof.leaf_length * rng.uniform(2.5, 6.0, n),
+        'aspect': rng.uniform(0.4, 0.6, n), 'angle': rng.uniform(0, 2 * np.pi, n),
+        'shape': rng.integers(0, len(_LEAF_KINDS), n),
+        'rgb': hsv_to_rgb(rng.normal(prof.leaf_hue[0], prof.leaf_hue[1], n),
+                          _uniform(rng, prof.leaf_sat, n), _uniform(rng, prof.leaf_val, n) * 0.7),
+        'blur': rng.uniform(0.004, 0.012, n) * wn}
 
 
 def _describe(rng, prof, hn, wn, layout_mask):
@@ -354,44 +392,63 @@ def _describe(rng, prof, hn, wn, layout_mask):
     desc['sky_bottom'] = hsv_to_rgb(prof.sky_hue - 8 + 4 * rng.standard_normal(),
                                     _uniform(rng, prof.sky_sat) * 0.6,
                                     min(1.0, _uniform(rng, prof.sky_val) * 1.05))
-    desc['clouds'] = rng.uniform(0.0, 0.7) if prof.sunny else rng.uniform(0.0, 0.25)
-    desc['far_band'] = rng.uniform(0.08, 0.3)
-    desc['far_colour'] = hsv_to_rgb(rng.normal(prof.leaf_hue[0], 8), rng.uniform(0.25, 0.55),
-                                    _uniform(rng, prof.far_val))
+    desc['clouds'] = _uniform(rng, prof.clouds)
+    desc['cloud_colour'] = hsv_to_rgb(prof.sky_hue, rng.uniform(0.0, 0.05),
+                                      min(1.0, prof.sky_val[1] * rng.uniform(0.95, 1.05)))
+    desc['far_band'] = _uniform(rng, prof.far_band)
+    desc['far_crowns'] = (rng.uniform(3, 9), rng.uniform(0, 2 * np.pi), rng.uniform(0.1, 0.35))
+    desc['far_colour'] = hsv_to_rgb(rng.normal(prof.far_hue[0], prof.far_hue[1]),
+                                    _uniform(rng, prof.far_sat), _uniform(rng, prof.far_val))
     desc['far_texture'] = str(rng.choice(['foliage', 'foliage2', 'bokeh', 'bokeh2']))
-    desc['far_blur'] = rng.uniform(4.0, 14.0)
-    desc['ground_texture'] = str(rng.choice(['grass', 'gravel']))
-    desc['ground_colour'] = hsv_to_rgb(prof.ground_hue + 12 * rng.standard_normal(),
+    desc['far_period'] = rng.uniform(0.1, 0.3) * wn
+    desc['far_blur'] = rng.uniform(3.0, 10.0) * wn / 5184 * 2
+    n_trunks = int(rng.integers(0, 8))
+    desc['far_trunks'] = [(rng.uniform(0, 1), rng.uniform(0.004, 0.01) * wn,
+                           rng.uniform(0.1, 0.3)) for _ in range(n_trunks)]
+    n_specks = int(rng.integers(0, 400)) if prof.far_blossoms else 0
+    desc['far_specks'] = rng.random((n_specks, 2))
+    desc['far_speck_r'] = prof.flower_radius * rng.uniform(0.15, 0.35)
+    desc['far_speck_colour'] = hsv_to_rgb(rng.uniform(0, 360), rng.uniform(0.0, 0.1),
+                                          rng.uniform(0.6, 0.9))
+    desc['ground_texture'] = str(rng.choice(['grass', 'grass', 'gravel']))
+    desc['ground_period'] = rng.uniform(0.08, 0.2) * wn
+    desc['ground_colour'] = hsv_to_rgb(_sample_mixture(rng, prof.ground_hues, 1)[0],
                                        _uniform(rng, prof.ground_sat),
                                        _uniform(rng, prof.ground_val))
-    desc['panel_top'] = rng.uniform(-0.05, 0.06)
-    desc['panel_bottom'] = rng.uniform(0.9, 1.08)
-    desc['panel_colour'] = hsv_to_rgb(prof.panel_hue + 2 * rng.standard_normal(),
-                                      _uniform(rng, prof.panel_sat), _uniform(rng, prof.panel_val))
-    desc['panel_gradient'] = rng.uniform(-0.12, 0.12, 2)
+    desc['panel_top'] = _uniform(rng, prof.panel_cover[:2])
+    desc['panel_bottom'] = _uniform(rng, prof.panel_cover[2:])
+    desc['panel_hsv'] = (prof.panel_hue + 3 * rng.standard_normal(),
+                         _uniform(rng, prof.panel_sat), _uniform(rng, prof.panel_val))
+    desc['panel_hue_spread'] = rng.uniform(4.0, 12.0)
+    desc['panel_sat_spread'] = _uniform(rng, prof.panel_sat_spread)
+    desc['panel_folds'] = rng.uniform(0.02, 0.1)
+    desc['panel_gradient'] = rng.uniform(-0.15, 0.15, 2)
     desc['wires'] = [(rng.uniform(0.1, 0.9), rng.uniform(-0.03, 0.03), rng.uniform(2.0, 6.0),
                       rng.uniform(0.25, 0.9))
-                     for _ in range(int(rng.integers(0, 3)) if prof.name != 'Peach' else 0)]
+                     for _ in range(int(rng.integers(0, 3)) if prof.wires else 0)]
     desc['branches'] = _describe_trees(rng, prof, hn, wn)
     desc['branch_z'] = rng.uniform(0.2, 0.55, len(desc['branches']))
     spurs = _spur_points(rng, desc['branches'], prof.leaf_length * 1.2, hn, wn)
     desc['flowers'], desc['buds'] = _describe_flowers(rng, prof, hn, wn, spurs, layout_mask)
     nf = len(desc['flowers']['cx'])
-    desc['stamens'] = np.stack([rng.uniform(0, 2 * np.pi, (nf, 12)),
-                                rng.uniform(0.1, 0.32, (nf, 12))], -1)
+    k = prof.stamen_count
+    desc['stamens'] = np.stack([rng.uniform(0, 2 * np.pi, (nf, k)),
+                                rng.uniform(0.08, 0.26, (nf, k))], -1)
     # Canopy density and light fields on fixed grids (resolution independent).
-    bias = {'AppleA': 0.6, 'AppleB': -0.5, 'Peach': -1.0, 'Pear': 0.0}[prof.name]
     dens = rng.standard_normal((6, 9))
     dens = cv2.resize(dens, (36, 24), interpolation=cv2.INTER_CUBIC)
-    desc['density'] = 1.0 / (1.0 + np.exp(-2.0 * (dens + bias)))
+    desc['density'] = 1.0 / (1.0 + np.exp(-2.0 * (dens + prof.canopy_bias)))
     desc['leaves'] = _describe_leaves(rng, prof, hn, wn, spurs, desc['flowers'],
                                       desc['density'])
     light = cv2.resize(rng.standard_normal((5, 7)), (28, 20), interpolation=cv2.INTER_CUBIC)
     desc['light'] = 1.0 / (1.0 + np.exp(-3.0 * (light + 0.4))) if prof.sunny else \
         0.8 + 0.2 / (1.0 + np.exp(-light))
+    desc['light_dir'] = rng.uniform(0, 2 * np.pi)
+    desc['back_layer'] = (rng.uniform(0.1, 0.4), rng.uniform(0.0, 0.004) * wn)
+    desc['front'] = _describe_front_leaves(rng, prof, hn, wn)
     desc['saturation_gain'] = _uniform(rng, prof.saturation_gain)
     desc['gamma'] = _uniform(rng, prof.gamma)
-    desc['white_balance'] = np.exp(rng.normal(0, 0.025, 3))
+    desc['white_balance'] = np.array(prof.cast) * np.exp(rng.normal(0, 0.006, 3))
     desc['vignette'] = rng.uniform(0.0, 0.25)
     desc['blur'] = _uniform(rng, prof.blur_sigma)
     desc['motion'] = (_uniform(rng, prof.motion_blur), rng.uniform(0, np.pi))
@@ -408,57 +465,109 @@ def _field_at(grid, x, y, hn, wn):
 
 # ------------------------------------------------------------------------------- rasterising
 
-def _render_background(rng, prof, desc, shape, sx, sy, s):
+def _render_background(rng, prof, desc, shape, s):
+    """Sky, far orchard rows, ground (or the AppleB panel): float32 image and labels.
+
+    The background is out of focus, so it is painted at a reduced size (factor ``f`` from its
+    blur) and upsampled; the labels are computed at full size from the same curves.
+    """
     h, w = shape
-    yy = (np.arange(h, dtype=np.float32) + 0.5) / h
-    image = np.empty((h, w, 3), np.float32)
-    labels = np.empty((h, w), np.uint8)
+    sigma = desc['far_blur'] * s
+    f = float(np.clip(sigma / 1.5, 1.0, 4.0))
+    bh, bw = max(8, int(math.ceil(h / f))), max(8, int(math.ceil(w / f)))
+    sb = s * bh / h
+    yy = (np.arange(bh, dtype=np.float32) + 0.5) / bh
     # Sky: gradient and clouds.
     t = yy[:, None, None]
-    sky = desc['sky_top'][None, None] * (1 - t) + desc['sky_bottom'][None, None] * t
-    sky = np.broadcast_to(sky, (h, w, 3)).astype(np.float32)
-    cloud = _tex.smooth_noise(rng, shape, (4, 6), octaves=4)
+    sky = (desc['sky_top'][None, None] * (1 - t) + desc['sky_bottom'][None, None] * t).astype(
+        np.float32)
+    cloud = _tex.smooth_noise(rng, (bh, bw), (4, 6), octaves=4)
     amount = np.clip((cloud - (1.0 - 2.0 * desc['clouds'])) * 0.8, 0, 1)[..., None]
-    white = np.array([0.93, 0.94, 0.96], np.float32)
-    sky = sky * (1 - amount) + white * amount * float(desc['sky_bottom'].max())
-    image[:] = sky
-    labels[:] = SKY
-    # Far orchard rows along the horizon, then the ground.
-    horizon = desc['horizon'] + 0.03 * _tex.smooth_noise(rng, (1, w), (1, 8), octaves=3)[0]
-    wave = _tex.smooth_noise(rng, (1, w), (1, 12), octaves=3)[0]
-    top = horizon - desc['far_band'] * (1 + 0.5 * wave)
-    far = _tex.texture_patch(rng, desc['far_texture'], shape, 420 * s)
-    lum = far.mean(axis=2, keepdims=True)
-    far = desc['far_colour'][None, None].astype(np.float32) * (0.4 + 1.2 * lum / max(
-        float(lum.mean()), 1e-3))
-    ground = _tex.texture_patch(rng, desc['ground_texture'], shape, 700 * s)
-    glum = ground.mean(axis=2, keepdims=True)
-    ground = desc['ground_colour'][None, None].astype(np.float32) * (
-        0.5 + glum / max(float(glum.mean()), 1e-3) * 0.5)
-    ground *= (0.85 + 0.3 * yy[:, None, None])
-    row = yy[:, None]
-    far_mask = (row >= top[None, :]) & (row < horizon[None, :])
-    ground_mask = row >= horizon[None, :]
-    image[far_mask] = far[far_mask]
-    labels[far_mask] = LEAF
-    image[ground_mask] = ground[ground_mask]
-    labels[ground_mask] = GROUND
-    sigma = desc['far_blur'] * s
-    if sigma > 0.5:
-        image = cv2.GaussianBlur(image, (0, 0), sigma)
+    white = desc['cloud_colour'].astype(np.float32)
+    image = sky + (white - sky) * amount
+    # Far orchard rows along the horizon (photo foliage texture, blossom speckles, trunks),
+    # then the ground; all defocused together.
+    horizon = desc['horizon'] + 0.03 * _tex.smooth_noise(rng, (1, bw), (1, 8), octaves=3)[0]
+    wave = _tex.smooth_noise(rng, (1, bw), (1, 12), octaves=3)[0]
+    n_crowns, phase, depth = desc['far_crowns']
+    crowns = np.abs(np.sin(np.linspace(0, np.pi * n_crowns, bw) + phase)) ** 0.6
+    top = horizon - desc['far_band'] * (1 - depth + depth * crowns + 0.1 * wave)
+    r0 = int(np.clip(np.floor(top.min() * bh), 0, bh))
+    r1 = int(np.clip(np.ceil(horizon.max() * bh), 0, bh))
+    if r1 > r0:
+        far = _tex.texture_patch(rng, desc['far_texture'], (r1 - r0, bw),
+                                 desc['far_period'] * sb)
+        lum = far.mean(axis=2, keepdims=True)
+        far = desc['far_colour'][None, None].astype(np.float32) * (
+            0.35 + 0.65 * lum / max(float(lum.mean()), 1e-3))
+        row = yy[r0:r1, None]
+        far_mask = (row >= top[None, :]) & (row < horizon[None, :])
+        image[r0:r1][far_mask] = far[far_mask]
+    g0 = int(np.clip(np.floor(horizon.min() * bh), 0, bh))
+    if g0 < bh:
+        ground = _tex.texture_patch(rng, desc['ground_texture'], (bh - g0, bw),
+                                    desc['ground_period'] * sb)
+        glum = ground.mean(axis=2, keepdims=True)
+        ground = desc['ground_colour'][None, None].astype(np.float32) * (
+            0.45 + 0.55 * glum / max(float(glum.mean()), 1e-3))
+        ground *= (0.8 + 0.35 * yy[g0:, None, None])
+        ground_mask = yy[g0:, None] >= horizon[None, :]
+        image[g0:][ground_mask] = ground[ground_mask]
+    xs_b = np.linspace(0, 1, bw)
+    for x, width, val in desc['far_trunks']:
+        th = max(1, int(round(width * sb)))
+        yt = int(np.interp(x, xs_b, top) * bh * _ONE)
+        yb = int(np.interp(x, xs_b, horizon) * bh * _ONE)
+        x0 = int(x * bw * _ONE)
+        cv2.line(image, (x0, yt), (x0, yb), (val, val * 0.95, val * 0.9), th, cv2.LINE_8, _SHIFT)
+    sp = desc['far_specks']
+    if len(sp):
+        t0 = np.interp(sp[:, 0], xs_b, top)
+        ys = (t0 + sp[:, 1] * (np.interp(sp[:, 0], xs_b, horizon) - t0)) * bh
+        xs = sp[:, 0] * bw
+        rad = max(1, int(round(desc['far_speck_r'] * sb)))
+        col = tuple(float(c) for c in desc['far_speck_colour'])
+        for x, y in zip(xs.astype(int), ys.astype(int)):
+            cv2.circle(image, (int(x), int(y)), rad, col, -1, cv2.LINE_8)
+    image = gaussian_blur(image, sigma * bh / h)
+    if (bh, bw) != (h, w):
+        image = cv2.resize(image, (w, h), interpolation=cv2.INTER_LINEAR)
+    # Labels at full size from the same curves.
+    xs_f = np.linspace(0, 1, w)
+    top_f = np.interp(xs_f, xs_b, top).astype(np.float32)
+    hor_f = np.interp(xs_f, xs_b, horizon).astype(np.float32)
+    row = ((np.arange(h, dtype=np.float32) + 0.5) / h)[:, None]
+    labels = np.full((h, w), SKY, np.uint8)
+    labels[(row >= top_f[None, :]) & (row < hor_f[None, :])] = LEAF
+    labels[row >= hor_f[None, :]] = GROUND
     if prof.panel:
-        top_p = int(round(desc['panel_top'] * h))
-        bot_p = int(round(desc['panel_bottom'] * h))
-        y0, y1 = max(0, top_p), min(h, bot_p)
+        y0 = max(0, int(round(desc['panel_top'] * h)))
+        y1 = min(h, int(round(desc['panel_bottom'] * h)))
         if y1 > y0:
-            gx, gy = desc['panel_gradient']
-            xx = np.linspace(-1, 1, w, dtype=np.float32)[None, :]
-            yp = np.linspace(-1, 1, y1 - y0, dtype=np.float32)[:, None]
-            shade = 1.0 + gx * xx + gy * yp
-            shade = shade + 0.03 * _tex.smooth_noise(rng, (y1 - y0, w), (3, 20), octaves=2)
-            image[y0:y1] = desc['panel_colour'][None, None].astype(np.float32) * shade[..., None]
+            image[y0:y1] = _panel(rng, desc, (y1 - y0, w))
             labels[y0:y1] = PANEL
     return image, labels
+
+
+def _panel(rng, desc, shape):
+    """Paint the AppleB background unit: a blue, unevenly lit cloth panel with soft folds."""
+    h, w = shape
+    ph, pw = max(8, h // 4), max(8, w // 4)           # smooth: paint at 1/4 size
+    gx, gy = desc['panel_gradient']
+    xx = np.linspace(-1, 1, pw, dtype=np.float32)[None, :]
+    yp = np.linspace(-1, 1, ph, dtype=np.float32)[:, None]
+    shade = 1.0 + gx * xx + gy * yp
+    folds = _tex.smooth_noise(rng, (ph, pw), (2, 14), octaves=2)
+    shade = shade + desc['panel_folds'] * folds
+    sat_field = _tex.smooth_noise(rng, (ph, pw), (3, 6), octaves=2)
+    hue_field = _tex.smooth_noise(rng, (ph, pw), (3, 6), octaves=2)
+    hue, sat, val = desc['panel_hsv']
+    hsv = np.empty((ph, pw, 3), np.float32)
+    hsv[..., 0] = np.mod(hue + desc['panel_hue_spread'] * hue_field, 360.0)
+    hsv[..., 1] = np.clip(sat + desc['panel_sat_spread'] * sat_field, 0, 1)
+    hsv[..., 2] = np.clip(val * shade, 0, 1)
+    rgb = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)
+    return cv2.resize(rgb, (w, h), interpolation=cv2.INTER_LINEAR)
 
 
 def _to_px(points, sx, sy):
@@ -473,19 +582,22 @@ def _render_objects(canvas, labels, prof, desc, sx, sy, s, hn, wn):
     lm = _affine(leaves['angle'], leaves['length'], leaves['length'] * leaves['aspect'],
                  leaves['squash'], leaves['squash_axis'])
     centres = np.stack([leaves['cx'], leaves['cy']], 1)
-    leaf_poly = _to_px(np.einsum('kj,nij->nki', _LEAF, lm) + centres[:, None], sx, sy)
-    half_poly = _to_px(np.einsum('kj,nij->nki', _HALF_LEAF, lm) + centres[:, None], sx, sy)
-    spec_tpl = _HALF_LEAF * np.array([0.7, 0.55]) + np.array([0.08, 0.03])
-    spec_poly = _to_px(np.einsum('kj,nij->nki', spec_tpl, lm) + centres[:, None], sx, sy)
+    shape_kind = leaves['shape']
+    leaf_poly = _to_px(np.einsum('nkj,nij->nki', _LEAF[shape_kind], lm) + centres[:, None],
+                       sx, sy)
+    half_poly = _to_px(np.einsum('nkj,nij->nki', _HALF_LEAF[shape_kind], lm)
+                       + centres[:, None], sx, sy)
+    spec_tpl = _HALF_LEAF[shape_kind] * np.array([0.7, 0.55]) + np.array([0.08, 0.03])
+    spec_poly = _to_px(np.einsum('nkj,nij->nki', spec_tpl, lm) + centres[:, None], sx, sy)
     rib = _to_px(np.einsum('kj,nij->nki', np.array([[0.5, 0.0], [-0.5, 0.0]]), lm)
                  + centres[:, None], sx, sy)
     lit = _field_at(light, leaves['cx'], leaves['cy'], hn, wn)
-    depth = 0.55 + 0.45 * leaves['z'] if sunny else 0.75 + 0.25 * leaves['z']
-    val = leaves['val'] * depth * ((0.35 + 0.65 * lit) if sunny else lit)
+    depth = 0.8 + 0.2 * leaves['z'] if sunny else 0.85 + 0.15 * leaves['z']
+    val = leaves['val'] * depth * ((0.55 + 0.45 * lit) if sunny else lit)
     hue = leaves['hue'].copy()
     shadow = leaves['kind'] == 1
-    val[shadow] *= 0.45
-    hue[shadow] += 8
+    val[shadow] *= prof.shadow_gain
+    hue[shadow] += prof.shadow_hue
     leaf_rgb = hsv_to_rgb(hue, leaves['sat'], val)
     half_rgb = leaf_rgb * leaves['half_gain'][:, None]
     spec_rgb = hsv_to_rgb(leaves['spec_hue'], 0.12, 0.97)
@@ -519,11 +631,28 @@ def _render_objects(canvas, labels, prof, desc, sx, sy, s, hn, wn):
     st_xy = np.einsum('nmj,nij->nmi', st_local, fm) + fc[:, None]
     st_px = _to_px(st_xy, sx, sy)
     flit = _field_at(light, flowers['cx'], flowers['cy'], hn, wn)
-    fval = flowers['val'] * ((0.6 + 0.4 * flit) if sunny else flit)
-    fhue = flowers['hue'].copy()
-    fsat = flowers['sat'].copy()
+    fval = flowers['val'] * ((0.55 + 0.45 * flit) if sunny else flit)
+    base = hsv_to_rgb(flowers['hue'], flowers['sat'], fval)
+    if sunny and prof.shade_tint > 0:
+        a = (np.clip(1.0 - 1.6 * flit, 0, 1) * prof.shade_tint)[:, None]
+        base = base * (1 - a) + hsv_to_rgb(215.0, 0.14, fval) * a
+    pink = hsv_to_rgb(345.0, 0.25, fval)
+    pk = flowers['pinkness'][:, None]
+    edge = base * (1 - pk) + pink * pk
+    shade_p = 1.0 + (0.12 if sunny else 0.04) * np.cos(ang - desc['light_dir']) \
+        + flowers['petal_val']
+    petal_rgb = edge[:, None, :] * shade_p[..., None]                         # (n, 5, 3)
     aged = flowers['aged']
+    brown = hsv_to_rgb(32.0, 0.35, fval * 0.85)
+    petal_rgb[aged, ::2] = brown[aged, None]
+    tint = prof.inner_tint
+    inner_rgb = base * (1 - tint) + hsv_to_rgb(prof.centre_hue, np.minimum(
+        1, flowers['sat'] + 0.1), fval) * tint
+    centre_rgb = hsv_to_rgb(prof.centre_hue, prof.centre_sat, fval * 0.75)
+    stamen_rgb = hsv_to_rgb(prof.stamen_hue, prof.stamen_sat, np.minimum(1.0, fval * 1.02))
+    stamen_rgb[aged] = hsv_to_rgb(28.0, 0.6, fval * 0.55)[aged]
     fr_px = flowers['r'] * s
+    flower_colours = (petal_rgb, inner_rgb, centre_rgb, stamen_rgb)
     # ---- buds
     nb = len(buds['cx'])
     bm = _affine(buds['angle'], buds['r'] * buds['elong'], buds['r'], np.ones(nb), np.zeros(nb))
@@ -546,7 +675,13 @@ def _render_objects(canvas, labels, prof, desc, sx, sy, s, hn, wn):
              + [(z, 3, i) for i, z in enumerate(buds['z'])])
     items.sort()
     aa = cv2.LINE_AA
-    for _z, kind, i in items:
+    back_z, back_sigma = desc['back_layer']
+    blurred = back_sigma * s < 0.5
+    for z, kind, i in items:
+        if not blurred and z >= back_z:
+            # Depth of field: everything behind back_z is out of focus.
+            canvas[:] = gaussian_blur(canvas, back_sigma * s)
+            blurred = True
         if kind == 1:
             col = _color255(leaf_rgb[i])
             cv2.fillPoly(canvas, [leaf_poly[i]], col, aa, _SHIFT)
@@ -558,8 +693,8 @@ def _render_objects(canvas, labels, prof, desc, sx, sy, s, hn, wn):
                 cv2.line(canvas, tuple(rib[i, 0]), tuple(rib[i, 1]), _color255(rib_rgb[i]),
                          max(1, int(leaf_px[i] * 0.015)), aa, _SHIFT)
         elif kind == 2:
-            _draw_flower(canvas, labels, i, prof, petal_px, inner_px, cen_px, st_px, fhue, fsat,
-                         fval, aged, fr_px)
+            _draw_flower(canvas, labels, i, petal_px, inner_px, cen_px, st_px, flower_colours,
+                         fr_px)
         elif kind == 3:
             cv2.fillPoly(canvas, [calyx[i]], _color255(calyx_rgb[i]), aa, _SHIFT)
             cv2.fillPoly(labels, [calyx[i]], LEAF, cv2.LINE_8, _SHIFT)
@@ -571,32 +706,25 @@ def _render_objects(canvas, labels, prof, desc, sx, sy, s, hn, wn):
             _draw_branch(canvas, labels, pts, widths, rgb, sx, sy, s, sunny, light, hn, wn)
 
 
-def _draw_flower(canvas, labels, i, prof, petal_px, inner_px, cen_px, st_px, fhue, fsat, fval,
-                 aged, fr_px):
+def _draw_flower(canvas, labels, i, petal_px, inner_px, cen_px, st_px, colours, fr_px):
     aa = cv2.LINE_AA
-    base = hsv_to_rgb(fhue[i], fsat[i], fval[i])
-    if aged[i]:
-        brown = hsv_to_rgb(32.0, 0.35, fval[i] * 0.85)
+    petal_rgb, inner_rgb, centre_rgb, stamen_rgb = colours
     for p in range(5):
-        col = base * (1.0 + 0.04 * (p - 2))
-        if aged[i] and p % 2 == 0:
-            col = brown
+        col = petal_rgb[i, p]
         cv2.fillPoly(canvas, [petal_px[i, p]], _color255(col), aa, _SHIFT)
         cv2.fillPoly(labels, [petal_px[i, p]], FLOWER, cv2.LINE_8, _SHIFT)
         if fr_px[i] > 7:
-            cv2.polylines(canvas, [petal_px[i, p]], True, _color255(col * 0.82), 1, aa, _SHIFT)
-    inner_col = hsv_to_rgb(prof.centre_hue, min(1.0, fsat[i] + 0.08), fval[i] * 0.97)
-    for p in range(5):
-        cv2.fillPoly(canvas, [inner_px[i, p]], _color255(base * 0.55 + inner_col * 0.45), aa,
-                     _SHIFT)
-    centre = hsv_to_rgb(prof.centre_hue, 0.55, fval[i] * 0.75)
-    cv2.fillPoly(canvas, [cen_px[i]], _color255(centre), aa, _SHIFT)
-    st_col = _color255(hsv_to_rgb(50.0, 0.75, min(1.0, fval[i] * 1.05)) if not aged[i]
-                       else hsv_to_rgb(28.0, 0.6, fval[i] * 0.55))
+            cv2.polylines(canvas, [petal_px[i, p]], True, _color255(col * 0.85), 1, aa, _SHIFT)
+    if fr_px[i] > 4:
+        inner = _color255(inner_rgb[i])
+        for p in range(5):
+            cv2.fillPoly(canvas, [inner_px[i, p]], inner, aa, _SHIFT)
+    st_col = _color255(stamen_rgb[i])
     if fr_px[i] > 9:
-        rad = max(1, int(round(fr_px[i] * 0.05)))
+        cv2.fillPoly(canvas, [cen_px[i]], _color255(centre_rgb[i]), aa, _SHIFT)
+        rad = int(round(max(0.6, fr_px[i] * 0.04) * _ONE))
         for m in range(st_px.shape[1]):
-            cv2.circle(canvas, tuple(st_px[i, m]), rad << _SHIFT, st_col, -1, aa, _SHIFT)
+            cv2.circle(canvas, tuple(st_px[i, m]), rad, st_col, -1, aa, _SHIFT)
     elif fr_px[i] > 3:
         cv2.fillPoly(canvas, [cen_px[i]], st_col, aa, _SHIFT)
 
@@ -619,6 +747,31 @@ def _draw_branch(canvas, labels, pts, widths, rgb, sx, sy, s, sunny, light, hn, 
                      max(1, th // 3), aa, _SHIFT)
 
 
+def _composite_front(image, labels, desc, sx, sy, s):
+    """Blend the defocused lens-side leaves over the float image (in place on labels)."""
+    front = desc['front']
+    n = len(front['cx'])
+    if n == 0:
+        return image
+    h, w = labels.shape
+    premult = np.zeros((h, w, 3), np.float32)
+    alpha = np.zeros((h, w), np.float32)
+    lm = _affine(front['angle'], front['length'], front['length'] * front['aspect'],
+                 np.ones(n), np.zeros(n))
+    centres = np.stack([front['cx'], front['cy']], 1)
+    polys = _to_px(np.einsum('nkj,nij->nki', _LEAF[front['shape']], lm) + centres[:, None],
+                   sx, sy)
+    for i in range(n):
+        cv2.fillPoly(premult, [polys[i]], tuple(float(c) for c in front['rgb'][i]), cv2.LINE_8,
+                     _SHIFT)
+        cv2.fillPoly(alpha, [polys[i]], 1.0, cv2.LINE_8, _SHIFT)
+    sigma = float(front['blur'].max()) * s
+    premult = gaussian_blur(premult, sigma)
+    alpha = gaussian_blur(alpha, sigma)
+    labels[alpha > 0.5] = LEAF
+    return image * (1.0 - alpha[..., None]) + premult
+
+
 def _draw_wires(canvas, labels, desc, shape, s):
     h, w = shape
     for y, slope, width, val in desc['wires']:
@@ -630,60 +783,73 @@ def _draw_wires(canvas, labels, desc, shape, s):
         cv2.line(labels, (0, y0), ((w - 1) * _ONE, y1), BRANCH, th, cv2.LINE_8, _SHIFT)
 
 
+# Per-class amplitude of the medium-scale texture and of the fine grain (multiplicative).
+_TEXTURE_AMP = np.array([0.02, 0.10, 0.0, 0.08, 0.0, 0.0, 0.0], np.float32)
+_GRAIN_AMP = np.array([0.0, 0.05, 0.03, 0.04, 0.01, 0.025, 0.025], np.float32)
+
+
 def _camera(rng, prof, desc, image, labels, s):
     """Class textures, grading, blur, noise; float32 in, uint8 out (before JPEG)."""
     shape = labels.shape
+    h, w = shape
     tex = _tex.smooth_noise(rng, shape, (60, 90), octaves=2)
     fine = _tex.fine_noise(rng, shape, 0.6)
-    gain = np.ones(shape, np.float32)
-    leaf = labels == LEAF
-    gain[leaf] += 0.10 * tex[leaf] + 0.05 * fine[leaf]
+    gain = 1.0 + _TEXTURE_AMP[labels] * tex + _GRAIN_AMP[labels] * fine
     br = labels == BRANCH
     if br.any():
         bark = _tex.texture_patch(rng, 'bark', shape, 300 * s).mean(axis=2)
         bark = bark / max(float(bark.mean()), 1e-3)
-        gain[br] *= 0.6 + 0.4 * bark[br]
-    fl = (labels == FLOWER) | (labels == BUD)
-    gain[fl] += 0.025 * fine[fl]
-    gr = labels == GROUND
-    gain[gr] += 0.08 * tex[gr]
+        gain = np.where(br, gain * (0.6 + 0.4 * bark), gain)
+    # Vignetting, folded into the same gain map.
+    yy = np.linspace(-1, 1, h, dtype=np.float32)[:, None] ** 2
+    xx = np.linspace(-1, 1, w, dtype=np.float32)[None, :] ** 2
+    gain *= 1.0 - desc['vignette'] * 0.5 * (xx + yy)
     image = image * gain[..., None]
-    # Vignetting.
-    h, w = shape
-    yy = np.linspace(-1, 1, h, dtype=np.float32)[:, None]
-    xx = np.linspace(-1, 1, w, dtype=np.float32)[None, :]
-    image *= (1.0 - desc['vignette'] * 0.5 * (xx ** 2 + yy ** 2))[..., None]
-    # White balance, saturation, tone curve.
-    image *= desc['white_balance'].astype(np.float32)[None, None]
-    grey = image.mean(axis=2, keepdims=True)
-    image = grey + (image - grey) * desc['saturation_gain']
-    image = np.clip(image, 0, 1) ** desc['gamma']
+    # White balance and saturation as one 3×3 colour matrix.
+    k = float(desc['saturation_gain'])
+    matrix = (k * np.eye(3) + (1 - k) / 3.0 * np.ones((3, 3))) @ np.diag(desc['white_balance'])
+    image = cv2.transform(image, matrix.astype(np.float32))
     # Defocus and motion blur.
-    sigma = desc['blur'] * s
-    if sigma > 0.3:
-        image = cv2.GaussianBlur(image, (0, 0), sigma)
+    image = gaussian_blur(image, desc['blur'] * s)
     length, angle = desc['motion']
     length *= s
     if length >= 1.5:
-        k = int(math.ceil(length)) | 1
-        kernel = np.zeros((k, k), np.float32)
-        c = k // 2
+        n = int(math.ceil(length)) | 1
+        kernel = np.zeros((n, n), np.float32)
+        c = n // 2
         dx, dy = math.cos(angle) * length / 2, math.sin(angle) * length / 2
         cv2.line(kernel, (int(round((c - dx) * 16)), int(round((c - dy) * 16))),
                  (int(round((c + dx) * 16)), int(round((c + dy) * 16))), 1.0, 1, cv2.LINE_AA, 4)
         kernel /= kernel.sum()
         image = cv2.filter2D(image, -1, kernel)
-    # Sensor noise (signal dependent), scaled with resolution: averaging s^-2 native pixels
-    # into one leaves ~s of the native noise; a floor keeps some grain at small shapes.
+    # Sensor noise (shot-noise-like: grows with brightness), scaled with resolution: averaging
+    # s^-2 native pixels into one leaves ~s of the native noise; a floor keeps some grain.
     sig = prof.noise_sigma * max(s, 0.4)
-    noise = rng.standard_normal(image.shape).astype(np.float32)
-    image = image + noise * sig * np.sqrt(np.clip(image, 0.02, 1.0) / 0.5)
-    return np.clip(image * 255.0 + 0.5, 0, 255).astype(np.uint8)
+    lum = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+    amp = np.sqrt(np.clip(lum, 0.02, 1.0) * 2.0) * sig
+    noise = rng.standard_normal(image.shape, dtype=np.float32)
+    image += noise * amp[..., None]
+    out = cv2.convertScaleAbs(np.clip(image, 0, 1), alpha=255.0)
+    # Tone curve as a lookup table on 8-bit values.
+    lut = np.clip(255.0 * (np.arange(256) / 255.0) ** desc['gamma'] + 0.5, 0, 255)
+    return cv2.LUT(out, lut.astype(np.uint8))
 
 
-def _jpeg(image, quality):
+def jpeg_params(quality, scale=1.0):
+    """``cv2.imwrite`` parameters of the camera's JPEG at render ``scale`` (of native).
+
+    Cameras subsample chroma 4:2:0 at native resolution; a frame rendered at half size or
+    less stands for a native frame downscaled, where that chroma blur falls below a pixel, so
+    it is encoded 4:4:4 (otherwise small flowers would lose their colour to the leaves).
+    """
+    sampling = (cv2.IMWRITE_JPEG_SAMPLING_FACTOR_420 if scale > 0.75
+                else cv2.IMWRITE_JPEG_SAMPLING_FACTOR_444)
+    return [cv2.IMWRITE_JPEG_QUALITY, int(quality), cv2.IMWRITE_JPEG_SAMPLING_FACTOR, sampling]
+
+
+def _jpeg(image, quality, scale):
     ok, buf = cv2.imencode('.jpg', cv2.cvtColor(image, cv2.COLOR_RGB2BGR),
-                           [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+                           jpeg_params(quality, scale))
     if not ok:                               # pragma: no cover - OpenCV always encodes uint8
         raise RuntimeError('JPEG encoding failed')
     return cv2.cvtColor(cv2.imdecode(buf, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
@@ -722,15 +888,17 @@ def render_scene(species, seed, shape=None, layout_mask=None, jpeg=True):
     desc = _describe(rng_desc, prof, hn, wn, layout_mask)
     sx, sy = w / wn, h / hn
     s = math.sqrt(sx * sy)
-    image, labels = _render_background(rng_bg, prof, desc, (h, w), sx, sy, s)
+    image, labels = _render_background(rng_bg, prof, desc, (h, w), s)
     canvas = np.clip(image * 255.0 + 0.5, 0, 255).astype(np.uint8)
     _draw_wires(canvas, labels, desc, (h, w), s)
     _render_objects(canvas, labels, prof, desc, sx, sy, s, hn, wn)
-    image = _camera(rng_cam, prof, desc, canvas.astype(np.float32) / 255.0, labels, s)
+    image = _composite_front(canvas.astype(np.float32) / 255.0, labels, desc, sx, sy, s)
+    image = _camera(rng_cam, prof, desc, image, labels, s)
     if jpeg:
-        image = _jpeg(image, desc['jpeg'])
+        image = _jpeg(image, desc['jpeg'], s)
     flower_mask = np.isin(labels, FLOWER_MASK_CLASSES)
     meta = {'species': species, 'seed': seed, 'jpeg_quality': desc['jpeg'],
+            'jpeg_params': jpeg_params(desc['jpeg'], s), 'scale': s,
             'jpeg_applied': bool(jpeg), 'n_flowers': int(len(desc['flowers']['cx'])),
             'n_buds': int(len(desc['buds']['cx'])), 'n_leaves': int(len(desc['leaves']['cx'])),
             'layout': 'mask' if layout_mask is not None else 'procedural'}

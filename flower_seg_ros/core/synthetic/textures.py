@@ -68,31 +68,35 @@ def texture_patch(rng, name, shape, period):
     new_w = max(4, int(round(tw * factor)))
     interp = cv2.INTER_AREA if factor < 1 else cv2.INTER_LINEAR
     tile = cv2.resize(np.ascontiguousarray(tex), (new_w, new_h), interpolation=interp)
-    reps_y = shape[0] // new_h + 2
-    reps_x = shape[1] // new_w + 2
     oy = int(rng.integers(0, new_h))
     ox = int(rng.integers(0, new_w))
-    # Mirror-tile so that seams do not show.
+    # Mirror-tile so that seams do not show: gather rows and columns of the mirrored block.
     row = np.concatenate([tile, tile[:, ::-1]], axis=1)
     block = np.concatenate([row, row[::-1]], axis=0)
-    big = np.tile(block, (reps_y // 2 + 1, reps_x // 2 + 1, 1))
-    return np.ascontiguousarray(big[oy:oy + shape[0], ox:ox + shape[1]])
+    rows = (oy + np.arange(shape[0])) % block.shape[0]
+    cols = (ox + np.arange(shape[1])) % block.shape[1]
+    return block[rows][:, cols]
 
 
 def smooth_noise(rng, shape, cells, octaves=1, persistence=0.5):
     """Band-limited noise, zero mean and unit std, H×W float32.
 
     ``cells`` is the (rows, cols) grid of random values of the coarsest octave; the grid does
-    not depend on ``shape``, so the same seed gives the same field at every resolution.
+    not depend on ``shape``, so the same seed gives the same field at every resolution. The
+    octaves are summed at a working size of ~4 px per finest cell, then resized once.
     """
-    out = np.zeros(shape, np.float32)
-    amp = 1.0
     cy, cx = max(2, int(cells[0])), max(2, int(cells[1]))
+    fy, fx = cy << (octaves - 1), cx << (octaves - 1)
+    work = (min(shape[0], 4 * fy), min(shape[1], 4 * fx))
+    out = np.zeros(work, np.float32)
+    amp = 1.0
     for _ in range(octaves):
         grid = rng.standard_normal((cy, cx)).astype(np.float32)
-        out += amp * cv2.resize(grid, (shape[1], shape[0]), interpolation=cv2.INTER_CUBIC)
+        out += amp * cv2.resize(grid, (work[1], work[0]), interpolation=cv2.INTER_CUBIC)
         amp *= persistence
         cy, cx = cy * 2, cx * 2
+    if work != tuple(shape):
+        out = cv2.resize(out, (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR)
     std = float(out.std())
     if std > 0:
         out = (out - float(out.mean())) / std
