@@ -191,3 +191,14 @@ def test_recipe_end_to_end_tiny(tmp_path):
     # a second call resumes from the finished files without training again
     again = training.run_recipe(cfg)
     assert again['finetune'] == report['finetune']
+
+
+def test_random_crop_contains_the_requested_pixel():
+    image = np.zeros((100, 150, 3), np.uint8)
+    target = np.zeros((100, 150), np.uint8)
+    target[88:93, 138:143] = 5
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        img, tgt = training.random_crop(image, target, rng, 40, center=(90, 140))
+        assert img.shape == (40, 40, 3) and tgt.shape == (40, 40)
+        assert (tgt == 5).any()

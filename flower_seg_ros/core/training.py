@@ -245,17 +245,23 @@ def extract_portrait(image, target, scale, y, x, size=PORTRAIT_SIZE, flip=0):
     return np.ascontiguousarray(img), np.ascontiguousarray(tgt)
 
 
-def random_crop(image, target, rng, size, scales=(0.5, 1.5)):
+def random_crop(image, target, rng, size, scales=(0.5, 1.5), center=None):
     """Cut a random ``size×size`` crop at a random scale in the range ``scales``, mirrored.
 
     The crop covers ``size / scale`` source pixels (reflect-padded past the borders) resized
-    to ``size``; ``target`` is resampled by nearest neighbour.
+    to ``size``; ``target`` is resampled by nearest neighbour. ``center`` (y, x), if given,
+    is a pixel the crop must contain.
     """
     s = float(rng.uniform(*scales))
     n = max(1, int(round(size / s)))
     h, w = image.shape[:2]
-    y0 = int(rng.integers(0, max(1, h - n + 1)))
-    x0 = int(rng.integers(0, max(1, w - n + 1)))
+    lo_y, hi_y, lo_x, hi_x = 0, max(0, h - n), 0, max(0, w - n)
+    if center is not None:
+        cy, cx = int(center[0]), int(center[1])
+        lo_y, hi_y = max(lo_y, min(hi_y, cy - n + 1)), max(0, min(hi_y, cy))
+        lo_x, hi_x = max(lo_x, min(hi_x, cx - n + 1)), max(0, min(hi_x, cx))
+    y0 = int(rng.integers(lo_y, hi_y + 1))
+    x0 = int(rng.integers(lo_x, hi_x + 1))
     img = _reflect_crop(image, y0, x0, n, n)
     tgt = _reflect_crop(target, y0, x0, n, n)
     if n != size:
@@ -552,14 +558,25 @@ def _step_rng(seed, phase_id, step):
     return np.random.default_rng([int(seed), int(phase_id), int(step)])
 
 
-def pretrain_batches(bank, batch_size, crop, seed, augment=True, flower_class=5):
-    """``batch_fn`` for pretraining: random multi-scale crops with multi-class labels."""
+def pretrain_batches(bank, batch_size, crop, seed, augment=True, flower_class=5,
+                     flower_crop_fraction=0.5):
+    """``batch_fn`` for pretraining: random multi-scale crops with multi-class labels.
+
+    A ``flower_crop_fraction`` of the crops is centred on a random flower/bud pixel (flowers
+    cover ~1 % of a scene), the rest anywhere.
+    """
+    flower_pixels = [np.flatnonzero(f) for f in bank.flowers]
+
     def batch_fn(step):
         rng = _step_rng(seed, 1, step)
         images, targets = [], []
         for _ in range(batch_size):
             i = int(rng.integers(0, len(bank)))
-            img, tgt = random_crop(bank.images[i], bank.labels[i], rng, crop)
+            center = None
+            if len(flower_pixels[i]) and rng.random() < flower_crop_fraction:
+                k = flower_pixels[i][int(rng.integers(0, len(flower_pixels[i])))]
+                center = divmod(int(k), bank.flowers[i].shape[1])
+            img, tgt = random_crop(bank.images[i], bank.labels[i], rng, crop, center=center)
             if augment:
                 img = augment_photometric(img, tgt == flower_class, rng)
             images.append(img)
