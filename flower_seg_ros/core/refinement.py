@@ -756,10 +756,13 @@ def refine_rgr(image, fg_score, params=RGRParams()):
     deterministic for a seed and the sets differ from each other. Growth is SNIC's: a
     priority queue keyed by the distance, seeds at 0; the minimum is popped, labelled with
     its cluster, the cluster centroid (L, a, b, x, y) is updated online, and unlabelled
-    8-neighbours are offered with ``d = |c_k - c_i|**2 + (m**2 K / N) |p_k - p_i|**2``.
-    The queue keeps one entry per pixel with its smallest offer (a decrease-key heap),
-    which pops pixels in the same order as SNIC's queue of all offers. Growth never enters
-    the far background. Each cluster votes the fraction of its pixels with ``S > tau0``;
+    8-neighbours are offered with ``d = |c_k - c_i|**2 + (m**2 K / N) |p_k - p_i|**2``,
+    ``N = H * W``. Colours are CIELAB from OpenCV's 8-bit conversion of the uint8 RGB
+    image (D65, sRGB gamma), in CIE units: L = L8 * 100 / 255, a = a8 - 128, b = b8 - 128.
+    An offer is queued only when it beats the pixel's best offer so far, and the queue is
+    a bucket queue whose buckets are 0.8 % wide in ``d``; pixels leave it in SNIC's order
+    except between offers closer than that (see ``_grow_set``). Growth never enters the
+    far background. Each cluster votes the fraction of its pixels with ``S > tau0``;
     ``mean_vote`` averages the votes over the sets, ``mask = mean_vote > 0.5``. Far
     background votes 0; a non-far pixel that no growth reaches (a component with no seed
     candidates) votes ``S > tau0``. The sets run on ``min(n_sets, cpu_count)`` threads.
