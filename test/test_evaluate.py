@@ -1,0 +1,183 @@
+"""`flower-seg evaluate`: VIA polygon parsing, recall on sparse labels, metric plumbing."""
+
+import argparse
+import csv
+import json
+
+import cv2
+from flower_seg_ros.core.network import default_model_path
+from flower_seg_ros.tools import evaluate
+from flower_seg_ros.tools.evaluate import labelled_recall, parse_via, shape_mask
+import numpy as np
+import pytest
+
+
+def _square(x0, y0, x1, y1):
+    return {'name': 'polygon', 'all_points_x': [x0, x1, x1, x0],
+            'all_points_y': [y0, y0, y1, y1]}
+
+
+def _via_project(path, entries):
+    metadata = {}
+    for filename, regions in entries.items():
+        metadata[filename + '123'] = {'filename': filename, 'size': 123, 'file_attributes': {},
+                                      'regions': regions}
+    path.write_text(json.dumps({'_via_settings': {}, '_via_img_metadata': metadata,
+                                '_via_attributes': {'region': {}, 'file': {}}}))
+    return path
+
+
+def _region(shape, label='Blossom'):
+    return {'shape_attributes': shape,
+            'region_attributes': {'class': label} if label else {}}
+
+
+def test_parse_via_project_and_export_formats(tmp_path):
+    train = _via_project(tmp_path / 'via_train.json', {
+        'a.png': [_region(_square(2, 2, 5, 5)), _region(_square(10, 10, 12, 12), label='Leaf'),
+                  _region({'name': 'rect', 'x': 20, 'y': 1, 'width': 3, 'height': 2})],
+        'b.png': [],
+    })
+    # VIA 1.x style export: no project wrapper, regions as a dict.
+    exported = tmp_path / 'via_val.json'
+    exported.write_text(json.dumps({'c.png9': {
+        'filename': 'c.png', 'size': 9,
+        'regions': {'0': {'shape_attributes': {'name': 'circle', 'cx': 5, 'cy': 5, 'r': 2},
+                          'region_attributes': {'kind': {'Blossom': True, 'Bud': False}}}}}}))
+    shapes = parse_via([train, exported])
+    assert set(shapes) == {'a.png', 'b.png', 'c.png'}
+    assert [s['name'] for s in shapes['a.png']] == ['polygon', 'rect']   # Leaf filtered out
+    assert shapes['b.png'] == []
+    assert len(shapes['c.png']) == 1
+    assert len(parse_via(train, label_class=None)['a.png']) == 3
+    square = shape_mask(shapes['a.png'][0], (8, 30))
+    assert square.sum() == 16 and square[2:6, 2:6].all()         # inclusive 4×4 polygon
+    rect = shape_mask(shapes['a.png'][1], (8, 30))
+    assert rect.sum() == 6 and rect[1:3, 20:23].all()
+    circle = shape_mask(shapes['c.png'][0], (12, 12))
+    assert circle[5, 5] and circle[5, 7] and not circle[5, 8] and circle.sum() == 13
+
+
+def test_parse_via_bad_files(tmp_path):
+    bad = tmp_path / 'bad.json'
+    bad.write_text('{not json')
+    with pytest.raises(ValueError, match='^paths: .*bad.json'):
+        parse_via(bad)
+    odd = _via_project(tmp_path / 'odd.json', {
+        'a.png': [_region({'name': 'polyline', 'all_points_x': [1, 2], 'all_points_y': [1, 2]})]})
+    with pytest.raises(ValueError, match='polyline'):
+        parse_via(odd)
+
+
+def test_labelled_recall_hand_computed():
+    first = np.zeros((10, 20), bool)
+    first[0:4, 0:4] = True                          # 16 px
+    second = np.zeros((10, 20), bool)
+    second[5:9, 10:14] = True                       # 16 px
+    pred = np.zeros((10, 20), bool)
+    pred[0:2, 0:4] = True                           # 8 px of the first (50 %)
+    pred[5, 10:12] = True                           # 2 px of the second (12.5 %)
+    pred[9, 19] = True                              # outside every label: ignored (no precision)
+    stats = labelled_recall(pred, [first, second], min_cover=0.3)
+    assert stats['label_pixels'] == 32 and stats['hit_pixels'] == 10
+    assert stats['pixel_recall'] == pytest.approx(10 / 32)
+    assert stats['labelled'] == 2 and stats['detected'] == 1
+    assert stats['detected_fraction'] == pytest.approx(0.5)
+    assert labelled_recall(pred, [first, second], min_cover=0.1)['detected'] == 2
+    assert 'precision' not in stats and 'iou' not in stats
+
+
+@pytest.fixture(scope='module')
+def model_path(tmp_path_factory):
+    """Return the shipped weights once present, else a random FlowerNet saved the same way."""
+    shipped = default_model_path()
+    if shipped.is_file():
+        return shipped
+    import torch
+
+    from flower_seg_ros.core.network import build_flower_net, save_flower_net
+    torch.manual_seed(0)
+    return save_flower_net(build_flower_net(pretrained_encoder=False),
+                           tmp_path_factory.mktemp('model') / 'random.pt')
+
+
+def _run(argv):
+    parser = argparse.ArgumentParser(prog='flower-seg evaluate')
+    evaluate.add_arguments(parser)
+    return evaluate.run(parser.parse_args(argv))
+
+
+def test_source_hash_follows_the_code(tmp_path):
+    (tmp_path / 'a.py').write_text('x = 1\n')
+    first = evaluate.source_hash(tmp_path)
+    assert evaluate.source_hash(tmp_path) == first
+    (tmp_path / 'a.py').write_text('x = 2\n')
+    assert evaluate.source_hash(tmp_path) != first
+
+
+def test_evaluate_tiny_synthetic_set_plumbing(tmp_path, model_path, monkeypatch):
+    # Pin the scene-code hash: other engineers may edit the synthetic package mid-test.
+    monkeypatch.setattr(evaluate, 'source_hash', lambda folder: 'pinned')
+    photos = tmp_path / 'photos'
+    photos.mkdir()
+    image = np.full((40, 50, 3), (40, 120, 40), np.uint8)
+    cv2.circle(image, (12, 12), 6, (250, 250, 250), -1)
+    cv2.imwrite(str(photos / 'p.png'), image)
+    _via_project(photos / 'via_val.json', {'p.png': [_region(_square(7, 7, 17, 17)),
+                                                     _region(_square(30, 25, 38, 33))]})
+    out = tmp_path / 'eval'
+    argv = ['--model', str(model_path), '--species', 'AppleB', 'Pear', '--images', '2',
+            '--resolution-scale', '0.04', '--scale', '0.5', '--portrait-size', '32',
+            '--sets', '2', '--sweep', '0.2', '0.4', '--sweep-images', '1',
+            '--hsv-train-images', '1', '--overlays', '1', '--real-photos', str(photos),
+            '--real-overlays', '1', '--no-progress', '--cache-dir', str(tmp_path / 'cache')]
+    assert _run(['-o', str(out), *argv]) == 0
+    with open(out / 'per_image.csv', newline='') as stream:
+        rows = list(csv.DictReader(stream))
+    assert len(rows) == 2 * 2 * 3                       # sets × images × methods
+    for row in rows:
+        assert sum(int(row[k]) for k in ('tp', 'fp', 'fn', 'tn')) == \
+            int(row['height']) * int(row['width'])
+    results = json.loads((out / 'results.json').read_text())
+    for name in ('AppleB', 'Pear'):
+        res = results['sets'][name]
+        assert res['images'] == 2 and res['sweep_images'] == 1
+        for method, m in res['methods'].items():
+            mine = [r for r in rows if r['set'] == name and r['method'] == method]
+            tp, fp, fn = (sum(int(r[k]) for r in mine) for k in ('tp', 'fp', 'fn'))
+            assert (m['tp'], m['fp'], m['fn']) == (tp, fp, fn)          # summed counts
+            if tp + fp + fn:
+                assert m['f1'] == pytest.approx(2 * tp / (2 * tp + fp + fn))
+                assert m['iou'] == pytest.approx(tp / (tp + fp + fn))
+            counts = m['counts']
+            errors = [abs(int(r['predicted_count']) - int(r['true_count'])) for r in mine]
+            assert counts['mae'] == pytest.approx(np.mean(errors))
+        assert set(res['sweep']['CNN + RGR']) == {'0.2', '0.4'}
+    report = (out / 'report.md').read_text()
+    assert 'summed over all pixels of all images' in report
+    assert '| *AppleB* (2) | HSV-based |' in report
+    assert 'resolution scale 0.04' in report
+    real_section = report.split('## Real photographs')[1].split('## Time')[0]
+    assert 'pixel recall' in real_section and '| Precision' not in real_section
+    real = results['real_photos']['summary']['CNN + RGR']
+    assert real['labelled'] == 2 and 0 <= real['detected'] <= 2
+    assert (out / 'real_photos.csv').is_file() and (out / 'real_p.png').is_file()
+    assert (out / 'tau0_sweep.png').read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+    overlays = sorted(out.glob('overlay_*.png'))
+    assert [p.name for p in overlays] == ['overlay_AppleB_00.png', 'overlay_Pear_00.png']
+    assert all(p.stat().st_size < 300_000 for p in overlays)
+    # A second run reads the cached scenes and network scores and gives identical results.
+    again = tmp_path / 'again'
+    assert _run(['-o', str(again), *argv]) == 0
+    assert json.loads((again / 'results.json').read_text())['sets'] == results['sets']
+    assert ': 8 hits, 0 misses' in (again / 'report.md').read_text()
+
+
+def test_evaluate_bad_arguments(tmp_path, model_path, capsys):
+    assert _run(['-o', str(tmp_path), '--model', str(model_path), '--tau0', '1.2']) == 2
+    assert 'tau0' in capsys.readouterr().err
+    assert _run(['-o', str(tmp_path), '--model', str(tmp_path / 'none.pt')]) == 2
+    assert 'none.pt' in capsys.readouterr().err
+    assert _run(['-o', str(tmp_path), '--model', str(model_path), '--data',
+                 str(tmp_path / 'empty')]) == 2
+    assert 'empty' in capsys.readouterr().err
