@@ -170,7 +170,36 @@ def test_evaluate_tiny_synthetic_set_plumbing(tmp_path, model_path, monkeypatch)
     again = tmp_path / 'again'
     assert _run(['-o', str(again), *argv]) == 0
     assert json.loads((again / 'results.json').read_text())['sets'] == results['sets']
-    assert ': 8 hits, 0 misses' in (again / 'report.md').read_text()
+    assert ': 9 hits, 0 misses' in (again / 'report.md').read_text()   # + 1 HSV scene
+
+
+def test_evaluate_real_dataset_in_usda_layout(tmp_path, model_path):
+    from flower_seg_ros.core.synthetic import render_scene
+
+    root = tmp_path / 'release'
+    layout = {'Peach': ('Peach/PeachSelected', 'PeachLabels', ('3', '12')),
+              'AppleA': ('AppleA/FlowerImages', 'AppleALabels_Train/Masks_Train', ('7',))}
+    for species, (image_dir, label_dir, names) in layout.items():
+        (root / image_dir).mkdir(parents=True)
+        (root / label_dir).mkdir(parents=True)
+        for k, name in enumerate(names):
+            scene = render_scene(species, 500 + k, shape=(48, 80))
+            image_name = f'IMG_{int(name):04d}.png' if species == 'AppleA' else f'{name}.bmp'
+            cv2.imwrite(str(root / image_dir / image_name),
+                        cv2.cvtColor(scene.image, cv2.COLOR_RGB2BGR))
+            cv2.imwrite(str(root / label_dir / f'{name}.png'),
+                        scene.flower_mask.astype(np.uint8) * 255)
+    out = tmp_path / 'eval'
+    rc = _run(['-o', str(out), '--model', str(model_path), '--data', str(root),
+               '--species', 'Peach', '--scale', '0.5', '--portrait-size', '32', '--sets', '1',
+               '--sweep', '--overlays', '0', '--no-cache', '--no-progress'])
+    assert rc == 0
+    results = json.loads((out / 'results.json').read_text())
+    assert list(results['sets']) == ['Peach'] and results['sets']['Peach']['images'] == 2
+    assert 'real AppleA training images' in results['info']['hsv_description']
+    report = (out / 'report.md').read_text()
+    assert 'real dataset' in report and '| | paper DeepLab+RGR | 59.0% |' in report
+    assert not (out / 'tau0_sweep.png').exists()
 
 
 def test_evaluate_bad_arguments(tmp_path, model_path, capsys):

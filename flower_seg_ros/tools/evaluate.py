@@ -439,26 +439,49 @@ def data_sets(root, split, species=None, images=None, scale=None, min_area=30):
 # --------------------------------------------------------------------------------------------
 # HSV baseline tuning
 
-def tune_hsv(count, render_scale=NETWORK_SCALE['AppleA'], progress=True):
-    """Grid-search HSV thresholds for F1 on ``count`` synthetic AppleA training scenes.
+def tune_hsv(count, render_scale=NETWORK_SCALE['AppleA'], progress=True, cache=None,
+             samples=None):
+    """Grid-search HSV thresholds for F1 on AppleA training images.
 
-    The scenes are rendered at ``render_scale`` of 5184×3456 (default 0.25, the network
-    scale, which is the resolution at which the baseline is then applied to every set, so its
-    size filter means the same everywhere). Returns (thresholds, f1, seconds).
+    Without ``samples``: ``count`` synthetic AppleA training scenes (seeds
+    ``HSV_TRAIN_SEED_BASE + i``) rendered at ``render_scale`` of 5184×3456 (default 0.25, the
+    network scale, which is the resolution at which the baseline is then applied to every set,
+    so its size filter means the same everywhere). With ``samples`` (real AppleA training
+    :class:`Sample` s): the first ``count`` of them, resized by 0.25. Returns
+    (thresholds, f1, seconds).
     """
+    import cv2
     from tqdm import tqdm
 
+    from flower_seg_ros.core import synthetic
+    from flower_seg_ros.core.datasets import load_sample
     from flower_seg_ros.core.hsv_baseline import grid_search_hsv
     from flower_seg_ros.core.synthetic import NATIVE_SHAPE, render_scene
 
+    cache = cache or EvalCache(None)
     native = NATIVE_SHAPE['AppleA']
     shape = (max(16, round(native[0] * render_scale)), max(16, round(native[1] * render_scale)))
+    code = source_hash(Path(synthetic.__file__).parent)
     start = time.perf_counter()
     images, masks = [], []
-    for i in tqdm(range(count), desc='HSV tuning scenes', disable=not progress, file=sys.stderr):
-        scene = render_scene('AppleA', HSV_TRAIN_SEED_BASE + i, shape=shape)
-        images.append(scene.image)
-        masks.append(scene.flower_mask)
+    n = count if samples is None else min(count, len(samples))
+    for i in tqdm(range(n), desc='HSV tuning images', disable=not progress, file=sys.stderr):
+        if samples is None:
+            seed = HSV_TRAIN_SEED_BASE + i
+
+            def render(seed=seed):
+                scene = render_scene('AppleA', seed, shape=shape)
+                return scene.image, scene.flower_mask
+            image, mask = cache.scene(f'scene/{code}/AppleA/{seed}/{shape[0]}x{shape[1]}',
+                                      render)
+        else:
+            image, mask = load_sample(samples[i])
+            factor = NETWORK_SCALE['AppleA']
+            size = (max(1, round(image.shape[1] * factor)), max(1, round(image.shape[0] * factor)))
+            image = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
+            mask = cv2.resize(mask.astype('uint8'), size, interpolation=cv2.INTER_NEAREST) > 0
+        images.append(image)
+        masks.append(mask)
     thresholds, f1 = grid_search_hsv(images, masks)
     return thresholds, float(f1), time.perf_counter() - start
 
@@ -618,12 +641,14 @@ def _write_overlay(out_dir, set_name, item_name, image, truth, masks, tau0):
     import numpy as np
 
     from flower_seg_ros.tools.overlays import add_caption, downscale, error_overlay
-    from flower_seg_ros.tools.overlays import write_small_png
+    from flower_seg_ros.tools.overlays import TP_COLOUR, TP_COLOUR_ON_BLUE, write_small_png
 
+    # Cyan true positives on AppleB's blue background panel, as in the paper's Fig. 7.
+    tp_colour = TP_COLOUR_ON_BLUE if set_name == 'AppleB' else TP_COLOUR
     panels = []
     for method, caption in (('hsv', 'HSV-based'), ('cnn', f'CNN fg>{tau0:g}'),
                             ('rgr', 'CNN + RGR')):
-        panel = downscale(error_overlay(image, masks[method], truth), 600)
+        panel = downscale(error_overlay(image, masks[method], truth, tp_colour=tp_colour), 600)
         panels.append(add_caption(panel, f'{item_name}: {caption}'))
     gap = np.full((panels[0].shape[0], 6, 3), 255, np.uint8)
     strip = np.concatenate([panels[0], gap, panels[1], gap, panels[2]], axis=1)
@@ -805,12 +830,13 @@ def render_report(info, results, real, tau0, sweep):
             lines.append(f'| {label} | {method} | ' + ' | '.join(
                 _pct(m[k]) for k in SCORE_KEYS) + ' |')
         paper = PAPER_TABLE4.get(name)
-        if paper and info['mode'] == 'synthetic':
+        where = ' (real photos)' if info['mode'] == 'synthetic' else ''
+        if paper:
             for pname in ('HSV-based', 'DeepLab+RGR'):
-                lines.append(f'| | paper {pname} (real photos) | ' + ' | '.join(
+                lines.append(f'| | paper {pname}{where} | ' + ' | '.join(
                     f'{v:.1f}%' for v in paper[pname]) + ' |')
     lines.append('')
-    if info['mode'] == 'synthetic' or info.get('paper_targets'):
+    if any(name in PAPER_TABLE4 for name in results):
         lines += ['### Targets (issue 3)', '',
                   '| Dataset | CNN+RGR F1 | paper DeepLab+RGR F1 | ≥ paper | > HSV F1 | '
                   'RGR ≥ fg>τ0 F1 |', '|---|---:|---:|:-:|:-:|:-:|']
@@ -860,8 +886,9 @@ def render_report(info, results, real, tau0, sweep):
                     _pct(curve[t]['f1']) for t in sorted(curve, key=float)) + ' |')
         lines.append('')
     lines += ['## Overlays', '', 'Each strip: HSV-based | CNN fg > τ0 | CNN + RGR. Colours as '
-              "in the paper's figures: **blue = true positive, red = false negative, magenta = "
-              'false positive** (downscaled).', '']
+              "in the paper's figures: **blue = true positive (cyan on AppleB, whose background "
+              "panel is blue, as in the paper's Fig. 7), red = false negative, magenta = false "
+              'positive** (downscaled).', '']
     for name, res in results.items():
         for overlay in res['overlays']:
             lines += [f'![{name} {overlay}]({overlay})', '']
@@ -920,6 +947,7 @@ def _model_training_info(path):
 def run(args):
     import torch
 
+    from flower_seg_ros.core.datasets import find_dataset
     from flower_seg_ros.core.network import default_model_path, load_flower_net
     from flower_seg_ros.core.network import TorchPortraitScorer
     from flower_seg_ros.core.pipeline import FlowerSegmenter, PipelineConfig
@@ -1013,15 +1041,30 @@ def run(args):
                      'reduced images.')
     elif args.scale is not None:
         notes.append(f'Network scale set to {args.scale:g} for every set (--scale).')
-    print(f'flower-seg evaluate: HSV grid search on {args.hsv_train_images} synthetic AppleA '
-          f'training scenes', file=sys.stderr)
+    train_samples = None
+    if args.data is not None:
+        try:
+            train_samples = find_dataset(args.data, species='AppleA', split='train')
+        except ValueError:
+            train_samples = None            # no real AppleA training split: synthetic scenes
     train_scale = hsv_train_scale(args.resolution_scale if args.data is None else 1.0)
-    thresholds, hsv_f1, hsv_seconds = tune_hsv(args.hsv_train_images, train_scale, progress)
+    if train_samples is None:
+        hsv_source = (f'{args.hsv_train_images} synthetic AppleA training scenes (seeds '
+                      f'{HSV_TRAIN_SEED_BASE}+i, rendered at {train_scale:g} of 5184×3456)')
+    else:
+        hsv_source = (f'the first {min(args.hsv_train_images, len(train_samples))} real AppleA '
+                      f'training images of {args.data} (resized by 0.25)')
+    print(f'flower-seg evaluate: HSV grid search on {hsv_source}', file=sys.stderr)
+    try:
+        thresholds, hsv_f1, hsv_seconds = tune_hsv(args.hsv_train_images, train_scale,
+                                                   progress, cache, train_samples)
+    except ValueError as error:
+        print(f'flower-seg evaluate: {error}', file=sys.stderr)
+        return 2
     timer.add('HSV grid search (incl. rendering)', hsv_seconds)
     hsv_description = (
-        f'thresholds {thresholds} grid-searched for F1 on {args.hsv_train_images} synthetic '
-        f'AppleA training scenes (seeds {HSV_TRAIN_SEED_BASE}+i, rendered at {train_scale:g} '
-        f'of 5184×3456; training F1 {100 * hsv_f1:.1f}%); applied to every image resized to '
+        f'thresholds {thresholds} grid-searched for F1 on {hsv_source}; training F1 '
+        f'{100 * hsv_f1:.1f}%; applied to every image resized to '
         f'the same relative resolution (' + ', '.join(
             f'{s.name} ×{s.hsv_scale:g}' for s in sets) + '; mask upsampled back), so the '
         'size filter means about the same on every set')

@@ -1,7 +1,8 @@
 """Overlay images for the tools: tinted detections with centroids, and paper-style error maps.
 
-The error-map colours follow the paper's figures: true positives blue, false negatives red,
-false positives magenta.
+The error-map colours follow the paper's figures: true positives blue (cyan on the AppleB
+images, whose background panel is blue, as in the paper's Fig. 7), false negatives red, false
+positives magenta.
 """
 
 from pathlib import Path
@@ -10,6 +11,7 @@ import cv2
 import numpy as np
 
 TP_COLOUR = (0, 0, 255)        # blue (RGB)
+TP_COLOUR_ON_BLUE = (0, 255, 255)   # cyan, for images with a blue background
 FN_COLOUR = (255, 0, 0)        # red
 FP_COLOUR = (255, 0, 255)      # magenta
 DETECTION_COLOUR = (255, 230, 0)
@@ -51,10 +53,13 @@ def detection_overlay(image, mask, centroids=(), alpha=0.5, count=None):
     return out
 
 
-def error_overlay(image, pred, truth, alpha=0.6, darken=0.75):
-    """Return the paper-style error map: TP blue, FN red, FP magenta over a darkened image."""
+def error_overlay(image, pred, truth, alpha=0.6, darken=0.75, tp_colour=TP_COLOUR):
+    """Return the paper-style error map: TP blue, FN red, FP magenta over a darkened image.
+
+    ``tp_colour`` selects another true-positive colour (the paper uses cyan on AppleB).
+    """
     out = np.round(image.astype(np.float32) * darken).astype(np.uint8)
-    _blend(out, pred & truth, TP_COLOUR, alpha)
+    _blend(out, pred & truth, tp_colour, alpha)
     _blend(out, ~pred & truth, FN_COLOUR, alpha)
     _blend(out, pred & ~truth, FP_COLOUR, alpha)
     return out
