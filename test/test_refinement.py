@@ -3,7 +3,7 @@
 import math
 
 import cv2
-from flower_seg_ros.core.refinement import refine_rgr, rgr_regions, RGRParams, RGRResult
+from flower_seg_ros.core.refinement import refine_rgr, rgr_regions, RGRParams, RGRResult, thin
 import numpy as np
 import pytest
 
@@ -249,3 +249,24 @@ def test_tau_f_must_exceed_tau_b():
         RGRParams(tau0=0.2, tau_b=0.3)  # 1.25 * 0.2 = 0.25 <= tau_b
     assert RGRParams(tau0=0.9, tau_f=0.95).tau_f_value == 0.95
     assert RGRParams().tau_f_value == pytest.approx(0.375)
+
+
+def test_thin_keeps_topology_and_is_thin():
+    mask = np.zeros((40, 60), bool)
+    mask[5:15, 5:55] = True                    # a bar
+    cv2.circle(mask.view(np.uint8), (30, 28), 9, 1, -1)   # a disc touching nothing
+    ring = np.zeros((40, 60), np.uint8)
+    cv2.circle(ring, (50, 30), 7, 1, 3)
+    mask |= ring > 0
+    skeleton = thin(mask)
+    assert skeleton.dtype == bool and not (skeleton & ~mask).any()
+    n_mask = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)[0]
+    n_skel = cv2.connectedComponents(skeleton.astype(np.uint8), connectivity=8)[0]
+    assert n_skel == n_mask
+    # The bar thins to about one pixel per column; the ring keeps its hole.
+    assert skeleton[:, 10:50][0:20].sum(axis=0).max() <= 2
+    holes = cv2.connectedComponents((~skeleton[20:40, 40:60]).astype(np.uint8),
+                                    connectivity=4)[0]
+    assert holes >= 3
+    assert not thin(np.zeros((3, 3), bool)).any()
+    np.testing.assert_array_equal(thin(np.ones((1, 1), bool)), [[True]])

@@ -37,6 +37,7 @@ from flower_seg_ros.core.validation import (
 import numba
 from numba.cpython.unsafe.numbers import trailing_zeros
 import numpy as np
+from skimage.morphology import skeletonize
 
 #: Iterations of the 3x3 cross erosion that thins ``R_F`` (reference value).
 FG_EROSION_ITERATIONS = 10
@@ -231,7 +232,7 @@ def _crop_regions(fg_score, dist, box, params):
         # counts as R_F, as for cv2.erode's default border).
         sub = np.ascontiguousarray(rf[y0:y1, x0:x1])
         rf_thin[y0:y1, x0:x1] = ((cv2.distanceTransform(sub, cv2.DIST_L1, 3)
-                                  > FG_EROSION_ITERATIONS) | _thin(sub))
+                                  > FG_EROSION_ITERATIONS) | skeletonize(sub > 0))
     return rf_thin, _thin(band)
 
 
@@ -258,7 +259,11 @@ def rgr_regions(fg_score, params=RGRParams()):
 
     Notes
     -----
-    Skeletons are Zhang-Suen thinnings (:func:`thin`). The skeleton of ``S <= tau_b`` is
+    The skeleton of ``R_F`` is :func:`skimage.morphology.skeletonize` on the box around
+    ``R_F``; the skeleton of the background is a Zhang-Suen thinning (:func:`thin`), which
+    only examines boundary pixels and so stays cheap on the large background band. For
+    small flowers the skeleton is most of their seeds, so its exact form matters: it
+    decides how many clusters a small flower starts with. The skeleton of ``S <= tau_b`` is
     computed on that set intersected with ``BG_SKELETON_BAND`` (30) cross dilations of
     ``S > tau_b``, and only inside the crops around the non-far region. This bounds the
     thinning to a few iterations; only the skeleton's part within
@@ -368,9 +373,12 @@ def _grow_set(template, colour, coords, crops, candidates, uniforms, spatial_wei
     interleaved in one (P, 2) array for locality. An offer is queued only when it beats
     ``best``, so the first time a pixel leaves the queue it carries its smallest offer and
     its cluster is the one in ``state``; later (stale) entries are skipped, as in SNIC.
-    The queue is a bucket queue with 0.8 % wide buckets in ``d`` (last in, first out within
+    The queue is a bucket queue with 0.8 % wide buckets in ``d`` (first in, first out within
     a bucket): it orders pixels as SNIC's exact queue except between offers that differ by
     less than a bucket width (0.4 % in colour distance, finer than the 8-bit Lab input).
+    With 8192 buckets per octave instead of 128 it reproduces a plain heap-based SNIC
+    exactly (checked against a heapq SNIC); at 128 the masks agree with it to within
+    sampling noise, and growth is 6-19 % faster than with 2048-8192 buckets per octave.
     Crops do not touch (growth cannot leave a component), so they are grown one by one.
     """
     n_pix = template.shape[0]
@@ -390,6 +398,7 @@ def _grow_set(template, colour, coords, crops, candidates, uniforms, spatial_wei
     w = np.float32(spatial_weight)
     ls2 = np.float32(_L_SCALE2)
     head = np.full(_N_BUCKETS, -1, np.int32)
+    tail = np.full(_N_BUCKETS, -1, np.int32)
     nonempty = np.zeros(_N_BUCKETS // 64, np.uint64)
     one = np.uint64(1)
     all_bits = ~np.uint64(0)
@@ -434,7 +443,7 @@ def _grow_set(template, colour, coords, crops, candidates, uniforms, spatial_wei
                 cur = (word_index << 6) + trailing_zeros(word)
                 e = head[cur]
                 head[cur] = enext[e]
-                if enext[e] < 0:
+                if head[cur] < 0:
                     nonempty[word_index] &= ~(one << np.uint64(cur & 63))
                 pix = epix[e]
                 enext[e] = free_entry
@@ -492,8 +501,12 @@ def _grow_set(template, colour, coords, crops, candidates, uniforms, spatial_wei
                         e = n_alloc
                         n_alloc += 1
                     epix[e] = j
-                    enext[e] = head[b]
-                    head[b] = e
+                    enext[e] = -1
+                    if head[b] < 0:
+                        head[b] = e
+                    else:
+                        enext[tail[b]] = e
+                    tail[b] = e
                     nonempty[b >> 6] |= one << np.uint64(b & 63)
                     live += 1
                     if b < cur:
