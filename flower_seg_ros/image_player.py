@@ -21,8 +21,9 @@ import copy
 import pathlib
 import sys
 
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rcl_interfaces.msg import IntegerRange, ParameterDescriptor
 import rclpy
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
@@ -83,8 +84,8 @@ class ImagePlayer(Node):
             description='Folder of images or one image file; empty = bundled samples.',
             read_only=True))
         self.declare_parameter('rate', 1.0, ParameterDescriptor(
-            description='Frames per second.', read_only=True,
-            floating_point_range=[FloatingPointRange(from_value=0.001, to_value=1000.0)]))
+            description='Frames per second, in (0, 1000] (integer or float).', read_only=True,
+            dynamic_typing=True))
         self.declare_parameter('loop', True, ParameterDescriptor(
             description='Start over after the last file.'))
         self.declare_parameter('frame_id', 'camera', ParameterDescriptor(
@@ -113,6 +114,9 @@ class ImagePlayer(Node):
             Image, 'image', qos,
             qos_overriding_options=QoSOverridingOptions.with_default_policies())
         rate = self.get_parameter('rate').value
+        if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not 0 < rate <= 1000:
+            raise ValueError(f'rate: must be a number in (0, 1000] Hz, got {rate!r}')
+        rate = float(rate)
         self._timer = self.create_timer(1.0 / rate, self._tick)
         self.get_logger().info(f'publishing {len(files)} image(s) from {path} at {rate} Hz '
                                f'on {self._pub.topic_name}')
@@ -156,7 +160,7 @@ def main(args=None):
             rclpy.spin_once(node, timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except ValueError as error:
+    except (ValueError, ParameterException) as error:
         if rclpy.ok():
             print(f'[image_player] error: {error}', file=sys.stderr)
             code = 1

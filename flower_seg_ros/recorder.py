@@ -36,8 +36,9 @@ def _stamp_seconds(key):
 class Recorder(Node):
     """Collects the segmenter outputs frame by frame (keyed by ``header.stamp``)."""
 
-    def __init__(self, out_dir, **kwargs):
+    def __init__(self, out_dir, max_frames=None, **kwargs):
         super().__init__('flower_recorder', **kwargs)
+        self.max_frames = max_frames
         self.out_dir = pathlib.Path(out_dir)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.frames = {}       # stamp -> dict(index, count, e2e, node_latency, saved)
@@ -90,6 +91,8 @@ class Recorder(Node):
                     self._maybe_print(self.frames[key])
 
     def _save(self, msg, kind, index):
+        if self.max_frames is not None and index >= self.max_frames:
+            return
         import cv2
         image = image_codec.decode_rgb(msg.encoding, msg.height, msg.width, msg.step, msg.data)
         path = self.out_dir / f'{kind}_{index:04d}.png'
@@ -100,6 +103,8 @@ class Recorder(Node):
 
     def _maybe_print(self, record, force=False):
         if record['printed'] or record['count'] is None or record['e2e'] is None:
+            return
+        if self.max_frames is not None and len(self.done) >= self.max_frames:
             return
         if record['node_latency'] is None and not force:
             return
@@ -130,7 +135,7 @@ def main(argv=None):
     node = None
     code = 0
     try:
-        node = Recorder(args.out)
+        node = Recorder(args.out, max_frames=args.frames)
         deadline = time.monotonic() + args.timeout
         while rclpy.ok() and len(node.done) < args.frames:
             if time.monotonic() > deadline:

@@ -296,8 +296,7 @@ class SegmenterNode(Node):
         result = segmenter.refine(image, scores)
         if self._stop:
             return
-        self._publish_result(msg.header, image, result)
-        published = time.monotonic()
+        published = self._publish_result(msg.header, image, result)
         with self._lock:
             self._last = (msg.header, image, scores)
             self._stats['processed'] += 1
@@ -329,7 +328,9 @@ class SegmenterNode(Node):
         self._publish_diagnostics()
 
     def _publish_result(self, header, image, result):
+        """Publish all outputs of one frame; return the time the mask was published."""
         self._mask_pub.publish(_image_msg(header, image_codec.encode_mono8(result.mask)))
+        mask_published = time.monotonic()
         count = int(result.count.count)
         self._count_pub.publish(UInt32(data=count))
         flowers = PoseArray(header=header)
@@ -349,6 +350,7 @@ class SegmenterNode(Node):
                 _image_msg(header, image_codec.encode_32fc1(result.spread)))
             with self._lock:
                 self._stats['uncertainty'] += 1
+        return mask_published
 
     # ----------------------------------------------------------------- diagnostics
     def diagnostics_values(self):

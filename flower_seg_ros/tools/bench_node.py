@@ -1,0 +1,334 @@
+"""``flower-seg bench-node``: latency and memory of the segmenter node over loopback DDS.
+
+Starts the node as a subprocess (``python -m flower_seg_ros.segmenter_node``, default
+parameters unless ``--params-file``/``--param`` say otherwise) on its own ROS domain with the
+loopback-only Fast DDS profile, and publishes 2704×1520 ``rgb8`` frames (synthetic AppleB-like
+orchard scenes, about 3 % flower pixels) on its ``image`` topic with sensor-data QoS, as a camera
+driver does.
+
+1. Latency: frames one at a time (the next after the previous mask came back); the node's
+   receipt-to-mask-published time per frame comes from its diagnostics (``last_latency_s``,
+   stamped with the frame's ``header.stamp``), the end-to-end time (publish here to mask
+   received here) is measured here.
+2. Memory: ``--frames`` frames at ``--rate`` Hz; the node process's RSS (``/proc/PID/status``)
+   is sampled every ``--sample-interval`` s. Prints first/last/max RSS and the drift
+   (last - first) / first, plus processed/dropped counts and the latency seen meanwhile.
+"""
+
+import argparse
+import os
+import pathlib
+import signal
+import statistics
+import subprocess
+import sys
+import time
+
+HELP = 'Benchmark the ROS segmenter node: receipt-to-mask latency and RSS at 30 Hz.'
+
+TARGET_LATENCY_S = 1.5
+TARGET_RSS_DRIFT = 0.05
+
+
+def add_arguments(parser):
+    """Add the bench-node options to ``parser``."""
+    parser.add_argument('--frames', type=int, default=600,
+                        help='frames published in the memory phase (default 600)')
+    parser.add_argument('--rate', type=float, default=30.0,
+                        help='publishing rate of the memory phase, Hz (default 30)')
+    parser.add_argument('--latency-frames', type=int, default=10,
+                        help='frames sent one at a time in the latency phase (default 10)')
+    parser.add_argument('--width', type=int, default=2704)
+    parser.add_argument('--height', type=int, default=1520)
+    parser.add_argument('--scenes', type=int, default=2,
+                        help='distinct synthetic scenes to cycle through (default 2)')
+    parser.add_argument('--domain-id', type=int, default=87,
+                        help='ROS_DOMAIN_ID for the node and this process (default 87)')
+    parser.add_argument('--params-file', default=None,
+                        help='segmenter parameters file (default: built-in defaults)')
+    parser.add_argument('--param', action='append', default=[], metavar='NAME:=VALUE',
+                        help='extra segmenter parameter, e.g. --param tau0:=0.4 (repeatable)')
+    parser.add_argument('--sample-interval', type=float, default=0.5,
+                        help='seconds between RSS samples (default 0.5)')
+    parser.add_argument('--startup-timeout', type=float, default=120.0,
+                        help='seconds to wait for the node to subscribe (default 120)')
+    parser.add_argument('--frame-timeout', type=float, default=60.0,
+                        help='latency phase: seconds to wait for each mask (default 60)')
+
+
+def _loopback_profile():
+    here = pathlib.Path(__file__).resolve().parents[2] / 'config' / 'fastdds_loopback.xml'
+    if here.is_file():
+        return here
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        shared = pathlib.Path(get_package_share_directory('flower_seg_ros'))
+        return shared / 'config' / 'fastdds_loopback.xml'
+    except (ImportError, LookupError):
+        return None
+
+
+def _ros_env(domain_id):
+    env = dict(os.environ)
+    env['ROS_DOMAIN_ID'] = str(domain_id)
+    env.pop('ROS_AUTOMATIC_DISCOVERY_RANGE', None)
+    if not env.get('FASTRTPS_DEFAULT_PROFILES_FILE'):
+        profile = _loopback_profile()
+        if profile is not None:
+            env['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(profile)
+    env.setdefault('AMENT_PREFIX_PATH', sys.prefix)
+    return env
+
+
+def rss_bytes(pid):
+    """Return the resident set size of process ``pid`` in bytes (Linux ``/proc``)."""
+    with open(f'/proc/{pid}/status', encoding='ascii') as status:
+        for line in status:
+            if line.startswith('VmRSS:'):
+                return int(line.split()[1]) * 1024
+    raise ValueError(f'pid: no VmRSS for process {pid}')
+
+
+def _frames(args):
+    from flower_seg_ros.core.synthetic import render_scene
+    import numpy as np
+    frames = []
+    for seed in range(args.scenes):
+        scene = render_scene('AppleB', seed, shape=(args.height, args.width))
+        frames.append((np.ascontiguousarray(scene.image), float(scene.flower_mask.mean())))
+    return frames
+
+
+def _mb(value):
+    return value / 2**20
+
+
+def run(args):
+    """Run the benchmark and print the figures; return 0 when both targets are met."""
+    if args.frames < 1 or args.rate <= 0 or args.latency_frames < 1:
+        print('frames, rate and latency-frames must be positive', file=sys.stderr)
+        return 2
+    print(f'rendering {args.scenes} synthetic {args.width}x{args.height} scene(s) ...',
+          flush=True)
+    frames = _frames(args)
+    print('flower pixels per scene: ' + ', '.join(f'{f:.1%}' for _, f in frames))
+
+    os.environ.update({k: v for k, v in _ros_env(args.domain_id).items()
+                       if k in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'AMENT_PREFIX_PATH')})
+    os.environ.pop('ROS_AUTOMATIC_DISCOVERY_RANGE', None)
+    command = [sys.executable, '-m', 'flower_seg_ros.segmenter_node', '--ros-args']
+    if args.params_file:
+        command += ['--params-file', args.params_file]
+    for param in args.param:
+        command += ['-p', param]
+    node_log = open(os.devnull, 'w')
+    process = subprocess.Popen(command, env=_ros_env(args.domain_id), stdout=node_log,
+                               stderr=subprocess.PIPE, text=True, start_new_session=True)
+    bench = None
+    try:
+        bench = _Bench(args, frames, process)
+        return bench.run()
+    finally:
+        if bench is not None:
+            bench.close()
+        code, elapsed, err = _stop(process)
+        print(f'node stopped by SIGINT in {elapsed:.2f} s, exit status {code}')
+        if code != 0:
+            print(err[-2000:], file=sys.stderr)
+        node_log.close()
+
+
+def _stop(process):
+    started = time.monotonic()
+    if process.poll() is None:
+        process.send_signal(signal.SIGINT)
+    try:
+        _, err = process.communicate(timeout=10)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        _, err = process.communicate()
+    return process.returncode, time.monotonic() - started, err or ''
+
+
+class _Bench:
+
+    def __init__(self, args, frames, process):
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        self.args, self.process = args, process
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=args.domain_id,
+                   signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+        self.node = rclpy.create_node('bench_node_client', context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.messages = [self._message(image) for image, _ in frames]
+        self.mask_times = {}     # stamp ns -> monotonic receipt time of the mask
+        self.node_latency = {}   # stamp ns -> node-side latency (s) from diagnostics
+        self.diagnostics = {}
+        self._setup_ros()
+
+    def _message(self, image):
+        import array
+        from sensor_msgs.msg import Image
+        msg = Image()
+        msg.header.frame_id = 'bench_camera'
+        msg.height, msg.width = image.shape[:2]
+        msg.encoding, msg.step = 'rgb8', image.shape[1] * 3
+        msg.data = array.array('B', image.tobytes())
+        return msg
+
+    def _setup_ros(self):
+        import copy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import Image
+        qos = copy.copy(qos_profile_sensor_data)
+        qos.depth = 1
+        self.publisher = self.node.create_publisher(Image, 'image', qos)
+        reliable = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE)
+        self.node.create_subscription(Image, 'mask', self._on_mask, reliable)
+        self.node.create_subscription(DiagnosticArray, 'diagnostics', self._on_diag, 50)
+
+    def _on_mask(self, msg):
+        stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+        self.mask_times.setdefault(stamp, time.monotonic())
+
+    def _on_diag(self, msg):
+        for status in msg.status:
+            values = {kv.key: kv.value for kv in status.values}
+            self.diagnostics = values
+            if 'last_stamp' in values and 'last_latency_s' in values:
+                sec, nanosec = values['last_stamp'].split('.')
+                self.node_latency[int(sec) * 10**9 + int(nanosec)] = float(
+                    values['last_latency_s'])
+
+    def spin_until(self, predicate, timeout):
+        deadline = time.monotonic() + timeout
+        while not predicate() and time.monotonic() < deadline:
+            if self.process.poll() is not None:
+                raise RuntimeError(f'segmenter exited with status {self.process.returncode}')
+            self.executor.spin_once(timeout_sec=0.01)
+        return predicate()
+
+    def publish(self, index):
+        msg = self.messages[index % len(self.messages)]
+        now_ns = time.time_ns()
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(now_ns, 10**9)
+        self.publisher.publish(msg)
+        return now_ns
+
+    def run(self):
+        args = self.args
+        started = time.monotonic()
+        if not self.spin_until(lambda: self.publisher.get_subscription_count() > 0,
+                               args.startup_timeout):
+            print('segmenter did not subscribe in time', file=sys.stderr)
+            return 1
+        print(f'node up after {time.monotonic() - started:.1f} s (pid {self.process.pid}, '
+              f'RSS {_mb(rss_bytes(self.process.pid)):.0f} MiB)', flush=True)
+        latency_ok = self._latency_phase()
+        memory_ok = self._memory_phase()
+        return 0 if latency_ok and memory_ok else 1
+
+    def _latency_phase(self):
+        args = self.args
+        node_lat, e2e = [], []
+        lost = 0
+        for index in range(args.latency_frames):
+            sent_at = time.monotonic()
+            stamp = self.publish(index)
+            if not self.spin_until(lambda: stamp in self.mask_times
+                                   and stamp in self.node_latency, args.frame_timeout):
+                lost += 1
+                continue
+            node_lat.append(self.node_latency[stamp])
+            e2e.append(self.mask_times[stamp] - sent_at)
+            self.spin_until(lambda: False, 0.2)
+        print(f'\nlatency, {args.width}x{args.height} rgb8, one frame at a time '
+              f'({len(node_lat)} of {args.latency_frames} frames came back):')
+        if not node_lat:
+            print('  no masks came back')
+            return False
+        print(f'  node receipt -> mask published: median {statistics.median(node_lat):.3f} s, '
+              f'min {min(node_lat):.3f} s, max {max(node_lat):.3f} s '
+              f'(target <= {TARGET_LATENCY_S} s)')
+        print(f'  end to end (publish -> mask received here): median '
+              f'{statistics.median(e2e):.3f} s, max {max(e2e):.3f} s')
+        if lost:
+            print(f'  {lost} frame(s) got no mask within {args.frame_timeout:g} s')
+        return statistics.median(node_lat) <= TARGET_LATENCY_S
+
+    def _memory_phase(self):
+        args = self.args
+        self.spin_until(lambda: False, 1.0)
+        before = dict(self.diagnostics)
+        pid = self.process.pid
+        samples = [(0.0, rss_bytes(pid))]
+        latencies_before = set(self.node_latency)
+        period = 1.0 / args.rate
+        start = time.monotonic()
+        next_sample = start + args.sample_interval
+        for index in range(args.frames):
+            target = start + index * period
+            while True:
+                now = time.monotonic()
+                if now >= next_sample:
+                    samples.append((now - start, rss_bytes(pid)))
+                    next_sample += args.sample_interval
+                if now >= target:
+                    break
+                self.executor.spin_once(timeout_sec=min(target - now, 0.005))
+            self.publish(index)
+        publish_time = time.monotonic() - start
+        # Let the last frame finish, still sampling.
+        end = time.monotonic() + 3.0
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.05)
+            if time.monotonic() >= next_sample:
+                samples.append((time.monotonic() - start, rss_bytes(pid)))
+                next_sample += args.sample_interval
+        after = dict(self.diagnostics)
+
+        def delta(key):
+            return int(after.get(key, 0)) - int(before.get(key, 0))
+
+        rss = [value for _, value in samples]
+        first, last, peak = rss[0], rss[-1], max(rss)
+        drift = (last - first) / first
+        spread = max(abs(v - first) for v in rss) / first
+        window = [v for k, v in self.node_latency.items() if k not in latencies_before]
+        print(f'\nmemory, {args.frames} frames at {args.rate:g} Hz '
+              f'(published in {publish_time:.1f} s = {args.frames / publish_time:.1f} Hz):')
+        print(f'  node RSS: first {_mb(first):.0f} MiB, last {_mb(last):.0f} MiB, '
+              f'max {_mb(peak):.0f} MiB, min {_mb(min(rss)):.0f} MiB over {len(rss)} samples')
+        print(f'  drift (last - first) / first: {drift:+.2%}; largest deviation from first: '
+              f'{spread:.2%} (target within +-{TARGET_RSS_DRIFT:.0%})')
+        print(f'  node counters: received {delta("frames_received")}, processed '
+              f'{delta("frames_processed")}, dropped (replaced while busy) '
+              f'{delta("frames_dropped")}, bad {delta("frames_bad")}; lost in transport '
+              f'{args.frames - delta("frames_received")}')
+        if window:
+            print(f'  node latency meanwhile: median {statistics.median(window):.3f} s, '
+                  f'max {max(window):.3f} s over {len(window)} processed frames')
+        return spread <= TARGET_RSS_DRIFT
+
+    def close(self):
+        import rclpy
+        try:
+            self.executor.shutdown(timeout_sec=1.0)
+            self.node.destroy_node()
+        finally:
+            rclpy.try_shutdown(context=self.context)
+
+
+def main(argv=None):
+    """Run ``bench-node`` standalone (``python -m flower_seg_ros.tools.bench_node``)."""
+    parser = argparse.ArgumentParser(description=HELP)
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == '__main__':
+    sys.exit(main())
