@@ -4,7 +4,8 @@ import cv2
 from flower_seg_ros.core.synthetic import (
     FLOWER_MASK_CLASSES, load_layout_mask, NATIVE_SHAPE, render_scene, SCENE_CLASSES, SPECIES,
     usda_mask_paths)
-from flower_seg_ros.core.synthetic.hsv_stats import hsv_statistics
+from flower_seg_ros.core.synthetic.hsv_stats import hsv_statistics, set_statistics, STAT_NAMES
+from flower_seg_ros.core.synthetic.profiles import TABLE2, TABLE3
 import numpy as np
 import pytest
 
@@ -149,3 +150,48 @@ def test_synth_tool_writes_dataset(tmp_path):
     scene = render_scene('AppleA', 1_000_004, (96, 144))
     mask = cv2.imread(str(out / 'masks' / 'AppleA_val_00000.png'), cv2.IMREAD_UNCHANGED)
     np.testing.assert_array_equal(mask > 0, scene.flower_mask)
+
+
+# HSV calibration against the paper's Tables 2 (images) and 3 (flowers). Statistics are the
+# pooled linear ones of hsv_stats (hue in degrees, S and V in percent) over three scenes per
+# species, rendered at the network scale of each dataset (AppleA 0.25 -> 864×1296, the GoPro
+# sets 0.5 -> 760×1352). Tolerances are absolute, in the table's units, in the order
+# (mu_H, IQR_H, mu_S, IQR_S, mu_V, IQR_V). Hue gets the widest ones: most pixels of these
+# scenes are nearly grey (flowers 6-8 % saturation, overcast frames 12-16 %), where the hue
+# angle is set by noise and wraps at 0/360, so three scenes already move it by tens of
+# degrees; S and V are tight.
+CALIBRATION_SHAPE = {'AppleA': (864, 1296), 'AppleB': (760, 1352), 'Peach': (760, 1352),
+                     'Pear': (760, 1352)}
+IMAGE_TOLERANCE = (30.0, 90.0, 10.0, 20.0, 8.0, 12.0)
+FLOWER_TOLERANCE = (35.0, 70.0, 7.0, 8.0, 8.0, 10.0)
+
+
+@pytest.fixture(scope='module')
+def calibration_stats():
+    return {sp: set_statistics([render_scene(sp, seed, CALIBRATION_SHAPE[sp])
+                                for seed in range(3)]) for sp in SPECIES}
+
+
+@pytest.mark.parametrize('species', SPECIES)
+def test_hsv_calibration_matches_tables(calibration_stats, species):
+    image_stats, flower_stats = calibration_stats[species]
+    for level, target, got, tol in (('image', TABLE2[species], image_stats, IMAGE_TOLERANCE),
+                                    ('flower', TABLE3[species], flower_stats,
+                                     FLOWER_TOLERANCE)):
+        for name, t, g, d in zip(STAT_NAMES, target, got, tol):
+            assert abs(g - t) <= d, f'{species} {level} {name}: paper {t}, synthetic {g:.1f}'
+
+
+def test_hsv_calibration_species_contrasts(calibration_stats):
+    # The qualitative facts of Section IV-A: peach flowers pink, more saturated and darker
+    # than apple blossoms; AppleB flowers brighter; overcast sets dull; AppleB frames blue.
+    apple_a_img, apple_a = calibration_stats['AppleA']
+    apple_b_img, apple_b = calibration_stats['AppleB']
+    _, peach = calibration_stats['Peach']
+    assert 300.0 < peach[0] < 345.0 and peach[1] < 60.0
+    assert peach[2] > apple_a[2] + 8.0 and peach[4] < apple_a[4] - 15.0
+    assert apple_b[4] > apple_a[4]
+    assert apple_b_img[0] > 190.0 and apple_b_img[2] > 70.0
+    for sp in ('Peach', 'Pear'):
+        image_stats = calibration_stats[sp][0]
+        assert image_stats[2] < apple_a_img[2] - 10.0 and image_stats[4] < apple_a_img[4]

@@ -69,9 +69,11 @@ class SpeciesProfile:
     bud_fraction: float = 0.15              # buds per open flower
     petal_hues: tuple = ((0.45, 40.0, 20.0), (0.25, 215.0, 30.0), (0.3, 345.0, 20.0))
     petal_sat: tuple = (0.0, 0.07)          # skewed: lo + (hi - lo) * u^2
-    petal_val: tuple = (0.85, 1.0)
+    petal_val: tuple = (0.9, 1.0)
     pink_prob: float = 0.35                 # share of flowers with pink-tinged petals
     pink_amount: tuple = (0.1, 0.3)
+    flower_light: float = 0.6               # brightness of flowers in the darkest light
+    petal_shading: float = 0.12             # brightness change across petals (light side)
     shade_tint: float = 0.25                # sky-blue tint of flowers in shadow (sunny)
     aged_fraction: float = 0.04             # browning flowers (some petals tan)
     inner_tint: float = 0.15                # centre colour bleeding into the petal bases
@@ -89,12 +91,12 @@ class SpeciesProfile:
     leaf_cover: float = 1.6                 # total leaf area / image area (before overlaps)
     canopy_bias: float = 0.6                # density field offset (higher: fuller canopy)
     leaf_length: float = 210.0              # median leaf length, native px
-    leaf_hue: tuple = (62.0, 28.0)          # (hue, spread)
+    leaf_hue: tuple = (40.0, 96.0)          # uniform range (shadowed leaves shift bluer)
     leaf_sat: tuple = (0.15, 0.7)
-    leaf_val: tuple = (0.5, 1.0)
+    leaf_val: tuple = (0.55, 1.0)
     shadow_fraction: float = 0.25           # fraction of leaves in shadow
     shadow_gain: float = 0.42               # brightness of shadowed leaves
-    shadow_hue: float = 35.0                # hue shift of shadowed leaves (bluer)
+    shadow_hue: float = 25.0                # hue shift of shadowed leaves (bluer)
     specular_fraction: float = 0.18         # fraction of leaves with a bright reflection
     trunk_count: tuple = (1, 2)
     branch_count: tuple = (3, 6)            # main branches
@@ -118,15 +120,21 @@ class SpeciesProfile:
     far_blossoms: bool = True               # far rows in bloom (blurred white specks)
     ground_hues: tuple = ((0.5, 42.0, 10.0), (0.5, 30.0, 8.0))
     ground_sat: tuple = (0.2, 0.4)
+    ground2_hues: tuple = ((1.0, 70.0, 12.0),)   # second cover (grass patches)
+    ground2_sat: tuple = (0.3, 0.5)
+    ground_mix: tuple = (-1.0, 1.0)         # share of the second cover (offset of a field)
     ground_val: tuple = (0.4, 0.65)
-    panel_hue: float = 236.0
+    panel_hue: float = 229.0
     panel_sat: tuple = (1.0, 1.15)          # before clipping: most of the panel saturates
     panel_sat_spread: tuple = (0.1, 0.3)
+    panel_hue_spread: tuple = (4.0, 12.0)
     panel_val: tuple = (0.42, 0.52)
     panel_cover: tuple = (-0.05, 0.03, 0.97, 1.05)   # top lo/hi, bottom lo/hi
+    panel_gradient: float = 0.2             # largest brightness slope across the panel
     # --- camera --------------------------------------------------------------------------
     cast: tuple = (1.0, 1.0, 1.0)           # white-balance cast (R, G, B gains)
     saturation_gain: tuple = (0.85, 1.05)   # global saturation multiplier
+    sat_variation: float = 0.3              # log-std of a smooth saturation field
     gamma: tuple = (0.9, 1.1)               # tone curve exponent
     noise_sigma: float = 0.012              # sensor noise std at native resolution (0..1)
     blur_sigma: tuple = (0.5, 3.0)          # global defocus, native px
@@ -139,51 +147,60 @@ APPLE_A = SpeciesProfile(name='AppleA', sunny=True, panel=False)
 APPLE_B = replace(
     APPLE_A, name='AppleB', panel=True,
     flower_radius=24.0, flower_radius_sigma=0.4, coverage=(0.01, 0.04), visible_fraction=0.3,
-    bud_fraction=0.6, petal_hues=((0.9, 50.0, 12.0), (0.1, 20.0, 15.0)),
-    petal_sat=(0.03, 0.09), petal_val=(0.92, 1.0), pink_prob=0.05, shade_tint=0.0,
-    centre_hue=58.0, leaf_cover=0.22, canopy_bias=-0.5, leaf_length=90.0,
-    leaf_hue=(88.0, 14.0), leaf_sat=(0.35, 0.7), leaf_val=(0.3, 0.7),
-    specular_fraction=0.25, branch_count=(3, 5), twig_count=(2, 4), branch_width=16.0,
-    front_leaves=0.3, horizon=(0.0, 0.08), far_blossoms=False, panel_sat=(1.05, 1.2),
-    panel_sat_spread=(0.3, 0.5),
-    noise_sigma=0.015, blur_sigma=(0.4, 1.2), motion_blur=(0.0, 3.0), jpeg_quality=(75, 92))
+    bud_fraction=0.6, petal_hues=((0.5, 20.0, 5.0), (0.35, 36.0, 8.0), (0.15, 60.0, 10.0)),
+    petal_sat=(0.03, 0.08), petal_val=(0.95, 1.0), pink_prob=0.05, shade_tint=0.0,
+    flower_light=0.95, centre_hue=50.0, bud_hue=(15.0, 5.0), bud_sat=(0.1, 0.25),
+    bud_val=(0.8, 0.95),
+    leaf_cover=0.22, canopy_bias=-0.5, leaf_length=90.0, leaf_hue=(60.0, 110.0),
+    leaf_sat=(0.35, 0.7), leaf_val=(0.3, 0.7), specular_fraction=0.25, branch_count=(3, 5),
+    shadow_fraction=0.5, shadow_hue=110.0, shadow_gain=0.6,
+    twig_count=(2, 4), branch_width=16.0, front_leaves=0.3, horizon=(0.0, 0.08),
+    far_blossoms=False,
+    panel_hue=232.0, panel_sat=(1.3, 1.45), panel_sat_spread=(0.25, 0.4),
+    panel_hue_spread=(6.0, 10.0), panel_val=(0.42, 0.56), panel_cover=(-0.08, 0.0, 1.0, 1.08),
+    saturation_gain=(0.95, 1.1), sat_variation=0.25, noise_sigma=0.01, blur_sigma=(0.4, 1.2),
+    motion_blur=(0.0, 3.0), jpeg_quality=(75, 92), panel_gradient=0.2)
 
 PEACH = replace(
     APPLE_A, name='Peach', sunny=False,
     flower_radius=20.0, flower_radius_sigma=0.35, coverage=(0.01, 0.04), visible_fraction=0.3,
-    cluster_size=(1, 3), bud_fraction=0.5, petal_hues=((1.0, 327.0, 6.0),),
+    cluster_size=(1, 3), bud_fraction=0.5, petal_hues=((1.0, 326.0, 14.0),),
     petal_sat=(0.15, 0.28), petal_val=(0.55, 0.72), pink_prob=0.0, shade_tint=0.0,
+    flower_light=0.8, petal_shading=0.05,
     aged_fraction=0.03, inner_tint=0.2, centre_hue=340.0, centre_scale=(0.15, 0.22),
     stamen_hue=345.0, stamen_sat=0.45, stamen_count=8, centre_sat=0.4,
     bud_hue=(332.0, 6.0), bud_sat=(0.35, 0.55), bud_val=(0.35, 0.55), petal_shape=(0.5, 0.38),
-    leaf_cover=0.05, canopy_bias=-1.0, leaf_length=60.0, leaf_hue=(80.0, 10.0),
+    leaf_cover=0.05, canopy_bias=-1.0, leaf_length=60.0, leaf_hue=(65.0, 95.0),
     leaf_sat=(0.2, 0.4), leaf_val=(0.25, 0.45), specular_fraction=0.0, trunk_count=(0, 1),
-    branch_count=(5, 9), twig_count=(4, 8), branch_width=12.0, branch_hue=(355.0, 12.0),
+    branch_count=(5, 9), twig_count=(4, 8), branch_width=12.0, branch_hue=(345.0, 5.0),
     branch_sat=(0.12, 0.3), branch_val=(0.12, 0.3), wires=False, front_leaves=0.1,
-    horizon=(0.45, 0.7), far_band=(0.1, 0.25), sky_hue=250.0, sky_sat=(0.05, 0.1),
+    horizon=(0.45, 0.7), far_band=(0.1, 0.25), sky_hue=235.0, sky_sat=(0.05, 0.1),
     sky_val=(0.7, 0.85), clouds=(0.0, 0.25), far_hue=(320.0, 20.0), far_sat=(0.04, 0.12),
-    far_val=(0.25, 0.4), ground_hues=((0.6, 345.0, 10.0), (0.4, 30.0, 10.0)),
-    ground_sat=(0.1, 0.22), ground_val=(0.2, 0.35),
-    saturation_gain=(0.8, 1.0), gamma=(1.0, 1.15), noise_sigma=0.015,
+    far_val=(0.25, 0.4), ground_hues=((1.0, 325.0, 5.0),), ground_sat=(0.1, 0.2),
+    ground_val=(0.2, 0.35), ground2_hues=((1.0, 40.0, 12.0),), ground2_sat=(0.15, 0.35),
+    ground_mix=(-0.2, 0.6),
+    saturation_gain=(0.8, 1.0), sat_variation=0.5, gamma=(1.0, 1.15), noise_sigma=0.015,
     blur_sigma=(0.4, 1.2), motion_blur=(0.0, 3.0), jpeg_quality=(75, 92))
 
 PEAR = replace(
     APPLE_A, name='Pear', sunny=False,
     flower_radius=22.0, flower_radius_sigma=0.35, coverage=(0.015, 0.05), visible_fraction=0.3,
     cluster_size=(3, 8), bud_fraction=0.2,
-    petal_hues=((0.25, 50.0, 25.0), (0.6, 215.0, 25.0), (0.15, 290.0, 25.0)),
-    petal_sat=(0.0, 0.05), petal_val=(0.82, 1.0), pink_prob=0.0, shade_tint=0.0,
+    petal_hues=((0.15, 45.0, 25.0), (0.65, 228.0, 18.0), (0.2, 270.0, 15.0)),
+    petal_sat=(0.02, 0.09), petal_val=(0.88, 1.0), pink_prob=0.0, shade_tint=0.0,
+    flower_light=0.6, petal_shading=0.15,
     aged_fraction=0.03, inner_tint=0.1, centre_hue=70.0, stamen_hue=340.0, stamen_sat=0.55,
     bud_hue=(60.0, 20.0), bud_sat=(0.05, 0.2), bud_val=(0.75, 0.95), petal_shape=(0.48, 0.42),
-    leaf_cover=0.25, canopy_bias=0.0, leaf_length=70.0, leaf_hue=(78.0, 10.0),
-    leaf_sat=(0.25, 0.45), leaf_val=(0.3, 0.55), specular_fraction=0.0, trunk_count=(0, 1),
-    branch_count=(6, 10), twig_count=(4, 8), branch_width=12.0, branch_hue=(215.0, 15.0),
+    leaf_cover=0.25, canopy_bias=0.0, leaf_length=70.0, leaf_hue=(62.0, 95.0),
+    leaf_sat=(0.3, 0.6), leaf_val=(0.3, 0.55), specular_fraction=0.0, trunk_count=(0, 1),
+    branch_count=(8, 12), twig_count=(4, 8), branch_width=12.0, branch_hue=(215.0, 15.0),
     branch_sat=(0.04, 0.12), branch_val=(0.25, 0.4), wires=False, front_leaves=0.3,
-    horizon=(0.05, 0.25), far_band=(0.05, 0.2), sky_hue=210.0, sky_sat=(0.02, 0.08),
+    horizon=(0.2, 0.45), far_band=(0.1, 0.3), sky_hue=210.0, sky_sat=(0.02, 0.08),
     sky_val=(0.6, 0.75), clouds=(0.0, 0.25), far_hue=(215.0, 15.0), far_sat=(0.05, 0.12),
-    far_val=(0.35, 0.55), ground_hues=((0.5, 45.0, 12.0), (0.3, 20.0, 10.0), (0.2, 220.0, 15.0)),
-    ground_sat=(0.08, 0.25), ground_val=(0.3, 0.55),
-    saturation_gain=(0.85, 1.0), gamma=(1.0, 1.1), noise_sigma=0.015,
+    far_val=(0.35, 0.55), ground_hues=((0.6, 30.0, 6.0), (0.4, 22.0, 4.0)),
+    ground_sat=(0.08, 0.2), ground_val=(0.3, 0.6), ground2_hues=((1.0, 60.0, 10.0),),
+    ground2_sat=(0.2, 0.4), ground_mix=(-1.5, -0.3),
+    saturation_gain=(0.85, 1.0), sat_variation=0.5, gamma=(0.95, 1.05), noise_sigma=0.015,
     blur_sigma=(0.4, 1.2), motion_blur=(0.0, 3.0), jpeg_quality=(75, 92))
 
 PROFILES = {p.name: p for p in (APPLE_A, APPLE_B, PEACH, PEAR)}

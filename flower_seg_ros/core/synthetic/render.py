@@ -349,7 +349,7 @@ def _describe_leaves(rng, prof, hn, wn, spurs, flowers, density):
     angle = np.concatenate(angles) if angles else np.zeros(0)
     n = len(pos)
     length = length_med * np.exp(0.3 * rng.standard_normal(n))
-    hue = np.mod(prof.leaf_hue[0] + prof.leaf_hue[1] * rng.standard_normal(n), 360)
+    hue = _uniform(rng, prof.leaf_hue, n)
     kind = np.zeros(n, int)              # 0 lit, 1 shadow, 2 specular
     u = rng.random(n)
     kind[u < prof.shadow_fraction] = 1
@@ -378,7 +378,7 @@ def _describe_front_leaves(rng, prof, hn, wn):
         'cx': x, 'cy': y, 'length': prof.leaf_length * rng.uniform(2.5, 6.0, n),
         'aspect': rng.uniform(0.4, 0.6, n), 'angle': rng.uniform(0, 2 * np.pi, n),
         'shape': rng.integers(0, len(_LEAF_KINDS), n),
-        'rgb': hsv_to_rgb(rng.normal(prof.leaf_hue[0], prof.leaf_hue[1], n),
+        'rgb': hsv_to_rgb(_uniform(rng, prof.leaf_hue, n),
                           _uniform(rng, prof.leaf_sat, n), _uniform(rng, prof.leaf_val, n) * 0.7),
         'blur': rng.uniform(0.004, 0.012, n) * wn}
 
@@ -396,7 +396,9 @@ def _describe(rng, prof, hn, wn, layout_mask):
     desc['cloud_colour'] = hsv_to_rgb(prof.sky_hue, rng.uniform(0.0, 0.05),
                                       min(1.0, prof.sky_val[1] * rng.uniform(0.95, 1.05)))
     desc['far_band'] = _uniform(rng, prof.far_band)
-    desc['far_crowns'] = (rng.uniform(3, 9), rng.uniform(0, 2 * np.pi), rng.uniform(0.1, 0.35))
+    n_crowns = int(rng.integers(4, 14))
+    desc['far_crowns'] = (rng.uniform(-0.05, 1.05, n_crowns), rng.uniform(0.03, 0.12, n_crowns),
+                          rng.uniform(0.1, 0.4))
     desc['far_colour'] = hsv_to_rgb(rng.normal(prof.far_hue[0], prof.far_hue[1]),
                                     _uniform(rng, prof.far_sat), _uniform(rng, prof.far_val))
     desc['far_texture'] = str(rng.choice(['foliage', 'foliage2', 'bokeh', 'bokeh2']))
@@ -415,14 +417,19 @@ def _describe(rng, prof, hn, wn, layout_mask):
     desc['ground_colour'] = hsv_to_rgb(_sample_mixture(rng, prof.ground_hues, 1)[0],
                                        _uniform(rng, prof.ground_sat),
                                        _uniform(rng, prof.ground_val))
+    # Second ground cover (grass patches on soil, or the reverse) and how much of it.
+    desc['ground_colour2'] = hsv_to_rgb(_sample_mixture(rng, prof.ground2_hues, 1)[0],
+                                        _uniform(rng, prof.ground2_sat),
+                                        _uniform(rng, prof.ground_val))
+    desc['ground_mix'] = _uniform(rng, prof.ground_mix)
     desc['panel_top'] = _uniform(rng, prof.panel_cover[:2])
     desc['panel_bottom'] = _uniform(rng, prof.panel_cover[2:])
     desc['panel_hsv'] = (prof.panel_hue + 3 * rng.standard_normal(),
                          _uniform(rng, prof.panel_sat), _uniform(rng, prof.panel_val))
-    desc['panel_hue_spread'] = rng.uniform(4.0, 12.0)
+    desc['panel_hue_spread'] = _uniform(rng, prof.panel_hue_spread)
     desc['panel_sat_spread'] = _uniform(rng, prof.panel_sat_spread)
-    desc['panel_folds'] = rng.uniform(0.02, 0.1)
-    desc['panel_gradient'] = rng.uniform(-0.15, 0.15, 2)
+    desc['panel_folds'] = rng.uniform(0.05, 0.15)
+    desc['panel_gradient'] = rng.uniform(-1, 1, 2) * prof.panel_gradient
     desc['wires'] = [(rng.uniform(0.1, 0.9), rng.uniform(-0.03, 0.03), rng.uniform(2.0, 6.0),
                       rng.uniform(0.25, 0.9))
                      for _ in range(int(rng.integers(0, 3)) if prof.wires else 0)]
@@ -489,8 +496,9 @@ def _render_background(rng, prof, desc, shape, s):
     # then the ground; all defocused together.
     horizon = desc['horizon'] + 0.03 * _tex.smooth_noise(rng, (1, bw), (1, 8), octaves=3)[0]
     wave = _tex.smooth_noise(rng, (1, bw), (1, 12), octaves=3)[0]
-    n_crowns, phase, depth = desc['far_crowns']
-    crowns = np.abs(np.sin(np.linspace(0, np.pi * n_crowns, bw) + phase)) ** 0.6
+    centres, widths, depth = desc['far_crowns']
+    xs = np.linspace(0, 1, bw)[:, None]
+    crowns = np.exp(-0.5 * ((xs - centres[None]) / widths[None]) ** 2).max(axis=1)
     top = horizon - desc['far_band'] * (1 - depth + depth * crowns + 0.1 * wave)
     r0 = int(np.clip(np.floor(top.min() * bh), 0, bh))
     r1 = int(np.clip(np.ceil(horizon.max() * bh), 0, bh))
@@ -508,8 +516,11 @@ def _render_background(rng, prof, desc, shape, s):
         ground = _tex.texture_patch(rng, desc['ground_texture'], (bh - g0, bw),
                                     desc['ground_period'] * sb)
         glum = ground.mean(axis=2, keepdims=True)
-        ground = desc['ground_colour'][None, None].astype(np.float32) * (
-            0.45 + 0.55 * glum / max(float(glum.mean()), 1e-3))
+        patches = _tex.smooth_noise(rng, (bh - g0, bw), (3, 8), octaves=3)
+        mix = np.clip(0.5 + 1.5 * (patches + desc['ground_mix']), 0, 1)[..., None]
+        colour = desc['ground_colour'][None, None] * (1 - mix) + desc['ground_colour2'][
+            None, None] * mix
+        ground = colour.astype(np.float32) * (0.45 + 0.55 * glum / max(float(glum.mean()), 1e-3))
         ground *= (0.8 + 0.35 * yy[g0:, None, None])
         ground_mask = yy[g0:, None] >= horizon[None, :]
         image[g0:][ground_mask] = ground[ground_mask]
@@ -564,7 +575,8 @@ def _panel(rng, desc, shape):
     hue, sat, val = desc['panel_hsv']
     hsv = np.empty((ph, pw, 3), np.float32)
     hsv[..., 0] = np.mod(hue + desc['panel_hue_spread'] * hue_field, 360.0)
-    hsv[..., 1] = np.clip(sat + desc['panel_sat_spread'] * sat_field, 0, 1)
+    # Heavy-tailed: most of the cloth saturates, some patches (sheen, folds) are much paler.
+    hsv[..., 1] = np.clip(sat + desc['panel_sat_spread'] * sat_field * np.abs(sat_field), 0, 1)
     hsv[..., 2] = np.clip(val * shade, 0, 1)
     rgb = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)
     return cv2.resize(rgb, (w, h), interpolation=cv2.INTER_LINEAR)
@@ -631,7 +643,8 @@ def _render_objects(canvas, labels, prof, desc, sx, sy, s, hn, wn):
     st_xy = np.einsum('nmj,nij->nmi', st_local, fm) + fc[:, None]
     st_px = _to_px(st_xy, sx, sy)
     flit = _field_at(light, flowers['cx'], flowers['cy'], hn, wn)
-    fval = flowers['val'] * ((0.55 + 0.45 * flit) if sunny else flit)
+    lo = prof.flower_light
+    fval = flowers['val'] * (lo + (1 - lo) * flit)
     base = hsv_to_rgb(flowers['hue'], flowers['sat'], fval)
     if sunny and prof.shade_tint > 0:
         a = (np.clip(1.0 - 1.6 * flit, 0, 1) * prof.shade_tint)[:, None]
@@ -639,7 +652,7 @@ def _render_objects(canvas, labels, prof, desc, sx, sy, s, hn, wn):
     pink = hsv_to_rgb(345.0, 0.25, fval)
     pk = flowers['pinkness'][:, None]
     edge = base * (1 - pk) + pink * pk
-    shade_p = 1.0 + (0.12 if sunny else 0.04) * np.cos(ang - desc['light_dir']) \
+    shade_p = 1.0 + prof.petal_shading * np.cos(ang - desc['light_dir']) \
         + flowers['petal_val']
     petal_rgb = edge[:, None, :] * shade_p[..., None]                         # (n, 5, 3)
     aged = flowers['aged']
@@ -658,8 +671,8 @@ def _render_objects(canvas, labels, prof, desc, sx, sy, s, hn, wn):
     bm = _affine(buds['angle'], buds['r'] * buds['elong'], buds['r'], np.ones(nb), np.zeros(nb))
     bc = np.stack([buds['cx'], buds['cy']], 1)
     bud_poly = _to_px(np.einsum('kj,nij->nki', _CIRCLE, bm) + bc[:, None], sx, sy)
-    calyx = _to_px(np.einsum('kj,nij->nki', _CIRCLE_SMALL * np.array([0.55, 0.8])
-                             + np.array([-0.75, 0.0]), bm) + bc[:, None], sx, sy)
+    calyx = _to_px(np.einsum('kj,nij->nki', _CIRCLE_SMALL * np.array([0.4, 0.6])
+                             + np.array([-0.8, 0.0]), bm) + bc[:, None], sx, sy)
     hl = _to_px(np.einsum('kj,nij->nki', _CIRCLE_SMALL * 0.35 + np.array([0.25, -0.3]), bm)
                 + bc[:, None], sx, sy)
     blit = _field_at(light, buds['cx'], buds['cy'], hn, wn)
@@ -809,6 +822,13 @@ def _camera(rng, prof, desc, image, labels, s):
     k = float(desc['saturation_gain'])
     matrix = (k * np.eye(3) + (1 - k) / 3.0 * np.ones((3, 3))) @ np.diag(desc['white_balance'])
     image = cv2.transform(image, matrix.astype(np.float32))
+    # Spatially varying saturation (materials, light, haze): widens the saturation spread the
+    # way real frames have it.
+    if prof.sat_variation > 0:
+        field = _tex.smooth_noise(rng, shape, (5, 8), octaves=3)
+        factor = np.exp(prof.sat_variation * field)
+        grey = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)[..., None]
+        image = grey + (image - grey) * factor[..., None]
     # Defocus and motion blur.
     image = gaussian_blur(image, desc['blur'] * s)
     length, angle = desc['motion']
