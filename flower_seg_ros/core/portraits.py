@@ -176,21 +176,21 @@ def split_portraits(image, size=321, overlap=0.10, out=None):
         if oy + r <= height and ox + r <= width:
             out[i] = image[oy:oy + r, ox:ox + r]
             continue
-        # Ragged border: copy what lies inside, fill the rest by reflection.
+        # Ragged border: copy what lies inside, fill the rest by reflection. A portrait
+        # that is cut off ends exactly at the image edge, so its padding is the reflection
+        # past that edge: a reversed slice of the image (an index array only for images
+        # smaller than the padding).
         hy = min(r, height - oy)
         hx = min(r, width - ox)
         out[i, :hy, :hx] = image[oy:oy + hy, ox:ox + hx]
-        if hx < r:
-            out[i, :hy, hx:] = image[oy:oy + hy, _reflect_past_end(r - hx, width)]
-        if hy < r:
-            # Rows past the bottom edge are reflections of the portrait's own rows (already
-            # filled above, including their right-hand padding) when the image is tall enough.
-            rows = _reflect_indices(oy + hy, r - hy, height) - oy
-            if rows.min() >= 0:
-                out[i, hy:] = out[i, rows]
-            else:
-                cols = _reflect_indices(ox, r, width)
-                out[i, hy:] = image[(oy + rows)[:, None], cols[None, :]]
+        rows = _reflect_past_end(r - hy, height) if hy < r else None
+        cols = _reflect_past_end(r - hx, width) if hx < r else None
+        if cols is not None:
+            out[i, :hy, hx:] = image[oy:oy + hy][:, cols]
+        if rows is not None:
+            out[i, hy:, :hx] = image[rows][:, ox:ox + hx]
+            if cols is not None:
+                out[i, hy:, hx:] = image[rows][:, cols]
     return out, layout
 
 
