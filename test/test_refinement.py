@@ -270,3 +270,11 @@ def test_thin_keeps_topology_and_is_thin():
     assert holes >= 3
     assert not thin(np.zeros((3, 3), bool)).any()
     np.testing.assert_array_equal(thin(np.ones((1, 1), bool)), [[True]])
+
+
+def test_timings_are_reported():
+    image, truth = blossom_scene(seed=8)
+    timings = {}
+    refine_rgr(image, coarse_score(truth, 'blurred'), RGRParams(n_sets=2), timings=timings)
+    assert set(timings) == {'regions', 'lab', 'grow', 'combine'}
+    assert all(v >= 0 for v in timings.values())

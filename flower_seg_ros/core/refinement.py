@@ -391,8 +391,11 @@ def _grow_set(template, colour, coords, crops, candidates, uniforms, spatial_wei
     k_seeds = seeds.shape[0]
     # Cluster record: L, a, b (8-bit Lab units), x, y (crop coordinates), count, votes.
     cent = np.zeros((k_seeds, 8), np.float32)
+    # Mark the seeds; they are numbered in packed order when their crop starts, so that
+    # the clusters of neighbouring pixels have neighbouring records in ``cent``.
     for s in range(k_seeds):
-        rec[seeds[s], 0] = s
+        rec[seeds[s], 0] = 0
+    next_label = 0
     key32 = np.zeros(1, np.float32)
     key_bits = key32.view(np.int32)
     w = np.float32(spatial_weight)
@@ -420,7 +423,9 @@ def _grow_set(template, colour, coords, crops, candidates, uniforms, spatial_wei
                 if i == stop:
                     first = False
                     continue
-                k = rec[i, 0]
+                k = next_label
+                next_label += 1
+                rec[i, 0] = k
                 col = colour[i]
                 yx = coords[i]
                 cent[k, 0] = col & 255
@@ -737,7 +742,7 @@ def warm_up():
         _warmed = True
 
 
-def refine_rgr(image, fg_score, params=RGRParams()):
+def refine_rgr(image, fg_score, params=RGRParams(), timings=None):
     """Refine a foreground score map by Monte Carlo region growing (RGR).
 
     Parameters
@@ -748,6 +753,10 @@ def refine_rgr(image, fg_score, params=RGRParams()):
         Normalised foreground score ``S`` (Eq. 2 of the paper), finite, in [0, 1].
     params : RGRParams, optional
         Thresholds, number of sets, seed density, compactness, far margin and RNG seed.
+    timings : dict, optional
+        If given, receives the wall-clock seconds of each stage that ran: ``regions``
+        (thresholds, distance transform, far background, crops, skeletons, packing), ``lab``
+        (colour conversion), ``grow`` (all Monte Carlo sets) and ``combine`` (mean, spread).
 
     Returns
     -------
@@ -784,7 +793,7 @@ def refine_rgr(image, fg_score, params=RGRParams()):
     check_score_map(fg_score, shape=image.shape, name='fg_score', unit_interval=True)
     _check_params(params)
     warm_up()
-    return _refine(np.ascontiguousarray(image), _as_score(fg_score), params)
+    return _refine(np.ascontiguousarray(image), _as_score(fg_score), params, timings)
 
 
 class _Clock:
