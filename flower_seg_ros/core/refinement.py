@@ -75,8 +75,9 @@ class RGRParams:
         SNIC compactness ``m``, at least 0; the spatial term of the distance is weighted by
         ``m**2 * K / N`` (``K`` seeds, ``N = H * W`` pixels).
     far_margin : int
-        Side, in pixels, of the square that erodes ``R_B`` into the far background, at
-        least 0 (0 and 1 leave ``R_B`` unchanged, so every background pixel is far).
+        Side, in pixels, of the square that erodes the distance part of ``R_B`` into the
+        far background, at least 0 (0 and 1: no erosion, the whole distance part is far and
+        only the background skeleton near detections remains as background seeds).
     seed : int
         Seed of the random generator, at least 0. Set ``i`` uses the ``i``-th child of
         ``numpy.random.SeedSequence(seed)``.
