@@ -35,8 +35,9 @@ def add_arguments(parser):
                         help='(re)write the bundled AppleB-like sample frames and exit')
     parser.add_argument('--calibrate', type=int, default=0, metavar='N',
                         help='print Table 2/3 HSV statistics of N scenes per species and exit')
-    parser.add_argument('--calibrate-scale', type=float, default=0.25,
-                        help='render scale for --calibrate (default 0.25)')
+    parser.add_argument('--calibrate-scale', type=float, default=None,
+                        help='render scale for --calibrate (default: the network scale, '
+                             'AppleA 0.25, the GoPro sets 0.5)')
 
 
 def _write_scene(out, name, scene, cv2):
@@ -67,10 +68,15 @@ def write_samples(directory=SAMPLES_DIR):
     return paths
 
 
-def calibration_table(count, scale=0.25, species=None, seed=0):
+NETWORK_SCALE = {'AppleA': 0.25, 'AppleB': 0.5, 'Peach': 0.5, 'Pear': 0.5}
+
+
+def calibration_table(count, scale=None, species=None, seed=0):
     """Render ``count`` scenes per species at ``scale`` and compare with Tables 2 and 3.
 
-    Returns a list of rows ``(species, level, stat, target, measured)``.
+    ``scale=None`` renders each species at its network scale (``NETWORK_SCALE``: AppleA
+    864×1296, the GoPro sets 760×1352), where the profiles were calibrated. Returns a list of
+    rows ``(species, level, stat, target, measured)``.
     """
     from flower_seg_ros.core.synthetic import NATIVE_SHAPE, render_scene, SPECIES
     from flower_seg_ros.core.synthetic.hsv_stats import set_statistics, STAT_NAMES
@@ -78,7 +84,8 @@ def calibration_table(count, scale=0.25, species=None, seed=0):
     rows = []
     for sp in (SPECIES if species is None else species):
         hn, wn = NATIVE_SHAPE[sp]
-        shape = (max(16, int(round(hn * scale))), max(16, int(round(wn * scale))))
+        f = NETWORK_SCALE[sp] if scale is None else scale
+        shape = (max(16, int(round(hn * f))), max(16, int(round(wn * f))))
         scenes = [render_scene(sp, seed + i, shape) for i in range(count)]
         img, flo = set_statistics(scenes)
         for level, target, got in (('image', TABLE2[sp], img), ('flower', TABLE3[sp], flo)):

@@ -90,9 +90,10 @@ class SpeciesProfile:
     # --- tree ----------------------------------------------------------------------------
     leaf_cover: float = 1.6                 # total leaf area / image area (before overlaps)
     canopy_bias: float = 0.6                # density field offset (higher: fuller canopy)
+    free_leaves: float = 0.4                # share of leaves not attached to spurs/flowers
     leaf_length: float = 210.0              # median leaf length, native px
-    leaf_hue: tuple = (40.0, 96.0)          # uniform range (shadowed leaves shift bluer)
-    leaf_sat: tuple = (0.15, 0.7)
+    leaf_hue: tuple = (46.0, 96.0)          # uniform range (shadowed leaves shift bluer)
+    leaf_sat: tuple = (0.2, 0.75)
     leaf_val: tuple = (0.55, 1.0)
     shadow_fraction: float = 0.25           # fraction of leaves in shadow
     shadow_gain: float = 0.42               # brightness of shadowed leaves
@@ -136,6 +137,7 @@ class SpeciesProfile:
     saturation_gain: tuple = (0.85, 1.05)   # global saturation multiplier
     sat_variation: float = 0.3              # log-std of a smooth saturation field
     gamma: tuple = (0.9, 1.1)               # tone curve exponent
+    haze: tuple = (0.0, 0.15)               # veiling glare amount
     noise_sigma: float = 0.012              # sensor noise std at native resolution (0..1)
     blur_sigma: tuple = (0.5, 3.0)          # global defocus, native px
     motion_blur: tuple = (0.0, 6.0)         # motion-blur length, native px
@@ -151,14 +153,14 @@ APPLE_B = replace(
     petal_sat=(0.03, 0.08), petal_val=(0.95, 1.0), pink_prob=0.05, shade_tint=0.0,
     flower_light=0.95, centre_hue=50.0, bud_hue=(15.0, 5.0), bud_sat=(0.1, 0.25),
     bud_val=(0.8, 0.95),
-    leaf_cover=0.22, canopy_bias=-0.5, leaf_length=90.0, leaf_hue=(60.0, 110.0),
+    leaf_cover=0.6, canopy_bias=-0.5, leaf_length=90.0, leaf_hue=(60.0, 110.0),
     leaf_sat=(0.35, 0.7), leaf_val=(0.3, 0.7), specular_fraction=0.25, branch_count=(3, 5),
-    shadow_fraction=0.5, shadow_hue=110.0, shadow_gain=0.6,
-    twig_count=(2, 4), branch_width=16.0, front_leaves=0.3, horizon=(0.0, 0.08),
+    shadow_fraction=0.5, shadow_hue=110.0, shadow_gain=0.6, free_leaves=0.1,
+    twig_count=(2, 4), branch_width=16.0, front_leaves=0.0, horizon=(0.0, 0.08),
     far_blossoms=False,
-    panel_hue=232.0, panel_sat=(1.3, 1.45), panel_sat_spread=(0.25, 0.4),
+    panel_hue=232.0, panel_sat=(1.5, 1.7), panel_sat_spread=(0.3, 0.45),
     panel_hue_spread=(6.0, 10.0), panel_val=(0.42, 0.56), panel_cover=(-0.08, 0.0, 1.0, 1.08),
-    saturation_gain=(0.95, 1.1), sat_variation=0.25, noise_sigma=0.01, blur_sigma=(0.4, 1.2),
+    saturation_gain=(1.1, 1.25), sat_variation=0.0, noise_sigma=0.01, blur_sigma=(0.4, 1.2),
     motion_blur=(0.0, 3.0), jpeg_quality=(75, 92), panel_gradient=0.2)
 
 PEACH = replace(
@@ -175,7 +177,7 @@ PEACH = replace(
     branch_count=(5, 9), twig_count=(4, 8), branch_width=12.0, branch_hue=(345.0, 5.0),
     branch_sat=(0.12, 0.3), branch_val=(0.12, 0.3), wires=False, front_leaves=0.1,
     horizon=(0.45, 0.7), far_band=(0.1, 0.25), sky_hue=235.0, sky_sat=(0.05, 0.1),
-    sky_val=(0.7, 0.85), clouds=(0.0, 0.25), far_hue=(320.0, 20.0), far_sat=(0.04, 0.12),
+    sky_val=(0.7, 0.85), clouds=(0.0, 0.25), far_hue=(255.0, 15.0), far_sat=(0.04, 0.12),
     far_val=(0.25, 0.4), ground_hues=((1.0, 325.0, 5.0),), ground_sat=(0.1, 0.2),
     ground_val=(0.2, 0.35), ground2_hues=((1.0, 40.0, 12.0),), ground2_sat=(0.15, 0.35),
     ground_mix=(-0.2, 0.6),

@@ -315,7 +315,8 @@ def _describe_leaves(rng, prof, hn, wn, spurs, flowers, density):
     # flowers), in rosettes at the spurs, and the rest following the canopy density field.
     nf = len(flowers['cx'])
     pos, zs, angles = [], [], []
-    n_fl = min(n_total // 3, 3 * nf)
+    n_attached = int(round(n_total * (1.0 - prof.free_leaves)))
+    n_fl = min(n_attached // 2, 3 * nf)
     if n_fl:
         idx = rng.integers(0, nf, n_fl)
         a = rng.uniform(0, 2 * np.pi, n_fl)
@@ -326,12 +327,15 @@ def _describe_leaves(rng, prof, hn, wn, spurs, flowers, density):
         zs.append(np.where(behind, flowers['z'][idx] - rng.uniform(0.05, 0.5, n_fl),
                            flowers['z'][idx] + rng.uniform(0.0, 0.1, n_fl)))
         angles.append(a + rng.normal(0, 0.5, n_fl))
-    n_sp = min(n_total // 3, 5 * len(spurs))
+    n_sp = n_attached - n_fl if len(spurs) else 0
     if n_sp:
         base = spurs[rng.integers(0, len(spurs), n_sp)]
-        pos.append(base + rng.normal(0, 0.45 * length_med, base.shape))
+        # Leaves radiate from the spur: centre half a leaf length out along the leaf axis.
+        a = rng.uniform(0, 2 * np.pi, n_sp)
+        d = rng.uniform(0.3, 0.7, n_sp) * length_med
+        pos.append(base + np.stack([d * np.cos(a), d * np.sin(a)], 1))
         zs.append(rng.random(n_sp) ** 3.5)
-        angles.append(rng.uniform(0, 2 * np.pi, n_sp))
+        angles.append(a + rng.normal(0, 0.3, n_sp))
     n_free = n_total - sum(len(p) for p in pos)
     if n_free > 0:
         # Rejection-sample the density field (shape-independent grid).
@@ -444,7 +448,9 @@ def _describe(rng, prof, hn, wn, layout_mask):
     # Canopy density and light fields on fixed grids (resolution independent).
     dens = rng.standard_normal((6, 9))
     dens = cv2.resize(dens, (36, 24), interpolation=cv2.INTER_CUBIC)
-    desc['density'] = 1.0 / (1.0 + np.exp(-2.0 * (dens + prof.canopy_bias)))
+    # Per-scene openness of the canopy: some frames are a wall of leaves, some show sky.
+    openness = rng.uniform(-0.6, 0.6)
+    desc['density'] = 1.0 / (1.0 + np.exp(-2.0 * (dens + prof.canopy_bias + openness)))
     desc['leaves'] = _describe_leaves(rng, prof, hn, wn, spurs, desc['flowers'],
                                       desc['density'])
     light = cv2.resize(rng.standard_normal((5, 7)), (28, 20), interpolation=cv2.INTER_CUBIC)
@@ -457,6 +463,7 @@ def _describe(rng, prof, hn, wn, layout_mask):
     desc['gamma'] = _uniform(rng, prof.gamma)
     desc['white_balance'] = np.array(prof.cast) * np.exp(rng.normal(0, 0.006, 3))
     desc['vignette'] = rng.uniform(0.0, 0.25)
+    desc['haze'] = _uniform(rng, prof.haze)
     desc['blur'] = _uniform(rng, prof.blur_sigma)
     desc['motion'] = (_uniform(rng, prof.motion_blur), rng.uniform(0, np.pi))
     desc['jpeg'] = int(rng.integers(prof.jpeg_quality[0], prof.jpeg_quality[1] + 1))
@@ -576,7 +583,8 @@ def _panel(rng, desc, shape):
     hsv = np.empty((ph, pw, 3), np.float32)
     hsv[..., 0] = np.mod(hue + desc['panel_hue_spread'] * hue_field, 360.0)
     # Heavy-tailed: most of the cloth saturates, some patches (sheen, folds) are much paler.
-    hsv[..., 1] = np.clip(sat + desc['panel_sat_spread'] * sat_field * np.abs(sat_field), 0, 1)
+    hsv[..., 1] = np.clip(sat + desc['panel_sat_spread'] * sat_field * np.abs(sat_field), 0.4,
+                          1)
     hsv[..., 2] = np.clip(val * shade, 0, 1)
     rgb = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)
     return cv2.resize(rgb, (w, h), interpolation=cv2.INTER_LINEAR)
@@ -829,6 +837,10 @@ def _camera(rng, prof, desc, image, labels, s):
         factor = np.exp(prof.sat_variation * field)
         grey = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)[..., None]
         image = grey + (image - grey) * factor[..., None]
+    # Veiling glare / haze (phone cameras, backlight): lifts blacks, washes colours out.
+    if desc['haze'] > 0:
+        veil = np.float32(desc['haze']) * float(np.percentile(image[::7, ::7], 90))
+        image = image * np.float32(1.0 - desc['haze']) + veil
     # Defocus and motion blur.
     image = gaussian_blur(image, desc['blur'] * s)
     length, angle = desc['motion']
