@@ -401,7 +401,7 @@ class SegmenterNode(Node):
                 raise
 
     # ----------------------------------------------------------------- shutdown
-    def stop(self, timeout=1.5):
+    def stop(self, timeout=1.0):
         """Stop the worker thread and wait up to ``timeout`` s; return True when it ended."""
         with self._lock:
             self._stop = True

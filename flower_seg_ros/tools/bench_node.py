@@ -282,13 +282,21 @@ class _Bench:
                 self.executor.spin_once(timeout_sec=min(target - now, 0.005))
             self.publish(index)
         publish_time = time.monotonic() - start
-        # Let the last frame finish, still sampling.
-        end = time.monotonic() + 3.0
-        while time.monotonic() < end:
+
+        def idle():
+            d = self.diagnostics
+            return (int(d.get('frames_received', -1)) == int(d.get('frames_processed', 0))
+                    + int(d.get('frames_dropped', 0)) + int(d.get('frames_bad', 0)))
+
+        # Let the node finish the frame in progress (up to --frame-timeout), still sampling.
+        end = time.monotonic() + args.frame_timeout
+        settle = time.monotonic() + 1.5
+        while time.monotonic() < end and not (time.monotonic() > settle and idle()):
             self.executor.spin_once(timeout_sec=0.05)
             if time.monotonic() >= next_sample:
                 samples.append((time.monotonic() - start, rss_bytes(pid)))
                 next_sample += args.sample_interval
+        samples.append((time.monotonic() - start, rss_bytes(pid)))
         after = dict(self.diagnostics)
 
         def delta(key):
