@@ -149,8 +149,11 @@ def test_encodings_through_the_node_give_the_same_mask(ros):
 
 
 def test_tau0_set_through_parameter_service_rerefines_and_republishes(ros):
+    # A low and a high tau0 (tau_F = 1.25 tau0 must stay in (tau_B, 1)): the soft borders of
+    # the blossoms' scores differ between the two even for a confident network.
+    low, high = 0.15, 0.75
     frame = rh.flower_frame(seed=7, n_flowers=12)
-    assert ros.client.set_parameter(NODE, 'tau0', 0.3).successful
+    assert ros.client.set_parameter(NODE, 'tau0', low).successful
     ros.client.spin_for(0.3)
     first = ros.publish(frame)
     stamp = rh.stamp_ns(first.header)
@@ -160,14 +163,14 @@ def test_tau0_set_through_parameter_service_rerefines_and_republishes(ros):
     processed_before = _int(diag, 'frames_processed')
 
     index = len(ros.outputs.masks)
-    result = ros.client.set_parameter(NODE, 'tau0', 0.7)
+    result = ros.client.set_parameter(NODE, 'tau0', high)
     assert result.successful, result.reason
-    assert ros.client.get_parameter(NODE, 'tau0') == pytest.approx(0.7)
+    assert ros.client.get_parameter(NODE, 'tau0') == pytest.approx(high)
     # The last frame comes again, same header, refined at the new tau0 - no new frame sent.
     republished = ros.wait_mask(stamp, after=index)
     assert republished.header.frame_id == first.header.frame_id
     mask_high = rh.mask_array(republished)
-    assert (mask_high != mask_low).any(), 'tau0 0.3 -> 0.7 did not change the mask'
+    assert (mask_high != mask_low).any(), f'tau0 {low} -> {high} did not change the mask'
     diag = ros.wait_diag(lambda d: _int(d, 'frames_republished') > republished_before)
     assert _int(diag, 'frames_processed') == processed_before   # from cached scores
 
@@ -175,19 +178,22 @@ def test_tau0_set_through_parameter_service_rerefines_and_republishes(ros):
     again = ros.publish(frame)
     np.testing.assert_array_equal(rh.mask_array(ros.wait_mask(rh.stamp_ns(again.header))),
                                   mask_high)
-    # And back: re-refining that frame at 0.3 gives the first mask again.
+    # And back: re-refining that frame at the low tau0 gives the first mask again.
     index = len(ros.outputs.masks)
-    assert ros.client.set_parameter(NODE, 'tau0', 0.3).successful
+    assert ros.client.set_parameter(NODE, 'tau0', low).successful
     back = ros.wait_mask(rh.stamp_ns(again.header), after=index)
     np.testing.assert_array_equal(rh.mask_array(back), mask_low)
 
 
-@pytest.mark.parametrize('value', [1.5, 0.0, 1.0, -0.2, 'high'])
-def test_invalid_tau0_refused_with_reason_and_old_value_kept(ros, value):
+@pytest.mark.parametrize('value,why', [
+    (1.5, 'range'), (-0.2, 'range'), (0.0, 'tau0'), (1.0, 'tau0'), ('high', 'type'),
+    (0.85, 'tau_f'),   # tau_F = 1.25 * 0.85 > 1
+])
+def test_invalid_tau0_refused_with_reason_and_old_value_kept(ros, value, why):
     assert ros.client.set_parameter(NODE, 'tau0', 0.3).successful
     result = ros.client.set_parameter(NODE, 'tau0', value)
     assert not result.successful
-    assert result.reason
+    assert why in result.reason.lower(), result.reason
     assert ros.client.get_parameter(NODE, 'tau0') == pytest.approx(0.3)
 
 
