@@ -1,0 +1,60 @@
+"""The image player over loopback DDS (ROS_DOMAIN_ID 64): files in, rgb8 images out."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import ros_harness as rh
+
+DOMAIN_ID = 64
+
+
+@pytest.fixture(scope='module')
+def client():
+    client = rh.Client(DOMAIN_ID)
+    yield client
+    client.close()
+
+
+def test_player_publishes_folder_in_order_then_exits(client, tmp_path):
+    import cv2
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import Image
+    frames = [rh.flower_frame(height=60, width=80, n_flowers=2, radius=5, seed=s)
+              for s in (1, 2)]
+    for index, frame in enumerate(frames):
+        cv2.imwrite(str(tmp_path / f'frame_{index}.png'), cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
+    (tmp_path / 'notes.txt').write_text('not an image')
+    received = []
+    client.node.create_subscription(Image, 'image', received.append, qos_profile_sensor_data)
+    process = subprocess.Popen(
+        [sys.executable, '-m', 'flower_seg_ros.image_player', '--ros-args',
+         '-p', f'path:={tmp_path}', '-p', 'rate:=5', '-p', 'frame_id:=cam9',
+         '-p', 'loop:=false', '-p', 'wait_for_subscribers:=true'],
+        env=rh.ros_env(DOMAIN_ID), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert client.spin_until(lambda: len(received) >= 2 or process.poll() is not None,
+                                 30.0)
+        out, err = process.communicate(timeout=10)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    assert process.returncode == 0, err
+    assert 'Traceback' not in err
+    assert len(received) == 2
+    for msg, frame in zip(received, frames):
+        assert (msg.encoding, msg.height, msg.width, msg.step) == ('rgb8', 60, 80, 240)
+        assert msg.header.frame_id == 'cam9'
+        np.testing.assert_array_equal(
+            np.frombuffer(msg.data, np.uint8).reshape(60, 80, 3), frame)
+    assert rh.stamp_ns(received[1].header) > rh.stamp_ns(received[0].header)
+
+
+def test_player_refuses_a_missing_folder(tmp_path):
+    result = subprocess.run(
+        [sys.executable, '-m', 'flower_seg_ros.image_player', '--ros-args',
+         '-p', f'path:={tmp_path / "missing"}'],
+        env=rh.ros_env(DOMAIN_ID), capture_output=True, text=True, timeout=30)
+    assert result.returncode == 1
+    assert 'path' in result.stderr and 'Traceback' not in result.stderr
