@@ -9,6 +9,8 @@ Parameters:
     max_frames: stop (and exit) after this many frames; 0 = no limit.
     wait_for_subscribers: do not start publishing before the ``image`` topic has a
         subscriber (so the first frames are not lost while a segmenter loads its network).
+    exclude: glob of file names in the folder to skip (default ``*_mask.*``, the
+        ground-truth masks stored beside the bundled frames).
     resize_width: if > 0, resize each image to this width (keeping the aspect ratio).
 
 Images are decoded once at start-up and published with ``header.stamp`` = the time of
@@ -18,6 +20,7 @@ overridable through ``qos_overrides./image.publisher.*``.
 
 import array
 import copy
+import fnmatch
 import pathlib
 import sys
 
@@ -38,14 +41,19 @@ def samples_dir():
     return pathlib.Path(__file__).resolve().parent / 'data' / 'samples'
 
 
-def list_images(path):
-    """Return the image files at ``path`` (a folder, sorted by name, or a single file)."""
+def list_images(path, exclude='*_mask.*'):
+    """Return the image files at ``path`` (a folder, sorted by name, or a single file).
+
+    In a folder, names matching the glob ``exclude`` (default: ground-truth masks stored
+    next to the frames, ``*_mask.*``) are left out; an empty pattern keeps every image.
+    """
     path = pathlib.Path(path)
     if path.is_file():
         return [path]
     if not path.is_dir():
         raise ValueError(f'path: {path} is neither an image file nor a folder')
-    files = sorted(p for p in path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    files = sorted(p for p in path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES
+                   and not (exclude and fnmatch.fnmatch(p.name, exclude)))
     if not files:
         raise ValueError(f'path: no image files ({", ".join(IMAGE_SUFFIXES)}) in {path}')
     return files
@@ -95,13 +103,16 @@ class ImagePlayer(Node):
             integer_range=[IntegerRange(from_value=0, to_value=2**31 - 1, step=1)]))
         self.declare_parameter('wait_for_subscribers', False, ParameterDescriptor(
             description='Hold the first frame until the image topic has a subscriber.'))
+        self.declare_parameter('exclude', '*_mask.*', ParameterDescriptor(
+            description='Glob of file names in the folder not to publish (masks).',
+            read_only=True))
         self.declare_parameter('resize_width', 0, ParameterDescriptor(
             description='Resize images to this width (0 = keep size).', read_only=True,
             integer_range=[IntegerRange(from_value=0, to_value=100_000, step=1)]))
 
         path = self.get_parameter('path').value or str(samples_dir())
         width = self.get_parameter('resize_width').value
-        files = list_images(path)
+        files = list_images(path, self.get_parameter('exclude').value)
         self._messages = [rgb_message(read_rgb(f, width)) for f in files]
         self._names = [f.name for f in files]
         self._index = 0

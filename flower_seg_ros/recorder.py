@@ -122,7 +122,7 @@ def build_parser():
     parser = argparse.ArgumentParser(prog='python -m flower_seg_ros.recorder',
                                      description=__doc__.splitlines()[0])
     parser.add_argument('--out', default='demo_out', help='output folder (default demo_out)')
-    parser.add_argument('--frames', type=int, default=4, help='frames to record (default 4)')
+    parser.add_argument('--frames', type=int, default=3, help='frames to record (default 3)')
     parser.add_argument('--timeout', type=float, default=300.0,
                         help='give up after this many seconds (default 300)')
     return parser

@@ -3,7 +3,7 @@
 # loopback-only DDS on a domain of its own. Prints each processed frame's bloom count and
 # latency, saves masks and overlays, then stops everything.
 #
-# Usage: scripts/demo.sh [OUT_DIR] [FRAMES]        (defaults: ./demo_out, 4)
+# Usage: scripts/demo.sh [OUT_DIR] [FRAMES]        (defaults: ./demo_out, 3)
 # Environment: DEMO_IMAGES (image folder, default: bundled samples), DEMO_MODEL (weights file,
 #   default: shipped), DEMO_RATE (player Hz, default 0.5), DEMO_DOMAIN_ID (default 43),
 #   DEMO_TIMEOUT (s, default 600).
@@ -11,7 +11,7 @@
 set -eo pipefail
 cd "$(dirname "$0")/.."
 out="${1:-demo_out}"
-frames="${2:-4}"
+frames="${2:-3}"
 export ROS_DOMAIN_ID="${DEMO_DOMAIN_ID:-43}"
 . scripts/env.sh "$PWD/requirements.txt"
 export ROS_DOMAIN_ID="${DEMO_DOMAIN_ID:-43}"

@@ -26,6 +26,7 @@ def test_player_publishes_folder_in_order_then_exits(client, tmp_path):
     for index, frame in enumerate(frames):
         cv2.imwrite(str(tmp_path / f'frame_{index}.png'), cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
     (tmp_path / 'notes.txt').write_text('not an image')
+    cv2.imwrite(str(tmp_path / 'frame_0_mask.png'), np.zeros((60, 80), np.uint8))
     received = []
     client.node.create_subscription(Image, 'image', received.append, qos_profile_sensor_data)
     process = subprocess.Popen(
@@ -49,6 +50,13 @@ def test_player_publishes_folder_in_order_then_exits(client, tmp_path):
         np.testing.assert_array_equal(
             np.frombuffer(msg.data, np.uint8).reshape(60, 80, 3), frame)
     assert rh.stamp_ns(received[1].header) > rh.stamp_ns(received[0].header)
+
+
+def test_bundled_samples_are_listed_without_their_masks():
+    from flower_seg_ros.image_player import list_images, samples_dir
+    files = list_images(samples_dir())
+    assert files and not any('_mask' in f.name for f in files)
+    assert len(list_images(samples_dir(), exclude='')) > len(files)
 
 
 def test_player_refuses_a_missing_folder(tmp_path):
