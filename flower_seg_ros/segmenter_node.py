@@ -454,7 +454,9 @@ def main(args=None, fast_exit=True):
     finally:
         if node is not None:
             if not node.stop():
-                node.get_logger().warning('worker still busy at shutdown; exiting anyway')
+                # The ROS context may be gone already (signal), so not through rosout.
+                print('[segmenter] worker still busy with a frame at shutdown; exiting anyway',
+                      file=sys.stderr)
             node.destroy_node()
         rclpy.try_shutdown()
     if fast_exit:
