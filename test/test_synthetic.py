@@ -195,3 +195,15 @@ def test_hsv_calibration_species_contrasts(calibration_stats):
     for sp in ('Peach', 'Pear'):
         image_stats = calibration_stats[sp][0]
         assert image_stats[2] < apple_a_img[2] - 10.0 and image_stats[4] < apple_a_img[4]
+
+
+def test_bundled_samples():
+    from flower_seg_ros.tools.synth import SAMPLES_DIR
+    frames = sorted(SAMPLES_DIR.glob('appleb_sample_?.jpg'))
+    assert len(frames) == 3
+    for path in frames:
+        assert path.stat().st_size < 1.2e6
+        image = cv2.imread(str(path))
+        assert image.shape == (1520, 2704, 3)
+        mask = cv2.imread(str(path.with_name(path.stem + '_mask.png')), cv2.IMREAD_UNCHANGED)
+        assert mask.shape == (1520, 2704) and 0.002 < (mask > 0).mean() < 0.15

@@ -7,24 +7,38 @@ disc is suppressed, and so on until only thin slivers are left. Connected compon
 clusters. The mask is stretched over the target scene (any mask size, any scene size).
 """
 
+import os
 import pathlib
 
 import cv2
 import numpy as np
 
-_SHARED_MASKS = pathlib.Path('/work/shared/data/usda_masks/AppleA_train')
+_REPO = pathlib.Path(__file__).resolve().parents[3]
+_MASKS_SUBDIR = pathlib.Path('data', 'usda_masks', 'AppleA_train')
 _WORK_SIDE = 800              # masks are analysed at this longer side (speed)
+
+
+def default_masks_root():
+    """Return the AppleA training-mask folder: ``$FLOWER_SEG_USDA_MASKS``, else ``shared/``.
+
+    ``shared/`` is looked for inside the repository checkout, then next to it.
+    """
+    env = os.environ.get('FLOWER_SEG_USDA_MASKS')
+    if env:
+        return pathlib.Path(env)
+    for base in (_REPO / 'shared', _REPO.parent / 'shared'):
+        if (base / _MASKS_SUBDIR).is_dir():
+            return base / _MASKS_SUBDIR
+    return _REPO.parent / 'shared' / _MASKS_SUBDIR
 
 
 def usda_mask_paths(root=None):
     """Return the sorted ``*.png`` mask files under ``root`` (default: the shared AppleA set).
 
-    ``root`` may also be set with the ``FLOWER_SEG_USDA_MASKS`` environment variable. Raises
-    ValueError naming ``root`` when it is not a folder or holds no PNG masks.
+    Raises ValueError naming ``root`` when it is not a folder or holds no PNG masks.
     """
-    import os
     if root is None:
-        root = os.environ.get('FLOWER_SEG_USDA_MASKS', str(_SHARED_MASKS))
+        root = default_masks_root()
     root = pathlib.Path(root)
     if not root.is_dir():
         raise ValueError(f'root: {root} is not a folder')

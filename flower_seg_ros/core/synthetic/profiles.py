@@ -63,7 +63,7 @@ class SpeciesProfile:
     # --- flowers -------------------------------------------------------------------------
     flower_radius: float = 52.0             # median open-flower radius, native px
     flower_radius_sigma: float = 0.45       # log-normal spread of the radius
-    coverage: tuple = (0.01, 0.045)         # target visible-flower fraction of the image
+    coverage: tuple = (0.008, 0.07)         # visible-flower fraction, log-uniform (mean 2.9 %)
     visible_fraction: float = 0.25          # visible share of the drawn disc area (measured)
     cluster_size: tuple = (2, 6)            # flowers per cluster, inclusive
     bud_fraction: float = 0.15              # buds per open flower
@@ -119,6 +119,7 @@ class SpeciesProfile:
     far_sat: tuple = (0.25, 0.5)
     far_val: tuple = (0.35, 0.6)
     far_blossoms: bool = True               # far rows in bloom (blurred white specks)
+    fallen_petals: int = 120                # up to this many fallen petals on the ground
     ground_hues: tuple = ((0.5, 42.0, 10.0), (0.5, 30.0, 8.0))
     ground_sat: tuple = (0.2, 0.4)
     ground2_hues: tuple = ((1.0, 70.0, 12.0),)   # second cover (grass patches)
@@ -153,7 +154,7 @@ APPLE_B = replace(
     petal_sat=(0.03, 0.08), petal_val=(0.95, 1.0), pink_prob=0.05, shade_tint=0.0,
     flower_light=0.95, centre_hue=50.0, bud_hue=(15.0, 5.0), bud_sat=(0.1, 0.25),
     bud_val=(0.8, 0.95),
-    leaf_cover=0.6, canopy_bias=-0.5, leaf_length=90.0, leaf_hue=(60.0, 110.0),
+    leaf_cover=0.45, canopy_bias=-0.5, leaf_length=90.0, leaf_hue=(60.0, 110.0),
     leaf_sat=(0.35, 0.7), leaf_val=(0.3, 0.7), specular_fraction=0.25, branch_count=(3, 5),
     shadow_fraction=0.5, shadow_hue=110.0, shadow_gain=0.6, free_leaves=0.1,
     twig_count=(2, 4), branch_width=16.0, front_leaves=0.0, horizon=(0.0, 0.08),

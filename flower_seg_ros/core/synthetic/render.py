@@ -235,7 +235,9 @@ def _describe_flowers(rng, prof, hn, wn, spurs, layout_mask):
     if layout_mask is not None:
         cx, cy, r, cluster = _layout.flowers_from_mask(rng, layout_mask, (hn, wn), r_med)
     else:
-        target = _uniform(rng, prof.coverage) * hn * wn
+        # Log-uniform: most frames near the dataset mean, a tail of dense bloom.
+        lo, hi = prof.coverage
+        target = math.exp(rng.uniform(math.log(lo), math.log(hi))) * hn * wn
         # Visible area per flower is ~ pi r^2 * mean foreshortening (0.75) * unoccluded (0.8).
         xs, ys, rs, cl = [], [], [], []
         area = 0.0
@@ -416,7 +418,13 @@ def _describe(rng, prof, hn, wn, layout_mask):
     desc['far_speck_r'] = prof.flower_radius * rng.uniform(0.15, 0.35)
     desc['far_speck_colour'] = hsv_to_rgb(rng.uniform(0, 360), rng.uniform(0.0, 0.1),
                                           rng.uniform(0.6, 0.9))
-    desc['ground_texture'] = str(rng.choice(['grass', 'grass', 'gravel']))
+    n_fallen = int(rng.integers(0, prof.fallen_petals + 1))
+    desc['fallen_petals'] = np.stack([rng.random(n_fallen), rng.random(n_fallen),
+                                      rng.uniform(0, 180, n_fallen)], 1)
+    desc['petal_r'] = prof.flower_radius * rng.uniform(0.2, 0.35)
+    desc['petal_colour'] = hsv_to_rgb(rng.uniform(20, 60), rng.uniform(0.02, 0.1),
+                                      rng.uniform(0.7, 0.9))
+    desc['ground_texture'] = str(rng.choice(['grass', 'grass', 'grass', 'gravel']))
     desc['ground_period'] = rng.uniform(0.08, 0.2) * wn
     desc['ground_colour'] = hsv_to_rgb(_sample_mixture(rng, prof.ground_hues, 1)[0],
                                        _uniform(rng, prof.ground_sat),
@@ -538,6 +546,16 @@ def _render_background(rng, prof, desc, shape, s):
         yb = int(np.interp(x, xs_b, horizon) * bh * _ONE)
         x0 = int(x * bw * _ONE)
         cv2.line(image, (x0, yt), (x0, yb), (val, val * 0.95, val * 0.9), th, cv2.LINE_8, _SHIFT)
+    # Fallen petals on the ground (white specks that are not flowers).
+    fallen = desc['fallen_petals']
+    if len(fallen):
+        fy = horizon.min() + fallen[:, 1] * (1.0 - horizon.min())
+        rad = max(1.0, desc['petal_r'] * sb)
+        col = tuple(float(c) for c in desc['petal_colour'])
+        for x, y, a in zip(fallen[:, 0] * bw, fy * bh, fallen[:, 2]):
+            cv2.ellipse(image, (int(x * _ONE), int(y * _ONE)),
+                        (int(rad * _ONE), int(rad * 0.6 * _ONE)), float(a), 0, 360, col, -1,
+                        cv2.LINE_AA, _SHIFT)
     sp = desc['far_specks']
     if len(sp):
         t0 = np.interp(sp[:, 0], xs_b, top)
