@@ -351,39 +351,39 @@ def _draw_seeds(n_candidates, uniforms):
     return perm[:k].copy()
 
 
-@numba.njit(cache=True, nogil=True)
-def _enlarge(array):
-    bigger = np.empty(2 * array.shape[0], array.dtype)
-    bigger[:array.shape[0]] = array
-    return bigger
+#: Queue entries (int32 pixel indices) live in chunks of this many; a bucket is a linked
+#: list of chunks, filled at its tail and emptied from its head (first in, first out).
+_CHUNK = 64
 
 
-@numba.njit(cache=True, nogil=True)
-def _grow_set(template, colour, coords, crops, candidates, uniforms, spatial_weight, out):
+@numba.njit(cache=True, nogil=True, error_model='numpy')
+def _grow_set(template, colour, crops, candidates, uniforms, spatial_weight, out, rec, pool,
+              chunk_next):
     """Grow one Monte Carlo set and write each pixel's cluster vote into ``out``.
 
     ``template`` holds ``_BLOCKED`` (-2) for pixels that may not be grown into and
     ``_FREE`` (-1) for the others; ``colour`` packs the 8-bit Lab colour and the vote flag
-    of each pixel as ``L | a << 8 | b << 16 | v << 24`` and ``coords`` its crop coordinates
-    as ``y << 16 | x``; ``crops`` rows are
-    ``(start, stop, row stride)`` of each crop in the packed arrays. Pixels never reached get
-    their own vote.
+    of each pixel as ``L | a << 8 | b << 16 | v << 24``; ``crops`` rows are
+    ``(start, stop, row stride)`` of each crop in the packed arrays (a pixel's crop
+    coordinates follow from its index and the stride). Pixels never reached get their own
+    vote. ``rec`` ((P, 2) int32), ``pool`` (int32, ``_CHUNK`` per chunk) and ``chunk_next``
+    (int32, one per chunk) are work buffers, reused across sets. Returns 0, or -1 when
+    ``pool`` ran out of chunks (``out`` is then incomplete: retry with more chunks).
 
     Per pixel the set keeps ``state`` (``>= 0``: cluster label; -1: free; -2: blocked;
     ``-3 - k``: offered to cluster ``k``) and ``best`` (the smallest offer so far),
-    interleaved in one (P, 2) array for locality. An offer is queued only when it beats
-    ``best``, so the first time a pixel leaves the queue it carries its smallest offer and
-    its cluster is the one in ``state``; later (stale) entries are skipped, as in SNIC.
-    The queue is a bucket queue with 0.8 % wide buckets in ``d`` (first in, first out within
-    a bucket): it orders pixels as SNIC's exact queue except between offers that differ by
-    less than a bucket width (0.4 % in colour distance, finer than the 8-bit Lab input).
-    With 8192 buckets per octave instead of 128 it reproduces a plain heap-based SNIC
-    exactly (checked against a heapq SNIC); at 128 the masks agree with it to within
-    sampling noise, and growth is 6-19 % faster than with 2048-8192 buckets per octave.
-    Crops do not touch (growth cannot leave a component), so they are grown one by one.
+    interleaved in ``rec`` for locality. An offer is queued only when it beats ``best``, so
+    the first time a pixel leaves the queue it carries its smallest offer and its cluster is
+    the one in ``state``; later (stale) entries are skipped, as in SNIC. Distances are
+    float32. The queue is a bucket queue with 0.8 % wide buckets in ``d`` (first in, first
+    out within a bucket): it orders pixels as SNIC's exact queue except between offers that
+    differ by less than a bucket width (0.4 % in colour distance, finer than the 8-bit Lab
+    input); the tests compare it with an exact heapq SNIC. Crops do not touch (growth
+    cannot leave a component), so they are grown one by one. No array is allocated or
+    rebound inside the loop: rebinding an array variable there makes numba count
+    references on every iteration, which cost half of the time of an earlier version.
     """
     n_pix = template.shape[0]
-    rec = np.empty((n_pix, 2), np.int32)
     recf = rec.view(np.float32)
     for i in range(n_pix):
         rec[i, 0] = template[i]
@@ -401,17 +401,24 @@ def _grow_set(template, colour, coords, crops, candidates, uniforms, spatial_wei
     key_bits = key32.view(np.int32)
     w = np.float32(spatial_weight)
     ls2 = np.float32(_L_SCALE2)
-    head = np.full(_N_BUCKETS, -1, np.int32)
-    tail = np.full(_N_BUCKETS, -1, np.int32)
+    fdy = np.array(_DY, np.float32)
+    fdx = np.array(_DX, np.float32)
+    offsets = np.empty(8, np.int64)
+    # Per bucket: head chunk and read position, tail chunk and write position.
+    head_chunk = np.full(_N_BUCKETS, -1, np.int32)
+    head_pos = np.zeros(_N_BUCKETS, np.int32)
+    tail_chunk = np.full(_N_BUCKETS, -1, np.int32)
+    tail_pos = np.zeros(_N_BUCKETS, np.int32)
     nonempty = np.zeros(_N_BUCKETS // 64, np.uint64)
     one = np.uint64(1)
     all_bits = ~np.uint64(0)
-    epix = np.empty(1024, np.int32)
-    enext = np.empty(1024, np.int32)
+    n_chunks = chunk_next.shape[0]
     for c in range(crops.shape[0]):
         start, stop, stride = crops[c, 0], crops[c, 1], crops[c, 2]
+        for o in range(8):
+            offsets[o] = _DY[o] * stride + _DX[o]
         n_alloc = 0
-        free_entry = -1
+        free_chunk = -1
         live = 0
         cur = _N_BUCKETS
         # Seeds leave the queue first (key 0); then the queue holds the offers.
@@ -428,12 +435,13 @@ def _grow_set(template, colour, coords, crops, candidates, uniforms, spatial_wei
                 next_label += 1
                 rec[i, 0] = k
                 col = colour[i]
-                yx = coords[i]
+                yy = (i - start) // stride
+                xx = i - start - yy * stride
                 cent[k, 0] = col & 255
                 cent[k, 1] = (col >> 8) & 255
                 cent[k, 2] = (col >> 16) & 255
-                cent[k, 3] = yx & 65535
-                cent[k, 4] = yx >> 16
+                cent[k, 3] = xx
+                cent[k, 4] = yy
                 cent[k, 5] = 1.0
                 cent[k, 6] = (col >> 24) & 255
                 pix = i
@@ -447,13 +455,23 @@ def _grow_set(template, colour, coords, crops, candidates, uniforms, spatial_wei
                     word_index += 1
                     word = nonempty[word_index]
                 cur = (word_index << 6) + trailing_zeros(word)
-                e = head[cur]
-                head[cur] = enext[e]
-                if head[cur] < 0:
+                hc = head_chunk[cur]
+                hp = head_pos[cur]
+                pix = pool[hc * _CHUNK + hp]
+                hp += 1
+                if hc == tail_chunk[cur] and hp == tail_pos[cur]:
+                    chunk_next[hc] = free_chunk
+                    free_chunk = hc
+                    head_chunk[cur] = -1
+                    tail_chunk[cur] = -1
                     nonempty[word_index] &= ~(one << np.uint64(cur & 63))
-                pix = epix[e]
-                enext[e] = free_entry
-                free_entry = e
+                elif hp == _CHUNK:
+                    head_chunk[cur] = chunk_next[hc]
+                    head_pos[cur] = 0
+                    chunk_next[hc] = free_chunk
+                    free_chunk = hc
+                else:
+                    head_pos[cur] = hp
                 live -= 1
                 v = rec[pix, 0]
                 if v >= 0:
@@ -461,23 +479,24 @@ def _grow_set(template, colour, coords, crops, candidates, uniforms, spatial_wei
                 k = -3 - v
                 rec[pix, 0] = k
                 col = colour[pix]
-                yx = coords[pix]
+                yy = (pix - start) // stride
+                xx = pix - start - yy * stride
                 n = cent[k, 5] + np.float32(1.0)
                 inv = np.float32(1.0) / n
                 cent[k, 0] += (np.float32(col & 255) - cent[k, 0]) * inv
                 cent[k, 1] += (np.float32((col >> 8) & 255) - cent[k, 1]) * inv
                 cent[k, 2] += (np.float32((col >> 16) & 255) - cent[k, 2]) * inv
-                cent[k, 3] += (np.float32(yx & 65535) - cent[k, 3]) * inv
-                cent[k, 4] += (np.float32(yx >> 16) - cent[k, 4]) * inv
+                cent[k, 3] += (np.float32(xx) - cent[k, 3]) * inv
+                cent[k, 4] += (np.float32(yy) - cent[k, 4]) * inv
                 cent[k, 5] = n
                 cent[k, 6] += np.float32((col >> 24) & 255)
             c0 = cent[k, 0]
             c1 = cent[k, 1]
             c2 = cent[k, 2]
-            py = np.float32(yx >> 16) - cent[k, 4]
-            px = np.float32(yx & 65535) - cent[k, 3]
+            py = np.float32(yy) - cent[k, 4]
+            px = np.float32(xx) - cent[k, 3]
             for o in range(8):
-                j = pix + _DY[o] * stride + _DX[o]
+                j = pix + offsets[o]
                 v = rec[j, 0]
                 if v >= 0 or v == _BLOCKED:
                     continue
@@ -485,8 +504,8 @@ def _grow_set(template, colour, coords, crops, candidates, uniforms, spatial_wei
                 d0 = np.float32(col & 255) - c0
                 d1 = np.float32((col >> 8) & 255) - c1
                 d2 = np.float32((col >> 16) & 255) - c2
-                dy = py + _DY[o]
-                dx = px + _DX[o]
+                dy = py + fdy[o]
+                dx = px + fdx[o]
                 d = ls2 * d0 * d0 + d1 * d1 + d2 * d2 + w * (dx * dx + dy * dy)
                 if d < recf[j, 1]:
                     recf[j, 1] = d
@@ -497,23 +516,29 @@ def _grow_set(template, colour, coords, crops, candidates, uniforms, spatial_wei
                         b = 0
                     elif b >= _N_BUCKETS:
                         b = _N_BUCKETS - 1
-                    if free_entry >= 0:
-                        e = free_entry
-                        free_entry = enext[e]
-                    else:
-                        if n_alloc == epix.shape[0]:
-                            epix = _enlarge(epix)
-                            enext = _enlarge(enext)
-                        e = n_alloc
-                        n_alloc += 1
-                    epix[e] = j
-                    enext[e] = -1
-                    if head[b] < 0:
-                        head[b] = e
-                    else:
-                        enext[tail[b]] = e
-                    tail[b] = e
-                    nonempty[b >> 6] |= one << np.uint64(b & 63)
+                    tc = tail_chunk[b]
+                    tp = tail_pos[b]
+                    if tc < 0 or tp == _CHUNK:
+                        if free_chunk >= 0:
+                            nc = free_chunk
+                            free_chunk = chunk_next[nc]
+                        elif n_alloc < n_chunks:
+                            nc = n_alloc
+                            n_alloc += 1
+                        else:
+                            return -1
+                        chunk_next[nc] = -1
+                        if tc < 0:
+                            head_chunk[b] = nc
+                            head_pos[b] = 0
+                            nonempty[b >> 6] |= one << np.uint64(b & 63)
+                        else:
+                            chunk_next[tc] = nc
+                        tc = nc
+                        tp = 0
+                        tail_chunk[b] = nc
+                    pool[tc * _CHUNK + tp] = j
+                    tail_pos[b] = tp + 1
                     live += 1
                     if b < cur:
                         cur = b
@@ -526,6 +551,7 @@ def _grow_set(template, colour, coords, crops, candidates, uniforms, spatial_wei
             out[i] = frac[v]
         elif v != _BLOCKED:
             out[i] = np.float32((colour[i] >> 24) & 255)
+    return 0
 
 
 @numba.njit(cache=True, nogil=True)
@@ -661,7 +687,7 @@ def _box_masks(score, dist, top, bottom, left, right, tau_f, tau_b, band_width):
 
 @numba.njit(cache=True, nogil=True)
 def _pack_box(image, fg_score, tau0, dist, far, block_labels, label, rf_thin, band_skeleton,
-              y0, x0, base, template, rgb, seed_flag, vflag, coords, flat_index):
+              y0, x0, base, template, rgb, seed_flag, vflag, flat_index):
     """Copy one crop into the packed arrays at ``base``, with a one-pixel blocked border.
 
     The crop starts at ``(y0, x0)`` of the full-size arrays and has the shape of
@@ -674,7 +700,6 @@ def _pack_box(image, fg_score, tau0, dist, far, block_labels, label, rf_thin, ba
     for yy in range(h + 2):
         for xx in range(wp):
             p = base + yy * wp + xx
-            coords[p] = (yy << 16) | xx
             template[p] = _BLOCKED
     for y in range(h):
         gy = y0 + y
@@ -829,7 +854,6 @@ def _refine(image, fg_score, params, timings=None):
     rgb = np.zeros((n_pix, 3), np.uint8)
     seed_flag = np.zeros(n_pix, np.uint8)
     vflag = np.zeros(n_pix, np.uint8)
-    coords = np.empty(n_pix, np.int32)
     flat_index = np.zeros(n_pix, np.int64)
     tau0 = fg_score.dtype.type(params.tau0)
 
@@ -837,7 +861,7 @@ def _refine(image, fg_score, params, timings=None):
         y0, y1, x0, x1, label = boxes[c]
         rf_thin, band_skeleton = _crop_regions(fg_score, dist, (y0, y1, x0, x1), params)
         _pack_box(image, fg_score, tau0, dist, far, block_labels, label, rf_thin,
-                  band_skeleton, y0, x0, offsets[c], template, rgb, seed_flag, vflag, coords,
+                  band_skeleton, y0, x0, offsets[c], template, rgb, seed_flag, vflag,
                   flat_index)
 
     n_threads = _n_threads(params.n_sets)
@@ -858,9 +882,22 @@ def _refine(image, fg_score, params, timings=None):
     uniforms = [np.random.default_rng(child).random(k_seeds) for child in children]
     votes = np.empty((params.n_sets, n_pix), np.float32)
 
+    buffers = threading.local()
+
     def grow(s):
-        _grow_set(template, colour, coords, crops, candidates, uniforms[s], spatial_weight,
-                  votes[s])
+        # Work buffers per thread, reused by the sets it runs (fresh pages cost faults).
+        if not hasattr(buffers, 'rec'):
+            buffers.rec = np.empty((n_pix, 2), np.int32)
+            buffers.chunks = n_pix // _CHUNK + _N_BUCKETS
+            buffers.pool = None
+        while True:
+            if buffers.pool is None or buffers.chunk_next.shape[0] < buffers.chunks:
+                buffers.pool = np.empty(buffers.chunks * _CHUNK, np.int32)
+                buffers.chunk_next = np.empty(buffers.chunks, np.int32)
+            if _grow_set(template, colour, crops, candidates, uniforms[s], spatial_weight,
+                         votes[s], buffers.rec, buffers.pool, buffers.chunk_next) == 0:
+                return
+            buffers.chunks *= 2
 
     mean_flat = mean_vote.reshape(-1)
     spread_flat = spread.reshape(-1)
