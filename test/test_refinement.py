@@ -278,3 +278,49 @@ def test_timings_are_reported():
     refine_rgr(image, coarse_score(truth, 'blurred'), RGRParams(n_sets=2), timings=timings)
     assert set(timings) == {'regions', 'lab', 'grow', 'combine'}
     assert all(v >= 0 for v in timings.values())
+
+
+@pytest.mark.parametrize('value', [0.0, -0.5, 1.01, float('nan'), math.inf, '0.5'])
+def test_bad_work_scale(value):
+    with pytest.raises(ValueError, match='^work_scale'):
+        RGRParams(work_scale=value)
+
+
+#: IoU with the truth at work_scale 0.5 may trail full resolution by at most this much.
+WORK_SCALE_IOU_TOLERANCE = 0.05
+
+
+@pytest.mark.parametrize('kind', ['blurred', 'down-up', 'shifted'])
+def test_work_scale_half(kind):
+    # 2x the blossom scene, so that the working image at 0.5 has the usual flower sizes.
+    image, truth = blossom_scene()
+    image = cv2.resize(image, None, fx=2, fy=2, interpolation=cv2.INTER_NEAREST)
+    truth = cv2.resize(truth.astype(np.uint8), None, fx=2, fy=2,
+                       interpolation=cv2.INTER_NEAREST) > 0
+    score = cv2.resize(coarse_score(truth[::2, ::2], kind), None, fx=2, fy=2,
+                       interpolation=cv2.INTER_LINEAR)
+    full = refine_rgr(image, score, RGRParams())
+    timings = {}
+    half = refine_rgr(image, score, RGRParams(work_scale=0.5), timings=timings)
+    assert half.mask.shape == truth.shape and half.mean_vote.shape == truth.shape
+    assert half.spread.shape == truth.shape
+    assert half.mean_vote.dtype == np.float32 and half.spread.dtype == np.float32
+    np.testing.assert_array_equal(half.mask, half.mean_vote > 0.5)
+    assert half.mean_vote.min() >= 0 and half.mean_vote.max() <= 1
+    assert 'resize' in timings
+    baseline = iou(score > 0.3, truth)
+    assert iou(half.mask, truth) >= iou(full.mask, truth) - WORK_SCALE_IOU_TOLERANCE
+    assert iou(half.mask, truth) >= baseline + IOU_MARGIN, (kind, baseline)
+
+
+def test_work_scale_edge_cases():
+    # Uniform inputs and a size that rounds to one working pixel.
+    image, _ = blossom_scene((50, 70))
+    result = refine_rgr(image, np.ones((50, 70)), RGRParams(work_scale=0.3))
+    assert result.mask.all()
+    result = refine_rgr(np.full((40, 30, 3), 255, np.uint8), np.zeros((40, 30)),
+                        RGRParams(work_scale=0.5))
+    assert not result.mask.any() and not result.spread.any()
+    result = refine_rgr(np.zeros((3, 1, 3), np.uint8), np.full((3, 1), 0.9),
+                        RGRParams(work_scale=0.1))
+    assert result.mask.shape == (3, 1) and result.mask.all()

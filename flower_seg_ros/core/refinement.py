@@ -81,6 +81,16 @@ class RGRParams:
     seed : int
         Seed of the random generator, at least 0. Set ``i`` uses the ``i``-th child of
         ``numpy.random.SeedSequence(seed)``.
+    work_scale : float
+        Resolution of the refinement, in (0, 1]. 1 (the default) is the paper's
+        full-resolution RGR. Below 1, :func:`refine_rgr` resizes the image and the score map
+        by this linear factor (``cv2.INTER_AREA``), runs RGR there with ``far_margin`` and
+        the 10 erosion / dilation iterations scaled by it (rounded, at least 1 iteration),
+        and resizes ``mean_vote`` and ``spread`` back (``cv2.INTER_LINEAR``);
+        ``mask = mean_vote > 0.5`` at full size. ``cell_size`` stays in working pixels and
+        ``N`` in the spatial weight is the working pixel count. Growth costs about
+        ``work_scale ** 2`` of full resolution; boundaries are only as fine as the working
+        grid. :func:`rgr_regions` ignores it.
 
     Raises
     ------
@@ -96,6 +106,7 @@ class RGRParams:
     compactness: float = 0.1
     far_margin: int = 80
     seed: int = 0
+    work_scale: float = 1.0
 
     def __post_init__(self):
         check_open_interval(self.tau0, 'tau0')
@@ -115,6 +126,7 @@ class RGRParams:
         check_range(self.compactness, 'compactness', 0.0, math.inf, high_open=True)
         check_int(self.far_margin, 'far_margin', 0)
         check_int(self.seed, 'seed', 0)
+        check_range(self.work_scale, 'work_scale', 0.0, 1.0, low_open=True)
 
     @property
     def tau_f_value(self):
@@ -172,7 +184,25 @@ class RGRRegions:
 # Regions
 
 
-def _far_background(fg_score, params):
+@dataclass(frozen=True)
+class _Radii:
+    """Morphology sizes in working pixels (all of them scale with ``work_scale``)."""
+
+    fg_erosion: int = FG_EROSION_ITERATIONS
+    bg_dilation: int = BG_DILATION_ITERATIONS
+    bg_band: int = BG_SKELETON_BAND
+    far_margin: int = 80
+
+    @classmethod
+    def scaled(cls, params, scale):
+        def size(n, low):
+            return max(low, int(math.floor(n * scale + 0.5)))
+        bg = size(BG_DILATION_ITERATIONS, 1)
+        return cls(fg_erosion=size(FG_EROSION_ITERATIONS, 1), bg_dilation=bg, bg_band=3 * bg,
+                   far_margin=size(params.far_margin, 0))
+
+
+def _far_background(fg_score, params, radii):
     """Return ``(dist, far)``: L1 distance to ``S > tau_b`` (float32) and far (uint8).
 
     ``dist > 10`` is the distance part of ``R_B``: an L1 (city block) distance above ``n``
@@ -183,9 +213,9 @@ def _far_background(fg_score, params):
     if clear.all():
         return None, None
     dist = cv2.distanceTransform(clear, cv2.DIST_L1, 3)
-    rb_dist = (dist > BG_DILATION_ITERATIONS).astype(np.uint8)
-    if params.far_margin > 1:
-        kernel = np.ones((params.far_margin, params.far_margin), np.uint8)
+    rb_dist = (dist > radii.bg_dilation).astype(np.uint8)
+    if radii.far_margin > 1:
+        kernel = np.ones((radii.far_margin, radii.far_margin), np.uint8)
         far = cv2.erode(rb_dist, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=1)
     else:
         far = rb_dist
@@ -214,16 +244,16 @@ def _non_far_components(far):
     return labels, boxes
 
 
-def _crop_regions(fg_score, dist, box, params):
+def _crop_regions(fg_score, dist, box, params, radii):
     """Return ``(R_F thinned, band skeleton)`` as bool arrays on the crop ``box``.
 
-    ``R_B`` on the crop is ``dist > BG_DILATION_ITERATIONS`` OR the band skeleton.
+    ``R_B`` on the crop is ``dist > radii.bg_dilation`` OR the band skeleton.
     """
     dtype = fg_score.dtype.type
     top, bottom, left, right = (int(v) for v in box[:4])
     rf, band, box = _box_masks(fg_score, dist, top, bottom, left, right,
                                dtype(params.tau_f_value), dtype(params.tau_b),
-                               BG_SKELETON_BAND)
+                               radii.bg_band)
     rf_thin = np.zeros(rf.shape, bool)
     y0, y1, x0, x1 = box
     if y1 > y0:
@@ -233,7 +263,7 @@ def _crop_regions(fg_score, dist, box, params):
         # counts as R_F, as for cv2.erode's default border).
         sub = np.ascontiguousarray(rf[y0:y1, x0:x1])
         rf_thin[y0:y1, x0:x1] = ((cv2.distanceTransform(sub, cv2.DIST_L1, 3)
-                                  > FG_EROSION_ITERATIONS) | skeletonize(sub > 0))
+                                  > radii.fg_erosion) | skeletonize(sub > 0))
     return rf_thin, _thin(band)
 
 
@@ -279,16 +309,18 @@ def rgr_regions(fg_score, params=RGRParams()):
     fg_score = _as_score(fg_score)
     shape = fg_score.shape
     foreground = np.zeros(shape, bool)
-    dist, far = _far_background(fg_score, params)
+    radii = _Radii.scaled(params, 1.0)
+    dist, far = _far_background(fg_score, params, radii)
     if dist is None:
         background = np.ones(shape, bool)
         return RGRRegions(vote=np.zeros(shape, bool), foreground=foreground,
                           background=background, far=background.copy(),
                           seeds=np.zeros(shape, bool))
-    background = dist > BG_DILATION_ITERATIONS
+    background = dist > radii.bg_dilation
     _, boxes = _non_far_components(far)
     for y0, y1, x0, x1, _ in boxes:
-        rf_thin, band_skeleton = _crop_regions(fg_score, dist, (y0, y1, x0, x1), params)
+        rf_thin, band_skeleton = _crop_regions(fg_score, dist, (y0, y1, x0, x1), params,
+                                               radii)
         foreground[y0:y1, x0:x1] |= rf_thin
         background[y0:y1, x0:x1] |= band_skeleton
     far = far > 0
@@ -687,7 +719,7 @@ def _box_masks(score, dist, top, bottom, left, right, tau_f, tau_b, band_width):
 
 @numba.njit(cache=True, nogil=True)
 def _pack_box(image, fg_score, tau0, dist, far, block_labels, label, rf_thin, band_skeleton,
-              y0, x0, base, template, rgb, seed_flag, vflag, flat_index):
+              y0, x0, base, template, rgb, seed_flag, vflag, flat_index, bg_dilation):
     """Copy one crop into the packed arrays at ``base``, with a one-pixel blocked border.
 
     The crop starts at ``(y0, x0)`` of the full-size arrays and has the shape of
@@ -716,7 +748,7 @@ def _pack_box(image, fg_score, tau0, dist, far, block_labels, label, rf_thin, ba
             rgb[p, 2] = image[gy, gx, 2]
             vflag[p] = fg_score[gy, gx] > tau0
             seed_flag[p] = (rf_thin[y, x] or band_skeleton[y, x]
-                            or dist[gy, gx] > BG_DILATION_ITERATIONS)
+                            or dist[gy, gx] > bg_dilation)
             flat_index[p] = gy * width + gx
 
 
@@ -782,7 +814,8 @@ def refine_rgr(image, fg_score, params=RGRParams(), timings=None):
     timings : dict, optional
         If given, receives the wall-clock seconds of each stage that ran: ``regions``
         (thresholds, distance transform, far background, crops, skeletons, packing), ``lab``
-        (colour conversion), ``grow`` (all Monte Carlo sets) and ``combine`` (mean, spread).
+        (colour conversion), ``grow`` (all Monte Carlo sets), ``combine`` (mean, spread)
+        and, with ``params.work_scale < 1``, ``resize`` (to and from the working size).
 
     Returns
     -------
@@ -819,7 +852,25 @@ def refine_rgr(image, fg_score, params=RGRParams(), timings=None):
     check_score_map(fg_score, shape=image.shape, name='fg_score', unit_interval=True)
     _check_params(params)
     warm_up()
-    return _refine(np.ascontiguousarray(image), _as_score(fg_score), params, timings)
+    image = np.ascontiguousarray(image)
+    fg_score = _as_score(fg_score)
+    if params.work_scale == 1.0:
+        return _refine(image, fg_score, params, timings)
+    clock = _Clock(timings)
+    height, width = fg_score.shape
+    size = (max(1, int(math.floor(width * params.work_scale + 0.5))),
+            max(1, int(math.floor(height * params.work_scale + 0.5))))
+    small_image = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
+    # INTER_AREA averages, so the scores stay in [0, 1].
+    small_score = _as_score(cv2.resize(fg_score, size, interpolation=cv2.INTER_AREA))
+    clock('resize')
+    small = _refine(small_image, small_score, params, timings,
+                    _Radii.scaled(params, params.work_scale))
+    clock = _Clock(timings)
+    mean_vote = cv2.resize(small.mean_vote, (width, height), interpolation=cv2.INTER_LINEAR)
+    spread = cv2.resize(small.spread, (width, height), interpolation=cv2.INTER_LINEAR)
+    clock('resize')
+    return RGRResult(mask=mean_vote > 0.5, mean_vote=mean_vote, spread=spread)
 
 
 class _Clock:
@@ -836,13 +887,15 @@ class _Clock:
             self.last = now
 
 
-def _refine(image, fg_score, params, timings=None):
+def _refine(image, fg_score, params, timings=None, radii=None):
     """Run RGR without validation; ``timings`` (a dict) receives seconds per stage."""
     clock = _Clock(timings)
+    if radii is None:
+        radii = _Radii.scaled(params, 1.0)
     height, width = fg_score.shape
     mean_vote = np.zeros((height, width), np.float32)
     spread = np.zeros((height, width), np.float32)
-    dist, far = _far_background(fg_score, params)
+    dist, far = _far_background(fg_score, params, radii)
     if dist is None or far.all():
         clock('regions')
         return RGRResult(mask=mean_vote > 0.5, mean_vote=mean_vote, spread=spread)
@@ -859,10 +912,11 @@ def _refine(image, fg_score, params, timings=None):
 
     def pack(c):
         y0, y1, x0, x1, label = boxes[c]
-        rf_thin, band_skeleton = _crop_regions(fg_score, dist, (y0, y1, x0, x1), params)
+        rf_thin, band_skeleton = _crop_regions(fg_score, dist, (y0, y1, x0, x1), params,
+                                               radii)
         _pack_box(image, fg_score, tau0, dist, far, block_labels, label, rf_thin,
                   band_skeleton, y0, x0, offsets[c], template, rgb, seed_flag, vflag,
-                  flat_index)
+                  flat_index, radii.bg_dilation)
 
     n_threads = _n_threads(params.n_sets)
     with ThreadPoolExecutor(n_threads) as pool:
