@@ -324,3 +324,102 @@ def test_work_scale_edge_cases():
     result = refine_rgr(np.zeros((3, 1, 3), np.uint8), np.full((3, 1), 0.9),
                         RGRParams(work_scale=0.1))
     assert result.mask.shape == (3, 1) and result.mask.all()
+
+
+def _heap_snic_votes(lab, vflag, seeds, spatial_weight, jitter=0.0):
+    """Exact SNIC with a binary heap (float64); per-pixel cluster vote of an (h, w) crop.
+
+    ``jitter`` > 0 multiplies every key by ``1 + jitter * u``, ``u`` uniform in [-1, 1]
+    (fixed seed): SNIC's sensitivity to key perturbations of that size.
+    """
+    import heapq
+
+    noise = np.random.default_rng(99)
+
+    h, w = vflag.shape
+    labels = np.full((h, w), -1, np.int64)
+    cent = []
+    heap = []
+    order = 0
+    # Seeds in raster order, all at distance 0: they leave the heap first, in that order.
+    for y, x in sorted((int(p) // w, int(p) % w) for p in seeds):
+        labels[y, x] = len(cent)
+        cent.append([*lab[y, x].astype(np.float64), float(x), float(y), 1.0,
+                     float(vflag[y, x])])
+        heap.append((0.0, order, y, x, -1 - labels[y, x]))   # negative: a seed
+        order += 1
+    scale = np.array([(100 / 255) ** 2, 1.0, 1.0])
+    while heap:
+        _, _, y, x, k = heapq.heappop(heap)
+        if k < 0:
+            k = -1 - k
+        elif labels[y, x] >= 0:
+            continue
+        else:
+            labels[y, x] = k
+            c = cent[k]
+            n = c[5] + 1
+            for i, v in enumerate((*lab[y, x].astype(np.float64), x, y)):
+                c[i] += (v - c[i]) / n
+            c[5] = n
+            c[6] += vflag[y, x]
+        c = cent[k]
+        for dy in (-1, 0, 1):
+            for dx in (-1, 0, 1):
+                yy, xx = y + dy, x + dx
+                if (dy or dx) and 0 <= yy < h and 0 <= xx < w and labels[yy, xx] < 0:
+                    dc = lab[yy, xx] - np.array(c[:3])
+                    d = float((scale * dc * dc).sum()
+                              + spatial_weight * ((xx - c[3]) ** 2 + (yy - c[4]) ** 2))
+                    if jitter:
+                        d *= 1.0 + jitter * noise.uniform(-1.0, 1.0)
+                    heapq.heappush(heap, (d, order, yy, xx, k))
+                    order += 1
+    votes = np.array([c[6] / c[5] for c in cent])
+    return votes[labels]
+
+
+@pytest.mark.parametrize('seed', [0, 1, 2, 3])
+def test_kernel_matches_exact_heap_snic(seed):
+    # The bucket queue (0.8 % wide buckets, float32 distances) against an exact heapq SNIC
+    # on a small textured crop: the same seeds give nearly the same clusters.
+    from flower_seg_ros.core import refinement as rgr
+
+    rng = np.random.default_rng(seed)
+    image, truth = blossom_scene((48, 64), seed=seed)
+    image = np.clip(image + rng.normal(0, 10, image.shape), 0, 255).astype(np.uint8)
+    lab = cv2.cvtColor(image, cv2.COLOR_RGB2LAB)
+    vflag = (rng.random(truth.shape) < 0.5).astype(np.uint8)   # votes tell clusters apart
+    h, w = truth.shape
+    wp = w + 2
+    template = np.full((h + 2) * wp, rgr._BLOCKED, np.int32)
+    colour = np.zeros_like(template)
+    inner = (np.arange(1, h + 1)[:, None] * wp + np.arange(1, w + 1)[None, :]).ravel()
+    template[inner] = rgr._FREE
+    colour[inner] = (lab[..., 0].astype(np.int32) | (lab[..., 1].astype(np.int32) << 8)
+                     | (lab[..., 2].astype(np.int32) << 16)
+                     | (vflag.astype(np.int32) << 24)).ravel()
+    candidates = inner.astype(np.int32)
+    uniforms = rng.random(h * w // 20)
+    spatial_weight = 0.1 ** 2 * uniforms.size / (h * w)
+    out = np.zeros(template.size, np.float32)
+    rec = np.empty((template.size, 2), np.int32)
+    pool = np.empty(8 * rgr._CHUNK, np.int32)     # tiny: exercises the retry path too
+    chunk_next = np.empty(8, np.int32)
+    crops = np.array([[0, template.size, wp]], np.int64)
+    args = (template, colour, crops, candidates, uniforms, spatial_weight, out, rec)
+    assert rgr._grow_set(*args, pool, chunk_next) == -1
+    n_chunks = template.size // rgr._CHUNK + rgr._N_BUCKETS
+    assert rgr._grow_set(*args, np.empty(n_chunks * rgr._CHUNK, np.int32),
+                         np.empty(n_chunks, np.int32)) == 0
+    picked = candidates[rgr._draw_seeds(candidates.size, uniforms)]
+    seeds = [(p // wp - 1) * w + p % wp - 1 for p in picked]
+    lab = lab.astype(np.float64)
+    reference = _heap_snic_votes(lab, vflag, seeds, spatial_weight)
+    got = out[inner].reshape(h, w)
+    agree = np.isclose(got, reference, atol=1e-5).mean()
+    # SNIC is chaotic in near-ties: the exact heap with its keys perturbed by half a bucket
+    # width (0.4 %) is the yardstick for the bucket queue (same seeds, same clusters).
+    perturbed = _heap_snic_votes(lab, vflag, seeds, spatial_weight, jitter=0.004)
+    yardstick = np.isclose(perturbed, reference, atol=1e-5).mean()
+    assert agree > 0.8 and agree >= yardstick - 0.05, (agree, yardstick)
