@@ -23,7 +23,6 @@ setup(
     maintainer_email='maintainers@flower-seg-ros.invalid',
     description='Fruit-tree flower segmentation (CNN + RGR) and bloom counting for ROS 2.',
     license='Apache-2.0',
-    tests_require=['pytest'],
     entry_points={
         'console_scripts': [
             'flower-seg = flower_seg_ros.cli:main',
