@@ -210,3 +210,14 @@ def test_evaluate_bad_arguments(tmp_path, model_path, capsys):
     assert _run(['-o', str(tmp_path), '--model', str(model_path), '--data',
                  str(tmp_path / 'empty')]) == 2
     assert 'empty' in capsys.readouterr().err
+
+
+def test_evaluation_seeds_are_not_training_seeds():
+    from flower_seg_ros.core import training
+
+    bases = [getattr(training, name) for name in dir(training) if name.endswith('_SEED_BASE')]
+    assert bases, 'training seed constants not found'
+    # Training scenes use base + 1000·seed + i with small i; ours lie far above all of them.
+    lowest = min(evaluate.VAL_SEED_BASE, evaluate.HSV_TRAIN_SEED_BASE)
+    assert all(lowest > base + 1_000_000 for base in bases)
+    assert evaluate.HSV_TRAIN_SEED_BASE - evaluate.VAL_SEED_BASE > 1000 * len(evaluate.SET_SIZES)

@@ -1019,7 +1019,8 @@ def run(args):
                               f'{round(h * args.resolution_scale)}')
             data_description = (
                 f'synthetic validation scenes rendered by render_scene (seeds '
-                f'{VAL_SEED_BASE} + 1000·species index + i): ' + '; '.join(shapes) +
+                f'{VAL_SEED_BASE} + 1000·species index + i, disjoint from the training '
+                f'seeds): ' + '; '.join(shapes) +
                 f'; resolution scale {args.resolution_scale:g} of native; network scale ' +
                 ', '.join(f'{s.name} {s.network_scale:g}' for s in sets))
         else:
