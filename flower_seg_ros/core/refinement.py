@@ -262,9 +262,27 @@ def _crop_regions(fg_score, dist, box, params, radii):
         # n times == L1 distance to the nearest non-R_F pixel above n (outside the image
         # counts as R_F, as for cv2.erode's default border).
         sub = np.ascontiguousarray(rf[y0:y1, x0:x1])
-        rf_thin[y0:y1, x0:x1] = ((cv2.distanceTransform(sub, cv2.DIST_L1, 3)
-                                  > radii.fg_erosion) | skeletonize(sub > 0))
+        rf_thin[y0:y1, x0:x1] = (cv2.distanceTransform(sub, cv2.DIST_L1, 3)
+                                 > radii.fg_erosion)
+        _add_skeleton(sub, rf_thin[y0:y1, x0:x1])
     return rf_thin, _thin(band)
+
+
+def _add_skeleton(mask, out):
+    """OR the skeleton of the uint8 ``mask`` into the bool array ``out`` (same shape).
+
+    The skeleton is :func:`skimage.morphology.skeletonize`, run per 8-connected component on
+    the component's box plus a one-pixel ring: it decides each pixel from its 3x3
+    neighbourhood, which never holds pixels of another component, so this equals
+    skeletonising the whole mask while thinning only where the components are.
+    """
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8,
+                                                           ltype=cv2.CV_32S)
+    h, w = mask.shape
+    for i in range(1, n):
+        x, y, bw, bh = (int(v) for v in stats[i, :4])
+        y0, y1, x0, x1 = max(0, y - 1), min(h, y + bh + 1), max(0, x - 1), min(w, x + bw + 1)
+        out[y0:y1, x0:x1] |= skeletonize(labels[y0:y1, x0:x1] == i)
 
 
 def rgr_regions(fg_score, params=RGRParams()):
