@@ -432,12 +432,15 @@ def _grow_set(template, colour, crops, candidates, uniforms, spatial_weight, out
     cannot leave a component), so they are grown one by one. No array is allocated or
     rebound inside the loop: rebinding an array variable there makes numba count
     references on every iteration, which cost half of the time of an earlier version.
+    Pixel indices are unsigned (no negative-index wraparound code), ``rec`` is addressed
+    flat, and crop rows come from a float reciprocal of the stride (no 64-bit division).
     """
     n_pix = template.shape[0]
-    recf = rec.view(np.float32)
+    flat = rec.reshape(-1)
+    recf = flat.view(np.float32)
     for i in range(n_pix):
-        rec[i, 0] = template[i]
-        recf[i, 1] = np.inf
+        flat[2 * i] = template[i]
+        recf[2 * i + 1] = np.inf
     seeds = candidates[_draw_seeds(candidates.shape[0], uniforms)]
     k_seeds = seeds.shape[0]
     # Cluster record: L, a, b (8-bit Lab units), x, y (crop coordinates), count, votes.
@@ -445,7 +448,7 @@ def _grow_set(template, colour, crops, candidates, uniforms, spatial_weight, out
     # Mark the seeds; they are numbered in packed order when their crop starts, so that
     # the clusters of neighbouring pixels have neighbouring records in ``cent``.
     for s in range(k_seeds):
-        rec[seeds[s], 0] = 0
+        flat[2 * seeds[s]] = 0
     next_label = 0
     key32 = np.zeros(1, np.float32)
     key_bits = key32.view(np.int32)
@@ -467,6 +470,7 @@ def _grow_set(template, colour, crops, candidates, uniforms, spatial_weight, out
         start, stop, stride = crops[c, 0], crops[c, 1], crops[c, 2]
         for o in range(8):
             offsets[o] = _DY[o] * stride + _DX[o]
+        inv_stride = 1.0 / stride
         n_alloc = 0
         free_chunk = -1
         live = 0
@@ -476,17 +480,24 @@ def _grow_set(template, colour, crops, candidates, uniforms, spatial_weight, out
         i = start
         while True:
             if first:
-                while i < stop and rec[i, 0] < 0:
+                while i < stop and flat[2 * i] < 0:
                     i += 1
                 if i == stop:
                     first = False
                     continue
                 k = next_label
                 next_label += 1
-                rec[i, 0] = k
+                flat[2 * i] = k
                 col = colour[i]
-                yy = (i - start) // stride
-                xx = i - start - yy * stride
+                loc = i - start
+                yy = np.int64(np.float64(loc) * inv_stride)
+                xx = loc - yy * stride
+                if xx < 0:
+                    yy -= 1
+                    xx += stride
+                elif xx >= stride:
+                    yy += 1
+                    xx -= stride
                 cent[k, 0] = col & 255
                 cent[k, 1] = (col >> 8) & 255
                 cent[k, 2] = (col >> 16) & 255
@@ -494,7 +505,7 @@ def _grow_set(template, colour, crops, candidates, uniforms, spatial_weight, out
                 cent[k, 4] = yy
                 cent[k, 5] = 1.0
                 cent[k, 6] = (col >> 24) & 255
-                pix = i
+                pix = np.uint64(i)
                 i += 1
             else:
                 if live == 0:
@@ -507,7 +518,7 @@ def _grow_set(template, colour, crops, candidates, uniforms, spatial_weight, out
                 cur = (word_index << 6) + trailing_zeros(word)
                 hc = head_chunk[cur]
                 hp = head_pos[cur]
-                pix = pool[hc * _CHUNK + hp]
+                pix = np.uint64(pool[hc * _CHUNK + hp])
                 hp += 1
                 if hc == tail_chunk[cur] and hp == tail_pos[cur]:
                     chunk_next[hc] = free_chunk
@@ -523,14 +534,21 @@ def _grow_set(template, colour, crops, candidates, uniforms, spatial_weight, out
                 else:
                     head_pos[cur] = hp
                 live -= 1
-                v = rec[pix, 0]
+                v = flat[2 * pix]
                 if v >= 0:
                     continue
                 k = -3 - v
-                rec[pix, 0] = k
+                flat[2 * pix] = k
                 col = colour[pix]
-                yy = (pix - start) // stride
-                xx = pix - start - yy * stride
+                loc = np.int64(pix) - start
+                yy = np.int64(np.float64(loc) * inv_stride)
+                xx = loc - yy * stride
+                if xx < 0:
+                    yy -= 1
+                    xx += stride
+                elif xx >= stride:
+                    yy += 1
+                    xx -= stride
                 n = cent[k, 5] + np.float32(1.0)
                 inv = np.float32(1.0) / n
                 cent[k, 0] += (np.float32(col & 255) - cent[k, 0]) * inv
@@ -546,8 +564,8 @@ def _grow_set(template, colour, crops, candidates, uniforms, spatial_weight, out
             py = np.float32(yy) - cent[k, 4]
             px = np.float32(xx) - cent[k, 3]
             for o in range(8):
-                j = pix + offsets[o]
-                v = rec[j, 0]
+                j = np.uint64(np.int64(pix) + offsets[o])
+                v = flat[2 * j]
                 if v >= 0 or v == _BLOCKED:
                     continue
                 col = colour[j]
@@ -557,9 +575,9 @@ def _grow_set(template, colour, crops, candidates, uniforms, spatial_weight, out
                 dy = py + fdy[o]
                 dx = px + fdx[o]
                 d = ls2 * d0 * d0 + d1 * d1 + d2 * d2 + w * (dx * dx + dy * dy)
-                if d < recf[j, 1]:
-                    recf[j, 1] = d
-                    rec[j, 0] = -3 - k
+                if d < recf[2 * j + 1]:
+                    recf[2 * j + 1] = d
+                    flat[2 * j] = -3 - k
                     key32[0] = d
                     b = (key_bits[0] >> 16) - _BUCKET_BASE
                     if b < 0:
@@ -587,7 +605,7 @@ def _grow_set(template, colour, crops, candidates, uniforms, spatial_weight, out
                         tc = nc
                         tp = 0
                         tail_chunk[b] = nc
-                    pool[tc * _CHUNK + tp] = j
+                    pool[tc * _CHUNK + tp] = np.int32(j)
                     tail_pos[b] = tp + 1
                     live += 1
                     if b < cur:
@@ -596,7 +614,7 @@ def _grow_set(template, colour, crops, candidates, uniforms, spatial_weight, out
     for s in range(k_seeds):
         frac[s] = cent[s, 6] / cent[s, 5]
     for i in range(n_pix):
-        v = rec[i, 0]
+        v = flat[2 * i]
         if v >= 0:
             out[i] = frac[v]
         elif v != _BLOCKED:
