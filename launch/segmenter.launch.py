@@ -10,6 +10,7 @@ from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
+from launch_ros.parameter_descriptions import ParameterValue
 
 
 def generate_launch_description():
@@ -25,8 +26,8 @@ def generate_launch_description():
              parameters=[LaunchConfiguration('params_file')], output='screen',
              emulate_tty=True),
         Node(package='flower_seg_ros', executable='image_player', name='image_player',
-             parameters=[{'path': LaunchConfiguration('images'),
-                          'rate': LaunchConfiguration('rate'),
+             parameters=[{'path': ParameterValue(LaunchConfiguration('images'), value_type=str),
+                          'rate': ParameterValue(LaunchConfiguration('rate'), value_type=float),
                           'wait_for_subscribers': True}],
              output='screen', emulate_tty=True),
     ])

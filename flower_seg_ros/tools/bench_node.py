@@ -10,9 +10,12 @@ driver does.
    receipt-to-mask-published time per frame comes from its diagnostics (``last_latency_s``,
    stamped with the frame's ``header.stamp``), the end-to-end time (publish here to mask
    received here) is measured here.
-2. Memory: ``--frames`` frames at ``--rate`` Hz; the node process's RSS (``/proc/PID/status``)
-   is sampled every ``--sample-interval`` s. Prints first/last/max RSS and the drift
-   (last - first) / first, plus processed/dropped counts and the latency seen meanwhile.
+2. Memory: a warm-up stream at ``--rate`` Hz until the node has processed two frames under
+   that load, then ``--frames`` frames at ``--rate`` Hz; the node process's RSS
+   (``/proc/PID/status``) is sampled every ``--sample-interval`` s. Prints first/last/max RSS,
+   the drift (last - first) / first and the drift of the peaks (last third vs first third:
+   RSS swings with the pipeline stage within a frame, growth shows in the peaks), plus the
+   processed/dropped counts and the latency seen meanwhile.
 """
 
 import argparse
@@ -260,28 +263,43 @@ class _Bench:
             print(f'  {lost} frame(s) got no mask within {args.frame_timeout:g} s')
         return statistics.median(node_lat) <= TARGET_LATENCY_S
 
-    def _memory_phase(self):
+    def _stream(self, frames, start_index, samples, stop=None):
+        """Publish ``frames`` frames at ``--rate`` Hz, sampling RSS; ``stop()`` ends early."""
         args = self.args
-        self.spin_until(lambda: False, 1.0)
-        before = dict(self.diagnostics)
-        pid = self.process.pid
-        samples = [(0.0, rss_bytes(pid))]
-        latencies_before = set(self.node_latency)
         period = 1.0 / args.rate
         start = time.monotonic()
-        next_sample = start + args.sample_interval
-        for index in range(args.frames):
+        next_sample = start
+        published = 0
+        for index in range(frames):
             target = start + index * period
             while True:
                 now = time.monotonic()
                 if now >= next_sample:
-                    samples.append((now - start, rss_bytes(pid)))
+                    samples.append((now, rss_bytes(self.process.pid)))
                     next_sample += args.sample_interval
                 if now >= target:
                     break
                 self.executor.spin_once(timeout_sec=min(target - now, 0.005))
-            self.publish(index)
-        publish_time = time.monotonic() - start
+            self.publish(start_index + index)
+            published += 1
+            if stop is not None and stop():
+                break
+        return published, time.monotonic() - start
+
+    def _memory_phase(self):
+        args = self.args
+        # Warm-up stream: until the node has processed two frames under the 30 Hz load, so
+        # the working set (network activations, score maps, RGR buffers) is established.
+        self.spin_until(lambda: False, 1.0)
+        processed0 = int(self.diagnostics.get('frames_processed', 0))
+        warm_samples = []
+        warm_frames, warm_time = self._stream(
+            int(args.rate * args.frame_timeout * 3), 0, warm_samples,
+            stop=lambda: int(self.diagnostics.get('frames_processed', 0)) >= processed0 + 2)
+        before = dict(self.diagnostics)
+        latencies_before = set(self.node_latency)
+        samples = []
+        published, publish_time = self._stream(args.frames, warm_frames, samples)
 
         def idle():
             d = self.diagnostics
@@ -291,12 +309,13 @@ class _Bench:
         # Let the node finish the frame in progress (up to --frame-timeout), still sampling.
         end = time.monotonic() + args.frame_timeout
         settle = time.monotonic() + 1.5
+        next_sample = time.monotonic()
         while time.monotonic() < end and not (time.monotonic() > settle and idle()):
             self.executor.spin_once(timeout_sec=0.05)
             if time.monotonic() >= next_sample:
-                samples.append((time.monotonic() - start, rss_bytes(pid)))
+                samples.append((time.monotonic(), rss_bytes(self.process.pid)))
                 next_sample += args.sample_interval
-        samples.append((time.monotonic() - start, rss_bytes(pid)))
+        samples.append((time.monotonic(), rss_bytes(self.process.pid)))
         after = dict(self.diagnostics)
 
         def delta(key):
@@ -305,22 +324,26 @@ class _Bench:
         rss = [value for _, value in samples]
         first, last, peak = rss[0], rss[-1], max(rss)
         drift = (last - first) / first
-        spread = max(abs(v - first) for v in rss) / first
+        third = max(1, len(rss) // 3)
+        peak_drift = (max(rss[-third:]) - max(rss[:third])) / max(rss[:third])
         window = [v for k, v in self.node_latency.items() if k not in latencies_before]
-        print(f'\nmemory, {args.frames} frames at {args.rate:g} Hz '
-              f'(published in {publish_time:.1f} s = {args.frames / publish_time:.1f} Hz):')
+        print(f'\nmemory: warm-up stream of {warm_frames} frames ({warm_time:.1f} s, until 2 '
+              f'frames were processed), then {published} frames at {args.rate:g} Hz '
+              f'(published in {publish_time:.1f} s = {published / publish_time:.1f} Hz):')
         print(f'  node RSS: first {_mb(first):.0f} MiB, last {_mb(last):.0f} MiB, '
-              f'max {_mb(peak):.0f} MiB, min {_mb(min(rss)):.0f} MiB over {len(rss)} samples')
-        print(f'  drift (last - first) / first: {drift:+.2%}; largest deviation from first: '
-              f'{spread:.2%} (target within +-{TARGET_RSS_DRIFT:.0%})')
+              f'max {_mb(peak):.0f} MiB, min {_mb(min(rss)):.0f} MiB over {len(rss)} samples '
+              f'every {args.sample_interval:g} s')
+        print(f'  drift (last - first) / first: {drift:+.2%}; peak of the last third vs peak '
+              f'of the first third: {peak_drift:+.2%} (target within +-{TARGET_RSS_DRIFT:.0%}; '
+              f'RSS swings within a frame with the pipeline stage, the peaks show growth)')
         print(f'  node counters: received {delta("frames_received")}, processed '
               f'{delta("frames_processed")}, dropped (replaced while busy) '
               f'{delta("frames_dropped")}, bad {delta("frames_bad")}; lost in transport '
-              f'{args.frames - delta("frames_received")}')
+              f'{published - delta("frames_received")}')
         if window:
             print(f'  node latency meanwhile: median {statistics.median(window):.3f} s, '
                   f'max {max(window):.3f} s over {len(window)} processed frames')
-        return spread <= TARGET_RSS_DRIFT
+        return abs(drift) <= TARGET_RSS_DRIFT and abs(peak_drift) <= TARGET_RSS_DRIFT
 
     def close(self):
         import rclpy
