@@ -19,7 +19,10 @@ Regions, all defined on the foreground score ``S`` (:func:`rgr_regions`):
 - seed candidates ``R_H`` = near background (``R_B`` minus far background) OR ``R_F``.
 
 Growth runs on the bounding crops of the connected components of the non-far region only,
-so the cost follows the detections rather than the frame size. The compiled kernels use
+so the cost follows the detections rather than the frame size. ``RGRParams.work_scale``
+(default 1, the paper's full resolution) optionally runs the whole refinement on a
+resized copy of the image and scores and resizes the votes back, for frame rates that
+full-resolution growth cannot reach. The compiled kernels use
 numba (``cache=True``): the first call in a process loads (or, on a fresh install, compiles)
 them; :func:`warm_up` triggers that explicitly.
 """
@@ -883,6 +886,8 @@ def refine_rgr(image, fg_score, params=RGRParams(), timings=None):
     ``mean_vote`` averages the votes over the sets, ``mask = mean_vote > 0.5``. Far
     background votes 0; a non-far pixel that no growth reaches (a component with no seed
     candidates) votes ``S > tau0``. The sets run on ``min(n_sets, cpu_count)`` threads.
+    With ``params.work_scale < 1`` all of this happens on the image and scores resized by
+    that factor, and ``mean_vote`` / ``spread`` are resized back (see :class:`RGRParams`).
     """
     check_rgb_image(image, 'image')
     check_score_map(fg_score, shape=image.shape, name='fg_score', unit_interval=True)
