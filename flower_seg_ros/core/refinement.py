@@ -437,13 +437,16 @@ def _grow_set(template, colour, crops, candidates, uniforms, spatial_weight, out
     references on every iteration, which cost half of the time of an earlier version.
     Pixel indices are unsigned (no negative-index wraparound code), ``rec`` is addressed
     flat, and crop rows come from a float reciprocal of the stride (no 64-bit division).
+    Blocked, seed and labelled pixels have ``best = -inf``, so the single test
+    ``d < best`` rejects them (one unpredictable branch per neighbour instead of two).
     """
     n_pix = template.shape[0]
     flat = rec.reshape(-1)
     recf = flat.view(np.float32)
     for i in range(n_pix):
-        flat[2 * i] = template[i]
-        recf[2 * i + 1] = np.inf
+        t = template[i]
+        flat[2 * i] = t
+        recf[2 * i + 1] = -np.inf if t == _BLOCKED else np.inf
     seeds = candidates[_draw_seeds(candidates.shape[0], uniforms)]
     k_seeds = seeds.shape[0]
     # Cluster record: L, a, b (8-bit Lab units), x, y (crop coordinates), count, votes.
@@ -452,6 +455,7 @@ def _grow_set(template, colour, crops, candidates, uniforms, spatial_weight, out
     # the clusters of neighbouring pixels have neighbouring records in ``cent``.
     for s in range(k_seeds):
         flat[2 * seeds[s]] = 0
+        recf[2 * seeds[s] + 1] = -np.inf
     next_label = 0
     key32 = np.zeros(1, np.float32)
     key_bits = key32.view(np.int32)
@@ -542,6 +546,7 @@ def _grow_set(template, colour, crops, candidates, uniforms, spatial_weight, out
                     continue
                 k = -3 - v
                 flat[2 * pix] = k
+                recf[2 * pix + 1] = -np.inf
                 col = colour[pix]
                 loc = np.int64(pix) - start
                 yy = np.int64(np.float64(loc) * inv_stride)
@@ -568,9 +573,6 @@ def _grow_set(template, colour, crops, candidates, uniforms, spatial_weight, out
             px = np.float32(xx) - cent[k, 3]
             for o in range(8):
                 j = np.uint64(np.int64(pix) + offsets[o])
-                v = flat[2 * j]
-                if v >= 0 or v == _BLOCKED:
-                    continue
                 col = colour[j]
                 d0 = np.float32(col & 255) - c0
                 d1 = np.float32((col >> 8) & 255) - c1
