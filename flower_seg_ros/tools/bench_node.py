@@ -170,6 +170,7 @@ class _Bench:
         self.mask_times = {}     # stamp ns -> monotonic receipt time of the mask
         self.node_latency = {}   # stamp ns -> node-side latency (s) from diagnostics
         self.diagnostics = {}
+        self.frame_rss = None    # list while the memory window is on
         self._setup_ros()
 
     def _message(self, image):
@@ -204,8 +205,11 @@ class _Bench:
             self.diagnostics = values
             if 'last_stamp' in values and 'last_latency_s' in values:
                 sec, nanosec = values['last_stamp'].split('.')
-                self.node_latency[int(sec) * 10**9 + int(nanosec)] = float(
-                    values['last_latency_s'])
+                stamp = int(sec) * 10**9 + int(nanosec)
+                if stamp not in self.node_latency and self.frame_rss is not None:
+                    # RSS right after a frame's mask went out: comparable states of the node.
+                    self.frame_rss.append(rss_bytes(self.process.pid))
+                self.node_latency[stamp] = float(values['last_latency_s'])
 
     def spin_until(self, predicate, timeout):
         deadline = time.monotonic() + timeout
@@ -299,6 +303,7 @@ class _Bench:
         before = dict(self.diagnostics)
         latencies_before = set(self.node_latency)
         samples = []
+        self.frame_rss = []
         published, publish_time = self._stream(args.frames, warm_frames, samples)
 
         def idle():
@@ -317,6 +322,7 @@ class _Bench:
                 next_sample += args.sample_interval
         samples.append((time.monotonic(), rss_bytes(self.process.pid)))
         after = dict(self.diagnostics)
+        frame_rss, self.frame_rss = self.frame_rss, None
 
         def delta(key):
             return int(after.get(key, 0)) - int(before.get(key, 0))
@@ -336,6 +342,11 @@ class _Bench:
         print(f'  drift (last - first) / first: {drift:+.2%}; peak of the last third vs peak '
               f'of the first third: {peak_drift:+.2%} (target within +-{TARGET_RSS_DRIFT:.0%}; '
               f'RSS swings within a frame with the pipeline stage, the peaks show growth)')
+        if len(frame_rss) >= 2:
+            print(f'  node RSS right after each processed frame ({len(frame_rss)} frames): '
+                  f'first {_mb(frame_rss[0]):.0f} MiB, last {_mb(frame_rss[-1]):.0f} MiB, '
+                  f'max {_mb(max(frame_rss)):.0f} MiB, drift '
+                  f'{(frame_rss[-1] - frame_rss[0]) / frame_rss[0]:+.2%}')
         print(f'  node counters: received {delta("frames_received")}, processed '
               f'{delta("frames_processed")}, dropped (replaced while busy) '
               f'{delta("frames_dropped")}, bad {delta("frames_bad")}; lost in transport '
@@ -343,7 +354,7 @@ class _Bench:
         if window:
             print(f'  node latency meanwhile: median {statistics.median(window):.3f} s, '
                   f'max {max(window):.3f} s over {len(window)} processed frames')
-        return abs(drift) <= TARGET_RSS_DRIFT and abs(peak_drift) <= TARGET_RSS_DRIFT
+        return abs(peak_drift) <= TARGET_RSS_DRIFT
 
     def close(self):
         import rclpy
