@@ -44,7 +44,7 @@ def test_bench_runs_and_prints_every_stage(capsys):
     assert rc == 0
     out = capsys.readouterr().out
     for stage in ('split', 'fuse', 'split+fuse', 'resize', 'resize_back', 'softmax',
-                  'rgr (2 sets)', 'count', 'count (split touching)'):
+                  'rgr (2 sets, x1)', 'rgr (2 sets, x0.5)', 'count', 'count (split touching)'):
         assert f'400x240    {stage} ' in out
     assert 'peak RSS' in out and 'MP/s' in out
     assert 'network: not timed' in out
@@ -54,6 +54,7 @@ def test_bench_rejects_bad_arguments(capsys):
     assert bench.run(parse(['--sizes', 'big'])) == 2
     assert bench.run(parse(['--repeat', '0'])) == 2
     assert bench.run(parse(['--scale', '0'])) == 2
+    assert bench.run(parse(['--rgr-work-scales', '1.5'])) == 2
     assert bench.run(parse(['--sizes', '64x64', '--model', '/nonexistent/flower_net.pt'])) == 1
     err = capsys.readouterr().err
-    assert 'sizes' in err and 'repeat' in err and 'scale' in err
+    assert 'sizes' in err and 'repeat' in err and 'scale' in err and 'rgr-work-scales' in err

@@ -13,7 +13,8 @@ flowers scored weakly, and a few false-positive blobs. The stages are then timed
   for a stream of same-sized frames (fresh multi-megabyte arrays cost page faults);
 - resize / resize_back: image to network scale and the fused maps back;
 - softmax (Eq. 2) on full-resolution maps;
-- RGR with ``--sets`` Monte Carlo sets on the full-resolution image and scores;
+- RGR with ``--sets`` Monte Carlo sets on the full-resolution image and scores, at each
+  ``--rgr-work-scales`` value (1.0 = refine at full resolution as the paper; 0.5 = half);
 - counting of the RGR mask (plain and with touching-flower splitting);
 - the network, when weights are available (``--model``, default: the shipped weights), on
   the portraits of the image at ``--scale``; MP/s is of the input image.
@@ -42,6 +43,9 @@ def add_arguments(parser):
                         help='timed runs per stage; the median is reported (default 3)')
     parser.add_argument('--sets', type=int, default=10,
                         help='RGR Monte Carlo sets (default 10)')
+    parser.add_argument('--rgr-work-scales', default='1.0,0.5', metavar='LIST',
+                        help='comma-separated RGR work_scale values to time (default 1.0,0.5: '
+                             'the paper full-resolution refinement and the node default)')
     parser.add_argument('--model', default=None, metavar='PATH',
                         help='network weights to time (default: the shipped weights if present)')
     parser.add_argument('--no-network', action='store_true', help='do not time the network')
@@ -55,6 +59,17 @@ def add_arguments(parser):
                         help='timed network runs per size (default 1; it is slow on CPU)')
     parser.add_argument('--device', default='cpu', help='torch device for the network')
     parser.add_argument('--seed', type=int, default=0, help='seed of the synthetic input')
+
+
+def parse_work_scales(text):
+    """Parse ``'1.0,0.5'`` into ``[1.0, 0.5]``; each must lie in (0, 1]."""
+    try:
+        values = [float(item) for item in text.split(',') if item.strip()]
+    except ValueError:
+        raise ValueError(f'rgr-work-scales: expected numbers like 1.0,0.5, got {text!r}')
+    if not values or any(not 0.0 < v <= 1.0 for v in values):
+        raise ValueError(f'rgr-work-scales: each value must lie in (0, 1], got {text!r}')
+    return values
 
 
 def parse_sizes(text):
@@ -309,11 +324,18 @@ def bench_size(shape, args, config, scorer=None, out=print):
     (bg, fg), t_soft = _time(lambda: softmax_scores(m_b, m_f), repeat)
     add('softmax', t_soft, 'Eq. 2')
 
-    params = RGRParams(n_sets=args.sets)
     warm_up()
-    result, t_rgr = _time(lambda: refine_rgr(image, fg, params), repeat)
     target = ' (issue target <= 0.3 s at 2704x1520)' if (width, height) == (2704, 1520) else ''
-    add(f'rgr ({args.sets} sets)', t_rgr, f'tau0={params.tau0:g}' + target)
+    rgr_ious = []
+    for work_scale in args.work_scales:
+        params = RGRParams(n_sets=args.sets, work_scale=work_scale)
+        rgr_result, t_rgr = _time(lambda p=params: refine_rgr(image, fg, p), repeat)
+        add(f'rgr ({args.sets} sets, x{work_scale:g})', t_rgr,
+            f'tau0={params.tau0:g}, work_scale={work_scale:g}' + target)
+        rgr_ious.append(
+            (work_scale, segmentation_scores(confusion(rgr_result.mask, truth))['iou']))
+        if work_scale == args.work_scales[0]:
+            result = rgr_result
     counted, t_count = _time(lambda: count_flowers(result.mask), repeat)
     add('count', t_count, f'{counted.count} flowers')
     split, t_split_count = _time(lambda: count_flowers(result.mask, split_touching=True), repeat)
@@ -327,9 +349,9 @@ def bench_size(shape, args, config, scorer=None, out=print):
         add('network', t_net, f'{net_portraits.shape[0]} portraits at scale {config.scale:g}; '
             'MP/s of the input image')
 
-    rgr_iou = segmentation_scores(confusion(result.mask, truth))['iou']
     thr_iou = segmentation_scores(confusion(fg > params.tau0, truth))['iou']
-    out(f'  sanity: IoU vs truth: RGR {100 * rgr_iou:.1f} %, S > tau0 {100 * thr_iou:.1f} %; '
+    rgr_text = ', '.join(f'RGR x{ws:g} {100 * iou:.1f} %' for ws, iou in rgr_ious)
+    out(f'  sanity: IoU vs truth: {rgr_text}, S > tau0 {100 * thr_iou:.1f} %; '
         f'uncertain band (tau_b < S <= tau_f): '
         f'{100 * np.mean((fg > params.tau_b) & (fg <= params.tau_f_value)):.2f} % of pixels')
     return rows
@@ -355,6 +377,7 @@ def run(args):
             raise ValueError(f'repeat: must be at least 1, got {args.repeat}')
         if args.sets < 1:
             raise ValueError(f'sets: must be at least 1, got {args.sets}')
+        args.work_scales = parse_work_scales(args.rgr_work_scales)
     except ValueError as exc:
         print(f'flower-seg bench: {exc}', file=sys.stderr)
         return 2
