@@ -308,6 +308,8 @@ class SegmenterNode(Node):
                 'last_processing_s': published - started,
                 'last_count': result.count.count,
             }
+            for stage, seconds in result.timings.items():
+                self._last_frame[f'stage_{stage}_s'] = seconds
         self._publish_diagnostics()
 
     def _refine_last(self, segmenter):

@@ -263,6 +263,11 @@ class _Bench:
               f'(target <= {TARGET_LATENCY_S} s)')
         print(f'  end to end (publish -> mask received here): median '
               f'{statistics.median(e2e):.3f} s, max {max(e2e):.3f} s')
+        stages = {k[len('stage_'):-len('_s')]: float(v) for k, v in self.diagnostics.items()
+                  if k.startswith('stage_') and k.endswith('_s')}
+        if stages:
+            print('  pipeline stages of the last frame: ' + ', '.join(
+                f'{name} {seconds:.3f} s' for name, seconds in stages.items()))
         if lost:
             print(f'  {lost} frame(s) got no mask within {args.frame_timeout:g} s')
         return statistics.median(node_lat) <= TARGET_LATENCY_S
