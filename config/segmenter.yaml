@@ -9,6 +9,7 @@
     tau_b: 0.1             # background threshold tau_B
     tau_f_factor: 1.25     # tau_F = tau_f_factor * tau0
     mc_sets: 10            # Monte Carlo seed sets
+    rgr_work_scale: 0.5    # RGR resolution as a fraction of the image (1.0 = full, as the paper)
     min_flower_area: 30    # image pixels; smaller components are not counted
     split_touching: false  # split touching flowers when counting
     # Scoring (dynamic: applies from the next frame)

@@ -44,8 +44,8 @@ from std_msgs.msg import UInt32
 NODE_NAME = 'segmenter'
 
 # Parameters that only change refinement and counting: a change re-refines the last frame.
-REFINE_PARAMETERS = ('tau0', 'tau_b', 'tau_f_factor', 'mc_sets', 'min_flower_area',
-                     'split_touching')
+REFINE_PARAMETERS = ('tau0', 'tau_b', 'tau_f_factor', 'mc_sets', 'rgr_work_scale',
+                     'min_flower_area', 'split_touching')
 
 
 def _float_range(low, high):
@@ -74,6 +74,11 @@ PARAMETERS = {
     'mc_sets': (10, {
         'description': 'Number of Monte Carlo seed sets of RGR.',
         'integer_range': _int_range(1, 100)}),
+    'rgr_work_scale': (0.5, {
+        'description': 'Resolution RGR refines at, as a fraction of the image (1.0 = full '
+                       'resolution as in the paper; 0.5 = the network resolution at scale 0.5, '
+                       'about 4x faster). Votes are resized back to the image.',
+        'floating_point_range': _float_range(0.05, 1.0)}),
     'portrait_size': (321, {
         'description': 'Portrait side r in network pixels (after scaling).',
         'integer_range': _int_range(16, 2048)}),
@@ -179,7 +184,8 @@ class SegmenterNode(Node):
         tau0 = float(values['tau0'])
         rgr = RGRParams(tau0=tau0, tau_b=float(values['tau_b']),
                         tau_f=float(values['tau_f_factor']) * tau0,
-                        n_sets=int(values['mc_sets']))
+                        n_sets=int(values['mc_sets']),
+                        work_scale=float(values['rgr_work_scale']))
         return PipelineConfig(portrait_size=int(values['portrait_size']),
                               overlap=float(values['overlap']), scale=float(values['scale']),
                               rgr=rgr, min_flower_area=int(values['min_flower_area']),
