@@ -831,10 +831,11 @@ def _finetune_steps(cfg, ckpt_path, model, batch_fn, val_sets, deadline, logger,
     del probe, opt
     t_step = float(np.mean(times[1:])) * 1.1
     n_val = sum(len(v) for v in val_sets.values())
-    n_evals = cfg.finetune_steps // cfg.eval_every + 3
-    eval_s = n_evals * n_val * 20 * t_step / cfg.batch_size / 2.5
-    left = deadline - time.time() - cfg.compare_steps * t_step - eval_s - 60.0
-    steps = int(max(min(100, cfg.finetune_steps), min(cfg.finetune_steps, left // t_step)))
+    # one evaluation scores ~15 portraits per scene; inference ≈ 1/2.5 of a training step
+    per_eval = n_val * 15 * t_step / cfg.batch_size / 2.5
+    left = deadline - time.time() - cfg.compare_steps * t_step - 3 * per_eval - 60.0
+    steps = left / (t_step + per_eval / cfg.eval_every)
+    steps = int(max(min(100, cfg.finetune_steps), min(cfg.finetune_steps, steps)))
     logger.line(f'finetune: {t_step:.2f} s/step measured, {left / 60:.1f} min left for '
                 f'fine-tuning -> N = {steps} steps')
     return steps
