@@ -25,3 +25,6 @@ export AMENT_PREFIX_PATH="$VIRTUAL_ENV${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}"
 export FASTRTPS_DEFAULT_PROFILES_FILE="$FLOWER_SEG_ROOT/config/fastdds_loopback.xml"
 unset ROS_AUTOMATIC_DISCOVERY_RANGE
 export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-42}"
+# torch's OpenMP threads spin while waiting by default; with the node, the tests and a player
+# sharing two cores that made each network pass 3-10x slower. Passive waiting costs little alone.
+export OMP_WAIT_POLICY="${OMP_WAIT_POLICY:-PASSIVE}"
