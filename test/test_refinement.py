@@ -232,8 +232,8 @@ def test_bad_params_argument():
 
 
 @pytest.mark.parametrize('field, value', [
-    ('tau0', 0.0), ('tau0', 1.0), ('tau0', float('nan')), ('tau0', 0.8), ('tau0', '0.3'),
-    ('tau_b', 0.0), ('tau_b', 1.2), ('tau_f', 1.0), ('tau_f', 0.0), ('n_sets', 0),
+    ('tau0', 0.0), ('tau0', 1.0), ('tau0', float('nan')), ('tau0', '0.3'),
+    ('tau_b', 0.0), ('tau_b', 1.2), ('tau_f', float('inf')), ('tau_f', 0.0), ('n_sets', 0),
     ('n_sets', 2.5), ('cell_size', 0), ('compactness', -0.1), ('compactness', math.inf),
     ('far_margin', -1), ('seed', -1), ('seed', 1.0),
 ])
@@ -249,6 +249,21 @@ def test_tau_f_must_exceed_tau_b():
         RGRParams(tau0=0.2, tau_b=0.3)  # 1.25 * 0.2 = 0.25 <= tau_b
     assert RGRParams(tau0=0.9, tau_f=0.95).tau_f_value == 0.95
     assert RGRParams().tau_f_value == pytest.approx(0.375)
+
+
+def test_high_tau0_leaves_no_sure_foreground_and_still_refines():
+    # tau0 = 0.85 is inside (0, 1); the derived tau_F = 1.0625 exceeds every score, so R_F is
+    # empty and clusters grown from the near background carry the votes.
+    params = RGRParams(tau0=0.85)
+    assert params.tau_f_value == pytest.approx(1.0625)
+    image = np.full((60, 60, 3), (40, 120, 40), np.uint8)
+    image[20:40, 20:40] = 250
+    score = np.zeros((60, 60), np.float32)
+    score[20:40, 20:40] = 0.95
+    assert not rgr_regions(score, params).foreground.any()
+    result = refine_rgr(image, score, params)
+    assert result.mask[25:35, 25:35].all()
+    assert not result.mask[:10].any()
 
 
 def test_thin_keeps_topology_and_is_thin():

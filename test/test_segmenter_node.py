@@ -187,7 +187,7 @@ def test_tau0_set_through_parameter_service_rerefines_and_republishes(ros):
 
 @pytest.mark.parametrize('value,why', [
     (1.5, 'range'), (-0.2, 'range'), (0.0, 'tau0'), (1.0, 'tau0'), ('high', 'type'),
-    (0.85, 'tau_f'),   # tau_F = 1.25 * 0.85 > 1
+    (0.05, 'tau_f'),   # tau_F = 1.25 * 0.05 = 0.0625 is not above tau_B = 0.1
 ])
 def test_invalid_tau0_refused_with_reason_and_old_value_kept(ros, value, why):
     assert ros.client.set_parameter(NODE, 'tau0', 0.3).successful

@@ -67,8 +67,9 @@ class RGRParams:
     tau_b : float
         High-confidence background threshold, in (0, 1).
     tau_f : float or None
-        High-confidence foreground threshold, in (0, 1) and above ``tau_b``. ``None`` means
-        ``1.25 * tau0`` (the paper's choice); then ``tau0`` must be below 0.8.
+        High-confidence foreground threshold, positive and above ``tau_b``. ``None`` means
+        ``1.25 * tau0`` (the paper's choice). A value of 1 or more leaves ``R_F`` empty (no
+        score exceeds 1): the sets then seed from the near background only.
     n_sets : int
         Number of Monte Carlo seed sets, at least 1.
     cell_size : int
@@ -114,13 +115,10 @@ class RGRParams:
     def __post_init__(self):
         check_open_interval(self.tau0, 'tau0')
         check_open_interval(self.tau_b, 'tau_b')
-        if self.tau_f is None:
-            if 1.25 * self.tau0 >= 1.0:
-                raise ValueError(
-                    f'tau0: with tau_f unset, tau_f = 1.25 * tau0 = {1.25 * self.tau0} must '
-                    'be below 1; set tau_f explicitly')
-        else:
-            check_open_interval(self.tau_f, 'tau_f')
+        if self.tau_f is not None:
+            # tau_f >= 1 is allowed: no score exceeds 1, so R_F is empty and RGR seeds from the
+            # near background only (what 1.25 * tau0 gives for tau0 >= 0.8).
+            check_range(self.tau_f, 'tau_f', 0.0, math.inf, low_open=True, high_open=True)
         if self.tau_f_value <= self.tau_b:
             raise ValueError(
                 f'tau_f: must exceed tau_b = {self.tau_b}, got {self.tau_f_value}')
