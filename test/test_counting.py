@@ -134,3 +134,39 @@ def test_bad_parameters_raise(kwargs, name):
 def test_bad_masks_raise(mask):
     with pytest.raises(ValueError, match='^mask'):
         count_flowers(mask)
+
+
+def test_markers_divide_a_merged_region_among_the_flowers_it_holds():
+    # Two discs joined by a bridge form one component; markers on each disc split it in two.
+    yy, xx = np.mgrid[0:60, 0:120]
+    left = (yy - 30) ** 2 + (xx - 30) ** 2 < 15 ** 2
+    right = (yy - 30) ** 2 + (xx - 90) ** 2 < 15 ** 2
+    bridge = (np.abs(yy - 30) <= 3) & (xx >= 30) & (xx <= 90)
+    mask = left | right | bridge
+    assert count_flowers(mask).count == 1
+    markers = (((yy - 30) ** 2 + (xx - 30) ** 2 < 8 ** 2)
+               | ((yy - 30) ** 2 + (xx - 90) ** 2 < 8 ** 2))
+    result = count_flowers(mask, markers=markers)
+    assert result.count == 2
+    assert result.labels[30, 30] != result.labels[30, 90]
+    assert (result.labels[mask] > 0).all() and (result.labels[~mask] == 0).all()
+    assert sum(result.areas) == mask.sum()
+
+
+def test_markers_smaller_than_min_area_or_single_do_not_split():
+    yy, xx = np.mgrid[0:60, 0:120]
+    mask = (np.abs(yy - 30) <= 12) & (xx >= 10) & (xx <= 110)
+    one = (yy - 30) ** 2 + (xx - 30) ** 2 < 6 ** 2
+    speck = (yy == 30) & (xx == 90)
+    assert count_flowers(mask, markers=one | speck).count == 1
+    # Components without any marker are still counted.
+    other = (yy < 5) & (xx < 10)
+    assert count_flowers(mask | other, markers=one).count == 2
+
+
+def test_markers_argument_checks():
+    mask = np.zeros((8, 8), bool)
+    with pytest.raises(ValueError, match='^markers'):
+        count_flowers(mask, markers=np.zeros((4, 4), bool))
+    with pytest.raises(ValueError, match='^markers'):
+        count_flowers(mask, markers=np.zeros((8, 8), bool), split_touching=True)

@@ -7,6 +7,11 @@ that stand out by at least ``split_depth`` pixels above the saddle that joins th
 watershed of the negated distance (Beucher's classic distance-transform watershed). A
 split is accepted only if every piece keeps at least ``min_area`` pixels; otherwise the
 component stays whole.
+
+Alternatively (``markers``), components are divided among the seeds they contain: the
+pipeline passes the CNN's own detections ``S > tau0``, so RGR decides each flower's extent
+while the detections decide how many flowers a merged region holds. RGR grows regions along
+colour, and two blossoms a few pixels apart often end up in one region.
 """
 
 from dataclasses import dataclass
@@ -47,7 +52,8 @@ class FlowerCount:
                         dtype=np.float64).reshape(-1, 2)
 
 
-def count_flowers(mask, min_area=30, split_touching=False, split_depth=2.0, max_area=None):
+def count_flowers(mask, min_area=30, split_touching=False, split_depth=2.0, max_area=None,
+                  markers=None):
     """Count flowers as connected components of ``mask``.
 
     Args:
@@ -60,6 +66,10 @@ def count_flowers(mask, min_area=30, split_touching=False, split_depth=2.0, max_
             above the saddle to its neighbour to seed its own flower; larger values split
             less. Only used with ``split_touching``.
         max_area: optional largest component kept (pixels, before splitting); None keeps all.
+        markers: optional H×W bool seeds of individual flowers. A component that holds two or
+            more 8-connected marker regions of at least ``min_area`` pixels is divided among
+            them by watershed of its distance transform; pieces keep at least ``min_area``
+            pixels. Cannot be combined with ``split_touching``.
 
     Returns:
         :class:`FlowerCount` with the count, per-instance area, centroid and bounding box,
@@ -72,6 +82,10 @@ def count_flowers(mask, min_area=30, split_touching=False, split_depth=2.0, max_
     if not isinstance(split_touching, (bool, np.bool_)):
         raise ValueError(f'split_touching: expected a bool, got {split_touching!r}')
     split_depth = check_range(split_depth, 'split_depth', 0.0, np.inf, low_open=True)
+    if markers is not None:
+        markers = check_binary_mask(markers, shape=mask.shape, name='markers')
+        if split_touching:
+            raise ValueError('markers: cannot be combined with split_touching')
 
     labels, n = ndimage.label(mask, structure=_EIGHT)
     labels = labels.astype(np.int32, copy=False)
@@ -93,7 +107,56 @@ def count_flowers(mask, min_area=30, split_touching=False, split_depth=2.0, max_
     if split_touching:
         labels = _split_touching(labels, min_area, split_depth)
         where = None
+    elif markers is not None:
+        labels = _split_at_markers(labels, markers, min_area)
+        where = None
     return _describe(labels, where)
+
+
+def _split_at_markers(labels, markers, min_area):
+    """Divide each labelled component among the marker regions (>= min_area) inside it."""
+    from skimage.segmentation import watershed
+
+    seeds, n_seeds = ndimage.label(markers & (labels > 0), structure=_EIGHT)
+    if n_seeds < 2:
+        return labels
+    seed_area = np.bincount(seeds.ravel(), minlength=n_seeds + 1)
+    big = np.flatnonzero(seed_area >= min_area)
+    big = big[big > 0]
+    if big.size < 2:
+        return labels
+    # The component each retained seed lies in (any of its pixels will do: seeds are inside).
+    flat_seeds = seeds.ravel()
+    seed_pixels = np.flatnonzero(flat_seeds)
+    some_pixel = np.zeros(n_seeds + 1, dtype=np.int64)
+    some_pixel[flat_seeds[seed_pixels]] = seed_pixels
+    host = labels.ravel()[some_pixel[big]].astype(np.int64)
+    per_host = np.bincount(host, minlength=int(labels.max()) + 1)
+    out = labels.copy()
+    next_label = int(labels.max()) + 1
+    boxes = ndimage.find_objects(labels)
+    for index in np.flatnonzero(per_host >= 2):
+        box = boxes[index - 1]
+        region = labels[box] == index
+        local = np.zeros(region.shape, dtype=np.int32)
+        for k, seed in enumerate(big[host == index], start=1):
+            local[(seeds[box] == seed) & region] = k
+        dist = ndimage.distance_transform_edt(np.pad(region, 1))[1:-1, 1:-1]
+        pieces = watershed(-dist, local, mask=region)
+        areas = np.bincount(pieces.ravel(), minlength=int(local.max()) + 1)[1:]
+        if (areas < min_area).any() or (pieces[region] == 0).any():
+            continue
+        target = out[box]
+        # Piece 1 keeps the component's label; the others get new ones (renumbered below).
+        for k in range(2, int(pieces.max()) + 1):
+            target[pieces == k] = next_label
+            next_label += 1
+    # Renumber 1..n without gaps, in label order.
+    present = np.unique(out)
+    present = present[present > 0]
+    lut = np.zeros(next_label, dtype=np.int32)
+    lut[present] = np.arange(1, present.size + 1, dtype=np.int32)
+    return lut[out]
 
 
 def _split_touching(labels, min_area, depth):

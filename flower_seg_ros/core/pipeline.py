@@ -31,6 +31,10 @@ class PipelineConfig:
 
     ``scale`` is the linear factor from image pixels to network pixels (0.5 for
     2704×1520 GoPro-like frames, 0.25 for 5184×3456 AppleA-like ones).
+    ``split_at_detections``: count a refined region that holds several separate CNN
+    detections (``S > tau0`` components) as that many flowers (see
+    :func:`~flower_seg_ros.core.counting.count_flowers` ``markers``); ignored when
+    ``split_touching`` is set.
     """
 
     portrait_size: int = 321
@@ -40,6 +44,7 @@ class PipelineConfig:
     rgr: RGRParams = field(default_factory=RGRParams)
     min_flower_area: int = 30
     split_touching: bool = False
+    split_at_detections: bool = True
 
     def __post_init__(self):
         check_portrait_size(self.portrait_size, 'portrait_size')
@@ -51,6 +56,9 @@ class PipelineConfig:
         check_int(self.min_flower_area, 'min_flower_area', 1)
         if not isinstance(self.split_touching, (bool, np.bool_)):
             raise ValueError(f'split_touching: expected a bool, got {self.split_touching!r}')
+        if not isinstance(self.split_at_detections, (bool, np.bool_)):
+            raise ValueError(
+                f'split_at_detections: expected a bool, got {self.split_at_detections!r}')
 
 
 @dataclass
@@ -181,8 +189,11 @@ class FlowerSegmenter:
         start = time.perf_counter()
         refined = refine_rgr(image, scores.fg, rgr)
         mid = time.perf_counter()
+        split_touching = self.config.split_touching
+        markers = (scores.fg > rgr.tau0
+                   if self.config.split_at_detections and not split_touching else None)
         count = count_flowers(refined.mask, min_area=self.config.min_flower_area,
-                              split_touching=self.config.split_touching)
+                              split_touching=split_touching, markers=markers)
         timings['refine'] = mid - start
         timings['count'] = time.perf_counter() - mid
         return SegmentationResult(mask=refined.mask, count=count, scores=scores,
