@@ -5,7 +5,6 @@ import csv
 import json
 
 import cv2
-from flower_seg_ros.core.network import default_model_path
 from flower_seg_ros.tools import evaluate
 from flower_seg_ros.tools.evaluate import labelled_recall, parse_via, shape_mask
 import numpy as np
@@ -85,20 +84,6 @@ def test_labelled_recall_hand_computed():
     assert stats['detected_fraction'] == pytest.approx(0.5)
     assert labelled_recall(pred, [first, second], min_cover=0.1)['detected'] == 2
     assert 'precision' not in stats and 'iou' not in stats
-
-
-@pytest.fixture(scope='module')
-def model_path(tmp_path_factory):
-    """Return the shipped weights once present, else a random FlowerNet saved the same way."""
-    shipped = default_model_path()
-    if shipped.is_file():
-        return shipped
-    import torch
-
-    from flower_seg_ros.core.network import build_flower_net, save_flower_net
-    torch.manual_seed(0)
-    return save_flower_net(build_flower_net(pretrained_encoder=False),
-                           tmp_path_factory.mktemp('model') / 'random.pt')
 
 
 def _run(argv):

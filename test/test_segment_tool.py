@@ -4,7 +4,6 @@ import argparse
 import csv
 
 import cv2
-from flower_seg_ros.core.network import default_model_path
 from flower_seg_ros.tools import segment
 import numpy as np
 import pytest
@@ -16,21 +15,6 @@ def main(argv):
     parser = argparse.ArgumentParser(prog='flower-seg segment')
     segment.add_arguments(parser)
     return segment.run(parser.parse_args(argv[1:]))
-
-
-@pytest.fixture(scope='module')
-def model_path(tmp_path_factory):
-    """Return the shipped weights once present, else a random FlowerNet saved the same way."""
-    shipped = default_model_path()
-    if shipped.is_file():
-        return shipped
-    import torch
-
-    from flower_seg_ros.core.network import build_flower_net, save_flower_net
-    torch.manual_seed(0)
-    model = build_flower_net(pretrained_encoder=False)
-    return save_flower_net(model, tmp_path_factory.mktemp('model') / 'random.pt',
-                           training={'note': 'random weights for the segment-tool test'})
 
 
 def _scene(h, w, seed):
