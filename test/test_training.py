@@ -193,6 +193,38 @@ def test_recipe_end_to_end_tiny(tmp_path):
     assert again['finetune'] == report['finetune']
 
 
+def test_recipe_continues_from_two_branch_weights(tmp_path):
+    """--init: fine-tuning continues from given weights; no pretraining, no comparison."""
+    init = network.save_flower_net(network.build_flower_net(), tmp_path / 'init.pt',
+                                   training={'recipe': 'earlier run'})
+    start = network.load_flower_net(init).state_dict()
+    cfg = training.RecipeConfig(
+        out_dir=str(tmp_path / 'run'), batch_size=2, finetune_scenes=2, finetune_steps=2,
+        compare_steps=1, val_scenes=1, eval_every=100, checkpoint_every=1,
+        scene_shape=(64, 96), portrait_size=65, val_shape=(64, 96), render_workers=1,
+        threads=2, progress=False, init=str(init))
+    report = training.run_recipe(cfg)
+    run = tmp_path / 'run'
+    assert not (run / 'pretrain.pt').exists() and not (run / 'cache' / 'pretrain').exists()
+    assert 'fresh' not in report['compare'] and 'pretrain' not in report
+    model = network.load_flower_net(run / 'flower_net.pt')
+    info = model.training_info
+    assert info['continued_from']['training'] == {'recipe': 'earlier run'}
+    assert info['finetune_steps_done'] == 2
+    changed = [k for k, v in model.state_dict().items()
+               if v.is_floating_point() and not torch.allclose(v.float(), start[k].float())]
+    assert any(k.startswith('classifier') for k in changed)
+
+
+def test_recipe_refuses_multi_class_init(tmp_path):
+    init = network.save_flower_net(network.build_flower_net(num_classes=7), tmp_path / 'm.pt')
+    cfg = training.RecipeConfig(out_dir=str(tmp_path / 'run'), finetune_scenes=1,
+                                val_scenes=1, scene_shape=(64, 96), val_shape=(64, 96),
+                                render_workers=1, progress=False, init=str(init))
+    with pytest.raises(ValueError, match='two-branch'):
+        training.run_recipe(cfg)
+
+
 def test_random_crop_contains_the_requested_pixel():
     image = np.zeros((100, 150, 3), np.uint8)
     target = np.zeros((100, 150), np.uint8)

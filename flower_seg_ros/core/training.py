@@ -84,6 +84,7 @@ class RecipeConfig:
     threads: int = 0                   # 0 -> all CPUs available
     progress: bool = True
     deadline: float = 0.0              # time.time() by which the recipe must end (0: none)
+    init: str = ''                     # two-branch weights to continue fine-tuning from
     extra: dict = field(default_factory=dict)
 
 
@@ -282,17 +283,29 @@ def random_crop(image, target, rng, size, scales=(0.5, 1.5), center=None):
 def augment_photometric(image, flower_mask, rng):
     """Random photometric changes of a uint8 RGB portrait (labels unchanged).
 
-    Flower tint (pink/cream, inside ``flower_mask``), hue shift, saturation, brightness,
-    contrast, gamma, white balance, Gaussian or motion blur, sensor noise and JPEG.
+    Flower tint (pink/cream, often darker, inside ``flower_mask``), overcast look (colour
+    washed out, contrast compressed), hue shift, saturation, brightness, contrast, gamma,
+    white balance, Gaussian or motion blur, sensor noise and JPEG.
+
+    The AppleA training scenes hold bright white flowers in sunlight; the tint and the
+    overcast look show the network pink and dimmer flowers under a grey sky (Table 3 puts the
+    peach blossoms at V 50 %, S 21 %) without training on any other species' scenes.
     """
     img = image.astype(np.float32) * (1.0 / 255.0)
-    if flower_mask is not None and rng.random() < 0.3 and flower_mask.any():
+    if flower_mask is not None and rng.random() < 0.5 and flower_mask.any():
         tint = np.array([1.0, rng.uniform(0.55, 0.95), rng.uniform(0.65, 1.0)], np.float32)
         if rng.random() < 0.3:  # cream / yellowish white instead of pink
             tint = np.array([1.0, rng.uniform(0.9, 1.0), rng.uniform(0.6, 0.9)], np.float32)
+        if rng.random() < 0.5:  # dimmer petals (shade, overcast light, darker cultivars)
+            tint *= rng.uniform(0.55, 1.0)
         alpha = cv2.GaussianBlur(flower_mask.astype(np.float32), (5, 5), 1.0)[..., None]
         alpha *= rng.uniform(0.4, 1.0)
         img = img * (1.0 - alpha + alpha * tint)
+    if rng.random() < 0.3:  # overcast: washed-out colours, compressed contrast, lifted blacks
+        grey = img.mean(axis=2, keepdims=True)
+        img = grey + (img - grey) * rng.uniform(0.15, 0.6)
+        lift = rng.uniform(0.0, 0.15)
+        img = lift + (1.0 - lift) * img
     if rng.random() < 0.8:
         hsv = cv2.cvtColor(img, cv2.COLOR_RGB2HSV)  # H in degrees for float images
         hsv[..., 0] = (hsv[..., 0] + rng.uniform(-12.0, 12.0)) % 360.0
@@ -680,6 +693,8 @@ def run_recipe(cfg, resume=True, final_path=None, logger=None):
 
     t0 = time.time()
     pre_jobs, fine_jobs, val_jobs = _scene_jobs(cfg, out / 'cache')
+    if cfg.init:
+        pre_jobs = []
     all_jobs = pre_jobs + fine_jobs + [j for v in val_jobs.values() for j in v]
     logger.line(f'rendering {len(all_jobs)} scenes (cached ones are skipped)')
     render_cache(all_jobs, workers=cfg.render_workers, progress=cfg.progress)
@@ -687,33 +702,41 @@ def run_recipe(cfg, resume=True, final_path=None, logger=None):
     val_sets = {k: [pathlib.Path(j[4]) for j in v] for k, v in val_jobs.items()}
     save_report()
 
-    # (a) pretraining on multi-class synthetic scenes
-    pre_path = out / 'pretrain.pt'
-    if pre_path.is_file() and resume:
-        pre_model = net_mod.load_flower_net(pre_path)
+    # (a) pretraining on multi-class synthetic scenes (skipped when continuing from cfg.init)
+    init_model = None
+    if cfg.init:
+        init_model = net_mod.load_flower_net(cfg.init)
+        if init_model.num_classes != 2:
+            raise ValueError(f'init: {cfg.init} has {init_model.num_classes} classes; '
+                             'continuing the fine-tuning needs a two-branch network')
+        pre_model = None
     else:
-        bank = SceneBank([j[4] for j in pre_jobs])
-        pre_model = net_mod.build_flower_net(num_classes=len(SCENE_CLASSES),
-                                             class_names=SCENE_CLASSES)
-        opt = make_optimizer(pre_model, cfg.pretrain_lr, cfg.weight_decay,
-                             cfg.encoder_lr_factor, cfg.freeze_blocks)
-        t = time.time()
-        losses = run_phase('pretrain', pre_model, opt,
-                           pretrain_batches(bank, cfg.batch_size, cfg.pretrain_crop, cfg.seed,
-                                            cfg.augment, SCENE_CLASSES.index('flower')),
-                           cfg.pretrain_steps, cfg.pretrain_lr, out / 'pretrain.ckpt', logger,
-                           cfg.power, cfg.checkpoint_every, resume, progress=cfg.progress)
-        report['pretrain'] = {'losses_every_10': _every(losses, 10),
-                              'first50': float(np.mean(losses[:50])),
-                              'last50': float(np.mean(losses[-50:])),
-                              'elapsed_s': pre_model.phase_elapsed, 'wall_s': time.time() - t}
-        net_mod.save_flower_net(pre_model, pre_path, half=False,
-                                training={'phase': 'pretrain', 'steps': cfg.pretrain_steps})
-        del bank
-        save_report()
-    pre_model.eval()
-    with torch.no_grad():
-        report['pretrain_flower_leaf_activation'] = _mean_activations(pre_model, val_sets)
+        pre_path = out / 'pretrain.pt'
+        if pre_path.is_file() and resume:
+            pre_model = net_mod.load_flower_net(pre_path)
+        else:
+            bank = SceneBank([j[4] for j in pre_jobs])
+            pre_model = net_mod.build_flower_net(num_classes=len(SCENE_CLASSES),
+                                                 class_names=SCENE_CLASSES)
+            opt = make_optimizer(pre_model, cfg.pretrain_lr, cfg.weight_decay,
+                                 cfg.encoder_lr_factor, cfg.freeze_blocks)
+            t = time.time()
+            losses = run_phase('pretrain', pre_model, opt,
+                               pretrain_batches(bank, cfg.batch_size, cfg.pretrain_crop, cfg.seed,
+                                                cfg.augment, SCENE_CLASSES.index('flower')),
+                               cfg.pretrain_steps, cfg.pretrain_lr, out / 'pretrain.ckpt', logger,
+                               cfg.power, cfg.checkpoint_every, resume, progress=cfg.progress)
+            report['pretrain'] = {'losses_every_10': _every(losses, 10),
+                                  'first50': float(np.mean(losses[:50])),
+                                  'last50': float(np.mean(losses[-50:])),
+                                  'elapsed_s': pre_model.phase_elapsed, 'wall_s': time.time() - t}
+            net_mod.save_flower_net(pre_model, pre_path, half=False,
+                                    training={'phase': 'pretrain', 'steps': cfg.pretrain_steps})
+            del bank
+            save_report()
+        pre_model.eval()
+        with torch.no_grad():
+            report['pretrain_flower_leaf_activation'] = _mean_activations(pre_model, val_sets)
 
     # (b) surgery, (c) fine-tuning
     fine_bank = SceneBank([j[4] for j in fine_jobs])
@@ -727,7 +750,10 @@ def run_recipe(cfg, resume=True, final_path=None, logger=None):
     compare = report.setdefault('compare', {})
     deadline = cfg.deadline or None
     if not (final_run.is_file() and resume):
-        model = net_mod.surgery(pre_model, SURGERY_KEEP)
+        if init_model is not None:
+            model = init_model
+        else:
+            model = net_mod.surgery(pre_model, SURGERY_KEEP)
         opt = make_optimizer(model, cfg.finetune_lr, cfg.weight_decay, 1.0, cfg.freeze_blocks,
                              cfg.classifier_lr_factor)
         evals = report.setdefault('finetune_evals', {})
@@ -766,6 +792,11 @@ def run_recipe(cfg, resume=True, final_path=None, logger=None):
                     'finetune_portraits': report['finetune_portraits'],
                     'optimizer': 'AdamW', 'lr': f'{cfg.finetune_lr}*(1-i/N)^{cfg.power}',
                     'date': time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}
+        if init_model is not None:
+            training['recipe'] = 'continued fine-tuning on synthetic AppleA portraits'
+            training['continued_from'] = {'path': str(cfg.init),
+                                          'training': init_model.training_info}
+            training.pop('pretrain_steps')
         net_mod.save_flower_net(model, final_run, training=training)
         save_report()
     model = net_mod.load_flower_net(final_run)
@@ -779,7 +810,8 @@ def run_recipe(cfg, resume=True, final_path=None, logger=None):
     if late and 'fresh' not in compare:
         compare['skipped'] = 'deadline reached before the fresh-head comparison'
         logger.line('fresh-head comparison skipped: deadline reached')
-    if cfg.compare_steps > 0 and 'fresh' not in compare and not late and 'surgery' in compare:
+    if pre_model is not None and cfg.compare_steps > 0 and 'fresh' not in compare \
+            and not late and 'surgery' in compare:
         fresh = fresh_head(net_mod.surgery(pre_model, SURGERY_KEEP), cfg.seed)
         opt = make_optimizer(fresh, cfg.finetune_lr, cfg.weight_decay, 1.0, cfg.freeze_blocks,
                              cfg.classifier_lr_factor)

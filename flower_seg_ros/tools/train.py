@@ -28,7 +28,9 @@ def add_arguments(parser):
                         help='with --data: split to train on (train, val or all; '
                              'default: %(default)s)')
     parser.add_argument('--init', default=None, metavar='WEIGHTS',
-                        help='with --data: starting two-branch weights (default: shipped)')
+                        help='starting two-branch weights. With --data: default the shipped '
+                             'weights. Synthetic recipe: continue fine-tuning from WEIGHTS '
+                             '(no pretraining, surgery or fresh-head comparison)')
     parser.add_argument('--scale', type=float, default=None,
                         help='with --data: image-to-network scale (default 0.25 for '
                              '≥4000 px wide photos, else 0.5)')
@@ -121,6 +123,7 @@ def run(args):
                 render_workers=args.render_workers, threads=args.threads,
                 progress=not args.no_progress,
                 deadline=parse_deadline(args.deadline) if args.deadline else 0.0,
+                init=args.init or '',
                 scene_shape=tuple(args.scene_size) if args.scene_size
                 else training.APPLEA_NET_SHAPE)
             report = training.run_recipe(cfg, resume=not args.no_resume, final_path=final)
