@@ -225,6 +225,27 @@ def test_recipe_refuses_multi_class_init(tmp_path):
         training.run_recipe(cfg)
 
 
+def test_finetune_length_fits_the_deadline(tmp_path):
+    """N comes from a timed probe: a near deadline gives the floor, a far one the cap."""
+    import time
+    model, _, batch_fn = _tiny_setup()
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    logger = training.Logger(tmp_path, echo=False)
+    cfg = training.RecipeConfig(finetune_steps=400, compare_steps=0, batch_size=4)
+    val = {'AppleA': [tmp_path / 'v0']}
+    steps = training._finetune_steps(cfg, tmp_path / 'none.ckpt', model, batch_fn, val,
+                                     time.time() + 1.0, logger, resume=True)
+    assert steps == 100
+    steps = training._finetune_steps(cfg, tmp_path / 'none.ckpt', model, batch_fn, val,
+                                     time.time() + 10 * 86400, logger, resume=True)
+    assert steps == 400
+    assert training._finetune_steps(cfg, tmp_path / 'none.ckpt', model, batch_fn, val,
+                                    None, logger, resume=True) == 400
+    # the probe trains a copy: the model itself is unchanged
+    for k, v in model.state_dict().items():
+        assert torch.equal(v, before[k]), k
+
+
 def test_random_crop_contains_the_requested_pixel():
     image = np.zeros((100, 150, 3), np.uint8)
     target = np.zeros((100, 150), np.uint8)

@@ -59,19 +59,19 @@ class RecipeConfig:
     out_dir: str = 'runs/train'
     seed: int = 0
     batch_size: int = 8
-    pretrain_scenes: int = 40
-    pretrain_steps: int = 600
+    pretrain_scenes: int = 60
+    pretrain_steps: int = 300
     pretrain_crop: int = 257
     pretrain_lr: float = 5e-4
     encoder_lr_factor: float = 0.2     # pretraining: encoder LR = factor × head LR
     classifier_lr_factor: float = 10.0  # fine-tuning: classifier LR = factor × LR
     finetune_scenes: int = 100
-    finetune_steps: int = 1500
+    finetune_steps: int = 1700
     finetune_lr: float = 1e-4
     power: float = 0.9
     weight_decay: float = 1e-4
     freeze_blocks: int = 3             # stem + blocks 0..freeze_blocks-1 stay fixed
-    compare_steps: int = 150           # surgery vs fresh two-class head after this many steps
+    compare_steps: int = 50            # surgery vs fresh two-class head after this many steps
     val_scenes: int = 4                # per validation species (AppleA, Peach)
     eval_every: int = 250
     checkpoint_every: int = 50
@@ -838,7 +838,8 @@ def run_recipe(cfg, resume=True, final_path=None, logger=None):
 def _finetune_steps(cfg, ckpt_path, model, batch_fn, val_sets, deadline, logger, resume):
     """Fine-tuning schedule length N: the configured one, or what fits before ``deadline``.
 
-    With a deadline, three probe steps on a copy of ``model`` time one step; N is chosen so
+    With a deadline, six probe steps on a copy of ``model`` time one step (the median of the
+    last three: the first steps are 2-3x slower while torch warms up); N is chosen so
     that fine-tuning, the fresh-head comparison and the evaluations end before the deadline
     (at least 100 steps, at most ``cfg.finetune_steps``). A resumed run keeps its N.
     """
@@ -851,7 +852,7 @@ def _finetune_steps(cfg, ckpt_path, model, batch_fn, val_sets, deadline, logger,
     probe = copy.deepcopy(model)
     opt = make_optimizer(probe, cfg.finetune_lr, cfg.weight_decay, 1.0, cfg.freeze_blocks)
     times = []
-    for step in range(3):
+    for step in range(6):
         t = time.time()
         train_mode(probe)
         x, y = batch_fn(step)
@@ -861,7 +862,7 @@ def _finetune_steps(cfg, ckpt_path, model, batch_fn, val_sets, deadline, logger,
         opt.step()
         times.append(time.time() - t)
     del probe, opt
-    t_step = float(np.mean(times[1:])) * 1.1
+    t_step = float(np.median(times[3:])) * 1.1
     n_val = sum(len(v) for v in val_sets.values())
     # one evaluation scores ~15 portraits per scene; inference ≈ 1/2.5 of a training step
     per_eval = n_val * 15 * t_step / cfg.batch_size / 2.5

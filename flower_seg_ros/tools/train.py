@@ -35,11 +35,11 @@ def add_arguments(parser):
                         help='with --data: image-to-network scale (default 0.25 for '
                              '≥4000 px wide photos, else 0.5)')
     parser.add_argument('--steps', type=int, default=None,
-                        help='fine-tuning steps (default: 1500 synthetic, 500 with --data)')
-    parser.add_argument('--pretrain-steps', type=int, default=600)
-    parser.add_argument('--pretrain-scenes', type=int, default=40)
+                        help='fine-tuning steps (default: 1700 synthetic, 500 with --data)')
+    parser.add_argument('--pretrain-steps', type=int, default=300)
+    parser.add_argument('--pretrain-scenes', type=int, default=60)
     parser.add_argument('--finetune-scenes', type=int, default=100)
-    parser.add_argument('--compare-steps', type=int, default=150,
+    parser.add_argument('--compare-steps', type=int, default=50,
                         help='steps of the surgery vs fresh-head comparison (0: skip)')
     parser.add_argument('--val-scenes', type=int, default=4,
                         help='held-out synthetic AppleA and Peach scenes for the sanity F1')
@@ -116,7 +116,7 @@ def run(args):
             cfg = training.RecipeConfig(
                 out_dir=args.out, seed=args.seed, batch_size=args.batch_size,
                 pretrain_scenes=args.pretrain_scenes, pretrain_steps=args.pretrain_steps,
-                finetune_scenes=args.finetune_scenes, finetune_steps=args.steps or 1500,
+                finetune_scenes=args.finetune_scenes, finetune_steps=args.steps or 1700,
                 finetune_lr=args.lr, compare_steps=args.compare_steps,
                 val_scenes=args.val_scenes, eval_every=args.eval_every,
                 checkpoint_every=args.checkpoint_every, augment=not args.no_augment,
