@@ -17,12 +17,14 @@ Here (see docs/MODEL_CARD.md):
    321×321 portraits at the five scales, flower portraits mirrored horizontally and
    vertically, AdamW at 1e-4·(1 − i/N)^0.9 (the paper used SGD in Caffe).
 
-Photometric augmentation (colour, hue, brightness, contrast, gamma, white balance, flower
-tint, blur, noise, JPEG) is applied on the fly. The stem and the first three encoder blocks are
-frozen and all encoder batch-norm layers keep their ImageNet statistics.
+Photometric augmentation (colour, hue, brightness, contrast, gamma, white balance, pink/cream
+and dimmed flower tint, overcast look, blur, noise, JPEG) is applied on the fly. The stem and
+the first three encoder blocks are frozen and all encoder batch-norm layers keep their ImageNet
+statistics.
 
 :func:`finetune_real` fine-tunes a two-branch network on a user's labelled photographs with the
-same portrait recipe. Everything checkpoints so a run resumes where it stopped.
+same portrait recipe; ``RecipeConfig.init`` continues the synthetic fine-tuning from given
+two-branch weights. Everything checkpoints so a run resumes where it stopped.
 """
 
 from dataclasses import asdict, dataclass, field
