@@ -868,7 +868,8 @@ def _finetune_steps(cfg, ckpt_path, model, batch_fn, val_sets, deadline, logger,
     n_val = sum(len(v) for v in val_sets.values())
     # one evaluation scores ~15 portraits per scene; inference ≈ 1/2.5 of a training step
     per_eval = n_val * 15 * t_step / cfg.batch_size / 2.5
-    left = deadline - time.time() - cfg.compare_steps * t_step - 3 * per_eval - 60.0
+    compare_steps = 0 if cfg.init else cfg.compare_steps  # a continued run has no comparison
+    left = deadline - time.time() - compare_steps * t_step - 3 * per_eval - 60.0
     steps = left / (t_step + per_eval / cfg.eval_every)
     steps = int(max(min(100, cfg.finetune_steps), min(cfg.finetune_steps, steps)))
     logger.line(f'finetune: {t_step:.2f} s/step measured, {left / 60:.1f} min left for '
