@@ -4,7 +4,7 @@
 # '/**' applies the block to the node whatever its name or namespace.
 /**:
   ros__parameters:
-    # RGR (dynamic: a change re-refines and republishes the last frame at once)
+    # RGR and counting (dynamic: a change re-refines and republishes the last frame at once)
     tau0: 0.3              # seed threshold on the normalised flower score, in (0, 1)
     tau_b: 0.1             # background threshold tau_B
     tau_f_factor: 1.25     # tau_F = tau_f_factor * tau0
@@ -12,6 +12,16 @@
     rgr_work_scale: 0.5    # RGR resolution as a fraction of the image (1.0 = full, as the paper)
     min_flower_area: 30    # image pixels; smaller components are not counted
     split_touching: false  # split touching flowers when counting
+    # Refinement method (dynamic, re-refines): rgr (the paper's), densecrf, rgr+densecrf, or
+    # none (score > tau0); the DenseCRF weights below (dynamic, re-refine)
+    refinement: rgr
+    crf_gaussian_sxy: 3.0      # smoothness kernel width, image pixels
+    crf_gaussian_compat: 3.0   # smoothness kernel weight, 0 = off
+    crf_bilateral_sxy: 80.0    # appearance kernel width, image pixels
+    crf_bilateral_srgb: 13.0   # appearance kernel colour width, 8-bit RGB units
+    crf_bilateral_compat: 10.0  # appearance kernel weight, 0 = off
+    crf_iterations: 5          # mean-field iterations
+    crf_work_scale: 0.5        # CRF resolution as a fraction of the image
     # Scoring (dynamic: applies from the next frame)
     portrait_size: 321     # portrait side r, network pixels
     overlap: 0.1           # portrait overlap s, in [0, 0.5)

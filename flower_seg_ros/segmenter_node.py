@@ -12,9 +12,15 @@ Topics (relative names, so namespaces and ``-r`` remapping work):
 
 The subscription callback only checks the message layout and parks the frame in a one-slot
 mailbox; a worker thread runs the pipeline on the newest frame. A frame that replaces one still
-waiting in the mailbox is counted as dropped. Changing an RGR or counting parameter (``tau0``
-and friends) re-refines the last frame from its cached scores on the worker thread and
-republishes it with the same header.
+waiting in the mailbox is counted as dropped. Changing a refinement or counting parameter
+(``tau0`` and friends, ``refinement``, the ``crf_*`` weights) re-refines the last frame from
+its cached scores on the worker thread and republishes it with the same header.
+
+``refinement`` selects the method (``rgr``, the paper's and the default; ``densecrf``;
+``rgr+densecrf``; ``none`` = ``S > tau0``, see :func:`flower_seg_ros.core.refinement.refine`).
+With ``densecrf`` and ``none`` the ``uncertainty`` image is all zeros (no Monte Carlo sets).
+The CRF (pydensecrf2) holds the Python GIL while it runs, so the node's callbacks (frame
+receipt, parameter services) wait for it meanwhile.
 """
 
 import array
@@ -45,7 +51,9 @@ NODE_NAME = 'segmenter'
 
 # Parameters that only change refinement and counting: a change re-refines the last frame.
 REFINE_PARAMETERS = ('tau0', 'tau_b', 'tau_f_factor', 'mc_sets', 'rgr_work_scale',
-                     'min_flower_area', 'split_touching')
+                     'refinement', 'crf_gaussian_sxy', 'crf_gaussian_compat',
+                     'crf_bilateral_sxy', 'crf_bilateral_srgb', 'crf_bilateral_compat',
+                     'crf_iterations', 'crf_work_scale', 'min_flower_area', 'split_touching')
 
 
 def _float_range(low, high):
@@ -78,6 +86,37 @@ PARAMETERS = {
         'description': 'Resolution RGR refines at, as a fraction of the image (1.0 = full '
                        'resolution as in the paper; 0.5 = the network resolution at scale 0.5, '
                        'about 4x faster). Votes are resized back to the image.',
+        'floating_point_range': _float_range(0.05, 1.0)}),
+    'refinement': ('rgr', {
+        'description': 'Refinement of the flower scores: rgr (the paper, Monte Carlo region '
+                       'growing), densecrf (fully connected CRF on the softmax), rgr+densecrf '
+                       '(the CRF on the RGR mean vote) or none (score > tau0). Dynamic: '
+                       're-refines and republishes the last frame.',
+        'additional_constraints': 'one of rgr, densecrf, rgr+densecrf, none'}),
+    'crf_gaussian_sxy': (3.0, {
+        'description': 'DenseCRF smoothness kernel: spatial standard deviation in image pixels.',
+        'floating_point_range': _float_range(0.1, 50.0)}),
+    'crf_gaussian_compat': (3.0, {
+        'description': 'DenseCRF smoothness kernel weight (Potts compatibility); 0 = off.',
+        'floating_point_range': _float_range(0.0, 100.0)}),
+    'crf_bilateral_sxy': (80.0, {
+        'description': 'DenseCRF appearance kernel: spatial standard deviation in image '
+                       'pixels.',
+        'floating_point_range': _float_range(1.0, 500.0)}),
+    'crf_bilateral_srgb': (13.0, {
+        'description': 'DenseCRF appearance kernel: colour standard deviation in 8-bit RGB '
+                       'units.',
+        'floating_point_range': _float_range(0.5, 255.0)}),
+    'crf_bilateral_compat': (10.0, {
+        'description': 'DenseCRF appearance kernel weight (Potts compatibility); 0 = off.',
+        'floating_point_range': _float_range(0.0, 100.0)}),
+    'crf_iterations': (5, {
+        'description': 'DenseCRF mean-field iterations.',
+        'integer_range': _int_range(1, 50)}),
+    'crf_work_scale': (0.5, {
+        'description': 'Resolution the DenseCRF runs at, as a fraction of the image (1.0 = '
+                       'full resolution; 0.5 about 4x faster); the kernel widths scale with it '
+                       'and the marginal is resized back.',
         'floating_point_range': _float_range(0.05, 1.0)}),
     'portrait_size': (321, {
         'description': 'Portrait side r in network pixels (after scaling).',
@@ -174,22 +213,32 @@ class SegmenterNode(Node):
         self._worker.start()
         self.get_logger().info(
             f'ready: subscribed to {self._sub.topic_name}, scale={self._values["scale"]}, '
-            f'tau0={self._values["tau0"]}, device={self._values["device"]}')
+            f'tau0={self._values["tau0"]}, refinement={self._values["refinement"]}, '
+            f'device={self._values["device"]}')
 
     # ----------------------------------------------------------------- configuration
     @staticmethod
     def _make_config(values):
         from flower_seg_ros.core.pipeline import PipelineConfig
-        from flower_seg_ros.core.refinement import RGRParams
+        from flower_seg_ros.core.refinement import DenseCRFParams, RGRParams
         tau0 = float(values['tau0'])
         rgr = RGRParams(tau0=tau0, tau_b=float(values['tau_b']),
                         tau_f=float(values['tau_f_factor']) * tau0,
                         n_sets=int(values['mc_sets']),
                         work_scale=float(values['rgr_work_scale']))
+        densecrf = DenseCRFParams(
+            gaussian_sxy=float(values['crf_gaussian_sxy']),
+            gaussian_compat=float(values['crf_gaussian_compat']),
+            bilateral_sxy=float(values['crf_bilateral_sxy']),
+            bilateral_srgb=float(values['crf_bilateral_srgb']),
+            bilateral_compat=float(values['crf_bilateral_compat']),
+            iterations=int(values['crf_iterations']),
+            work_scale=float(values['crf_work_scale']))
         return PipelineConfig(portrait_size=int(values['portrait_size']),
                               overlap=float(values['overlap']), scale=float(values['scale']),
                               rgr=rgr, min_flower_area=int(values['min_flower_area']),
-                              split_touching=bool(values['split_touching']))
+                              split_touching=bool(values['split_touching']),
+                              refinement=values['refinement'], densecrf=densecrf)
 
     def _warm_up(self):
         """Run the pipeline once on a small synthetic frame before subscribing.
@@ -380,6 +429,7 @@ class SegmenterNode(Node):
                 values['bad_' + reason] = self._bad_reasons[reason]
             values.update(self._last_frame)
             values['tau0'] = self._values['tau0']
+            values['refinement'] = self._values['refinement']
         if latencies:
             values['latency_mean_s'] = sum(latencies) / len(latencies)
             values['latency_max_s'] = max(latencies)

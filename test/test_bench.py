@@ -44,10 +44,26 @@ def test_bench_runs_and_prints_every_stage(capsys):
     assert rc == 0
     out = capsys.readouterr().out
     for stage in ('split', 'fuse', 'split+fuse', 'resize', 'resize_back', 'softmax',
-                  'rgr (2 sets, x1)', 'rgr (2 sets, x0.5)', 'count', 'count (split touching)'):
+                  'rgr (2 sets, x1)', 'rgr (2 sets, x0.5)', 'none (S > tau0)', 'densecrf (x1)',
+                  'densecrf (x0.5)', 'rgr+densecrf (x1)', 'rgr+densecrf (x0.5)', 'count',
+                  'count (split touching)'):
         assert f'400x240    {stage} ' in out
     assert 'peak RSS' in out and 'MP/s' in out
     assert 'network: not timed' in out
+    assert 'DenseCRF x0.5' in out and 'RGR+DenseCRF x1' in out   # IoU of each choice
+
+
+def test_bench_crf_rows_follow_the_options(capsys):
+    rc = bench.run(parse(['--sizes', '200x120', '--repeat', '1', '--sets', '1',
+                          '--no-network', '--crf-work-scales', '0.25']))
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert 'densecrf (x0.25)' in out and 'rgr+densecrf (x0.25)' in out
+    assert 'densecrf (x1)' not in out
+    assert bench.run(parse(['--sizes', '200x120', '--repeat', '1', '--sets', '1',
+                            '--no-network', '--no-crf'])) == 0
+    out = capsys.readouterr().out
+    assert 'densecrf' not in out and 'none (S > tau0)' in out
 
 
 def test_bench_rejects_bad_arguments(capsys):
@@ -55,6 +71,8 @@ def test_bench_rejects_bad_arguments(capsys):
     assert bench.run(parse(['--repeat', '0'])) == 2
     assert bench.run(parse(['--scale', '0'])) == 2
     assert bench.run(parse(['--rgr-work-scales', '1.5'])) == 2
+    assert bench.run(parse(['--crf-work-scales', '0'])) == 2
     assert bench.run(parse(['--sizes', '64x64', '--model', '/nonexistent/flower_net.pt'])) == 1
     err = capsys.readouterr().err
     assert 'sizes' in err and 'repeat' in err and 'scale' in err and 'rgr-work-scales' in err
+    assert 'crf-work-scales' in err

@@ -4,9 +4,10 @@ import cv2
 from flower_seg_ros.core.metrics import confusion, segmentation_scores
 from flower_seg_ros.core.pipeline import (
     FlowerSegmenter, PipelineConfig, ScoreMaps, SegmentationResult)
-from flower_seg_ros.core.refinement import RGRParams
+from flower_seg_ros.core.refinement import DenseCRFParams, METHODS, RGRParams
 import numpy as np
 import pytest
+from scipy import ndimage
 
 DISCS = [(60, 80, 14), (70, 300, 12), (200, 150, 16), (250, 420, 13), (330, 60, 11),
          (150, 520, 15), (340, 300, 12)]
@@ -178,7 +179,8 @@ def test_bad_scorer_output_raises():
 @pytest.mark.parametrize('field,value', [
     ('portrait_size', 15), ('portrait_size', 64.0), ('overlap', 0.5), ('overlap', -0.1),
     ('scale', 0.0), ('scale', -1.0), ('batch_size', 0), ('rgr', None),
-    ('min_flower_area', 0), ('split_touching', 1)])
+    ('min_flower_area', 0), ('split_touching', 1), ('refinement', 'crf'),
+    ('refinement', None), ('densecrf', None), ('densecrf', RGRParams())])
 def test_config_validation_names_the_field(field, value):
     with pytest.raises(ValueError, match=f'^{field}'):
         PipelineConfig(**{field: value})
@@ -188,6 +190,7 @@ def test_default_config():
     cfg = PipelineConfig()
     assert (cfg.portrait_size, cfg.overlap, cfg.scale, cfg.batch_size) == (321, 0.10, 0.5, 8)
     assert cfg.rgr == RGRParams() and cfg.min_flower_area == 30 and not cfg.split_touching
+    assert cfg.refinement == 'rgr' and cfg.densecrf == DenseCRFParams()
     with pytest.raises(ValueError, match='^config'):
         FlowerSegmenter(whiteness_scorer, config={'scale': 0.5})
 
@@ -197,3 +200,63 @@ def test_from_model_file_missing_path_raises(tmp_path):
     missing = tmp_path / 'no_such_model.pt'
     with pytest.raises(ValueError, match='no_such_model'):
         FlowerSegmenter.from_model_file(missing)
+
+
+@pytest.mark.parametrize('method', METHODS)
+def test_every_refinement_segments_and_counts_the_discs(method):
+    image, truth = scene()
+    seg = FlowerSegmenter(whiteness_scorer, small_config(refinement=method))
+    result = seg.segment(image)
+    assert result.refinement == method
+    assert result.count.count == len(DISCS)
+    assert segmentation_scores(confusion(result.mask, truth))['iou'] > 0.8
+    for name in ('mask', 'mean_vote', 'spread'):
+        assert getattr(result, name).shape == truth.shape, name
+    assert 'refine' in result.timings and 'count' in result.timings
+    if method in ('densecrf', 'none'):
+        assert not result.spread.any()
+    if method == 'none':
+        np.testing.assert_array_equal(result.mask, result.scores.fg > seg.config.rgr.tau0)
+
+
+def _two_detections_one_region(refinement, split_at_detections):
+    """Refine two touching white discs whose scores have a gap between them."""
+    image, _ = scene((200, 240), discs=[(100, 100, 18), (100, 134, 18)])
+    seg = FlowerSegmenter(whiteness_scorer, small_config(
+        scale=1.0, refinement=refinement, split_at_detections=split_at_detections))
+    scores = seg.score(image)
+    fg = scores.fg.copy()
+    fg[:, 115:120] = np.minimum(fg[:, 115:120], 0.2)      # two separate detections S > tau0
+    gapped = ScoreMaps(m_b=scores.m_b, m_f=scores.m_f, bg=1.0 - fg, fg=fg)
+    return seg.refine(image, gapped)
+
+
+@pytest.mark.parametrize('method', METHODS)
+def test_split_at_detections_with_every_refinement(method):
+    result = _two_detections_one_region(method, True)
+    assert result.count.count == 2
+    if method != 'none':
+        # The refinement joins the two discs (one colour region); the split makes it two.
+        assert ndimage.label(result.mask)[1] == 1
+        assert _two_detections_one_region(method, False).count.count == 1
+
+
+def test_refine_overrides_the_refinement_and_crf_params():
+    image, truth = scene()
+    seg = FlowerSegmenter(whiteness_scorer, small_config())
+    scores = seg.score(image)
+    plain = seg.refine(image, scores, refinement='none')
+    assert plain.refinement == 'none'
+    np.testing.assert_array_equal(plain.mask, scores.fg > seg.config.rgr.tau0)
+    tighter = seg.refine(image, scores, rgr=RGRParams(tau0=0.6), refinement='none')
+    np.testing.assert_array_equal(tighter.mask, scores.fg > 0.6)
+    crf = seg.refine(image, scores, refinement='densecrf')
+    off = seg.refine(image, scores, refinement='densecrf',
+                     densecrf=DenseCRFParams(gaussian_compat=0.0, bilateral_compat=0.0))
+    assert crf.refinement == off.refinement == 'densecrf'
+    np.testing.assert_array_equal(off.mask, scores.fg > scores.bg)   # the unary alone
+    assert seg.refine(image, scores).refinement == 'rgr'
+    with pytest.raises(ValueError, match='^refinement'):
+        seg.refine(image, scores, refinement='crf')
+    with pytest.raises(ValueError, match='^densecrf'):
+        seg.refine(image, scores, refinement='densecrf', densecrf=RGRParams())

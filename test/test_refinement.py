@@ -398,7 +398,7 @@ def _heap_snic_votes(lab, vflag, seeds, spatial_weight, jitter=0.0):
 def test_kernel_matches_exact_heap_snic(seed):
     # The bucket queue (0.8 % wide buckets, float32 distances) against an exact heapq SNIC
     # on a small textured crop: the same seeds give nearly the same clusters.
-    from flower_seg_ros.core import refinement as rgr
+    from flower_seg_ros.core.refinement import rgr
 
     rng = np.random.default_rng(seed)
     image, truth = blossom_scene((48, 64), seed=seed)

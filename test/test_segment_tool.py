@@ -83,3 +83,54 @@ def test_segment_reports_missing_input_and_bad_options(tmp_path, model_path, cap
     rc = main(['segment', str(good), '-o', str(out), '--model', str(tmp_path / 'nope.pt')])
     assert rc == 2
     assert 'nope.pt' in capsys.readouterr().err
+
+
+@pytest.mark.parametrize('refinement', ['densecrf', 'none', 'rgr+densecrf'])
+def test_segment_with_another_refinement(tmp_path, model_path, capsys, refinement):
+    good = tmp_path / 'a.png'
+    cv2.imwrite(str(good), _scene(48, 56, 4))
+    out = tmp_path / 'out'
+    rc = main(['segment', str(good), '-o', str(out), '--model', str(model_path),
+               '--scale', '1.0', '--portrait-size', '32', '--sets', '1', '--no-progress',
+               '--refinement', refinement, '--crf-bilateral-sxy', '20',
+               '--crf-iterations', '3', '--crf-work-scale', '0.5'])
+    assert rc == 0, capsys.readouterr().err
+    mask = cv2.imread(str(out / 'a_mask.png'), cv2.IMREAD_UNCHANGED)
+    assert mask.shape == (48, 56) and set(np.unique(mask).tolist()) <= {0, 255}
+
+
+def test_segment_refinement_options_reach_the_config():
+    parser = argparse.ArgumentParser()
+    segment.add_arguments(parser)
+    args = parser.parse_args(['x.png', '-o', 'out', '--refinement', 'densecrf',
+                              '--crf-gaussian-sxy', '2', '--crf-gaussian-compat', '0',
+                              '--crf-bilateral-sxy', '40', '--crf-bilateral-srgb', '20',
+                              '--crf-bilateral-compat', '5', '--crf-iterations', '8',
+                              '--crf-work-scale', '0.25'])
+    config = segment.build_config(args)
+    assert config.refinement == 'densecrf'
+    crf = config.densecrf
+    assert (crf.gaussian_sxy, crf.gaussian_compat) == (2.0, 0.0)
+    assert (crf.bilateral_sxy, crf.bilateral_srgb, crf.bilateral_compat) == (40.0, 20.0, 5.0)
+    assert (crf.iterations, crf.work_scale) == (8, 0.25)
+    default = segment.build_config(parser.parse_args(['x.png', '-o', 'out']))
+    assert default.refinement == 'rgr'
+
+
+def test_segment_bad_refinement_options_exit_2(tmp_path, model_path, capsys):
+    good = tmp_path / 'a.png'
+    cv2.imwrite(str(good), _scene(40, 40, 3))
+    out = tmp_path / 'out'
+    with pytest.raises(SystemExit) as stop:
+        main(['segment', str(good), '-o', str(out), '--refinement', 'crf'])
+    assert stop.value.code == 2
+    err = capsys.readouterr().err
+    assert '--refinement' in err and "invalid choice: 'crf'" in err
+    for option, value in (('--crf-work-scale', '0'), ('--crf-bilateral-sxy', '-1'),
+                          ('--crf-iterations', '0'), ('--crf-bilateral-compat', '-2')):
+        rc = main(['segment', str(good), '-o', str(out), '--model', str(model_path),
+                   '--refinement', 'densecrf', option, value])
+        assert rc == 2
+        err = capsys.readouterr().err
+        assert f'flower-seg segment: {option}: must' in err, err
+    assert not (out / 'a_mask.png').exists()

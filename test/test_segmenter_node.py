@@ -197,6 +197,79 @@ def test_invalid_tau0_refused_with_reason_and_old_value_kept(ros, value, why):
     assert ros.client.get_parameter(NODE, 'tau0') == pytest.approx(0.3)
 
 
+def _set_and_wait_republished(ros, name, value, stamp):
+    """Set a re-refining parameter; return the republished mask of the frame ``stamp``."""
+    index = len(ros.outputs.masks)
+    result = ros.client.set_parameter(NODE, name, value)
+    assert result.successful, result.reason
+    return rh.mask_array(ros.wait_mask(stamp, after=index))
+
+
+def test_refinement_switch_rerefines_and_republishes(ros):
+    frame = rh.flower_frame(seed=17, n_flowers=12)
+    assert ros.client.get_parameter(NODE, 'refinement') == 'rgr'   # config/segmenter.yaml
+    first = ros.publish(frame)
+    stamp = rh.stamp_ns(first.header)
+    mask_rgr = rh.mask_array(ros.wait_mask(stamp))
+    diag = ros.wait_diag(lambda d: d.get('last_stamp') == _fmt(stamp))
+    assert diag['refinement'] == 'rgr'
+    republished = _int(diag, 'frames_republished')
+    processed = _int(diag, 'frames_processed')
+    try:
+        # rgr -> densecrf: the last frame comes again, same header, refined by the CRF.
+        mask_crf = _set_and_wait_republished(ros, 'refinement', 'densecrf', stamp)
+        assert (mask_crf != mask_rgr).any(), 'rgr -> densecrf did not change the mask'
+        ros.wait_diag(lambda d: _int(d, 'frames_republished') > republished
+                      and d.get('refinement') == 'densecrf')
+        # The CRF weights are dynamic too: no pairwise terms at all is the unary's arg max.
+        _set_and_wait_republished(ros, 'crf_gaussian_compat', 0.0, stamp)
+        mask_bare = _set_and_wait_republished(ros, 'crf_bilateral_compat', 0.0, stamp)
+        assert (mask_bare != mask_crf).any(), 'the CRF weights did not change the mask'
+        # The next frame is refined by the CRF with those weights.
+        again = ros.publish(frame)
+        stamp = rh.stamp_ns(again.header)
+        np.testing.assert_array_equal(rh.mask_array(ros.wait_mask(stamp)), mask_bare)
+        _set_and_wait_republished(ros, 'crf_gaussian_compat', 3.0, stamp)
+        restored = _set_and_wait_republished(ros, 'crf_bilateral_compat', 10.0, stamp)
+        np.testing.assert_array_equal(restored, mask_crf)
+        # Back to RGR: the first mask again (RGR is deterministic), from the cached scores.
+        np.testing.assert_array_equal(
+            _set_and_wait_republished(ros, 'refinement', 'rgr', stamp), mask_rgr)
+        diag = ros.wait_diag(lambda d: d.get('refinement') == 'rgr'
+                             and _int(d, 'frames_republished') == republished + 6)
+        assert _int(diag, 'frames_processed') == processed + 1   # one new frame only
+    finally:
+        for name, value in (('refinement', 'rgr'), ('crf_gaussian_compat', 3.0),
+                            ('crf_bilateral_compat', 10.0)):
+            ros.client.set_parameter(NODE, name, value)
+
+
+@pytest.mark.parametrize('name,value,why', [
+    ('refinement', 'crf', "one of 'rgr', 'densecrf'"), ('refinement', '', 'refinement'),
+    ('refinement', 3, 'type'), ('crf_bilateral_sxy', 0.5, 'range'),
+    ('crf_bilateral_sxy', 80, 'type'), ('crf_bilateral_srgb', 300.0, 'range'),
+    ('crf_bilateral_compat', -1.0, 'range'), ('crf_gaussian_sxy', 0.0, 'range'),
+    ('crf_gaussian_compat', 101.0, 'range'), ('crf_iterations', 0, 'range'),
+    ('crf_work_scale', 1.5, 'range'), ('crf_work_scale', 0.0, 'range')])
+def test_invalid_refinement_refused_with_reason_and_old_value_kept(ros, name, value, why):
+    before = ros.client.get_parameter(NODE, name)
+    result = ros.client.set_parameter(NODE, name, value)
+    assert not result.successful
+    assert why in result.reason.lower(), result.reason
+    assert ros.client.get_parameter(NODE, name) == before
+
+
+def test_refinement_parameters_are_described():
+    from flower_seg_ros.segmenter_node import PARAMETERS, REFINE_PARAMETERS
+    for name in ('refinement', 'crf_gaussian_sxy', 'crf_gaussian_compat', 'crf_bilateral_sxy',
+                 'crf_bilateral_srgb', 'crf_bilateral_compat', 'crf_iterations',
+                 'crf_work_scale'):
+        assert name in PARAMETERS and name in REFINE_PARAMETERS, name
+        descriptor = PARAMETERS[name][1]
+        if name != 'refinement':
+            assert descriptor.get('floating_point_range') or descriptor.get('integer_range')
+
+
 def test_read_only_and_ranged_parameters(ros):
     result = ros.client.set_parameter(NODE, 'model_path', '/tmp/other.pt')
     assert not result.successful and 'read-only' in result.reason.lower().replace('_', '-')
@@ -207,6 +280,9 @@ def test_read_only_and_ranged_parameters(ros):
     assert descriptor.description and descriptor.floating_point_range
     assert descriptor.floating_point_range[0].to_value == pytest.approx(1.0)
     assert ros.client.describe_parameter(NODE, 'model_path').read_only
+    crf = ros.client.describe_parameter(NODE, 'crf_bilateral_sxy')
+    assert crf.description and crf.floating_point_range[0].from_value == pytest.approx(1.0)
+    assert 'densecrf' in ros.client.describe_parameter(NODE, 'refinement').description
     # Values come from config/segmenter.yaml, except the scale overridden on the command line.
     assert ros.client.get_parameter(NODE, 'mc_sets') == 10
     assert ros.client.get_parameter(NODE, 'scale') == pytest.approx(1.0)

@@ -3,7 +3,11 @@
 Data flows one way::
 
     image -> resize by ``scale`` -> portraits -> scorer (CNN) -> fusion (Eq. 1)
-          -> resize back to the image size -> softmax (Eq. 2) -> RGR refinement -> counting
+          -> resize back to the image size -> softmax (Eq. 2) -> refinement -> counting
+
+The refinement is the paper's RGR by default; ``PipelineConfig.refinement`` selects
+``densecrf``, ``rgr+densecrf`` or ``none`` instead (see
+:func:`flower_seg_ros.core.refinement.refine`).
 
 :class:`FlowerSegmenter` runs it with any scorer that maps uint8 portraits n×r×r×3 to raw
 scores n×2×r×r (channel 0 = m_B, channel 1 = m_F), normally
@@ -20,7 +24,8 @@ from flower_seg_ros.core.normalization import softmax_scores
 from flower_seg_ros.core.portraits import (
     check_overlap, check_portrait_size, check_scale, fuse_portraits, make_layout,
     resize_image, resize_scores, score_portraits, split_portraits)
-from flower_seg_ros.core.refinement import refine_rgr, RGRParams
+from flower_seg_ros.core.refinement import (
+    check_method, DenseCRFParams, refine, RGRDenseCRFParams, RGRParams, ThresholdParams)
 from flower_seg_ros.core.validation import check_int, check_rgb_image, check_score_map
 import numpy as np
 
@@ -35,6 +40,11 @@ class PipelineConfig:
     detections (``S > tau0`` components) as that many flowers (see
     :func:`~flower_seg_ros.core.counting.count_flowers` ``markers``); ignored when
     ``split_touching`` is set.
+    ``refinement``: one of :data:`~flower_seg_ros.core.refinement.METHODS`, ``'rgr'`` (the
+    paper's, default, with ``rgr``), ``'densecrf'`` (with ``densecrf``), ``'rgr+densecrf'``
+    (RGR with ``rgr``, then the CRF with ``densecrf`` on its mean vote) or ``'none'``
+    (``S > rgr.tau0``). ``rgr.tau0`` is also the detection threshold of
+    ``split_at_detections`` whatever the refinement.
     """
 
     portrait_size: int = 321
@@ -45,6 +55,8 @@ class PipelineConfig:
     min_flower_area: int = 30
     split_touching: bool = False
     split_at_detections: bool = True
+    refinement: str = 'rgr'
+    densecrf: DenseCRFParams = field(default_factory=DenseCRFParams)
 
     def __post_init__(self):
         check_portrait_size(self.portrait_size, 'portrait_size')
@@ -53,6 +65,10 @@ class PipelineConfig:
         check_int(self.batch_size, 'batch_size', 1)
         if not isinstance(self.rgr, RGRParams):
             raise ValueError(f'rgr: expected an RGRParams, got {type(self.rgr).__name__}')
+        check_method(self.refinement, 'refinement')
+        if not isinstance(self.densecrf, DenseCRFParams):
+            raise ValueError(
+                f'densecrf: expected a DenseCRFParams, got {type(self.densecrf).__name__}')
         check_int(self.min_flower_area, 'min_flower_area', 1)
         if not isinstance(self.split_touching, (bool, np.bool_)):
             raise ValueError(f'split_touching: expected a bool, got {self.split_touching!r}')
@@ -84,9 +100,10 @@ class SegmentationResult:
     mask: np.ndarray  # bool H×W, refined flower mask
     count: FlowerCount  # flower instances in ``mask``
     scores: ScoreMaps
-    mean_vote: np.ndarray  # float32 H×W, RGR mean cluster vote
-    spread: np.ndarray  # float32 H×W, RGR vote spread (uncertainty)
+    mean_vote: np.ndarray  # float32 H×W, RGR mean cluster vote, CRF Q_fg or S (``none``)
+    spread: np.ndarray  # float32 H×W, RGR vote spread (uncertainty); zeros: densecrf, none
     timings: dict  # stage name -> seconds, in pipeline order
+    refinement: str = 'rgr'  # the refinement method that made ``mask``
 
     @property
     def total_time(self):
@@ -95,7 +112,7 @@ class SegmentationResult:
 
 
 class FlowerSegmenter:
-    """Segment and count flowers: portraits -> CNN -> fusion -> softmax -> RGR -> count."""
+    """Segment and count flowers: portraits -> CNN -> fusion -> softmax -> refine -> count."""
 
     def __init__(self, scorer, config=None):
         if not callable(scorer):
@@ -175,8 +192,13 @@ class FlowerSegmenter:
         lap('softmax')
         return ScoreMaps(m_b=fused[0], m_f=fused[1], bg=bg, fg=fg, timings=timings)
 
-    def refine(self, image, scores, rgr=None):
-        """Refine ``scores`` of ``image`` with RGR (``rgr`` overrides the config) and count."""
+    def refine(self, image, scores, rgr=None, refinement=None, densecrf=None):
+        """Refine ``scores`` of ``image`` and count the flowers.
+
+        ``refinement`` (a method name), ``rgr`` (:class:`RGRParams`) and ``densecrf``
+        (:class:`DenseCRFParams`) override the config's; ``none`` thresholds at
+        ``rgr.tau0``. The CRF's unary is the softmax ``[scores.bg, scores.fg]``.
+        """
         check_rgb_image(image, 'image')
         if not isinstance(scores, ScoreMaps):
             raise ValueError(f'scores: expected ScoreMaps, got {type(scores).__name__}')
@@ -185,9 +207,19 @@ class FlowerSegmenter:
             rgr = self.config.rgr
         if not isinstance(rgr, RGRParams):
             raise ValueError(f'rgr: expected an RGRParams, got {type(rgr).__name__}')
+        method = check_method(self.config.refinement if refinement is None else refinement,
+                              'refinement')
+        if densecrf is None:
+            densecrf = self.config.densecrf
+        if not isinstance(densecrf, DenseCRFParams):
+            raise ValueError(
+                f'densecrf: expected a DenseCRFParams, got {type(densecrf).__name__}')
+        params = {'rgr': rgr, 'densecrf': densecrf,
+                  'rgr+densecrf': RGRDenseCRFParams(rgr=rgr, densecrf=densecrf),
+                  'none': ThresholdParams(tau0=rgr.tau0)}[method]
         timings = dict(scores.timings)
         start = time.perf_counter()
-        refined = refine_rgr(image, scores.fg, rgr)
+        refined = refine(image, scores.fg, method, params, bg_score=scores.bg)
         mid = time.perf_counter()
         split_touching = self.config.split_touching
         markers = (scores.fg > rgr.tau0
@@ -198,7 +230,7 @@ class FlowerSegmenter:
         timings['count'] = time.perf_counter() - mid
         return SegmentationResult(mask=refined.mask, count=count, scores=scores,
                                   mean_vote=refined.mean_vote, spread=refined.spread,
-                                  timings=timings)
+                                  timings=timings, refinement=method)
 
     def segment(self, image):
         """Run the whole pipeline on an RGB uint8 image."""

@@ -15,6 +15,10 @@ flowers scored weakly, and a few false-positive blobs. The stages are then timed
 - softmax (Eq. 2) on full-resolution maps;
 - RGR with ``--sets`` Monte Carlo sets on the full-resolution image and scores, at each
   ``--rgr-work-scales`` value (1.0 = refine at full resolution as the paper; 0.5 = half);
+- the other refinement choices of :func:`flower_seg_ros.core.refinement.refine`: ``none``
+  (``S > tau0``), ``densecrf`` (default weights) at each ``--crf-work-scales`` value, and
+  ``rgr+densecrf`` with RGR and the CRF both at each of those values (``--no-crf``: skip
+  the CRF rows); each one's IoU against the input's truth is printed after the table;
 - counting of the RGR mask (plain and with touching-flower splitting);
 - the network, when weights are available (``--model``, default: the shipped weights), on
   the portraits of the image at ``--scale``; MP/s is of the input image.
@@ -30,7 +34,8 @@ import statistics
 import sys
 import time
 
-HELP = 'Time each core stage (split, fuse, softmax, RGR, counting, network) on synthetic inputs.'
+HELP = ('Time each core stage (split, fuse, softmax, RGR / DenseCRF / none, counting, network) '
+        'on synthetic inputs.')
 
 DEFAULT_SIZES = '2704x1520,5184x3456'
 COVERAGE = 0.025
@@ -46,6 +51,12 @@ def add_arguments(parser):
     parser.add_argument('--rgr-work-scales', default='1.0,0.5', metavar='LIST',
                         help='comma-separated RGR work_scale values to time (default 1.0,0.5: '
                              'the paper full-resolution refinement and the node default)')
+    parser.add_argument('--crf-work-scales', default='1.0,0.5', metavar='LIST',
+                        help='comma-separated DenseCRF work_scale values to time (default '
+                             '1.0,0.5: full resolution and the node default); rgr+densecrf '
+                             'is timed at each with RGR at the same scale')
+    parser.add_argument('--no-crf', action='store_true',
+                        help='do not time densecrf and rgr+densecrf')
     parser.add_argument('--model', default=None, metavar='PATH',
                         help='network weights to time (default: the shipped weights if present)')
     parser.add_argument('--no-network', action='store_true', help='do not time the network')
@@ -61,14 +72,14 @@ def add_arguments(parser):
     parser.add_argument('--seed', type=int, default=0, help='seed of the synthetic input')
 
 
-def parse_work_scales(text):
-    """Parse ``'1.0,0.5'`` into ``[1.0, 0.5]``; each must lie in (0, 1]."""
+def parse_work_scales(text, name='rgr-work-scales'):
+    """Parse ``'1.0,0.5'`` into ``[1.0, 0.5]``; each must lie in (0, 1] (errors name ``name``)."""
     try:
         values = [float(item) for item in text.split(',') if item.strip()]
     except ValueError:
-        raise ValueError(f'rgr-work-scales: expected numbers like 1.0,0.5, got {text!r}')
+        raise ValueError(f'{name}: expected numbers like 1.0,0.5, got {text!r}')
     if not values or any(not 0.0 < v <= 1.0 for v in values):
-        raise ValueError(f'rgr-work-scales: each value must lie in (0, 1], got {text!r}')
+        raise ValueError(f'{name}: each value must lie in (0, 1], got {text!r}')
     return values
 
 
@@ -271,7 +282,9 @@ def bench_size(shape, args, config, scorer=None, out=print):
     from flower_seg_ros.core.normalization import softmax_scores
     from flower_seg_ros.core.portraits import (
         fuse_portraits, resize_image, resize_scores, score_portraits, split_portraits)
-    from flower_seg_ros.core.refinement import refine_rgr, RGRParams, warm_up
+    from flower_seg_ros.core.refinement import (
+        DenseCRFParams, refine, refine_rgr, RGRDenseCRFParams, RGRParams, ThresholdParams,
+        warm_up)
 
     height, width = shape
     mp = height * width / 1e6
@@ -336,6 +349,28 @@ def bench_size(shape, args, config, scorer=None, out=print):
             (work_scale, segmentation_scores(confusion(rgr_result.mask, truth))['iou']))
         if work_scale == args.work_scales[0]:
             result = rgr_result
+    other_ious = []
+    none_result, t_none = _time(
+        lambda: refine(image, fg, 'none', ThresholdParams(tau0=params.tau0)), repeat)
+    add('none (S > tau0)', t_none, f'tau0={params.tau0:g}')
+    other_ious.append(('none', segmentation_scores(confusion(none_result.mask, truth))['iou']))
+    for work_scale in ([] if args.no_crf else args.crf_work_scales):
+        crf = DenseCRFParams(work_scale=work_scale)
+        crf_result, t_crf = _time(
+            lambda c=crf: refine(image, fg, 'densecrf', c, bg_score=bg), repeat)
+        add(f'densecrf (x{work_scale:g})', t_crf,
+            f'{crf.iterations} iterations, work_scale={work_scale:g}, 1 thread')
+        other_ious.append((f'DenseCRF x{work_scale:g}',
+                           segmentation_scores(confusion(crf_result.mask, truth))['iou']))
+    for work_scale in ([] if args.no_crf else args.crf_work_scales):
+        both = RGRDenseCRFParams(rgr=RGRParams(n_sets=args.sets, work_scale=work_scale),
+                                 densecrf=DenseCRFParams(work_scale=work_scale))
+        both_result, t_both = _time(
+            lambda b=both: refine(image, fg, 'rgr+densecrf', b), repeat)
+        add(f'rgr+densecrf (x{work_scale:g})', t_both,
+            f'RGR {args.sets} sets then the CRF on its vote, both x{work_scale:g}')
+        other_ious.append((f'RGR+DenseCRF x{work_scale:g}',
+                           segmentation_scores(confusion(both_result.mask, truth))['iou']))
     counted, t_count = _time(lambda: count_flowers(result.mask), repeat)
     add('count', t_count, f'{counted.count} flowers')
     split, t_split_count = _time(lambda: count_flowers(result.mask, split_touching=True), repeat)
@@ -350,7 +385,8 @@ def bench_size(shape, args, config, scorer=None, out=print):
             'MP/s of the input image')
 
     thr_iou = segmentation_scores(confusion(fg > params.tau0, truth))['iou']
-    rgr_text = ', '.join(f'RGR x{ws:g} {100 * iou:.1f} %' for ws, iou in rgr_ious)
+    rgr_text = ', '.join([f'RGR x{ws:g} {100 * iou:.1f} %' for ws, iou in rgr_ious]
+                         + [f'{name} {100 * iou:.1f} %' for name, iou in other_ious[1:]])
     out(f'  sanity: IoU vs truth: {rgr_text}, S > tau0 {100 * thr_iou:.1f} %; '
         f'uncertain band (tau_b < S <= tau_f): '
         f'{100 * np.mean((fg > params.tau_b) & (fg <= params.tau_f_value)):.2f} % of pixels')
@@ -378,6 +414,7 @@ def run(args):
         if args.sets < 1:
             raise ValueError(f'sets: must be at least 1, got {args.sets}')
         args.work_scales = parse_work_scales(args.rgr_work_scales)
+        args.crf_work_scales = parse_work_scales(args.crf_work_scales, 'crf-work-scales')
     except ValueError as exc:
         print(f'flower-seg bench: {exc}', file=sys.stderr)
         return 2

@@ -1,7 +1,8 @@
 """``flower-seg segment INPUT... -o OUT``: segment and count flowers in image files or folders.
 
-For every image the full pipeline runs (portraits -> network -> fusion -> softmax -> RGR ->
-counting) and the tool writes ``OUT/<stem>_mask.png`` (0/255, the input's size), with
+For every image the full pipeline runs (portraits -> network -> fusion -> softmax ->
+refinement (``--refinement``: RGR by default, DenseCRF, both, or none) -> counting) and the tool
+writes ``OUT/<stem>_mask.png`` (0/255, the input's size), with
 ``--overlay`` also ``OUT/<stem>_overlay.jpg`` (flowers tinted, instance centroids marked), and
 ``OUT/counts.csv`` with one row per input (file, flower_count, flower_pixel_fraction, seconds,
 status, error, mask). An unreadable or otherwise failing file is reported on stderr and in its
@@ -14,6 +15,21 @@ import sys
 import time
 
 HELP = 'Segment and count flowers in image files or folders (CNN + RGR); writes masks + CSV.'
+
+#: ``--crf-*`` options: option suffix -> DenseCRFParams field.
+CRF_OPTIONS = {
+    'gaussian-sxy': ('gaussian_sxy', float, 'smoothness kernel width, image pixels (default 3)'),
+    'gaussian-compat': ('gaussian_compat', float, 'smoothness kernel weight, 0 = off (default 3)'),
+    'bilateral-sxy': ('bilateral_sxy', float,
+                      'appearance kernel width, image pixels (default 80)'),
+    'bilateral-srgb': ('bilateral_srgb', float,
+                       'appearance kernel colour width, 8-bit RGB units (default 13)'),
+    'bilateral-compat': ('bilateral_compat', float,
+                         'appearance kernel weight, 0 = off (default 10)'),
+    'iterations': ('iterations', int, 'mean-field iterations (default 5)'),
+    'work-scale': ('work_scale', float, 'resolution the CRF runs at, as a fraction of the image '
+                   'in (0, 1] (default 1.0 = full resolution; 0.5 is about 4x faster)'),
+}
 
 CSV_FIELDS = ('file', 'flower_count', 'flower_pixel_fraction', 'seconds', 'status', 'error',
               'mask')
@@ -39,6 +55,14 @@ def add_arguments(parser):
     parser.add_argument('--sets', type=int, default=None,
                         help='number of RGR Monte Carlo sets (default 10)')
     parser.add_argument('--seed', type=int, default=None, help='RGR random seed (default 0)')
+    parser.add_argument('--refinement', default='rgr',
+                        choices=('rgr', 'densecrf', 'rgr+densecrf', 'none'),
+                        help='refinement of the scores: rgr (the paper, default), densecrf '
+                             '(fully connected CRF on the softmax), rgr+densecrf (the CRF on '
+                             'the RGR mean vote) or none (score > tau0)')
+    for suffix, (_, kind, text) in CRF_OPTIONS.items():
+        parser.add_argument(f'--crf-{suffix}', type=kind, default=None,
+                            help=f'DenseCRF {text}')
     parser.add_argument('--min-area', type=int, default=None,
                         help='smallest flower counted, in image pixels (default 30)')
     parser.add_argument('--split-touching', action='store_true',
@@ -97,7 +121,7 @@ def build_config(args):
     import dataclasses
 
     from flower_seg_ros.core.pipeline import PipelineConfig
-    from flower_seg_ros.core.refinement import RGRParams
+    from flower_seg_ros.core.refinement import DenseCRFParams, RGRParams
 
     rgr_changes = {name: value for name, value in (
         ('tau0', args.tau0), ('n_sets', args.sets), ('seed', args.seed)) if value is not None}
@@ -107,7 +131,21 @@ def build_config(args):
         ('batch_size', args.batch_size), ('min_flower_area', args.min_area)) if value is not None}
     if args.split_touching:
         changes['split_touching'] = True
-    return dataclasses.replace(PipelineConfig(), rgr=rgr, **changes)
+    crf_changes = {}
+    for suffix, (name, _, _) in CRF_OPTIONS.items():
+        value = getattr(args, 'crf_' + suffix.replace('-', '_'), None)
+        if value is not None:
+            crf_changes[name] = value
+    try:
+        densecrf = DenseCRFParams(**crf_changes)
+    except ValueError as error:
+        # Name the option rather than the field: '--crf-work-scale: must lie in ...'.
+        name, _, reason = str(error).partition(':')
+        option = next((f'--crf-{suffix}' for suffix, (field, _, _) in CRF_OPTIONS.items()
+                       if field == name), name)
+        raise ValueError(f'{option}:{reason}') from None
+    return dataclasses.replace(PipelineConfig(), rgr=rgr, refinement=args.refinement,
+                               densecrf=densecrf, **changes)
 
 
 def run(args):
