@@ -5,8 +5,9 @@ import csv
 import json
 
 import cv2
+from flower_seg_ros.core.datasets import parse_via, shape_mask
 from flower_seg_ros.tools import evaluate
-from flower_seg_ros.tools.evaluate import labelled_recall, parse_via, shape_mask
+from flower_seg_ros.tools.evaluate_real import labelled_recall
 import numpy as np
 import pytest
 

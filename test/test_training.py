@@ -142,13 +142,6 @@ def test_fresh_head_differs_only_in_classifier():
         assert torch.equal(a[k], b[k]) == (not k.startswith('classifier.')), k
 
 
-def test_pixel_f1():
-    pred = np.array([[1, 1, 0, 0]], bool)
-    truth = np.array([[1, 0, 1, 0]], bool)
-    s = training.pixel_f1(pred, truth)
-    assert s['f1'] == pytest.approx(0.5) and s['precision'] == 0.5 and s['recall'] == 0.5
-
-
 def test_finetune_real_on_plain_folders(tmp_path):
     root = tmp_path / 'data'
     (root / 'images').mkdir(parents=True)
@@ -176,7 +169,7 @@ def test_recipe_end_to_end_tiny(tmp_path):
         out_dir=str(tmp_path / 'run'), batch_size=2, pretrain_scenes=2, pretrain_steps=2,
         pretrain_crop=65, finetune_scenes=2, finetune_steps=3, compare_steps=2, val_scenes=1,
         eval_every=100, checkpoint_every=1, scene_shape=(64, 96), portrait_size=65,
-        val_shape=(64, 96), render_workers=1, threads=2, progress=False)
+        val_shape=(64, 96), render_workers=1, threads=2, progress=False, negatives='none')
     report = training.run_recipe(cfg, final_path=tmp_path / 'final.pt')
     model = network.load_flower_net(tmp_path / 'final.pt')
     assert model.num_classes == 2
@@ -202,7 +195,7 @@ def test_recipe_continues_from_two_branch_weights(tmp_path):
         out_dir=str(tmp_path / 'run'), batch_size=2, finetune_scenes=2, finetune_steps=2,
         compare_steps=1, val_scenes=1, eval_every=100, checkpoint_every=1,
         scene_shape=(64, 96), portrait_size=65, val_shape=(64, 96), render_workers=1,
-        threads=2, progress=False, init=str(init))
+        threads=2, progress=False, init=str(init), negatives='none')
     report = training.run_recipe(cfg)
     run = tmp_path / 'run'
     assert not (run / 'pretrain.pt').exists() and not (run / 'cache' / 'pretrain').exists()

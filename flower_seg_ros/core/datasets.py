@@ -24,6 +24,9 @@ Masks are binary images, 0/255 or 0/1 (one channel, or three equal channels).
 """
 
 from dataclasses import dataclass
+import json
+import math
+import os
 from pathlib import Path
 import re
 
@@ -33,6 +36,14 @@ import numpy as np
 USDA_SPECIES = ('AppleA', 'AppleB', 'Peach', 'Pear')
 SPLITS = ('train', 'val')
 IMAGE_EXTENSIONS = ('.png', '.jpg', '.jpeg', '.bmp', '.tif', '.tiff', '.webp')
+#: ``shared/data`` beside the repository: the real data the team may use (read-only).
+SHARED_DATA = Path(__file__).resolve().parents[2] / '..' / 'shared' / 'data'
+#: Flowerless real orchard tiles, ``train/`` and ``val/`` split by original photograph.
+REAL_NEGATIVES = SHARED_DATA / 'real_negatives'
+#: Real apple blossom photographs with sparse VIA polygon labels (FruitCount, MIT).
+FRUITCOUNT = SHARED_DATA / 'real_photos' / 'fruitcount'
+#: Real photographs smaller than this on either side are refused as training or test images.
+MIN_PHOTO_SIDE = 64
 
 # species -> list of (split, image folder, label folder) relative to the release root.
 _USDA_LAYOUT = {
@@ -258,6 +269,37 @@ def load_image(path):
     return np.ascontiguousarray(image)
 
 
+def load_photo(path, min_side=MIN_PHOTO_SIDE):
+    """Read a colour photograph for training or testing as ``uint8`` H×W×3 RGB.
+
+    Stricter than :func:`load_image`: a photograph that carries no colour (grey-scale), is
+    stored in CMYK (print separations, whose colours OpenCV and PIL convert differently) or
+    is smaller than ``min_side`` pixels on a side is refused rather than converted.
+
+    Raises:
+        ValueError naming the file and the reason.
+    """
+    from PIL import Image, UnidentifiedImageError
+
+    path = Path(path)
+    try:
+        with Image.open(path) as photo:
+            mode, (width, height) = photo.mode, photo.size
+            if mode == 'CMYK':
+                raise ValueError(f'path: {path} is a CMYK image; expected an RGB photograph')
+            if mode in ('1', 'L', 'LA', 'I', 'I;16', 'F'):
+                raise ValueError(f'path: {path} is a grey-scale image (mode {mode}); expected '
+                                 'an RGB photograph')
+            if min(width, height) < min_side:
+                raise ValueError(f'path: {path} is {width}x{height}, smaller than {min_side} '
+                                 'px on a side')
+            photo.load()  # decodes everything: a truncated file raises here
+            image = np.asarray(photo.convert('RGB'))
+    except (OSError, UnidentifiedImageError, Image.DecompressionBombError) as error:
+        raise ValueError(f'path: {path} is not a readable image ({error})') from None
+    return np.ascontiguousarray(image)
+
+
 def load_mask(path, shape=None, image_path=None):
     """Read a binary mask file (0/255 or 0/1) as a bool H×W array.
 
@@ -306,3 +348,87 @@ def load_sample(sample):
         return image, None
     mask = load_mask(sample.mask_path, shape=image.shape, image_path=sample.image_path)
     return image, mask
+
+
+# ------------------------------------------------------------------------------------------
+# VGG Image Annotator (VIA) polygons: sparse blossom labels of real photographs
+
+def parse_via(paths, label_class='Blossom'):
+    """Read VGG Image Annotator files (project or exported annotations) into shapes per image.
+
+    Args:
+        paths: one path or a sequence of paths to VIA JSON files; later files add regions.
+        label_class: keep only regions whose region attributes name this class (as a value,
+            or as a key of a checkbox dict set true, case-insensitive); None keeps all.
+
+    Returns:
+        ``{filename: [shape, ...]}`` where a shape is a dict with ``name`` ('polygon', 'rect',
+        'circle' or 'ellipse') and its VIA attributes. Images without kept regions map to [].
+
+    Raises:
+        ValueError naming the file for unreadable JSON or an unexpected structure.
+    """
+    if isinstance(paths, (str, os.PathLike)):
+        paths = [paths]
+    result = {}
+    for path in paths:
+        path = Path(path)
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+            raise ValueError(f'paths: cannot read VIA file {path}: {error}') from None
+        if not isinstance(data, dict):
+            raise ValueError(f'paths: {path} is not a VIA project (expected a JSON object)')
+        metadata = data.get('_via_img_metadata', data)
+        if not isinstance(metadata, dict):
+            raise ValueError(f'paths: {path}: _via_img_metadata is not an object')
+        for key, entry in metadata.items():
+            if not isinstance(entry, dict) or 'filename' not in entry:
+                raise ValueError(f'paths: {path}: entry {key!r} has no filename')
+            regions = entry.get('regions', [])
+            if isinstance(regions, dict):            # VIA 1.x stores regions as a dict
+                regions = list(regions.values())
+            shapes = result.setdefault(entry['filename'], [])
+            for region in regions:
+                attributes = region.get('region_attributes', {}) or {}
+                if label_class is not None and not _has_class(attributes, label_class):
+                    continue
+                shape = dict(region.get('shape_attributes', {}))
+                if shape.get('name') not in ('polygon', 'rect', 'circle', 'ellipse'):
+                    raise ValueError(f'paths: {path}: {entry["filename"]}: unsupported region '
+                                     f'shape {shape.get("name")!r}')
+                shapes.append(shape)
+    return result
+
+
+def _has_class(attributes, label_class):
+    wanted = label_class.lower()
+    for value in attributes.values():
+        if isinstance(value, str) and value.lower() == wanted:
+            return True
+        if isinstance(value, dict) and any(k.lower() == wanted and v for k, v in value.items()):
+            return True
+    return False
+
+
+def shape_mask(shape, image_shape):
+    """Rasterise one VIA shape into a bool mask of ``image_shape`` (H, W)."""
+    mask = np.zeros(image_shape[:2], np.uint8)
+    name = shape['name']
+    if name == 'polygon':
+        points = np.stack([np.asarray(shape['all_points_x'], np.float64),
+                           np.asarray(shape['all_points_y'], np.float64)], axis=1)
+        if len(points) >= 3:
+            cv2.fillPoly(mask, [np.round(points).astype(np.int32)], 1)
+    elif name == 'rect':
+        x, y = int(round(shape['x'])), int(round(shape['y']))
+        w, h = int(round(shape['width'])), int(round(shape['height']))
+        cv2.rectangle(mask, (x, y), (x + w - 1, y + h - 1), 1, thickness=-1)
+    elif name == 'circle':
+        cv2.circle(mask, (int(round(shape['cx'])), int(round(shape['cy']))),
+                   int(round(shape['r'])), 1, thickness=-1)
+    elif name == 'ellipse':
+        cv2.ellipse(mask, (int(round(shape['cx'])), int(round(shape['cy']))),
+                    (int(round(shape['rx'])), int(round(shape['ry']))),
+                    math.degrees(float(shape.get('theta', 0.0))), 0, 360, 1, thickness=-1)
+    return mask.astype(bool)

@@ -35,6 +35,10 @@ import shlex
 import sys
 import time
 
+from flower_seg_ros.tools.evaluate_real import (
+    DEFAULT_REAL_NEGATIVES, DEFAULT_REAL_PHOTOS, evaluate_negatives, evaluate_real_photos,
+    METHOD_NAMES, METHODS)
+
 HELP = ('Evaluate on the synthetic AppleA/AppleB/Peach/Pear validation sets (or --data ROOT): '
         'Table 4, count error, τ0 sweep plot, overlays, real-photo recall.')
 
@@ -47,12 +51,7 @@ NETWORK_SCALE = {'AppleA': 0.25, 'AppleB': 0.5, 'Peach': 0.5, 'Pear': 0.5}
 VAL_SEED_BASE = 9_100_000
 HSV_TRAIN_SEED_BASE = 9_200_000
 DEFAULT_SWEEP = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7)
-DEFAULT_REAL_PHOTOS = Path(__file__).resolve().parents[2] / '..' / 'shared' / 'data' / \
-    'real_photos' / 'fruitcount'
-REAL_MIN_COVER = 0.3
 
-METHODS = ('hsv', 'cnn', 'rgr')
-METHOD_NAMES = {'hsv': 'HSV-based', 'cnn': 'CNN (fg > τ0)', 'rgr': 'CNN + RGR'}
 # Table 4 of the paper (%, IoU / F1 / recall / precision), real photographs.
 PAPER_TABLE4 = {
     'AppleA': {'HSV-based': (28.0, 43.7, 56.5, 35.7), 'Sppx+Clarifai': (51.3, 67.8, 73.2, 63.1),
@@ -116,6 +115,14 @@ def add_arguments(parser):
     parser.add_argument('--real-scale', type=float, default=0.5,
                         help='network scale for the real photos (default 0.5: their labelled '
                              'blossoms are ~55 px across, AppleA flowers ~117 px at 0.25)')
+    parser.add_argument('--real-negatives', nargs='?', const=str(DEFAULT_REAL_NEGATIVES),
+                        default=None, metavar='DIR',
+                        help='also report false positives on flowerless real photographs in '
+                             'DIR, one sub-folder per source (default DIR '
+                             '../shared/data/real_negatives/val next to the repository)')
+    parser.add_argument('--negatives-scale', type=float, default=0.5,
+                        help='network scale for the flowerless photographs (default 0.5, as '
+                             '`flower-seg segment` uses for photographs under 4000 px)')
     parser.add_argument('--real-overlays', type=int, default=3, metavar='N',
                         help='real-photo overlays to write (default 3)')
     parser.add_argument('--cache-dir', default=str(default_cache_dir()), metavar='DIR',
@@ -124,125 +131,6 @@ def add_arguments(parser):
     parser.add_argument('--device', default='cpu', help="torch device ('cpu', 'cuda')")
     parser.add_argument('--batch-size', type=int, default=None, help='portraits per batch')
     parser.add_argument('--no-progress', action='store_true', help='no progress bars')
-
-
-# --------------------------------------------------------------------------------------------
-# VIA polygons and recall on sparse labels (real photographs)
-
-def parse_via(paths, label_class='Blossom'):
-    """Read VGG Image Annotator files (project or exported annotations) into shapes per image.
-
-    Args:
-        paths: one path or a sequence of paths to VIA JSON files; later files add regions.
-        label_class: keep only regions whose region attributes name this class (as a value,
-            or as a key of a checkbox dict set true, case-insensitive); None keeps all.
-
-    Returns:
-        ``{filename: [shape, ...]}`` where a shape is a dict with ``name`` ('polygon', 'rect',
-        'circle' or 'ellipse') and its VIA attributes. Images without kept regions map to [].
-
-    Raises:
-        ValueError naming the file for unreadable JSON or an unexpected structure.
-    """
-    if isinstance(paths, (str, os.PathLike)):
-        paths = [paths]
-    result = {}
-    for path in paths:
-        path = Path(path)
-        try:
-            data = json.loads(path.read_text())
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
-            raise ValueError(f'paths: cannot read VIA file {path}: {error}') from None
-        if not isinstance(data, dict):
-            raise ValueError(f'paths: {path} is not a VIA project (expected a JSON object)')
-        metadata = data.get('_via_img_metadata', data)
-        if not isinstance(metadata, dict):
-            raise ValueError(f'paths: {path}: _via_img_metadata is not an object')
-        for key, entry in metadata.items():
-            if not isinstance(entry, dict) or 'filename' not in entry:
-                raise ValueError(f'paths: {path}: entry {key!r} has no filename')
-            regions = entry.get('regions', [])
-            if isinstance(regions, dict):            # VIA 1.x stores regions as a dict
-                regions = list(regions.values())
-            shapes = result.setdefault(entry['filename'], [])
-            for region in regions:
-                attributes = region.get('region_attributes', {}) or {}
-                if label_class is not None and not _has_class(attributes, label_class):
-                    continue
-                shape = dict(region.get('shape_attributes', {}))
-                if shape.get('name') not in ('polygon', 'rect', 'circle', 'ellipse'):
-                    raise ValueError(f'paths: {path}: {entry["filename"]}: unsupported region '
-                                     f'shape {shape.get("name")!r}')
-                shapes.append(shape)
-    return result
-
-
-def _has_class(attributes, label_class):
-    wanted = label_class.lower()
-    for value in attributes.values():
-        if isinstance(value, str) and value.lower() == wanted:
-            return True
-        if isinstance(value, dict) and any(k.lower() == wanted and v for k, v in value.items()):
-            return True
-    return False
-
-
-def shape_mask(shape, image_shape):
-    """Rasterise one VIA shape into a bool mask of ``image_shape`` (H, W)."""
-    import cv2
-    import numpy as np
-
-    mask = np.zeros(image_shape[:2], np.uint8)
-    name = shape['name']
-    if name == 'polygon':
-        points = np.stack([np.asarray(shape['all_points_x'], np.float64),
-                           np.asarray(shape['all_points_y'], np.float64)], axis=1)
-        if len(points) >= 3:
-            cv2.fillPoly(mask, [np.round(points).astype(np.int32)], 1)
-    elif name == 'rect':
-        x, y = int(round(shape['x'])), int(round(shape['y']))
-        w, h = int(round(shape['width'])), int(round(shape['height']))
-        cv2.rectangle(mask, (x, y), (x + w - 1, y + h - 1), 1, thickness=-1)
-    elif name == 'circle':
-        cv2.circle(mask, (int(round(shape['cx'])), int(round(shape['cy']))),
-                   int(round(shape['r'])), 1, thickness=-1)
-    elif name == 'ellipse':
-        cv2.ellipse(mask, (int(round(shape['cx'])), int(round(shape['cy']))),
-                    (int(round(shape['rx'])), int(round(shape['ry']))),
-                    math.degrees(float(shape.get('theta', 0.0))), 0, 360, 1, thickness=-1)
-    return mask.astype(bool)
-
-
-def labelled_recall(pred, label_masks, min_cover=REAL_MIN_COVER):
-    """Recall of ``pred`` on sparsely labelled objects (no precision: unlabelled ones exist).
-
-    Args:
-        pred: bool H×W predicted flower mask.
-        label_masks: list of bool H×W masks, one per labelled blossom.
-        min_cover: a blossom counts as detected when at least this fraction of it is predicted.
-
-    Returns:
-        dict with ``pixel_recall`` (predicted fraction of the union of the labels),
-        ``label_pixels``, ``hit_pixels``, ``labelled`` (number of blossoms), ``detected``
-        (those covered at least ``min_cover``) and ``detected_fraction``.
-    """
-    import numpy as np
-
-    if not label_masks:
-        union = np.zeros(pred.shape, bool)
-    else:
-        union = np.logical_or.reduce(label_masks)
-    label_pixels = int(union.sum())
-    hit_pixels = int((union & pred).sum())
-    detected = 0
-    for mask in label_masks:
-        area = int(mask.sum())
-        if area and (mask & pred).sum() >= min_cover * area:
-            detected += 1
-    return {'pixel_recall': hit_pixels / label_pixels if label_pixels else float('nan'),
-            'label_pixels': label_pixels, 'hit_pixels': hit_pixels,
-            'labelled': len(label_masks), 'detected': detected,
-            'detected_fraction': detected / len(label_masks) if label_masks else float('nan')}
 
 
 # --------------------------------------------------------------------------------------------
@@ -657,69 +545,6 @@ def _write_overlay(out_dir, set_name, item_name, image, truth, masks, tau0):
     return path.name
 
 
-def evaluate_real_photos(folder, segmenter, hsv_thresholds, tau0, overlay_count, out_dir, timer,
-                         progress=True):
-    """Recall on the labelled blossoms of the real photographs (VIA polygons)."""
-    import numpy as np
-    from tqdm import tqdm
-
-    from flower_seg_ros.core.datasets import load_image
-    from flower_seg_ros.tools.overlays import add_caption, detection_overlay, outline
-    from flower_seg_ros.tools.overlays import write_small_png
-
-    folder = Path(folder)
-    via_files = sorted(folder.glob('via_*.json'))
-    if not via_files:
-        raise ValueError(f'real_photos: no via_*.json annotation files in {folder}')
-    shapes = parse_via(via_files)
-    rows, overlays = [], []
-    totals = {m: {'label_pixels': 0, 'hit_pixels': 0, 'labelled': 0, 'detected': 0,
-                  'flower_fraction': []} for m in METHODS}
-    names = sorted(name for name, s in shapes.items() if s)
-    for name in tqdm(names, desc='real photos', disable=not progress, file=sys.stderr):
-        path = folder / name
-        image = load_image(path)
-        labels = [shape_mask(s, image.shape) for s in shapes[name]]
-        start = time.perf_counter()
-        scores = segmenter.score(image)
-        mid = time.perf_counter()
-        refined = segmenter.refine(image, scores, rgr=None)
-        timer.add('real photos: network scores', mid - start)
-        timer.add('real photos: RGR + counting', time.perf_counter() - mid)
-        masks = {'hsv': apply_hsv(image, hsv_thresholds, min(1.0, segmenter.config.scale)),
-                 'cnn': scores.fg > tau0, 'rgr': np.asarray(refined.mask, bool)}
-        for method in METHODS:
-            stats = labelled_recall(masks[method], labels)
-            fraction = float(masks[method].mean())
-            for key in ('label_pixels', 'hit_pixels', 'labelled', 'detected'):
-                totals[method][key] += stats[key]
-            totals[method]['flower_fraction'].append(fraction)
-            rows.append({'image': name, 'method': METHOD_NAMES[method],
-                         'labelled': stats['labelled'], 'detected': stats['detected'],
-                         'pixel_recall': f'{stats["pixel_recall"]:.4f}',
-                         'predicted_flower_fraction': f'{fraction:.4f}'})
-        if len(overlays) < overlay_count:
-            union = np.logical_or.reduce(labels)
-            panel = detection_overlay(image, masks['rgr'],
-                                      [inst.centroid for inst in refined.count.instances])
-            outline(panel, union, colour=(0, 255, 0))
-            add_caption(panel, f'{name}: CNN+RGR (yellow), labels (green)')
-            out = Path(out_dir) / f'real_{Path(name).stem}.png'
-            write_small_png(out, panel, max_side=700)
-            overlays.append(out.name)
-    summary = {}
-    for method in METHODS:
-        t = totals[method]
-        summary[METHOD_NAMES[method]] = {
-            'pixel_recall': t['hit_pixels'] / t['label_pixels'] if t['label_pixels'] else None,
-            'labelled': t['labelled'], 'detected': t['detected'],
-            'detected_fraction': t['detected'] / t['labelled'] if t['labelled'] else None,
-            'mean_predicted_flower_fraction': float(np.mean(t['flower_fraction']))}
-    return {'folder': str(folder.resolve()), 'images': names,
-            'via_files': [p.name for p in via_files], 'min_cover': REAL_MIN_COVER,
-            'scale': segmenter.config.scale, 'summary': summary, 'overlays': overlays}, rows
-
-
 # --------------------------------------------------------------------------------------------
 # Outputs
 
@@ -763,8 +588,12 @@ def _percent(value):
     return '–' if value is None else f'{value:.1f}%'
 
 
-def write_outputs(out_dir, info, results, rows, real, real_rows, tau0, sweep):
-    """Write report.md, summary.csv, per_image.csv, tau0_sweep.csv and results.json."""
+def write_outputs(out_dir, info, results, rows, real, real_rows, tau0, sweep, negatives=None,
+                  negative_rows=None):
+    """Write report.md, summary.csv, per_image.csv, tau0_sweep.csv and results.json.
+
+    When measured, also real_photos.csv and real_negatives.csv.
+    """
     out_dir = Path(out_dir)
     with open(out_dir / 'per_image.csv', 'w', newline='') as stream:
         fields = ['set', 'image', 'seed', 'method', 'tp', 'fp', 'fn', 'tn', *SCORE_KEYS,
@@ -798,12 +627,29 @@ def write_outputs(out_dir, info, results, rows, real, real_rows, tau0, sweep):
             writer = csv.DictWriter(stream, fieldnames=list(real_rows[0]))
             writer.writeheader()
             writer.writerows(real_rows)
-    payload = {'info': info, 'sets': results, 'real_photos': real}
+    if negatives is not None and negative_rows:
+        with open(out_dir / 'real_negatives.csv', 'w', newline='') as stream:
+            writer = csv.DictWriter(stream, fieldnames=list(negative_rows[0]))
+            writer.writeheader()
+            writer.writerows(negative_rows)
+    payload = {'info': info, 'sets': results, 'real_photos': real, 'real_negatives': negatives}
     (out_dir / 'results.json').write_text(json.dumps(payload, indent=1, default=str) + '\n')
-    (out_dir / 'report.md').write_text(render_report(info, results, real, tau0, sweep))
+    (out_dir / 'report.md').write_text(render_report(info, results, real, tau0, sweep,
+                                                     negatives))
 
 
-def render_report(info, results, real, tau0, sweep):
+def render_negatives_table(negatives):
+    """Return the plain-text false-positive table of the flowerless photographs."""
+    lines = [f'{"source":14s} {"method":16s} {"images":>6s} {"marked":>8s} {"flowers/img":>11s}']
+    for source, methods in negatives['sources'].items():
+        for method, s in methods.items():
+            lines.append(f'{source:14s} {method:16s} {s["images"]:6d} '
+                         f'{100 * s["marked_fraction"]:7.2f}% '
+                         f'{s["false_flowers_per_image"]:11.2f}')
+    return '\n'.join(lines)
+
+
+def render_report(info, results, real, tau0, sweep, negatives=None):
     """Return the Markdown report."""
     lines = [f'# Flower segmentation evaluation ({info["mode"]})', '']
     lines += [f'- Command: `{info["command"]}`',
@@ -909,7 +755,37 @@ def render_report(info, results, real, tau0, sweep):
                          f'{s["labelled"]} ({_pct(s["detected_fraction"])}) | '
                          f'{_pct(s["mean_predicted_flower_fraction"])} |')
         lines.append('')
+        if real.get('held_out'):
+            lines += [f'Held out from training (`{real["held_out_via"]}`: '
+                      f'{", ".join(real["held_out"])}; the training recipe cuts real blossoms '
+                      'out of the other annotation files only):', '',
+                      '| Method | pixel recall in polygons | blossoms detected | predicted flower '
+                      'fraction of image |', '|---|---:|---:|---:|']
+            for method, s in real['summary_held_out'].items():
+                lines.append(f'| {method} | {_pct(s["pixel_recall"])} | {s["detected"]}/'
+                             f'{s["labelled"]} ({_pct(s["detected_fraction"])}) | '
+                             f'{_pct(s["mean_predicted_flower_fraction"])} |')
+            lines.append('')
         for overlay in real['overlays']:
+            lines += [f'![{overlay}]({overlay})', '']
+    if negatives is not None:
+        lines += ['## Flowerless real photographs (false positives)', '',
+                  f'Every image in `{negatives["folder"]}` holds no flower, so every marked pixel '
+                  'and every counted flower is false. Network scale '
+                  f'{negatives["scale"]:g}; flowers counted as in the pipeline (components of at '
+                  f'least {negatives["min_flower_area"]} px).', '',
+                  '| Source | Method | images | marked pixels | false flowers per image |',
+                  '|---|---|---:|---:|---:|']
+        for source, methods in negatives['sources'].items():
+            for method, s in methods.items():
+                lines.append(f'| {source} | {method} | {s["images"]} | '
+                             f'{100 * s["marked_fraction"]:.2f} % | '
+                             f'{s["false_flowers_per_image"]:.2f} |')
+        lines.append('')
+        if negatives['skipped']:
+            lines += [f'Skipped {len(negatives["skipped"])} unreadable files: ' + '; '.join(
+                f'`{e["path"]}` ({e["reason"]})' for e in negatives['skipped']), '']
+        for overlay in negatives['overlays']:
             lines += [f'![{overlay}]({overlay})', '']
     lines += ['## Time', '', f'Total wall time {info["seconds_total"]:.0f} s '
               f'({info["seconds_total"] / 60:.1f} min). Per stage (s):', '',
@@ -973,7 +849,8 @@ def run(args):
             base_config = dataclasses.replace(base_config, batch_size=args.batch_size)
         if args.portrait_size is not None:
             base_config = dataclasses.replace(base_config, portrait_size=args.portrait_size)
-        for value, name in ((args.scale, 'scale'), (args.real_scale, 'real_scale')):
+        for value, name in ((args.scale, 'scale'), (args.real_scale, 'real_scale'),
+                            (args.negatives_scale, 'negatives_scale')):
             if value is not None:
                 check_range(value, name, 0.0, 4.0, low_open=True)
         min_area = base_config.min_flower_area if args.min_area is None else args.min_area
@@ -1079,11 +956,25 @@ def run(args):
     if args.real_photos is not None:
         try:
             real, real_rows = evaluate_real_photos(
-                args.real_photos, segmenter_for(args.real_scale, min_area), thresholds, args.tau0,
-                args.real_overlays, out_dir, timer, progress)
+                args.real_photos, segmenter_for(args.real_scale, min_area),
+                lambda image: apply_hsv(image, thresholds, min(1.0, args.real_scale)),
+                args.tau0, args.real_overlays, out_dir, timer, progress)
         except ValueError as error:
             print(f'flower-seg evaluate: {error}', file=sys.stderr)
             return 2
+    negatives, negative_rows = None, None
+    if args.real_negatives is not None:
+        try:
+            negatives, negative_rows = evaluate_negatives(
+                args.real_negatives, segmenter_for(args.negatives_scale, min_area),
+                lambda image: apply_hsv(image, thresholds, min(1.0, args.negatives_scale)),
+                args.tau0, out_dir, timer, progress)
+        except ValueError as error:
+            print(f'flower-seg evaluate: {error}', file=sys.stderr)
+            return 2
+        for entry in negatives['skipped']:
+            print(f'flower-seg evaluate: skipped {entry["path"]}: {entry["reason"]}',
+                  file=sys.stderr)
     if len(sys.argv) > 1 and sys.argv[1] == 'evaluate':
         command = 'flower-seg evaluate ' + ' '.join(shlex.quote(a) for a in sys.argv[2:])
     else:
@@ -1108,8 +999,11 @@ def run(args):
         notes.append('No cache was used: every scene was rendered and scored in this run.')
     info['seconds_total'] = time.perf_counter() - total_start
     info['timings'] = {k: round(v, 2) for k, v in timer.totals.items()}
-    write_outputs(out_dir, info, results, rows, real, real_rows, args.tau0, args.sweep)
+    write_outputs(out_dir, info, results, rows, real, real_rows, args.tau0, args.sweep,
+                  negatives, negative_rows)
     print(render_table(results), file=sys.stderr)
+    if negatives is not None:
+        print(render_negatives_table(negatives), file=sys.stderr)
     print(f'flower-seg evaluate: wrote {out_dir / "report.md"} in '
           f'{info["seconds_total"]:.0f} s', file=sys.stderr)
     return 0

@@ -54,6 +54,23 @@ def add_arguments(parser):
     parser.add_argument('--deadline', default=None, metavar='HH:MM',
                         help='UTC time by which the synthetic recipe must end: the fine-tuning '
                              'length N is chosen from the measured step time to fit')
+    parser.add_argument('--negatives', default='', metavar='DIR',
+                        help='flowerless real photographs mixed into the fine-tuning batches, one '
+                             'sub-folder per source (default: shared/data/real_negatives/train '
+                             'when present; "none": rendered portraits only)')
+    parser.add_argument('--negatives-val', default='', metavar='DIR',
+                        help='flowerless photographs only measured at each mining round, never '
+                             'trained on (default: shared/data/real_negatives/val; "none")')
+    parser.add_argument('--cutouts', default='', metavar='DIR',
+                        help='folder with via_train.json: its labelled blossoms are pasted onto '
+                             'the real tiles (default: shared/data/real_photos/fruitcount; '
+                             '"none")')
+    parser.add_argument('--mix', type=float, nargs=3, default=(0.375, 0.25, 0.375),
+                        metavar=('RENDERED', 'NEGATIVE', 'COMPOSITE'),
+                        help='batch shares of rendered portraits, real negatives and blossoms '
+                             'on real tiles (default: %(default)s)')
+    parser.add_argument('--mine-every', type=int, default=300,
+                        help='steps between hard-negative mining rounds (default: %(default)s)')
     parser.add_argument('--checkpoint-every', type=int, default=50)
     parser.add_argument('--no-augment', action='store_true', help='no photometric augmentation')
     parser.add_argument('--no-resume', action='store_true',
@@ -90,10 +107,13 @@ def run(args):
     from flower_seg_ros.core import network, training
     try:
         for name in ('steps', 'pretrain_steps', 'pretrain_scenes', 'finetune_scenes',
-                     'batch_size', 'val_scenes', 'eval_every', 'checkpoint_every'):
+                     'batch_size', 'val_scenes', 'eval_every', 'checkpoint_every',
+                     'mine_every'):
             _positive(getattr(args, name), '--' + name.replace('_', '-'))
         if args.compare_steps < 0:
             raise ValueError(f'--compare-steps: must be ≥ 0, got {args.compare_steps}')
+        if min(args.mix) < 0 or not sum(args.mix) > 0:
+            raise ValueError(f'--mix: expected three non-negative shares, got {args.mix}')
         if not args.lr > 0:
             raise ValueError(f'--lr: must be positive, got {args.lr}')
         final = None
@@ -123,13 +143,16 @@ def run(args):
                 render_workers=args.render_workers, threads=args.threads,
                 progress=not args.no_progress,
                 deadline=parse_deadline(args.deadline) if args.deadline else 0.0,
-                init=args.init or '',
+                init=args.init or '', negatives=args.negatives,
+                negatives_val=args.negatives_val, cutouts=args.cutouts, mix=tuple(args.mix),
+                mine_every=args.mine_every,
                 scene_shape=tuple(args.scene_size) if args.scene_size
                 else training.APPLEA_NET_SHAPE)
             report = training.run_recipe(cfg, resume=not args.no_resume, final_path=final)
             if args.install and args.output:
                 network.default_model_path().write_bytes(pathlib.Path(args.output).read_bytes())
-            report = {k: report[k] for k in ('timings', 'final_eval', 'compare') if k in report}
+            report = {k: report[k] for k in ('timings', 'final_eval', 'final_negatives_val',
+                                             'mining', 'compare') if k in report}
     except (ValueError, network.ModelFileError) as exc:
         print(f'flower-seg train: error: {exc}', file=sys.stderr)
         return 2

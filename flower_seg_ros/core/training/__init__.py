@@ -1,0 +1,52 @@
+"""Training the flower network: the paper's recipe on rendered scenes and real pixels.
+
+Modules, in the order the data flows through them:
+
+* :mod:`.scenes` -- rendered scenes on disk (render cache) and in memory (:class:`SceneBank`);
+* :mod:`.sources` -- real data: flowerless orchard tiles (:class:`NegativeBank`), blossom
+  cut-outs, a user's labelled photographs;
+* :mod:`.crops` -- the portraits (five scales, mirrored) and random crops;
+* :mod:`.compositing` -- blossoms pasted onto real tiles, real pixels in rendered backgrounds;
+* :mod:`.augmentation` -- flower tint, overcast light and the camera (albumentations);
+* :mod:`.batches` -- deterministic ``batch_fn(step)`` for pretraining and the mixed
+  fine-tuning batches;
+* :mod:`.loop` -- optimiser groups, polynomial LR, checkpointed training phases;
+* :mod:`.evaluation`, :mod:`.mining` -- measurements while training, hard-negative mining;
+* :mod:`.recipe` -- :func:`run_recipe` (pretrain, surgery, fine-tune) and
+  :func:`finetune_real`.
+"""
+
+from flower_seg_ros.core.training.augmentation import augment_photometric
+from flower_seg_ros.core.training.batches import (
+    mixed_batches, portrait_batches, pretrain_batches)
+from flower_seg_ros.core.training.compositing import (
+    composite_blossoms, placement_map, replace_background, tile_statistics)
+from flower_seg_ros.core.training.crops import (
+    extract_portrait, MIN_FLOWER_PIXELS, portrait_index, PORTRAIT_SIZE, random_crop, SCALES)
+from flower_seg_ros.core.training.evaluation import (
+    evaluate_sets, negative_scores, network_segmenter, score_image)
+from flower_seg_ros.core.training.loop import (
+    Logger, make_optimizer, poly_lr, run_phase, set_trainable, to_batch, train_mode)
+from flower_seg_ros.core.training.mining import HardNegativeMiner
+from flower_seg_ros.core.training.recipe import (
+    _finetune_steps, finetune_real, FINETUNE_SEED_BASE, fresh_head, PRETRAIN_SEED_BASE,
+    RecipeConfig, run_recipe, SURGERY_KEEP, VAL_SEED_BASE)
+from flower_seg_ros.core.training.scenes import (
+    APPLEA_NET_SHAPE, default_scale_for, GOPRO_NET_SCALE, read_scene, render_cache,
+    scene_net_shape, SceneBank)
+from flower_seg_ros.core.training.sources import (
+    Cutout, fruitcount_cutouts, load_labelled_bank, NegativeBank, synthetic_cutouts)
+
+__all__ = [
+    'APPLEA_NET_SHAPE', 'Cutout', 'FINETUNE_SEED_BASE', 'GOPRO_NET_SCALE', 'PRETRAIN_SEED_BASE',
+    'VAL_SEED_BASE', 'HardNegativeMiner', 'Logger',
+    'MIN_FLOWER_PIXELS', 'NegativeBank', 'PORTRAIT_SIZE', 'RecipeConfig', 'SCALES',
+    'SURGERY_KEEP', 'SceneBank', '_finetune_steps', 'augment_photometric',
+    'composite_blossoms', 'default_scale_for', 'evaluate_sets', 'extract_portrait',
+    'finetune_real', 'fresh_head', 'fruitcount_cutouts', 'load_labelled_bank',
+    'make_optimizer', 'mixed_batches', 'negative_scores', 'network_segmenter', 'placement_map',
+    'poly_lr', 'portrait_batches', 'portrait_index', 'pretrain_batches', 'random_crop',
+    'read_scene', 'render_cache', 'replace_background', 'run_phase', 'run_recipe',
+    'scene_net_shape', 'score_image', 'set_trainable', 'synthetic_cutouts', 'tile_statistics',
+    'to_batch', 'train_mode',
+]

@@ -1,0 +1,84 @@
+"""Photometric augmentation of training portraits (labels unchanged).
+
+Two parts, applied in this order by :func:`augment_photometric`:
+
+1. **Flower and sky looks** written here, because no library knows which pixels are flowers:
+   a pink/cream (often dimmer) tint inside the flower mask and an overcast look (colours
+   washed out, blacks lifted). The AppleA training scenes hold bright white flowers in
+   sunlight; the tint and the overcast look show the network pink and dimmer flowers under a
+   grey sky (Table 3 puts the peach blossoms at V 50 %, S 21 %).
+2. **The camera**, from albumentations (:data:`CAMERA`): colour temperature (white balance),
+   hue/saturation, brightness/contrast, gamma, a lower-resolution sensor or lens (downscale),
+   defocus, Gaussian or motion blur, sensor noise and JPEG, so that phone and vehicle
+   cameras at 1-6 m look like something the network has seen.
+
+Every random choice comes from the ``numpy.random.Generator`` passed in (albumentations is
+seeded from it per call), so a batch is the same whenever its step is replayed.
+"""
+
+import os
+
+import cv2
+import numpy as np
+
+# albumentations asks PyPI for a newer version at import unless told not to; the machines
+# this runs on have no network, and training must not wait on it.
+os.environ.setdefault('NO_ALBUMENTATIONS_UPDATE', '1')
+import albumentations as A  # noqa: E402, I100, I202 - must follow the environment setting
+
+#: The camera and optics part of the augmentation (albumentations 2.x).
+CAMERA = A.Compose([
+    A.PlanckianJitter(mode='blackbody', temperature_limit=(3500, 9000), p=0.5),
+    A.HueSaturationValue(hue_shift_limit=8, sat_shift_limit=30, val_shift_limit=0, p=0.8),
+    A.RandomBrightnessContrast(brightness_limit=(-0.3, 0.3), contrast_limit=(-0.3, 0.3),
+                               p=0.9),
+    A.RandomGamma(gamma_limit=(75, 135), p=0.5),
+    A.OneOf([
+        A.Downscale(scale_range=(0.4, 0.8), p=1.0),
+        A.Defocus(radius=(1, 3), alias_blur=(0.1, 0.3), p=1.0),
+        A.GaussianBlur(sigma_limit=(0.4, 1.6), blur_limit=0, p=1.0),
+        A.MotionBlur(blur_limit=(3, 7), p=1.0),
+    ], p=0.4),
+    A.OneOf([
+        A.GaussNoise(std_range=(0.004, 0.03), p=1.0),
+        A.ISONoise(color_shift=(0.01, 0.04), intensity=(0.1, 0.4), p=1.0),
+    ], p=0.5),
+    A.ImageCompression(quality_range=(35, 95), p=0.4),
+])
+
+
+def tint_flowers(img, flower_mask, rng):
+    """Tint the flowers of a float RGB image pink or cream, often dimmer (in place of copy)."""
+    tint = np.array([1.0, rng.uniform(0.55, 0.95), rng.uniform(0.65, 1.0)], np.float32)
+    if rng.random() < 0.3:  # cream / yellowish white instead of pink
+        tint = np.array([1.0, rng.uniform(0.9, 1.0), rng.uniform(0.6, 0.9)], np.float32)
+    if rng.random() < 0.5:  # dimmer petals (shade, overcast light, darker cultivars)
+        tint *= rng.uniform(0.55, 1.0)
+    alpha = cv2.GaussianBlur(flower_mask.astype(np.float32), (5, 5), 1.0)[..., None]
+    alpha *= rng.uniform(0.4, 1.0)
+    return img * (1.0 - alpha + alpha * tint)
+
+
+def overcast(img, rng):
+    """Wash out the colours of a float RGB image and lift its blacks (a grey sky's light)."""
+    grey = img.mean(axis=2, keepdims=True)
+    img = grey + (img - grey) * rng.uniform(0.15, 0.6)
+    lift = rng.uniform(0.0, 0.15)
+    return lift + (1.0 - lift) * img
+
+
+def augment_photometric(image, flower_mask, rng, flower_tint=0.5, overcast_p=0.3):
+    """Return a photometrically augmented copy of a uint8 RGB portrait.
+
+    ``flower_mask`` (bool, or None) marks the flower pixels the tint may change, with
+    probability ``flower_tint``; the overcast look applies with probability ``overcast_p``;
+    then :data:`CAMERA`. The labels of the portrait stay valid: nothing moves.
+    """
+    img = image.astype(np.float32) * (1.0 / 255.0)
+    if flower_mask is not None and rng.random() < flower_tint and flower_mask.any():
+        img = tint_flowers(img, flower_mask, rng)
+    if rng.random() < overcast_p:
+        img = overcast(img, rng)
+    out = np.clip(img * 255.0 + 0.5, 0, 255).astype(np.uint8)
+    CAMERA.set_random_seed(int(rng.integers(0, 2 ** 31 - 1)))
+    return np.ascontiguousarray(CAMERA(image=out)['image'])

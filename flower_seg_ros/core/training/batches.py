@@ -1,0 +1,151 @@
+"""Batch functions: ``batch_fn(step) -> (x, y)``, deterministic per (seed, phase, step).
+
+A resumed run therefore sees exactly the batches the interrupted one would have seen.
+"""
+
+from flower_seg_ros.core.training.augmentation import augment_photometric
+from flower_seg_ros.core.training.crops import (
+    extract_portrait, PORTRAIT_SIZE, random_crop, SCALES)
+from flower_seg_ros.core.training.loop import to_batch
+import numpy as np
+
+
+def _step_rng(seed, phase_id, step):
+    return np.random.default_rng([int(seed), int(phase_id), int(step)])
+
+
+def pretrain_batches(bank, batch_size, crop, seed, augment=True, flower_class=5,
+                     flower_crop_fraction=0.5):
+    """``batch_fn`` for pretraining: random multi-scale crops with multi-class labels.
+
+    A ``flower_crop_fraction`` of the crops is centred on a random flower/bud pixel (flowers
+    cover ~1 % of a scene), the rest anywhere.
+    """
+    flower_pixels = [np.flatnonzero(f) for f in bank.flowers]
+
+    def batch_fn(step):
+        rng = _step_rng(seed, 1, step)
+        images, targets = [], []
+        for _ in range(batch_size):
+            i = int(rng.integers(0, len(bank)))
+            center = None
+            if len(flower_pixels[i]) and rng.random() < flower_crop_fraction:
+                k = flower_pixels[i][int(rng.integers(0, len(flower_pixels[i])))]
+                center = divmod(int(k), bank.flowers[i].shape[1])
+            img, tgt = random_crop(bank.images[i], bank.labels[i], rng, crop, center=center)
+            if augment:
+                img = augment_photometric(img, tgt == flower_class, rng)
+            images.append(img)
+            targets.append(tgt)
+        return to_batch(images, targets)
+    return batch_fn
+
+
+def portrait_batches(bank, index, batch_size, seed, augment=True, scales=SCALES,
+                     size=PORTRAIT_SIZE, phase_id=2):
+    """``batch_fn`` for fine-tuning: the portrait ``index`` in shuffled epochs (per seed)."""
+    n = len(index)
+    if n == 0:
+        raise ValueError('index: no portraits to train on')
+    perms = {}
+
+    def order(epoch):
+        if epoch not in perms:
+            perms.clear()
+            perms[epoch] = np.random.default_rng([int(seed), phase_id, 7, epoch]).permutation(n)
+        return perms[epoch]
+
+    def batch_fn(step):
+        rng = _step_rng(seed, phase_id, step)
+        images, targets = [], []
+        for b in range(batch_size):
+            k = step * batch_size + b
+            i, si, y, x, flip, _ = index[order(k // n)[k % n]]
+            img, tgt = extract_portrait(bank.images[i], bank.flowers[i], scales[si], y, x,
+                                        size, flip)
+            if augment:
+                img = augment_photometric(img, tgt > 0, rng)
+            images.append(img)
+            targets.append(tgt)
+        return to_batch(images, targets)
+    return batch_fn
+
+
+def mixed_batches(bank, index, batch_size, seed, negatives, cutout_sets, miner=None,
+                  mix=(0.5, 0.25, 0.25), augment=True, scales=SCALES, size=PORTRAIT_SIZE,
+                  phase_id=2, real_background=0.3, background_classes=(), crop_scales=(0.35, 1.6),
+                  diameter=(8.0, 60.0)):
+    """``batch_fn`` mixing rendered portraits, real negatives and blossoms on real tiles.
+
+    Each batch holds, in proportions ``mix`` (rounded, synthetic first):
+
+    * portraits of the rendered ``bank`` from the portrait ``index`` (shuffled epochs, as
+      :func:`portrait_batches`); with probability ``real_background`` the pixels of the
+      ``background_classes`` labels (sky, ground) are replaced by a real tile crop;
+    * crops of real flowerless tiles (``negatives``, a NegativeBank) at a random scale in
+      ``crop_scales``, all background, drawn by ``miner``'s weights when given (hard-negative
+      mining), uniformly otherwise;
+    * composites: a crop of a real tile with blossoms from one of ``cutout_sets`` (lists of
+      Cutout; one set drawn per composite) pasted by :func:`composite_blossoms`.
+    """
+    from flower_seg_ros.core.training.compositing import composite_blossoms, replace_background
+
+    if len(index) == 0:
+        raise ValueError('index: no portraits to train on')
+    if len(mix) != 3 or min(mix) < 0 or sum(mix) <= 0:
+        raise ValueError(f'mix: expected three non-negative shares, got {mix}')
+    cutout_sets = [list(c) for c in cutout_sets if len(c)]
+    shares = np.asarray(mix, np.float64) / float(sum(mix))
+    n_neg = int(round(batch_size * shares[1]))
+    n_comp = int(round(batch_size * shares[2])) if cutout_sets else 0
+    n_syn = max(0, batch_size - n_neg - n_comp)
+    if negatives is None or not len(negatives):
+        n_syn, n_neg, n_comp = batch_size, 0, 0
+    n = len(index)
+    perms = {}
+
+    def order(epoch):
+        if epoch not in perms:
+            perms.clear()
+            perms[epoch] = np.random.default_rng([int(seed), phase_id, 7, epoch]).permutation(n)
+        return perms[epoch]
+
+    def tile_crop(rng, weighted):
+        i = miner.sample(rng) if (weighted and miner is not None) else int(
+            rng.integers(len(negatives)))
+        tile = negatives.images[i]
+        empty = np.zeros(tile.shape[:2], np.uint8)
+        return random_crop(tile, empty, rng, size, scales=crop_scales)
+
+    def batch_fn(step):
+        rng = _step_rng(seed, phase_id, step)
+        images, targets = [], []
+        for b in range(n_syn):
+            k = step * n_syn + b
+            i, si, y, x, flip, _ = index[order(k // n)[k % n]]
+            img, tgt = extract_portrait(bank.images[i], bank.flowers[i], scales[si], y, x,
+                                        size, flip)
+            if (n_neg and background_classes and bank.labels[i] is not None
+                    and rng.random() < real_background):
+                _, labels = extract_portrait(bank.images[i], bank.labels[i], scales[si], y, x,
+                                             size, flip)
+                region = np.isin(labels, background_classes)
+                if region.any():
+                    img = replace_background(img, region, tile_crop(rng, False)[0])
+            images.append(img)
+            targets.append(tgt)
+        for _ in range(n_neg):
+            img, tgt = tile_crop(rng, True)
+            images.append(img)
+            targets.append(tgt)
+        for _ in range(n_comp):
+            tile, _ = tile_crop(rng, False)
+            cutouts = cutout_sets[int(rng.integers(len(cutout_sets)))]
+            img, tgt = composite_blossoms(tile, cutouts, rng, diameter=diameter)
+            images.append(img)
+            targets.append(tgt)
+        if augment:
+            images = [augment_photometric(img, tgt > 0, rng)
+                      for img, tgt in zip(images, targets)]
+        return to_batch(images, targets)
+    return batch_fn

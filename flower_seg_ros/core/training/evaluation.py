@@ -1,0 +1,73 @@
+"""Measurements taken while training: network scores, synthetic F1, real false positives.
+
+Scores come from the pipeline itself (:class:`~flower_seg_ros.core.pipeline.FlowerSegmenter`
+at network resolution: portraits, fusion, softmax), the figures from
+:mod:`flower_seg_ros.core.metrics`, so training reports what the node would see.
+"""
+
+from flower_seg_ros.core import network as net_mod
+from flower_seg_ros.core.metrics import confusion, segmentation_scores
+from flower_seg_ros.core.pipeline import FlowerSegmenter, PipelineConfig
+from flower_seg_ros.core.training.crops import PORTRAIT_SIZE
+from flower_seg_ros.core.training.scenes import read_scene
+import numpy as np
+import torch
+
+
+def network_segmenter(model, scale=1.0, size=PORTRAIT_SIZE, overlap=0.10, batch_size=8):
+    """Return a :class:`FlowerSegmenter` around ``model`` (puts ``model`` in eval mode)."""
+    scorer = net_mod.TorchPortraitScorer(model, batch_size=batch_size,
+                                         num_threads=torch.get_num_threads())
+    return FlowerSegmenter(scorer, PipelineConfig(portrait_size=size, overlap=overlap,
+                                                  scale=scale, batch_size=batch_size))
+
+
+def score_image(model, image, size=PORTRAIT_SIZE, overlap=0.10, batch_size=8):
+    """Flower probability H×W (Eq. 2) of an image already at network resolution."""
+    return network_segmenter(model, 1.0, size, overlap, batch_size).score(image).fg
+
+
+def evaluate_sets(model, val_sets, thresholds=(0.3, 0.5)):
+    """Pixel F1 of thresholded flower scores, from TP/FP/FN summed over each set's scenes.
+
+    ``val_sets`` maps a name to a list of scene folders. Returns
+    ``{name: {threshold: {f1, precision, recall}}}``.
+    """
+    was_training = model.training
+    segmenter = network_segmenter(model)
+    out = {}
+    for name, folders in val_sets.items():
+        sums = {t: [] for t in thresholds}
+        for folder in folders:
+            image, _, truth = read_scene(folder)
+            fg = segmenter.score(image).fg
+            for t in thresholds:
+                sums[t].append(confusion(fg > t, truth))
+        out[name] = {}
+        for t in thresholds:
+            scores = segmentation_scores(sum(sums[t]))
+            out[name][str(t)] = {k: scores[k] for k in ('f1', 'precision', 'recall')}
+    model.train(was_training)
+    return out
+
+
+def negative_scores(model, bank, scale=0.5, threshold=0.3, batch_size=8):
+    """Score every flowerless image of a :class:`NegativeBank` (every marked pixel is false).
+
+    Returns a dict of arrays over the images: ``fp_fraction`` (share of pixels with flower
+    probability above ``threshold``) and ``max_score``; plus ``by_source``: the pixel-weighted
+    false-positive fraction of each source. ``scale`` resizes the images first (0.5: a 640 px
+    tile becomes one 321 px portrait, fast enough to run between training phases).
+    """
+    was_training = model.training
+    segmenter = network_segmenter(model, scale=scale, batch_size=batch_size)
+    fractions, maxima = [], []
+    for image in bank.images:
+        fg = segmenter.score(image).fg
+        fractions.append(float(np.mean(fg > threshold)))
+        maxima.append(float(fg.max()))
+    model.train(was_training)
+    fractions = np.asarray(fractions)
+    by_source = {s: float(fractions[[k for k, src in enumerate(bank.sources) if src == s]].mean())
+                 for s in bank.source_names()}
+    return {'fp_fraction': fractions, 'max_score': np.asarray(maxima), 'by_source': by_source}

@@ -1,0 +1,60 @@
+"""Hard-negative mining over the flowerless real tiles.
+
+Between fine-tuning phases :class:`HardNegativeMiner` scores every training tile with the
+current network and sets the sampling weight of each tile to ``floor + its false-positive
+fraction``: tiles where the network still sees flowers (soil and stones, sky gaps, nets,
+posts) come back to the batches more often, without forgetting the others. Each round's mean
+false-positive fraction is kept in ``history``, so the report shows it falling phase by phase.
+"""
+
+from flower_seg_ros.core.training.evaluation import negative_scores
+import numpy as np
+
+
+class HardNegativeMiner:
+    """Sampling weights over a :class:`NegativeBank`, renewed by :meth:`mine`."""
+
+    def __init__(self, bank, threshold=0.3, floor=0.02, scale=0.5):
+        if not len(bank):
+            raise ValueError('bank: no negative images to mine')
+        if not 0.0 < threshold < 1.0:
+            raise ValueError(f'threshold: must lie in (0, 1), got {threshold}')
+        if floor <= 0.0:
+            raise ValueError(f'floor: must be positive, got {floor}')
+        self.bank = bank
+        self.threshold = float(threshold)
+        self.floor = float(floor)
+        self.scale = float(scale)
+        self.weights = np.full(len(bank), 1.0 / len(bank))
+        self.history = []
+
+    def mine(self, model, step):
+        """Score all tiles with ``model``, renew the weights, record and return the round."""
+        result = negative_scores(model, self.bank, self.scale, self.threshold)
+        fp = result['fp_fraction']
+        weights = self.floor + fp
+        self.weights = weights / weights.sum()
+        top = np.argsort(fp)[::-1][:5]
+        record = {'step': int(step), 'fp_fraction': float(fp.mean()),
+                  'tiles_with_fp': int(np.count_nonzero(fp > 0)),
+                  'by_source': result['by_source'],
+                  'hardest': [(self.bank.paths[i], float(fp[i])) for i in top],
+                  'hard_share': float(self.weights[fp > fp.mean()].sum())}
+        self.history.append(record)
+        return record
+
+    def state(self):
+        """Weights and history, for a checkpoint."""
+        return {'weights': self.weights.tolist(), 'history': self.history}
+
+    def load_state(self, state):
+        """Restore :meth:`state` (a resumed run samples as the interrupted one would have)."""
+        weights = np.asarray(state['weights'], np.float64)
+        if weights.shape != self.weights.shape:
+            raise ValueError(f'miner state: {weights.size} weights for {len(self.bank)} tiles')
+        self.weights = weights
+        self.history = list(state['history'])
+
+    def sample(self, rng):
+        """Index of a tile drawn by the current weights."""
+        return int(rng.choice(len(self.weights), p=self.weights))

@@ -1,0 +1,184 @@
+"""Real data sources of the fine-tuning batches: flowerless real tiles and blossom cut-outs.
+
+* :class:`NegativeBank`: real orchard photographs without flowers (``shared/data/
+  real_negatives/train``, one sub-folder per source), every pixel background. They are the
+  pure negatives of the batches and the backgrounds the blossoms are pasted onto.
+* :class:`Cutout`: one blossom with a soft alpha, cut from a real photograph along a VIA
+  polygon (:func:`fruitcount_cutouts`) or from a rendered scene along its flower mask
+  (:func:`synthetic_cutouts`).
+* :func:`load_labelled_bank`: a user's labelled photographs at network resolution.
+
+A file that cannot serve (corrupt, grey-scale, CMYK, tiny, a mask of another size) is skipped
+and listed in the bank's ``skipped`` with its path and the reason; loading goes on.
+"""
+
+from dataclasses import dataclass, field
+import pathlib
+
+import cv2
+from flower_seg_ros.core import datasets
+from flower_seg_ros.core.training.scenes import default_scale_for, SceneBank
+import numpy as np
+
+
+@dataclass
+class NegativeBank:
+    """Flowerless real photographs in memory (uint8 RGB), with their source and path."""
+
+    images: list = field(default_factory=list)
+    sources: list = field(default_factory=list)
+    paths: list = field(default_factory=list)
+    skipped: list = field(default_factory=list)  # (path, reason) of the files not loaded
+
+    def __len__(self):
+        return len(self.images)
+
+    @classmethod
+    def load(cls, root, limit=None, progress=False):
+        """Load the images under ``root``: one sub-folder per source, or images directly.
+
+        ``limit`` keeps at most that many images per source (in name order). Raises
+        ValueError when ``root`` is missing or holds no image at all.
+        """
+        from tqdm import tqdm
+        root = pathlib.Path(root)
+        if not root.is_dir():
+            raise ValueError(f'negatives: {root} is not a folder')
+        folders = sorted(p for p in root.iterdir() if p.is_dir()) or [root]
+        bank = cls()
+        files = []
+        for folder in folders:
+            source = folder.name if folder != root else root.name
+            found = datasets.list_images(folder)[:limit]
+            files += [(source, path) for path in found]
+        if not files:
+            raise ValueError(f'negatives: no images in {root} or its sub-folders')
+        for source, path in tqdm(files, desc='negatives', disable=not progress,
+                                 dynamic_ncols=True):
+            try:
+                image = datasets.load_photo(path)
+            except ValueError as error:
+                bank.skipped.append((str(path), str(error)))
+                continue
+            bank.images.append(image)
+            bank.sources.append(source)
+            bank.paths.append(str(path))
+        if not bank.images:
+            raise ValueError(f'negatives: none of the {len(files)} images in {root} could be '
+                             f'read (first: {bank.skipped[0][1]})')
+        return bank
+
+    def source_names(self):
+        """Return the sources in first-seen order."""
+        return list(dict.fromkeys(self.sources))
+
+
+@dataclass
+class Cutout:
+    """A blossom to paste: RGB pixels and a soft alpha (float32 in [0, 1]) of the same size."""
+
+    rgb: np.ndarray
+    alpha: np.ndarray
+    origin: str = ''
+
+    @property
+    def diameter(self):
+        """Return the equivalent circle diameter, in pixels, of the opaque part (alpha > 0.5)."""
+        return float(2.0 * np.sqrt(np.count_nonzero(self.alpha > 0.5) / np.pi))
+
+
+def _cut(image, mask, origin, margin=3, feather=0.8):
+    ys, xs = np.nonzero(mask)
+    if ys.size < 9:
+        return None
+    h, w = mask.shape
+    y0, y1 = max(0, ys.min() - margin), min(h, ys.max() + margin + 1)
+    x0, x1 = max(0, xs.min() - margin), min(w, xs.max() + margin + 1)
+    alpha = mask[y0:y1, x0:x1].astype(np.float32)
+    alpha = cv2.GaussianBlur(alpha, (0, 0), feather)
+    return Cutout(np.ascontiguousarray(image[y0:y1, x0:x1]), alpha, origin)
+
+
+def fruitcount_cutouts(folder=datasets.FRUITCOUNT, via_names=('via_train.json',)):
+    """Cut the labelled blossoms (VIA polygons) of ``folder`` out of their photographs.
+
+    Only the annotation files named in ``via_names`` are used, so the photographs of the
+    others (FruitCount's ``via_val.json``: ``Tree_9_East_a``) stay out of training and measure
+    recall on blossoms the network never saw. Returns ``(cutouts, skipped)``.
+    """
+    folder = pathlib.Path(folder)
+    paths = [folder / name for name in via_names]
+    missing = [str(p) for p in paths if not p.is_file()]
+    if missing:
+        raise ValueError(f'cutouts: annotation files not found: {", ".join(missing)}')
+    shapes = datasets.parse_via(paths)
+    cutouts, skipped = [], []
+    for name, regions in sorted(shapes.items()):
+        if not regions:
+            continue
+        try:
+            image = datasets.load_photo(folder / name)
+        except ValueError as error:
+            skipped.append((str(folder / name), str(error)))
+            continue
+        for k, shape in enumerate(regions):
+            cut = _cut(image, datasets.shape_mask(shape, image.shape), f'{name}#{k}')
+            if cut is not None:
+                cutouts.append(cut)
+    return cutouts, skipped
+
+
+def synthetic_cutouts(images, flower_masks, rng, limit=400, min_area=25):
+    """Cut up to ``limit`` rendered blossoms (connected flower components) out of scenes."""
+    candidates = []
+    for i, mask in enumerate(flower_masks):
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(
+            (np.asarray(mask) > 0).astype(np.uint8), connectivity=8)
+        for k in range(1, n):
+            if stats[k, cv2.CC_STAT_AREA] >= min_area:
+                candidates.append((i, k, labels))
+    cutouts = []
+    if not candidates:
+        return cutouts
+    order = rng.permutation(len(candidates))[:limit]
+    for j in sorted(order):
+        i, k, labels = candidates[j]
+        cut = _cut(images[i], labels == k, f'synthetic:{i}#{k}', margin=2, feather=0.6)
+        if cut is not None:
+            cutouts.append(cut)
+    return cutouts
+
+
+def load_labelled_bank(samples, scale=None, progress=True):
+    """Load labelled samples (``datasets.Sample``) resized to network resolution.
+
+    Samples whose image or mask cannot be read, or whose mask is of another size, are skipped
+    and listed in the bank's ``skipped``; ValueError when none is left.
+    """
+    from tqdm import tqdm
+
+    from flower_seg_ros.core.portraits import resize_image
+    images, masks, skipped = [], [], []
+    for sample in tqdm(samples, desc='load', disable=not progress, dynamic_ncols=True):
+        if sample.mask_path is None:
+            skipped.append((str(sample.image_path), 'no mask'))
+            continue
+        try:
+            image = datasets.load_photo(sample.image_path)
+            mask = datasets.load_mask(sample.mask_path, shape=image.shape[:2],
+                                      image_path=sample.image_path)
+        except ValueError as error:
+            skipped.append((str(sample.image_path), str(error)))
+            continue
+        s = scale if scale is not None else default_scale_for(image.shape)
+        image = resize_image(image, s)
+        mask = cv2.resize(mask.astype(np.uint8), (image.shape[1], image.shape[0]),
+                          interpolation=cv2.INTER_NEAREST)
+        images.append(image)
+        masks.append(mask)
+    if not images:
+        first = skipped[0][1] if skipped else 'no samples'
+        raise ValueError(f'data: no usable labelled photograph ({first})')
+    bank = SceneBank.from_arrays(images, masks)
+    bank.skipped = skipped
+    return bank

@@ -1,0 +1,208 @@
+"""Real photographs in ``flower-seg evaluate``: recall on sparse labels, false positives.
+
+* :func:`evaluate_real_photos`: recall on the labelled blossoms of real photographs (VIA
+  polygons). The labels are sparse, so precision and IoU cannot be measured there.
+* :func:`evaluate_negatives`: real orchard photographs without any flower, where every marked
+  pixel and every counted flower is a false positive.
+
+Both report the HSV baseline, the thresholded CNN and CNN + RGR side by side.
+"""
+
+from pathlib import Path
+import sys
+import time
+
+from flower_seg_ros.core.datasets import FRUITCOUNT, REAL_NEGATIVES
+
+DEFAULT_REAL_PHOTOS = FRUITCOUNT
+DEFAULT_REAL_NEGATIVES = REAL_NEGATIVES / 'val'
+REAL_MIN_COVER = 0.3
+METHODS = ('hsv', 'cnn', 'rgr')
+METHOD_NAMES = {'hsv': 'HSV-based', 'cnn': 'CNN (fg > τ0)', 'rgr': 'CNN + RGR'}
+
+
+def labelled_recall(pred, label_masks, min_cover=REAL_MIN_COVER):
+    """Recall of ``pred`` on sparsely labelled objects (no precision: unlabelled ones exist).
+
+    Args:
+        pred: bool H×W predicted flower mask.
+        label_masks: list of bool H×W masks, one per labelled blossom.
+        min_cover: a blossom counts as detected when at least this fraction of it is predicted.
+
+    Returns:
+        dict with ``pixel_recall`` (predicted fraction of the union of the labels),
+        ``label_pixels``, ``hit_pixels``, ``labelled`` (number of blossoms), ``detected``
+        (those covered at least ``min_cover``) and ``detected_fraction``.
+    """
+    import numpy as np
+
+    if not label_masks:
+        union = np.zeros(pred.shape, bool)
+    else:
+        union = np.logical_or.reduce(label_masks)
+    label_pixels = int(union.sum())
+    hit_pixels = int((union & pred).sum())
+    detected = 0
+    for mask in label_masks:
+        area = int(mask.sum())
+        if area and (mask & pred).sum() >= min_cover * area:
+            detected += 1
+    return {'pixel_recall': hit_pixels / label_pixels if label_pixels else float('nan'),
+            'label_pixels': label_pixels, 'hit_pixels': hit_pixels,
+            'labelled': len(label_masks), 'detected': detected,
+            'detected_fraction': detected / len(label_masks) if label_masks else float('nan')}
+
+
+def evaluate_real_photos(folder, segmenter, hsv_mask, tau0, overlay_count, out_dir, timer,
+                         progress=True, held_out_via='via_val.json'):
+    """Recall on the labelled blossoms of the real photographs (VIA polygons).
+
+    ``hsv_mask(image)`` is the HSV baseline's mask. Besides the totals over every labelled
+    photograph, the summary gives them over the photographs of ``held_out_via`` alone: the
+    training recipe cuts its real blossoms out of the other annotation files only, so these
+    are blossoms no training run has seen.
+    """
+    import numpy as np
+    from tqdm import tqdm
+
+    from flower_seg_ros.core.datasets import load_image, parse_via, shape_mask
+    from flower_seg_ros.tools.overlays import add_caption, detection_overlay, outline
+    from flower_seg_ros.tools.overlays import write_small_png
+
+    folder = Path(folder)
+    via_files = sorted(folder.glob('via_*.json'))
+    if not via_files:
+        raise ValueError(f'real_photos: no via_*.json annotation files in {folder}')
+    shapes = parse_via(via_files)
+    held_out = set()
+    if (folder / held_out_via).is_file():
+        held_out = {n for n, s in parse_via(folder / held_out_via).items() if s}
+    rows, overlays = [], []
+    groups = ('all', 'held_out')
+    totals = {(g, m): {'label_pixels': 0, 'hit_pixels': 0, 'labelled': 0, 'detected': 0,
+                       'flower_fraction': []} for g in groups for m in METHODS}
+    names = sorted(name for name, s in shapes.items() if s)
+    for name in tqdm(names, desc='real photos', disable=not progress, file=sys.stderr):
+        path = folder / name
+        image = load_image(path)
+        labels = [shape_mask(s, image.shape) for s in shapes[name]]
+        start = time.perf_counter()
+        scores = segmenter.score(image)
+        mid = time.perf_counter()
+        refined = segmenter.refine(image, scores, rgr=None)
+        timer.add('real photos: network scores', mid - start)
+        timer.add('real photos: RGR + counting', time.perf_counter() - mid)
+        masks = {'hsv': hsv_mask(image),
+                 'cnn': scores.fg > tau0, 'rgr': np.asarray(refined.mask, bool)}
+        for method in METHODS:
+            stats = labelled_recall(masks[method], labels)
+            fraction = float(masks[method].mean())
+            for group in groups if name in held_out else groups[:1]:
+                for key in ('label_pixels', 'hit_pixels', 'labelled', 'detected'):
+                    totals[group, method][key] += stats[key]
+                totals[group, method]['flower_fraction'].append(fraction)
+            rows.append({'image': name, 'held_out': int(name in held_out),
+                         'method': METHOD_NAMES[method],
+                         'labelled': stats['labelled'], 'detected': stats['detected'],
+                         'pixel_recall': f'{stats["pixel_recall"]:.4f}',
+                         'predicted_flower_fraction': f'{fraction:.4f}'})
+        if len(overlays) < overlay_count:
+            union = np.logical_or.reduce(labels)
+            panel = detection_overlay(image, masks['rgr'],
+                                      [inst.centroid for inst in refined.count.instances])
+            outline(panel, union, colour=(0, 255, 0))
+            add_caption(panel, f'{name}: CNN+RGR (yellow), labels (green)')
+            out = Path(out_dir) / f'real_{Path(name).stem}.png'
+            write_small_png(out, panel, max_side=700)
+            overlays.append(out.name)
+    summary = {group: {} for group in groups}
+    for (group, method), t in totals.items():
+        if not t['flower_fraction']:
+            continue
+        summary[group][METHOD_NAMES[method]] = {
+            'pixel_recall': t['hit_pixels'] / t['label_pixels'] if t['label_pixels'] else None,
+            'labelled': t['labelled'], 'detected': t['detected'],
+            'detected_fraction': t['detected'] / t['labelled'] if t['labelled'] else None,
+            'mean_predicted_flower_fraction': float(np.mean(t['flower_fraction']))}
+    return {'folder': str(folder.resolve()), 'images': names, 'held_out': sorted(held_out),
+            'held_out_via': held_out_via,
+            'via_files': [p.name for p in via_files], 'min_cover': REAL_MIN_COVER,
+            'scale': segmenter.config.scale, 'summary': summary['all'],
+            'summary_held_out': summary['held_out'], 'overlays': overlays}, rows
+
+
+def evaluate_negatives(folder, segmenter, hsv_mask, tau0, out_dir, timer, progress=True,
+                       overlays_per_source=2):
+    """Measure false positives on flowerless real photographs: every marked pixel is wrong.
+
+    ``folder`` holds one sub-folder per source (or the images directly). Per source and
+    method: the marked pixel fraction over all its images, the false flowers per image (the
+    counted flowers of the CNN + RGR result; connected components of at least the pipeline's
+    ``min_flower_area`` for the other two) and the worst image. Unreadable files are skipped
+    and listed. Returns ``(summary, rows)``.
+    """
+    import numpy as np
+    from tqdm import tqdm
+
+    from flower_seg_ros.core.counting import count_flowers
+    from flower_seg_ros.core.datasets import list_images, load_photo
+    from flower_seg_ros.tools.overlays import add_caption, error_overlay, write_small_png
+
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise ValueError(f'real_negatives: {folder} is not a folder')
+    sources = sorted(p for p in folder.iterdir() if p.is_dir()) or [folder]
+    files = [(s.name, path) for s in sources for path in list_images(s)]
+    if not files:
+        raise ValueError(f'real_negatives: no images in {folder} or its sub-folders')
+    min_area = segmenter.config.min_flower_area
+    rows, skipped, worst = [], [], {}
+    per = {}
+    for source, path in tqdm(files, desc='real negatives', disable=not progress,
+                             file=sys.stderr):
+        try:
+            image = load_photo(path)
+        except ValueError as error:
+            skipped.append({'path': str(path), 'reason': str(error)})
+            continue
+        start = time.perf_counter()
+        scores = segmenter.score(image)
+        mid = time.perf_counter()
+        refined = segmenter.refine(image, scores, rgr=None)
+        timer.add('real negatives: network scores', mid - start)
+        timer.add('real negatives: RGR + counting', time.perf_counter() - mid)
+        masks = {'hsv': hsv_mask(image), 'cnn': scores.fg > tau0,
+                 'rgr': np.asarray(refined.mask, bool)}
+        for method in METHODS:
+            mask = masks[method]
+            flowers = (refined.count.count if method == 'rgr'
+                       else count_flowers(mask, min_area=min_area).count)
+            marked = int(np.count_nonzero(mask))
+            entry = per.setdefault((source, method), {'pixels': 0, 'marked': 0, 'flowers': 0,
+                                                      'images': 0})
+            entry['pixels'] += mask.size
+            entry['marked'] += marked
+            entry['flowers'] += flowers
+            entry['images'] += 1
+            rows.append({'source': source, 'image': path.name, 'method': METHOD_NAMES[method],
+                         'marked_fraction': f'{marked / mask.size:.5f}',
+                         'false_flowers': flowers})
+            if method == 'rgr' and marked / mask.size > worst.get(source, (-1.0,))[0]:
+                worst[source] = (marked / mask.size, path.name, image, mask)
+    summary = {}
+    for (source, method), e in per.items():
+        summary.setdefault(source, {})[METHOD_NAMES[method]] = {
+            'images': e['images'], 'marked_fraction': e['marked'] / e['pixels'],
+            'false_flowers_per_image': e['flowers'] / e['images']}
+    overlays = []
+    for source, (fraction, name, image, mask) in sorted(worst.items()):
+        if overlays_per_source <= 0:
+            break
+        panel = error_overlay(image, mask, np.zeros(mask.shape, bool))
+        add_caption(panel, f'{source}/{name}: CNN+RGR marks {100 * fraction:.1f} % (magenta)')
+        out = Path(out_dir) / f'negative_{source}_{Path(name).stem}.png'
+        write_small_png(out, panel, max_side=500)
+        overlays.append(out.name)
+    return {'folder': str(folder.resolve()), 'scale': segmenter.config.scale,
+            'min_flower_area': min_area, 'sources': summary, 'skipped': skipped,
+            'overlays': overlays}, rows
