@@ -6,7 +6,7 @@ import json
 
 import cv2
 from flower_seg_ros.core.datasets import parse_via, shape_mask
-from flower_seg_ros.tools import evaluate
+from flower_seg_ros.tools import evaluate, evaluate_real
 from flower_seg_ros.tools.evaluate_real import labelled_recall
 import numpy as np
 import pytest
@@ -157,6 +157,121 @@ def test_evaluate_tiny_synthetic_set_plumbing(tmp_path, model_path, monkeypatch)
     assert _run(['-o', str(again), *argv]) == 0
     assert json.loads((again / 'results.json').read_text())['sets'] == results['sets']
     assert ': 9 hits, 0 misses' in (again / 'report.md').read_text()   # + 1 HSV scene
+
+
+def test_refinement_choices_follow_core_refinement():
+    from flower_seg_ros.core.refinement import METHODS
+
+    assert set(evaluate_real.REFINEMENTS) == set(METHODS)
+    # 'none' is the thresholded CNN row; repeats collapse.
+    assert evaluate_real.refinement_keys(['none', 'densecrf', 'rgr', 'densecrf']) == \
+        ('densecrf', 'rgr')
+    assert evaluate_real.method_keys(['none']) == ('hsv', 'cnn')
+    assert evaluate_real.method_keys() == evaluate_real.METHODS
+    assert evaluate_real.METHOD_NAMES['rgr+densecrf'] == 'CNN + RGR + DenseCRF'
+    with pytest.raises(ValueError, match='^refinements'):
+        evaluate_real.refinement_keys(['crf'])
+
+
+def _csv_rows(path):
+    with open(path, newline='') as stream:
+        return list(csv.DictReader(stream))
+
+
+def test_evaluate_several_refinements_and_crf_sweep(tmp_path, model_path, monkeypatch):
+    monkeypatch.setattr(evaluate, 'source_hash', lambda folder: 'pinned')
+    rng = np.random.default_rng(3)
+    negatives = tmp_path / 'negatives'
+    for source in ('orchard_a', 'orchard_b'):
+        (negatives / source).mkdir(parents=True)
+        image = rng.integers(0, 255, (64, 72, 3), dtype=np.uint8)
+        image[..., 1] = 150                                 # green-ish, flowerless
+        cv2.imwrite(str(negatives / source / 'tile.png'), image)
+    out = tmp_path / 'eval'
+    rc = _run(['-o', str(out), '--model', str(model_path), '--species', 'AppleB',
+               '--images', '2', '--resolution-scale', '0.04', '--scale', '0.5',
+               '--portrait-size', '32', '--sets', '2', '--sweep', '0.2', '0.4',
+               '--sweep-images', '1', '--hsv-train-images', '1', '--overlays', '1',
+               '--refinements', 'rgr', 'densecrf', 'none', '--crf-iterations', '3',
+               '--crf-sweep', '--real-negatives', str(negatives), '--no-progress',
+               '--no-cache'])
+    assert rc == 0
+    names = ['HSV-based', 'CNN (fg > τ0)', 'CNN + RGR', 'CNN + DenseCRF']
+    results = json.loads((out / 'results.json').read_text())
+    assert results['info']['refinements'] == ['rgr', 'densecrf']
+    assert results['info']['densecrf']['iterations'] == 3
+    res = results['sets']['AppleB']
+    assert list(res['methods']) == names                 # one row per refinement, no 'none'
+    rows = _csv_rows(out / 'per_image.csv')
+    assert len(rows) == 2 * len(names)                   # images × methods
+    summary = _csv_rows(out / 'summary.csv')
+    assert [r['method'] for r in summary] == names
+    for row in summary:
+        mine = [r for r in rows if r['method'] == row['method']]
+        assert len(mine) == 2
+        for r in mine:
+            assert sum(int(r[k]) for k in ('tp', 'fp', 'fn', 'tn')) == \
+                int(r['height']) * int(r['width'])
+        tp, fp, fn = (sum(int(r[k]) for r in mine) for k in ('tp', 'fp', 'fn'))
+        assert (int(row['tp']), int(row['fp']), int(row['fn'])) == (tp, fp, fn)
+        m = res['methods'][row['method']]
+        assert (m['tp'], m['fp'], m['fn']) == (tp, fp, fn)
+        errors = [abs(int(r['predicted_count']) - int(r['true_count'])) for r in mine]
+        assert float(row['count_mae']) == pytest.approx(np.mean(errors), abs=1e-3)
+    # τ0 sweep: one curve per refinement; the CRF's mask does not depend on τ0.
+    assert set(res['sweep']) == set(names[1:])
+    assert all(set(curve) == {'0.2', '0.4'} for curve in res['sweep'].values())
+    crf_curve = res['sweep']['CNN + DenseCRF']
+    assert crf_curve['0.2'] == crf_curve['0.4']
+    assert res['sweep_tau0_independent'] == ['CNN + DenseCRF']
+    sweep_rows = _csv_rows(out / 'tau0_sweep.csv')
+    assert {r['method'] for r in sweep_rows} == set(names[1:])
+    # CRF sweep: srgb {5, 13, 30} × compat {5, 10} on the first image.
+    crf_rows = _csv_rows(out / 'crf_sweep.csv')
+    assert [(r['bilateral_srgb'], r['bilateral_compat']) for r in crf_rows] == [
+        (s, c) for s in ('5', '13', '30') for c in ('5', '10')]
+    first = next(r for r in rows if r['method'] == 'CNN + DenseCRF')
+    for r in crf_rows:
+        assert r['set'] == 'AppleB' and r['method'] == 'CNN + DenseCRF' and r['images'] == '1'
+        assert int(r['tp']) + int(r['fp']) + int(r['fn']) <= \
+            int(first['height']) * int(first['width'])
+        assert int(r['tp']) + int(r['fn']) == int(first['tp']) + int(first['fn'])   # truth
+        if (r['bilateral_srgb'], r['bilateral_compat']) == ('13', '10'):        # the defaults
+            assert (r['tp'], r['fp'], r['fn']) == (first['tp'], first['fp'], first['fn'])
+    # Real negatives: every source, one row per method.
+    sources = results['real_negatives']['sources']
+    assert set(sources) == {'orchard_a', 'orchard_b'}
+    assert all(list(methods) == names for methods in sources.values())
+    negative_rows = _csv_rows(out / 'real_negatives.csv')
+    assert len(negative_rows) == 2 * len(names)
+    report = (out / 'report.md').read_text()
+    assert '## DenseCRF bilateral kernel sweep' in report
+    assert 'CNN + DenseCRF (τ0-independent)' in report
+    assert '| AppleB | CNN + DenseCRF |' in report         # targets, one row per refinement
+    negatives_section = report.split('## Flowerless real photographs')[1].split('## Time')[0]
+    for source in ('orchard_a', 'orchard_b'):
+        for name in names:
+            assert f'| {source} | {name} |' in negatives_section
+    time_section = report.split('## Time')[1]
+    for stage in ('RGR + counting', 'DenseCRF + counting', 'CRF sweep',
+                  'real negatives: RGR + counting', 'real negatives: DenseCRF + counting'):
+        assert f'| {stage} |' in time_section
+    assert 'Q_fg > 0.5' in report and '`none`' in report
+    assert [p.name for p in out.glob('overlay_*.png')] == ['overlay_AppleB_00.png']
+
+
+def test_evaluate_bad_crf_values(tmp_path, model_path, capsys):
+    base = ['-o', str(tmp_path), '--model', str(model_path)]
+    for argv, option in ((['--crf-bilateral-srgb', '-1'], '--crf-bilateral-srgb'),
+                         (['--crf-iterations', '0'], '--crf-iterations'),
+                         (['--crf-work-scale', '1.5'], '--crf-work-scale'),
+                         (['--crf-sweep', '--crf-sweep-compat', '-2'], '--crf-sweep-compat')):
+        assert _run(base + argv) == 2
+        assert capsys.readouterr().err.startswith(f'flower-seg evaluate: {option}:')
+    with pytest.raises(SystemExit) as exit_info:            # argparse: unknown refinement
+        _run(base + ['--refinements', 'crf'])
+    assert exit_info.value.code == 2
+    assert 'crf' in capsys.readouterr().err
 
 
 def test_evaluate_real_dataset_in_usda_layout(tmp_path, model_path):

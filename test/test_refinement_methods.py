@@ -90,6 +90,9 @@ def test_densecrf_result_is_the_marginal_and_has_no_spread(scene):
     assert result.spread.dtype == np.float32 and not result.spread.any()
     again = refine_densecrf(image, score)
     np.testing.assert_array_equal(again.mean_vote, result.mean_vote)   # deterministic
+    frozen = image.copy()
+    frozen.flags.writeable = False       # e.g. an image decoded into a read-only buffer
+    np.testing.assert_array_equal(refine_densecrf(frozen, score).mean_vote, result.mean_vote)
 
 
 def test_densecrf_without_pairwise_terms_is_the_unary_arg_max(scene):

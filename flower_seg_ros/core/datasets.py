@@ -294,7 +294,7 @@ def load_photo(path, min_side=MIN_PHOTO_SIDE):
                 raise ValueError(f'path: {path} is {width}x{height}, smaller than {min_side} '
                                  'px on a side')
             photo.load()  # decodes everything: a truncated file raises here
-            image = np.asarray(photo.convert('RGB'))
+            image = np.array(photo.convert('RGB'))  # a writable copy
     except (OSError, UnidentifiedImageError, Image.DecompressionBombError) as error:
         raise ValueError(f'path: {path} is not a readable image ({error})') from None
     return np.ascontiguousarray(image)

@@ -11,15 +11,22 @@ precision; dataset figures from summed TP/FP/FN over the set's images):
 * HSV-based: :func:`segment_hsv` with thresholds grid-searched for F1 on synthetic AppleA
   *training* scenes (separate seeds), as the paper tuned all methods on AppleA train;
 * CNN (fg > τ0): the normalised network score thresholded at τ0;
-* CNN + RGR: the full pipeline.
+* CNN + RGR: the full pipeline;
+* with ``--refinements``, one row per refinement instead (``rgr`` CNN + RGR, ``densecrf``
+  CNN + DenseCRF, ``rgr+densecrf`` CNN + RGR + DenseCRF; ``none`` is the thresholded row),
+  the CRF's weights from the ``--crf-*`` options.
 
 plus the count error (MAE, MAPE) of each method against the connected components of the
 ground truth. The network scores of an image are computed once and reused for every method and
-every τ0 of the sweep (only thresholding and RGR re-run). ``--real-photos`` adds recall on the
-sparsely labelled real blossoms (VIA polygons); precision and IoU are never reported there.
+every τ0 of the sweep (only thresholding and the refinements re-run; the DenseCRF mask does
+not depend on τ0, its threshold is ``DenseCRFParams.threshold``). ``--crf-sweep`` adds F1 over
+a grid of the CRF's bilateral colour width and weight. ``--real-photos`` adds recall on the
+sparsely labelled real blossoms (VIA polygons); precision and IoU are never reported there;
+``--real-negatives`` the false positives on flowerless real photographs.
 
 Outputs in OUT: ``report.md``, ``summary.csv``, ``per_image.csv``, ``tau0_sweep.csv``,
-``results.json``, ``tau0_sweep.png`` and overlays (TP blue, FN red, FP magenta).
+``results.json``, ``tau0_sweep.png``, overlays (TP blue, FN red, FP magenta) and, with
+``--crf-sweep``, ``crf_sweep.csv``.
 """
 
 import csv
@@ -37,7 +44,8 @@ import time
 
 from flower_seg_ros.tools.evaluate_real import (
     DEFAULT_REAL_NEGATIVES, DEFAULT_REAL_PHOTOS, evaluate_negatives, evaluate_real_photos,
-    METHOD_NAMES, METHODS)
+    method_keys, METHOD_NAMES, refinement_keys, REFINEMENT_LABELS, REFINEMENTS)
+from flower_seg_ros.tools.segment import CRF_OPTIONS
 
 HELP = ('Evaluate on the synthetic AppleA/AppleB/Peach/Pear validation sets (or --data ROOT): '
         'Table 4, count error, τ0 sweep plot, overlays, real-photo recall.')
@@ -51,6 +59,11 @@ NETWORK_SCALE = {'AppleA': 0.25, 'AppleB': 0.5, 'Peach': 0.5, 'Pear': 0.5}
 VAL_SEED_BASE = 9_100_000
 HSV_TRAIN_SEED_BASE = 9_200_000
 DEFAULT_SWEEP = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7)
+# The --crf-sweep grid: DenseCRF bilateral colour width (srgb) × bilateral weight (compat).
+DEFAULT_CRF_SWEEP_SRGB = (5.0, 13.0, 30.0)
+DEFAULT_CRF_SWEEP_COMPAT = (5.0, 10.0)
+# Refinements whose mask does not depend on τ0 (the CRF thresholds its own marginal).
+TAU0_INDEPENDENT = ('densecrf',)
 
 # Table 4 of the paper (%, IoU / F1 / recall / precision), real photographs.
 PAPER_TABLE4 = {
@@ -98,6 +111,23 @@ def add_arguments(parser):
                         help='run the sweep on the first N images of each set (default all)')
     parser.add_argument('--sets', type=int, default=None,
                         help='RGR Monte Carlo sets (default 10)')
+    parser.add_argument('--refinements', nargs='+', default=['rgr'], choices=REFINEMENTS,
+                        metavar='NAME',
+                        help='refinements to compare, one row each: rgr (CNN + RGR, the '
+                             'default), densecrf (CNN + DenseCRF), rgr+densecrf (CNN + RGR + '
+                             'DenseCRF); none is the CNN (fg > τ0) row reported anyway')
+    for suffix, (_, kind, text) in CRF_OPTIONS.items():
+        parser.add_argument(f'--crf-{suffix}', type=kind, default=None,
+                            help=f'DenseCRF {text}')
+    parser.add_argument('--crf-sweep', action='store_true',
+                        help='also sweep the DenseCRF bilateral colour width × weight on the '
+                             'first --sweep-images images of each set (crf_sweep.csv)')
+    parser.add_argument('--crf-sweep-srgb', type=float, nargs='+',
+                        default=list(DEFAULT_CRF_SWEEP_SRGB), metavar='SRGB',
+                        help='bilateral colour widths of --crf-sweep (default 5 13 30)')
+    parser.add_argument('--crf-sweep-compat', type=float, nargs='+',
+                        default=list(DEFAULT_CRF_SWEEP_COMPAT), metavar='COMPAT',
+                        help='bilateral weights of --crf-sweep (default 5 10)')
     parser.add_argument('--min-area', type=int, default=None,
                         help='smallest counted flower in native-resolution pixels (default '
                              "the pipeline's 30; scaled by F² with --resolution-scale)")
@@ -106,7 +136,8 @@ def add_arguments(parser):
     parser.add_argument('--hsv-train-images', type=int, default=12, metavar='N',
                         help='synthetic AppleA training scenes for the HSV grid search (12)')
     parser.add_argument('--overlays', type=int, default=2, metavar='N',
-                        help='overlay panels per set (HSV | CNN | CNN+RGR), default 2')
+                        help='overlay strips per set (HSV | CNN | the first refinement, '
+                             'CNN+RGR by default), default 2')
     parser.add_argument('--real-photos', nargs='?', const=str(DEFAULT_REAL_PHOTOS),
                         default=None, metavar='DIR',
                         help='also report recall on the labelled real blossoms in DIR '
@@ -426,8 +457,15 @@ def _count_summary(predicted, true):
 
 def evaluate_sets(sets, segmenter_for, hsv_thresholds, tau0, sweep, sweep_images, rgr_base,
                   split_touching, overlay_count, out_dir, timer, progress=True, cache=None,
-                  score_key=''):
-    """Score every image of every set with the three methods (and the τ0 sweep).
+                  score_key='', refinements=('rgr',), crf_sweep=()):
+    """Score every image of every set with every method (and the τ0 and CRF sweeps).
+
+    The methods are the HSV baseline, the thresholded CNN and one per name of
+    ``refinements`` (``none`` is the thresholded CNN itself), each refinement with the
+    segmenter's :class:`DenseCRFParams`. The τ0 sweep re-runs the refinements that depend
+    on τ0; a DenseCRF row (:data:`TAU0_INDEPENDENT`) is computed once and holds the same
+    figures at every τ0. ``crf_sweep`` lists ``(bilateral_srgb, bilateral_compat)`` pairs,
+    run on the sweep images with each CRF refinement (``densecrf`` when none is chosen).
 
     Returns (results per set, per-image rows).
     """
@@ -438,13 +476,21 @@ def evaluate_sets(sets, segmenter_for, hsv_thresholds, tau0, sweep, sweep_images
     from flower_seg_ros.core.metrics import Confusion, confusion
 
     cache = cache or EvalCache(None)
+    refinements = refinement_keys(refinements)
+    methods = method_keys(refinements)
+    sweep_methods = ('cnn', *refinements)
+    crf_refinements = tuple(r for r in refinements if 'densecrf' in r) or ('densecrf',)
+    crf_sweep = tuple(crf_sweep or ())
     results, rows = {}, []
     taus = sorted(set(sweep) | {tau0})
     for eval_set in sets:
         segmenter = segmenter_for(eval_set.network_scale, eval_set.min_area)
-        totals = {m: Confusion(0, 0, 0, 0) for m in METHODS}
-        sweep_totals = {(m, t): Confusion(0, 0, 0, 0) for m in ('cnn', 'rgr') for t in taus}
-        counts = {m: [] for m in METHODS}
+        crf_base = segmenter.config.densecrf
+        totals = {m: Confusion(0, 0, 0, 0) for m in methods}
+        sweep_totals = {(m, t): Confusion(0, 0, 0, 0) for m in sweep_methods for t in taus}
+        crf_totals = {(r, point): Confusion(0, 0, 0, 0) for r in crf_refinements
+                      for point in crf_sweep}
+        counts = {m: [] for m in methods}
         true_counts = []
         n_sweep = len(eval_set.items)
         if sweep_images is not None:
@@ -468,35 +514,58 @@ def evaluate_sets(sets, segmenter_for, hsv_thresholds, tau0, sweep, sweep_images
             hsv_mask = apply_hsv(image, hsv_thresholds, eval_set.hsv_scale)
             timer.add('HSV baseline', time.perf_counter() - start)
             masks = {'hsv': hsv_mask}
-            item_taus = taus if index < n_sweep else [tau0]
+            method_counts = {}
+            in_sweep = index < n_sweep
+            item_taus = taus if in_sweep else [tau0]
             for tau in item_taus:
                 start = time.perf_counter()
                 cnn_mask = scores.fg > tau
                 timer.add('threshold', time.perf_counter() - start)
-                start = time.perf_counter()
-                rgr = dataclasses.replace(rgr_base, tau0=tau, tau_f=None)
-                refined = segmenter.refine(image, scores, rgr=rgr)
-                timer.add('RGR + counting', time.perf_counter() - start)
-                if tau in sweep:
-                    if index < n_sweep:
-                        sweep_totals[('cnn', tau)] += confusion(cnn_mask, truth)
-                        sweep_totals[('rgr', tau)] += confusion(refined.mask, truth)
                 if tau == tau0:
                     masks['cnn'] = cnn_mask
-                    masks['rgr'] = np.asarray(refined.mask, bool)
-                    rgr_count = refined.count.count
+                if tau in sweep and in_sweep:
+                    sweep_totals[('cnn', tau)] += confusion(cnn_mask, truth)
+                rgr = dataclasses.replace(rgr_base, tau0=tau, tau_f=None)
+                for name in refinements:
+                    if tau != tau0 and name in TAU0_INDEPENDENT:
+                        continue                      # the same mask at every τ0: see below
+                    start = time.perf_counter()
+                    refined = segmenter.refine(image, scores, rgr=rgr, refinement=name)
+                    timer.add(f'{REFINEMENT_LABELS[name]} + counting',
+                              time.perf_counter() - start)
+                    if tau in sweep and in_sweep:
+                        sweep_totals[(name, tau)] += confusion(refined.mask, truth)
+                    if tau == tau0:
+                        masks[name] = np.asarray(refined.mask, bool)
+                        method_counts[name] = refined.count.count
+            for name in refinements:
+                if name in TAU0_INDEPENDENT and in_sweep:
+                    conf = confusion(masks[name], truth)
+                    for tau in set(sweep) - {tau0}:     # τ0 itself: added with the main run
+                        sweep_totals[(name, tau)] += conf
+            if in_sweep and crf_sweep:
+                start = time.perf_counter()
+                rgr = dataclasses.replace(rgr_base, tau0=tau0, tau_f=None)
+                for name in crf_refinements:
+                    for srgb, compat in crf_sweep:
+                        params = dataclasses.replace(crf_base, bilateral_srgb=srgb,
+                                                     bilateral_compat=compat)
+                        if params == crf_base and name in masks:
+                            mask = masks[name]        # the main table's own run
+                        else:
+                            mask = segmenter.refine(image, scores, rgr=rgr, refinement=name,
+                                                    densecrf=params).mask
+                        crf_totals[(name, (srgb, compat))] += confusion(mask, truth)
+                timer.add('CRF sweep', time.perf_counter() - start)
             start = time.perf_counter()
             true_count = count_flowers(truth, min_area=eval_set.min_area,
                                        split_touching=split_touching).count
-            method_counts = {
-                'hsv': count_flowers(masks['hsv'], min_area=eval_set.min_area,
-                                     split_touching=split_touching).count,
-                'cnn': count_flowers(masks['cnn'], min_area=eval_set.min_area,
-                                     split_touching=split_touching).count,
-                'rgr': rgr_count}
+            for method in ('hsv', 'cnn'):
+                method_counts[method] = count_flowers(masks[method], min_area=eval_set.min_area,
+                                                      split_touching=split_touching).count
             timer.add('counting', time.perf_counter() - start)
             true_counts.append(true_count)
-            for method in METHODS:
+            for method in methods:
                 conf = confusion(masks[method], truth)
                 totals[method] += conf
                 counts[method].append(method_counts[method])
@@ -510,7 +579,7 @@ def evaluate_sets(sets, segmenter_for, hsv_thresholds, tau0, sweep, sweep_images
             if len(overlays) < overlay_count:
                 start = time.perf_counter()
                 overlays.append(_write_overlay(out_dir, eval_set.name, item.name, image, truth,
-                                               masks, tau0))
+                                               masks, tau0, refinements[:1]))
                 timer.add('overlays', time.perf_counter() - start)
         bar.close()
         results[eval_set.name] = {
@@ -518,14 +587,26 @@ def evaluate_sets(sets, segmenter_for, hsv_thresholds, tau0, sweep, sweep_images
             'network_scale': eval_set.network_scale, 'min_area': eval_set.min_area,
             'methods': {METHOD_NAMES[m]: {**_scores(totals[m]), **_conf_dict(totals[m]),
                                           'counts': _count_summary(counts[m], true_counts)}
-                        for m in METHODS},
+                        for m in methods},
             'sweep': {METHOD_NAMES[m]: {f'{t:g}': _scores(sweep_totals[(m, t)]) for t in sweep}
-                      for m in ('cnn', 'rgr')},
+                      for m in sweep_methods},
             'true_counts': true_counts, 'overlays': overlays}
+        if any(m in TAU0_INDEPENDENT for m in refinements):
+            results[eval_set.name]['sweep_tau0_independent'] = [
+                METHOD_NAMES[m] for m in refinements if m in TAU0_INDEPENDENT]
+        if crf_sweep:
+            results[eval_set.name]['crf_sweep'] = {
+                METHOD_NAMES[name]: [
+                    {'bilateral_srgb': srgb, 'bilateral_compat': compat,
+                     **_scores(crf_totals[(name, (srgb, compat))]),
+                     **_conf_dict(crf_totals[(name, (srgb, compat))])}
+                    for srgb, compat in crf_sweep]
+                for name in crf_refinements}
     return results, rows
 
 
-def _write_overlay(out_dir, set_name, item_name, image, truth, masks, tau0):
+def _write_overlay(out_dir, set_name, item_name, image, truth, masks, tau0, refinements=('rgr',)):
+    """Write the strip HSV-based | CNN fg > τ0 | the first of ``refinements`` (if any)."""
     import numpy as np
 
     from flower_seg_ros.tools.overlays import add_caption, downscale, error_overlay
@@ -533,13 +614,17 @@ def _write_overlay(out_dir, set_name, item_name, image, truth, masks, tau0):
 
     # Cyan true positives on AppleB's blue background panel, as in the paper's Fig. 7.
     tp_colour = TP_COLOUR_ON_BLUE if set_name == 'AppleB' else TP_COLOUR
+    captions = [('hsv', 'HSV-based'), ('cnn', f'CNN fg>{tau0:g}')]
+    captions += [(name, METHOD_NAMES[name]) for name in refinements[:1]]
     panels = []
-    for method, caption in (('hsv', 'HSV-based'), ('cnn', f'CNN fg>{tau0:g}'),
-                            ('rgr', 'CNN + RGR')):
+    for method, caption in captions:
         panel = downscale(error_overlay(image, masks[method], truth, tp_colour=tp_colour), 600)
         panels.append(add_caption(panel, f'{item_name}: {caption}'))
     gap = np.full((panels[0].shape[0], 6, 3), 255, np.uint8)
-    strip = np.concatenate([panels[0], gap, panels[1], gap, panels[2]], axis=1)
+    parts = [panels[0]]
+    for panel in panels[1:]:
+        parts += [gap, panel]
+    strip = np.concatenate(parts, axis=1)
     path = Path(out_dir) / f'overlay_{item_name}.png'
     write_small_png(path, strip, max_side=strip.shape[1])
     return path.name
@@ -549,7 +634,10 @@ def _write_overlay(out_dir, set_name, item_name, image, truth, masks, tau0):
 # Outputs
 
 def plot_sweep(results, path, tau0):
-    """Write the Fig. 10-style plot: F1 vs τ0 per dataset (CNN+RGR solid, fg > τ0 dashed)."""
+    """Write the Fig. 10-style plot: F1 vs τ0 per dataset (CNN+RGR solid, fg > τ0 dashed).
+
+    Other refinements get their own marker; a τ0-independent one (DenseCRF) a dotted line.
+    """
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
@@ -559,15 +647,22 @@ def plot_sweep(results, path, tau0):
                'Pear': 'tab:green'}
     for name, res in results.items():
         colour = colours.get(name)
-        for method, style in (('CNN + RGR', '-o'), (METHOD_NAMES['cnn'], '--')):
+        independent = res.get('sweep_tau0_independent', [])
+        # The refinements first, then the thresholded CNN (the legend order of the paper).
+        order = sorted(res['sweep'], key=lambda method: method == METHOD_NAMES['cnn'])
+        for method in order:
             curve = res['sweep'][method]
             taus = sorted(curve, key=float)
             if not taus:
                 continue
-            label = f'{name} {"RGR" if method == "CNN + RGR" else "fg>τ0"}'
+            short = next((label for key, label in REFINEMENT_LABELS.items()
+                          if METHOD_NAMES[key] == method), 'fg>τ0')
+            style = {'CNN + RGR': '-o', METHOD_NAMES['cnn']: '--',
+                     METHOD_NAMES['rgr+densecrf']: '-^'}.get(method, ':s')
             ax.plot([float(t) for t in taus], [100 * curve[t]['f1'] for t in taus], style,
-                    color=colour, label=label, markersize=4,
-                    alpha=1.0 if method == 'CNN + RGR' else 0.6)
+                    color=colour, label=f'{name} {short}' + (
+                        ' (τ0-indep.)' if method in independent else ''),
+                    markersize=4, alpha=0.6 if method == METHOD_NAMES['cnn'] else 1.0)
     ax.axvline(tau0, color='grey', linewidth=0.8, linestyle=':')
     ax.set_xlabel('τ0')
     ax.set_ylabel('F1 (%)')
@@ -592,7 +687,7 @@ def write_outputs(out_dir, info, results, rows, real, real_rows, tau0, sweep, ne
                   negative_rows=None):
     """Write report.md, summary.csv, per_image.csv, tau0_sweep.csv and results.json.
 
-    When measured, also real_photos.csv and real_negatives.csv.
+    When measured, also real_photos.csv, real_negatives.csv and crf_sweep.csv.
     """
     out_dir = Path(out_dir)
     with open(out_dir / 'per_image.csv', 'w', newline='') as stream:
@@ -622,6 +717,18 @@ def write_outputs(out_dir, info, results, rows, real, real_rows, tau0, sweep, ne
                 for tau, s in sorted(curve.items(), key=lambda kv: float(kv[0])):
                     writer.writerow([name, method, tau, res['sweep_images'],
                                      *(f'{s[k]:.4f}' for k in SCORE_KEYS)])
+    if any(res.get('crf_sweep') for res in results.values()):
+        with open(out_dir / 'crf_sweep.csv', 'w', newline='') as stream:
+            writer = csv.writer(stream)
+            writer.writerow(['set', 'method', 'bilateral_srgb', 'bilateral_compat', 'images',
+                             *SCORE_KEYS, 'tp', 'fp', 'fn'])
+            for name, res in results.items():
+                for method, points in res.get('crf_sweep', {}).items():
+                    for point in points:
+                        writer.writerow([name, method, f'{point["bilateral_srgb"]:g}',
+                                         f'{point["bilateral_compat"]:g}', res['sweep_images'],
+                                         *(f'{point[k]:.4f}' for k in SCORE_KEYS),
+                                         point['tp'], point['fp'], point['fn']])
     if real is not None:
         with open(out_dir / 'real_photos.csv', 'w', newline='') as stream:
             writer = csv.DictWriter(stream, fieldnames=list(real_rows[0]))
@@ -640,10 +747,12 @@ def write_outputs(out_dir, info, results, rows, real, real_rows, tau0, sweep, ne
 
 def render_negatives_table(negatives):
     """Return the plain-text false-positive table of the flowerless photographs."""
-    lines = [f'{"source":14s} {"method":16s} {"images":>6s} {"marked":>8s} {"flowers/img":>11s}']
+    width = max([16] + [len(m) for methods in negatives['sources'].values() for m in methods])
+    lines = [f'{"source":14s} {"method":{width}s} {"images":>6s} {"marked":>8s} '
+             f'{"flowers/img":>11s}']
     for source, methods in negatives['sources'].items():
         for method, s in methods.items():
-            lines.append(f'{source:14s} {method:16s} {s["images"]:6d} '
+            lines.append(f'{source:14s} {method:{width}s} {s["images"]:6d} '
                          f'{100 * s["marked_fraction"]:7.2f}% '
                          f'{s["false_flowers_per_image"]:11.2f}')
     return '\n'.join(lines)
@@ -661,8 +770,24 @@ def render_report(info, results, real, tau0, sweep, negatives=None):
     lines += [f'- Data: {info["data_description"]}',
               f'- τ0 = {tau0:g} (τB = {info["tau_b"]:g}, τF = 1.25·τ0), RGR Monte Carlo sets: '
               f'{info["n_sets"]}, RGR seed {info["rgr_seed"]}',
-              f'- HSV-based baseline: {info["hsv_description"]}',
-              '- **Dataset figures are computed from TP/FP/FN summed over all pixels of all '
+              f'- HSV-based baseline: {info["hsv_description"]}']
+    refinements = info.get('refinements', ['rgr'])
+    if refinements != ['rgr']:
+        lines.append('- Refinements compared (`--refinements`): ' + ', '.join(
+            METHOD_NAMES[r] for r in refinements) + ('' if refinements else 'none') +
+            ' (plus the CNN (fg > τ0) row, which is `none`)')
+    uses_crf = bool(info.get('crf_sweep')) or any('densecrf' in r for r in refinements)
+    if info.get('densecrf') and uses_crf:
+        crf = info['densecrf']
+        lines.append(
+            f'- DenseCRF: Gaussian sxy {crf["gaussian_sxy"]:g} / compat '
+            f'{crf["gaussian_compat"]:g}, bilateral sxy {crf["bilateral_sxy"]:g} / srgb '
+            f'{crf["bilateral_srgb"]:g} / compat {crf["bilateral_compat"]:g}, '
+            f'{crf["iterations"]} iterations, work scale {crf["work_scale"]:g}; mask '
+            f'Q_fg > {crf["threshold"]:g} (`DenseCRFParams.threshold`, not τ0' + (
+                '; CNN + RGR + DenseCRF starts from the RGR vote at τ0'
+                if 'rgr+densecrf' in refinements else '') + ')')
+    lines += ['- **Dataset figures are computed from TP/FP/FN summed over all pixels of all '
               'images of a set** (not means of per-image scores); per-image scores are in '
               '`per_image.csv`.', '']
     lines += ["## Segmentation (the paper's Table 4 layout)", '',
@@ -682,21 +807,32 @@ def render_report(info, results, real, tau0, sweep, negatives=None):
                 lines.append(f'| | paper {pname}{where} | ' + ' | '.join(
                     f'{v:.1f}%' for v in paper[pname]) + ' |')
     lines.append('')
-    if any(name in PAPER_TABLE4 for name in results):
-        lines += ['### Targets (issue 3)', '',
-                  '| Dataset | CNN+RGR F1 | paper DeepLab+RGR F1 | ≥ paper | > HSV F1 | '
-                  'RGR ≥ fg>τ0 F1 |', '|---|---:|---:|:-:|:-:|:-:|']
+    if any(name in PAPER_TABLE4 for name in results) and refinements:
+        several = len(refinements) > 1
+        if several:
+            lines += ['### Targets (issue 3)', '',
+                      '| Dataset | Method | F1 | paper DeepLab+RGR F1 | ≥ paper | > HSV F1 | '
+                      '≥ fg>τ0 F1 |', '|---|---|---:|---:|:-:|:-:|:-:|']
+        else:
+            label = REFINEMENT_LABELS[refinements[0]]
+            lines += ['### Targets (issue 3)', '',
+                      f'| Dataset | CNN+{label.replace(" + ", "+")} F1 | paper DeepLab+RGR F1 '
+                      f'| ≥ paper | > HSV F1 | {label} ≥ fg>τ0 F1 |',
+                      '|---|---:|---:|:-:|:-:|:-:|']
         for name, res in results.items():
             m = res['methods']
-            f1 = m['CNN + RGR']['f1']
             paper_f1 = PAPER_TABLE4.get(name, {}).get('DeepLab+RGR', (None, None))[1]
-            ok_paper = '–' if paper_f1 is None else ('yes' if 100 * f1 >= paper_f1 else 'no')
-            ok_hsv = 'yes' if f1 > m['HSV-based']['f1'] else 'no'
-            ok_thr = 'yes' if f1 >= m[METHOD_NAMES['cnn']]['f1'] else 'no'
-            lines.append(f'| {name} | {_pct(f1)} | '
-                         f'{"–" if paper_f1 is None else f"{paper_f1:.1f}%"} | {ok_paper} | '
-                         f'{ok_hsv} (HSV {_pct(m["HSV-based"]["f1"])}) | {ok_thr} '
-                         f'(fg>τ0 {_pct(m[METHOD_NAMES["cnn"]]["f1"])}) |')
+            for refinement in refinements:
+                f1 = m[METHOD_NAMES[refinement]]['f1']
+                ok_paper = '–' if paper_f1 is None else (
+                    'yes' if 100 * f1 >= paper_f1 else 'no')
+                ok_hsv = 'yes' if f1 > m['HSV-based']['f1'] else 'no'
+                ok_thr = 'yes' if f1 >= m[METHOD_NAMES['cnn']]['f1'] else 'no'
+                method = f' {METHOD_NAMES[refinement]} |' if several else ''
+                lines.append(f'| {name} |{method} {_pct(f1)} | '
+                             f'{"–" if paper_f1 is None else f"{paper_f1:.1f}%"} | {ok_paper} | '
+                             f'{ok_hsv} (HSV {_pct(m["HSV-based"]["f1"])}) | {ok_thr} '
+                             f'(fg>τ0 {_pct(m[METHOD_NAMES["cnn"]]["f1"])}) |')
         lines.append('')
     lines += ['## Counting (connected components, min area in pixels as stated)', '',
               'True count = connected components of the ground-truth mask with the same '
@@ -718,20 +854,58 @@ def render_report(info, results, real, tau0, sweep, negatives=None):
         any_res = next(iter(results.values()))
         sweep_text = ', '.join(f'{t:g}' for t in sorted(sweep))
         subset_text = ', '.join(f'{r["sweep_images"]} {n}' for n, r in results.items())
+        refined_names = [METHOD_NAMES[r] for r in refinements]
+        independent = any_res.get('sweep_tau0_independent', [])
+        rerun = ', '.join(['thresholding'] + [
+            REFINEMENT_LABELS[r] for r in refinements if METHOD_NAMES[r] not in independent])
+        rerun = ' and '.join(rerun.rsplit(', ', 1))
         lines += ['## τ0 sweep (Fig. 10)', '',
-                  f'F1 of CNN + RGR (and of plain thresholding fg > τ0) for τ0 in '
+                  f'F1 of {", ".join(refined_names) or "no refinement"} (and of plain '
+                  f'thresholding fg > τ0) for τ0 in '
                   f'{sweep_text}, on the first {subset_text} '
-                  f'images (network scores computed once per image, only thresholding and RGR '
-                  f're-run; τF = 1.25·τ0 throughout).', '', '![τ0 sweep](tau0_sweep.png)', '',
-                  '| Dataset | Method | ' + ' | '.join(
-                      f'τ0={t}' for t in sorted(any_res['sweep']['CNN + RGR'], key=float)) + ' |',
-                  '|---|---|' + '---:|' * len(any_res['sweep']['CNN + RGR'])]
+                  f'images (network scores computed once per image, only {rerun} '
+                  f're-run; τF = 1.25·τ0 throughout).']
+        if independent:
+            lines[-1] += (f' {", ".join(independent)} does not depend on τ0: its mask is '
+                          'Q_fg > `DenseCRFParams.threshold`, so its row repeats one value '
+                          '(marked τ0-independent).')
+        columns = sorted(any_res['sweep'][METHOD_NAMES['cnn']], key=float)
+        lines += ['', '![τ0 sweep](tau0_sweep.png)', '',
+                  '| Dataset | Method | ' + ' | '.join(f'τ0={t}' for t in columns) + ' |',
+                  '|---|---|' + '---:|' * len(columns)]
         for name, res in results.items():
             for method, curve in res['sweep'].items():
-                lines.append(f'| {name} | {method} | ' + ' | '.join(
+                shown = method + (' (τ0-independent)'
+                                  if method in res.get('sweep_tau0_independent', []) else '')
+                lines.append(f'| {name} | {shown} | ' + ' | '.join(
                     _pct(curve[t]['f1']) for t in sorted(curve, key=float)) + ' |')
         lines.append('')
-    lines += ['## Overlays', '', 'Each strip: HSV-based | CNN fg > τ0 | CNN + RGR. Colours as '
+    if any(res.get('crf_sweep') for res in results.values()):
+        crf = info.get('densecrf') or {}
+        subset_text = ', '.join(f'{r["sweep_images"]} {n}' for n, r in results.items())
+        lines += ['## DenseCRF bilateral kernel sweep', '',
+                  'F1 (from summed TP/FP/FN, as above) for each bilateral colour width srgb × '
+                  f'bilateral weight compat, on the first {subset_text} images; the other CRF '
+                  f'weights as in the main table (bilateral sxy {crf.get("bilateral_sxy", 0):g}, '
+                  f'Gaussian sxy {crf.get("gaussian_sxy", 0):g} / compat '
+                  f'{crf.get("gaussian_compat", 0):g}, {crf.get("iterations", 0)} iterations), '
+                  f'τ0 = {tau0:g} for RGR where it is part of the method. All figures in '
+                  '`crf_sweep.csv`.', '']
+        for name, res in results.items():
+            for method, points in res.get('crf_sweep', {}).items():
+                compats = sorted({p['bilateral_compat'] for p in points})
+                srgbs = sorted({p['bilateral_srgb'] for p in points})
+                f1 = {(p['bilateral_srgb'], p['bilateral_compat']): p['f1'] for p in points}
+                lines += [f'{name}, {method} (F1):', '',
+                          '| srgb | ' + ' | '.join(f'compat={c:g}' for c in compats) + ' |',
+                          '|---:|' + '---:|' * len(compats)]
+                for srgb in srgbs:
+                    lines.append(f'| {srgb:g} | ' + ' | '.join(
+                        _pct(f1.get((srgb, c))) for c in compats) + ' |')
+                lines.append('')
+    strip_text = ' | '.join(['HSV-based', 'CNN fg > τ0'] +
+                            [METHOD_NAMES[r] for r in refinements[:1]])
+    lines += ['## Overlays', '', f'Each strip: {strip_text}. Colours as '
               "in the paper's figures: **blue = true positive (cyan on AppleB, whose background "
               "panel is blue, as in the paper's Fig. 7), red = false negative, magenta = false "
               'positive** (downscaled).', '']
@@ -820,6 +994,62 @@ def _model_training_info(path):
     return text if len(text) <= 400 else text[:400] + '…'
 
 
+def crf_params(args):
+    """Return the DenseCRFParams of the ``--crf-*`` options (unset: the class's defaults).
+
+    Raises ValueError naming the option (``--crf-work-scale: ...``) for an out-of-range value.
+    """
+    from flower_seg_ros.core.refinement import DenseCRFParams
+
+    changes = {}
+    for suffix, (field, _, _) in CRF_OPTIONS.items():
+        value = getattr(args, 'crf_' + suffix.replace('-', '_'), None)
+        if value is not None:
+            changes[field] = value
+    try:
+        return DenseCRFParams(**changes)
+    except ValueError as error:
+        name, _, reason = str(error).partition(':')
+        option = next((f'--crf-{suffix}' for suffix, (field, _, _) in CRF_OPTIONS.items()
+                       if field == name), name)
+        raise ValueError(f'{option}:{reason}') from None
+
+
+def crf_sweep_grid(args, base):
+    """Return the ``(bilateral_srgb, bilateral_compat)`` pairs of ``--crf-sweep`` (or ``()``).
+
+    Every pair must make a valid DenseCRFParams with ``base``; else ValueError naming the
+    option (``--crf-sweep-srgb`` or ``--crf-sweep-compat``).
+    """
+    if not args.crf_sweep:
+        return ()
+    grid = []
+    for srgb in args.crf_sweep_srgb:
+        for compat in args.crf_sweep_compat:
+            try:
+                dataclasses.replace(base, bilateral_srgb=srgb, bilateral_compat=compat)
+            except ValueError as error:
+                name, _, reason = str(error).partition(':')
+                option = {'bilateral_srgb': '--crf-sweep-srgb',
+                          'bilateral_compat': '--crf-sweep-compat'}.get(name, name)
+                raise ValueError(f'{option}:{reason}') from None
+            if (srgb, compat) not in grid:
+                grid.append((srgb, compat))
+    return tuple(grid)
+
+
+def _check_pydensecrf():
+    """Raise ValueError with the pip requirement when ``pydensecrf`` cannot be imported."""
+    from flower_seg_ros.core.refinement import PYDENSECRF_REQUIREMENT
+
+    try:
+        import pydensecrf.densecrf  # noqa: F401
+    except ImportError as error:
+        raise ValueError(f'refinements: DenseCRF needs the pip package '
+                         f'{PYDENSECRF_REQUIREMENT} (pip install {PYDENSECRF_REQUIREMENT}): '
+                         f'{error}') from None
+
+
 def run(args):
     import torch
 
@@ -844,7 +1074,12 @@ def run(args):
                              f'{args.hsv_train_images}')
         rgr_changes = {} if args.sets is None else {'n_sets': args.sets}
         rgr_base = dataclasses.replace(RGRParams(), tau0=args.tau0, **rgr_changes)
-        base_config = PipelineConfig()
+        refinements = list(refinement_keys(args.refinements))
+        densecrf = crf_params(args)
+        crf_grid = crf_sweep_grid(args, densecrf)
+        if crf_grid or any('densecrf' in r for r in refinements):
+            _check_pydensecrf()
+        base_config = PipelineConfig(densecrf=densecrf)
         if args.batch_size is not None:
             base_config = dataclasses.replace(base_config, batch_size=args.batch_size)
         if args.portrait_size is not None:
@@ -919,6 +1154,9 @@ def run(args):
                      'reduced images.')
     elif args.scale is not None:
         notes.append(f'Network scale set to {args.scale:g} for every set (--scale).')
+    if 'none' in args.refinements:
+        notes.append('`--refinements none` (plain fg > τ0) is the CNN (fg > τ0) row, reported '
+                     'in every table anyway; it has no row of its own.')
     train_samples = None
     if args.data is not None:
         try:
@@ -949,7 +1187,7 @@ def run(args):
     results, rows = evaluate_sets(sets, segmenter_for, thresholds, args.tau0, args.sweep,
                                   args.sweep_images, rgr_base, args.split_touching,
                                   args.overlays, out_dir, timer, progress, cache,
-                                  f'model={model_sha}')
+                                  f'model={model_sha}', refinements, crf_grid)
     if args.sweep:
         plot_sweep(results, out_dir / 'tau0_sweep.png', args.tau0)
     real, real_rows = None, None
@@ -958,7 +1196,8 @@ def run(args):
             real, real_rows = evaluate_real_photos(
                 args.real_photos, segmenter_for(args.real_scale, min_area),
                 lambda image: apply_hsv(image, thresholds, min(1.0, args.real_scale)),
-                args.tau0, args.real_overlays, out_dir, timer, progress)
+                args.tau0, args.real_overlays, out_dir, timer, progress,
+                refinements=refinements)
         except ValueError as error:
             print(f'flower-seg evaluate: {error}', file=sys.stderr)
             return 2
@@ -968,7 +1207,7 @@ def run(args):
             negatives, negative_rows = evaluate_negatives(
                 args.real_negatives, segmenter_for(args.negatives_scale, min_area),
                 lambda image: apply_hsv(image, thresholds, min(1.0, args.negatives_scale)),
-                args.tau0, out_dir, timer, progress)
+                args.tau0, out_dir, timer, progress, refinements=refinements)
         except ValueError as error:
             print(f'flower-seg evaluate: {error}', file=sys.stderr)
             return 2
@@ -990,7 +1229,8 @@ def run(args):
         'hsv_description': hsv_description, 'hsv_thresholds': str(thresholds),
         'hsv_train_f1': hsv_f1,
         'split_touching': args.split_touching, 'resolution_scale': args.resolution_scale,
-        'notes': notes}
+        'refinements': refinements, 'densecrf': dataclasses.asdict(densecrf),
+        'crf_sweep': [list(point) for point in crf_grid], 'notes': notes}
     if cache.root is not None:
         notes.append(f'Cache {cache.root}: {cache.hits} hits, {cache.misses} misses (rendered '
                      'scenes and network scores; a hit skips rendering or the network, so the '
@@ -1011,9 +1251,11 @@ def run(args):
 
 def render_table(results):
     """Return a plain-text Table 4 for the terminal."""
-    lines = [f'{"set":8s} {"method":16s} {"IoU":>7s} {"F1":>7s} {"recall":>7s} {"prec.":>7s}']
+    width = max([16] + [len(m) for res in results.values() for m in res['methods']])
+    lines = [f'{"set":8s} {"method":{width}s} {"IoU":>7s} {"F1":>7s} {"recall":>7s} '
+             f'{"prec.":>7s}']
     for name, res in results.items():
         for method, m in res['methods'].items():
-            lines.append(f'{name:8s} {method:16s} ' + ' '.join(
+            lines.append(f'{name:8s} {method:{width}s} ' + ' '.join(
                 f'{100 * m[k]:6.1f}%' for k in SCORE_KEYS))
     return '\n'.join(lines)

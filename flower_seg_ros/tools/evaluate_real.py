@@ -5,7 +5,8 @@
 * :func:`evaluate_negatives`: real orchard photographs without any flower, where every marked
   pixel and every counted flower is a false positive.
 
-Both report the HSV baseline, the thresholded CNN and CNN + RGR side by side.
+Both report the HSV baseline, the thresholded CNN and one row per refinement (CNN + RGR by
+default; ``refinements`` adds CNN + DenseCRF and CNN + RGR + DenseCRF) side by side.
 """
 
 from pathlib import Path
@@ -17,8 +18,50 @@ from flower_seg_ros.core.datasets import FRUITCOUNT, REAL_NEGATIVES
 DEFAULT_REAL_PHOTOS = FRUITCOUNT
 DEFAULT_REAL_NEGATIVES = REAL_NEGATIVES / 'val'
 REAL_MIN_COVER = 0.3
+#: The refinements ``flower-seg evaluate --refinements`` accepts (core.refinement.METHODS,
+#: spelled out so that building the command line does not import the refinement code).
+REFINEMENTS = ('rgr', 'densecrf', 'rgr+densecrf', 'none')
+#: Short name of each refinement (``none`` is the thresholded CNN row, ``cnn``).
+REFINEMENT_LABELS = {'rgr': 'RGR', 'densecrf': 'DenseCRF', 'rgr+densecrf': 'RGR + DenseCRF'}
+#: The methods of the default report: HSV baseline, thresholded CNN, CNN + RGR.
 METHODS = ('hsv', 'cnn', 'rgr')
-METHOD_NAMES = {'hsv': 'HSV-based', 'cnn': 'CNN (fg > τ0)', 'rgr': 'CNN + RGR'}
+METHOD_NAMES = {'hsv': 'HSV-based', 'cnn': 'CNN (fg > τ0)',
+                **{key: f'CNN + {label}' for key, label in REFINEMENT_LABELS.items()}}
+
+
+def refinement_keys(refinements=('rgr',)):
+    """Return the refinements that get their own rows, in order, without repeats.
+
+    ``none`` (plain ``S > tau0``) is the thresholded CNN row that is always reported, so it
+    gets no row of its own.
+    """
+    keys = []
+    for name in refinements:
+        if name not in REFINEMENTS:
+            choices = ', '.join(repr(m) for m in REFINEMENTS)
+            raise ValueError(f'refinements: expected one of {choices}, got {name!r}')
+        if name != 'none' and name not in keys:
+            keys.append(name)
+    return tuple(keys)
+
+
+def method_keys(refinements=('rgr',)):
+    """Return the row keys: ``hsv``, ``cnn`` and then each of :func:`refinement_keys`."""
+    return ('hsv', 'cnn', *refinement_keys(refinements))
+
+
+def _refine_all(segmenter, image, scores, refinements, timer, stage):
+    """Refine ``scores`` with every refinement; return ``{key: SegmentationResult}``.
+
+    Each refinement's seconds (refinement + counting) go to ``timer`` under
+    ``'<stage>: <label> + counting'``.
+    """
+    refined = {}
+    for key in refinements:
+        start = time.perf_counter()
+        refined[key] = segmenter.refine(image, scores, rgr=None, refinement=key)
+        timer.add(f'{stage}: {REFINEMENT_LABELS[key]} + counting', time.perf_counter() - start)
+    return refined
 
 
 def labelled_recall(pred, label_masks, min_cover=REAL_MIN_COVER):
@@ -54,21 +97,27 @@ def labelled_recall(pred, label_masks, min_cover=REAL_MIN_COVER):
 
 
 def evaluate_real_photos(folder, segmenter, hsv_mask, tau0, overlay_count, out_dir, timer,
-                         progress=True, held_out_via='via_val.json'):
+                         progress=True, held_out_via='via_val.json', refinements=('rgr',)):
     """Recall on the labelled blossoms of the real photographs (VIA polygons).
 
-    ``hsv_mask(image)`` is the HSV baseline's mask. Besides the totals over every labelled
-    photograph, the summary gives them over the photographs of ``held_out_via`` alone: the
-    training recipe cuts its real blossoms out of the other annotation files only, so these
-    are blossoms no training run has seen.
+    ``hsv_mask(image)`` is the HSV baseline's mask; ``refinements`` (names of
+    :data:`REFINEMENTS`) get one row each, refined with the segmenter's own parameters. The
+    overlays show the first of them (the thresholded CNN when there is none). Besides the
+    totals over every labelled photograph, the summary gives them over the photographs of
+    ``held_out_via`` alone: the training recipe cuts its real blossoms out of the other
+    annotation files only, so these are blossoms no training run has seen.
     """
     import numpy as np
     from tqdm import tqdm
 
+    from flower_seg_ros.core.counting import count_flowers
     from flower_seg_ros.core.datasets import load_image, parse_via, shape_mask
     from flower_seg_ros.tools.overlays import add_caption, detection_overlay, outline
     from flower_seg_ros.tools.overlays import write_small_png
 
+    refinements = refinement_keys(refinements)
+    methods = method_keys(refinements)
+    primary = refinements[0] if refinements else 'cnn'
     folder = Path(folder)
     via_files = sorted(folder.glob('via_*.json'))
     if not via_files:
@@ -80,7 +129,7 @@ def evaluate_real_photos(folder, segmenter, hsv_mask, tau0, overlay_count, out_d
     rows, overlays = [], []
     groups = ('all', 'held_out')
     totals = {(g, m): {'label_pixels': 0, 'hit_pixels': 0, 'labelled': 0, 'detected': 0,
-                       'flower_fraction': []} for g in groups for m in METHODS}
+                       'flower_fraction': []} for g in groups for m in methods}
     names = sorted(name for name, s in shapes.items() if s)
     for name in tqdm(names, desc='real photos', disable=not progress, file=sys.stderr):
         path = folder / name
@@ -88,13 +137,11 @@ def evaluate_real_photos(folder, segmenter, hsv_mask, tau0, overlay_count, out_d
         labels = [shape_mask(s, image.shape) for s in shapes[name]]
         start = time.perf_counter()
         scores = segmenter.score(image)
-        mid = time.perf_counter()
-        refined = segmenter.refine(image, scores, rgr=None)
-        timer.add('real photos: network scores', mid - start)
-        timer.add('real photos: RGR + counting', time.perf_counter() - mid)
-        masks = {'hsv': hsv_mask(image),
-                 'cnn': scores.fg > tau0, 'rgr': np.asarray(refined.mask, bool)}
-        for method in METHODS:
+        timer.add('real photos: network scores', time.perf_counter() - start)
+        refined = _refine_all(segmenter, image, scores, refinements, timer, 'real photos')
+        masks = {'hsv': hsv_mask(image), 'cnn': scores.fg > tau0,
+                 **{key: np.asarray(r.mask, bool) for key, r in refined.items()}}
+        for method in methods:
             stats = labelled_recall(masks[method], labels)
             fraction = float(masks[method].mean())
             for group in groups if name in held_out else groups[:1]:
@@ -108,10 +155,16 @@ def evaluate_real_photos(folder, segmenter, hsv_mask, tau0, overlay_count, out_d
                          'predicted_flower_fraction': f'{fraction:.4f}'})
         if len(overlays) < overlay_count:
             union = np.logical_or.reduce(labels)
-            panel = detection_overlay(image, masks['rgr'],
-                                      [inst.centroid for inst in refined.count.instances])
+            if primary in refined:
+                instances = refined[primary].count.instances
+            else:
+                instances = count_flowers(masks[primary],
+                                          min_area=segmenter.config.min_flower_area).instances
+            panel = detection_overlay(image, masks[primary],
+                                      [inst.centroid for inst in instances])
             outline(panel, union, colour=(0, 255, 0))
-            add_caption(panel, f'{name}: CNN+RGR (yellow), labels (green)')
+            short = METHOD_NAMES[primary].replace(' + ', '+')
+            add_caption(panel, f'{name}: {short} (yellow), labels (green)')
             out = Path(out_dir) / f'real_{Path(name).stem}.png'
             write_small_png(out, panel, max_side=700)
             overlays.append(out.name)
@@ -132,14 +185,15 @@ def evaluate_real_photos(folder, segmenter, hsv_mask, tau0, overlay_count, out_d
 
 
 def evaluate_negatives(folder, segmenter, hsv_mask, tau0, out_dir, timer, progress=True,
-                       overlays_per_source=2):
+                       overlays_per_source=2, refinements=('rgr',)):
     """Measure false positives on flowerless real photographs: every marked pixel is wrong.
 
     ``folder`` holds one sub-folder per source (or the images directly). Per source and
-    method: the marked pixel fraction over all its images, the false flowers per image (the
-    counted flowers of the CNN + RGR result; connected components of at least the pipeline's
-    ``min_flower_area`` for the other two) and the worst image. Unreadable files are skipped
-    and listed. Returns ``(summary, rows)``.
+    method (HSV, thresholded CNN, one row per name of ``refinements``): the marked pixel
+    fraction over all its images, the false flowers per image (the counted flowers of each
+    refinement's result; connected components of at least the pipeline's ``min_flower_area``
+    for the other two) and the worst image of the first refinement (the thresholded CNN when
+    there is none). Unreadable files are skipped and listed. Returns ``(summary, rows)``.
     """
     import numpy as np
     from tqdm import tqdm
@@ -148,6 +202,9 @@ def evaluate_negatives(folder, segmenter, hsv_mask, tau0, out_dir, timer, progre
     from flower_seg_ros.core.datasets import list_images, load_photo
     from flower_seg_ros.tools.overlays import add_caption, error_overlay, write_small_png
 
+    refinements = refinement_keys(refinements)
+    methods = method_keys(refinements)
+    primary = refinements[0] if refinements else 'cnn'
     folder = Path(folder)
     if not folder.is_dir():
         raise ValueError(f'real_negatives: {folder} is not a folder')
@@ -167,15 +224,13 @@ def evaluate_negatives(folder, segmenter, hsv_mask, tau0, out_dir, timer, progre
             continue
         start = time.perf_counter()
         scores = segmenter.score(image)
-        mid = time.perf_counter()
-        refined = segmenter.refine(image, scores, rgr=None)
-        timer.add('real negatives: network scores', mid - start)
-        timer.add('real negatives: RGR + counting', time.perf_counter() - mid)
+        timer.add('real negatives: network scores', time.perf_counter() - start)
+        refined = _refine_all(segmenter, image, scores, refinements, timer, 'real negatives')
         masks = {'hsv': hsv_mask(image), 'cnn': scores.fg > tau0,
-                 'rgr': np.asarray(refined.mask, bool)}
-        for method in METHODS:
+                 **{key: np.asarray(r.mask, bool) for key, r in refined.items()}}
+        for method in methods:
             mask = masks[method]
-            flowers = (refined.count.count if method == 'rgr'
+            flowers = (refined[method].count.count if method in refined
                        else count_flowers(mask, min_area=min_area).count)
             marked = int(np.count_nonzero(mask))
             entry = per.setdefault((source, method), {'pixels': 0, 'marked': 0, 'flowers': 0,
@@ -187,7 +242,7 @@ def evaluate_negatives(folder, segmenter, hsv_mask, tau0, out_dir, timer, progre
             rows.append({'source': source, 'image': path.name, 'method': METHOD_NAMES[method],
                          'marked_fraction': f'{marked / mask.size:.5f}',
                          'false_flowers': flowers})
-            if method == 'rgr' and marked / mask.size > worst.get(source, (-1.0,))[0]:
+            if method == primary and marked / mask.size > worst.get(source, (-1.0,))[0]:
                 worst[source] = (marked / mask.size, path.name, image, mask)
     summary = {}
     for (source, method), e in per.items():
@@ -195,11 +250,12 @@ def evaluate_negatives(folder, segmenter, hsv_mask, tau0, out_dir, timer, progre
             'images': e['images'], 'marked_fraction': e['marked'] / e['pixels'],
             'false_flowers_per_image': e['flowers'] / e['images']}
     overlays = []
+    short = METHOD_NAMES[primary].replace(' + ', '+')
     for source, (fraction, name, image, mask) in sorted(worst.items()):
         if overlays_per_source <= 0:
             break
         panel = error_overlay(image, mask, np.zeros(mask.shape, bool))
-        add_caption(panel, f'{source}/{name}: CNN+RGR marks {100 * fraction:.1f} % (magenta)')
+        add_caption(panel, f'{source}/{name}: {short} marks {100 * fraction:.1f} % (magenta)')
         out = Path(out_dir) / f'negative_{source}_{Path(name).stem}.png'
         write_small_png(out, panel, max_side=500)
         overlays.append(out.name)

@@ -155,7 +155,9 @@ def crf_marginal(image, fg_prob, bg_prob, params, timings=None):
         crf.addPairwiseGaussian(sxy=params.gaussian_sxy * scale, compat=params.gaussian_compat)
     if params.bilateral_compat > 0.0:
         crf.addPairwiseBilateral(sxy=params.bilateral_sxy * scale, srgb=params.bilateral_srgb,
-                                 rgbim=np.ascontiguousarray(image),
+                                 # pydensecrf refuses read-only buffers: require a
+                                 # writable C-contiguous copy when needed
+                                 rgbim=np.require(image, np.uint8, ['C', 'W']),
                                  compat=params.bilateral_compat)
     start = _lap(timings, 'pairwise', start)
     q = np.asarray(crf.inference(params.iterations), np.float32)
