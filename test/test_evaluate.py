@@ -6,7 +6,7 @@ import json
 
 import cv2
 from flower_seg_ros.core.datasets import parse_via, shape_mask
-from flower_seg_ros.tools import evaluate, evaluate_real
+from flower_seg_ros.tools import evaluate, evaluate_real, evaluate_sets
 from flower_seg_ros.tools.evaluate_real import labelled_recall
 import numpy as np
 import pytest
@@ -95,15 +95,15 @@ def _run(argv):
 
 def test_source_hash_follows_the_code(tmp_path):
     (tmp_path / 'a.py').write_text('x = 1\n')
-    first = evaluate.source_hash(tmp_path)
-    assert evaluate.source_hash(tmp_path) == first
+    first = evaluate_sets.source_hash(tmp_path)
+    assert evaluate_sets.source_hash(tmp_path) == first
     (tmp_path / 'a.py').write_text('x = 2\n')
-    assert evaluate.source_hash(tmp_path) != first
+    assert evaluate_sets.source_hash(tmp_path) != first
 
 
 def test_evaluate_tiny_synthetic_set_plumbing(tmp_path, model_path, monkeypatch):
     # Pin the scene-code hash: other engineers may edit the synthetic package mid-test.
-    monkeypatch.setattr(evaluate, 'source_hash', lambda folder: 'pinned')
+    monkeypatch.setattr(evaluate_sets, 'source_hash', lambda folder: 'pinned')
     photos = tmp_path / 'photos'
     photos.mkdir()
     image = np.full((40, 50, 3), (40, 120, 40), np.uint8)
@@ -179,7 +179,7 @@ def _csv_rows(path):
 
 
 def test_evaluate_several_refinements_and_crf_sweep(tmp_path, model_path, monkeypatch):
-    monkeypatch.setattr(evaluate, 'source_hash', lambda folder: 'pinned')
+    monkeypatch.setattr(evaluate_sets, 'source_hash', lambda folder: 'pinned')
     rng = np.random.default_rng(3)
     negatives = tmp_path / 'negatives'
     for source in ('orchard_a', 'orchard_b'):
@@ -319,6 +319,24 @@ def test_evaluation_seeds_are_not_training_seeds():
     bases = [getattr(training, name) for name in dir(training) if name.endswith('_SEED_BASE')]
     assert bases, 'training seed constants not found'
     # Training scenes use base + 1000·seed + i with small i; ours lie far above all of them.
-    lowest = min(evaluate.VAL_SEED_BASE, evaluate.HSV_TRAIN_SEED_BASE)
+    lowest = min(evaluate_sets.VAL_SEED_BASE, evaluate_sets.HSV_TRAIN_SEED_BASE)
     assert all(lowest > base + 1_000_000 for base in bases)
-    assert evaluate.HSV_TRAIN_SEED_BASE - evaluate.VAL_SEED_BASE > 1000 * len(evaluate.SET_SIZES)
+    assert evaluate_sets.HSV_TRAIN_SEED_BASE - evaluate_sets.VAL_SEED_BASE > \
+        1000 * len(evaluate_sets.SET_SIZES)
+
+
+def test_evaluate_modules_import_one_way():
+    import ast
+    from pathlib import Path
+
+    tools = Path(evaluate.__file__).parent
+    helpers = ('evaluate_sets', 'evaluate_report', 'evaluate_real')
+    for name in helpers:
+        imported = set()
+        for node in ast.walk(ast.parse((tools / f'{name}.py').read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module:
+                imported.add(node.module)
+                imported.update(f'{node.module}.{a.name}' for a in node.names)
+            elif isinstance(node, ast.Import):
+                imported.update(a.name for a in node.names)
+        assert 'flower_seg_ros.tools.evaluate' not in imported, name     # never back
