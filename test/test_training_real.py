@@ -187,13 +187,19 @@ def _bank(values):
 
 def test_miner_oversamples_the_tiles_the_network_marks():
     bank = _bank([20, 250, 30, 240])
-    miner = training.HardNegativeMiner(bank, threshold=0.5, floor=0.02)
+    miner = training.HardNegativeMiner(bank, threshold=0.5, hard=0.5)
     record = miner.mine(BrightIsFlower(), step=0)
     assert record['fp_fraction'] == pytest.approx(0.5) and record['tiles_with_fp'] == 2
     assert record['by_source'] == {'a': pytest.approx(0.5), 'b': pytest.approx(0.5)}
-    assert miner.weights[1] > 10 * miner.weights[0] and miner.weights.sum() == pytest.approx(1)
-    draws = [miner.sample(np.random.default_rng(i)) for i in range(300)]
-    assert sum(d in (1, 3) for d in draws) > 250
+    # half uniform (1/8 each), half by false positives (1/4 each for the two bright tiles)
+    np.testing.assert_allclose(miner.weights, [0.125, 0.375, 0.125, 0.375])
+    draws = [miner.sample(np.random.default_rng(i)) for i in range(400)]
+    assert 0.65 < np.mean([d in (1, 3) for d in draws]) < 0.85
+    clean = training.HardNegativeMiner(_bank([10, 20]), threshold=0.5)
+    clean.mine(BrightIsFlower(), step=0)
+    np.testing.assert_allclose(clean.weights, 0.5)         # nothing marked: uniform
+    with pytest.raises(ValueError, match='hard'):
+        training.HardNegativeMiner(bank, hard=1.5)
     restored = training.HardNegativeMiner(bank)
     restored.load_state(json.loads(json.dumps(miner.state())))
     np.testing.assert_allclose(restored.weights, miner.weights)
@@ -213,20 +219,61 @@ def test_mixed_batches_hold_rendered_negative_and_composite_portraits():
     index = training.portrait_index(bank.flowers, size=48)
     negatives = _bank([60, 90, 120, 150])
     cut = training.Cutout(np.full((11, 11, 3), 250, np.uint8), np.ones((11, 11), np.float32))
+    photo = np.full((80, 80, 3), 90, np.uint8)
+    partial = np.full((80, 80), training.IGNORE, np.uint8)
+    partial[30:40, 30:40] = 1
+    labelled = training.SceneBank.from_arrays([photo], [partial])
     batch_fn = training.mixed_batches(bank, index, 8, 0, negatives, [[cut]],
                                       miner=training.HardNegativeMiner(negatives),
-                                      mix=(0.5, 0.25, 0.25), size=48, real_background=1.0,
-                                      background_classes=[0], diameter=(6.0, 10.0))
+                                      mix=(0.25, 0.25, 0.25, 0.25), size=48,
+                                      real_background=1.0, background_classes=[0],
+                                      diameter=(6.0, 10.0), labelled=labelled,
+                                      labelled_scales=(1.0, 1.0))
     x, y = batch_fn(3)
     assert tuple(x.shape) == (8, 3, 48, 48) and tuple(y.shape) == (8, 48, 48)
-    assert (y[4:6] == 0).all()                        # the two real negatives
-    assert all(y[k].sum() > 0 for k in (6, 7))        # blossoms pasted on real tiles
+    assert (y[2:4] == 0).all()                        # the two real negatives
+    assert all(y[k].sum() > 0 for k in (4, 5))        # blossoms pasted on real tiles
+    for k in (6, 7):                                  # partly labelled: polygon or ignored
+        assert set(torch.unique(y[k]).tolist()) == {1, training.IGNORE}
+        assert (y[k] == 1).sum() == 100
     x2, y2 = batch_fn(3)
     assert torch.equal(x, x2) and torch.equal(y, y2)  # replayable per step
     only = training.mixed_batches(bank, index, 4, 0, None, [], size=48)
     assert tuple(only(0)[0].shape) == (4, 3, 48, 48)
     with pytest.raises(ValueError, match='mix'):
-        training.mixed_batches(bank, index, 8, 0, negatives, [[cut]], mix=(1, -1, 0))
+        training.mixed_batches(bank, index, 8, 0, negatives, [[cut]], mix=(1, -1, 0, 0))
+    with pytest.raises(ValueError, match='mix'):
+        training.mixed_batches(bank, index, 8, 0, negatives, [[cut]], mix=(1, 1, 0))
+
+
+def test_ignored_pixels_do_not_count_in_the_loss(tmp_path):
+    import copy
+    torch.manual_seed(0)
+    model = network.build_flower_net(pretrained_encoder=False)
+    before = training.train_mode(copy.deepcopy(model))
+    opt = training.make_optimizer(model, 1e-3, 0.0)
+    x = torch.rand(2, 3, 33, 33)
+    y = torch.full((2, 33, 33), training.IGNORE, dtype=torch.int64)
+    y[:, 10:20, 10:20] = 1
+    losses = training.run_phase('t', model, opt, lambda step: (x, y), 1, 1e-3,
+                                tmp_path / 'c.ckpt', training.Logger(tmp_path, echo=False),
+                                progress=False)
+    with torch.no_grad():
+        logits = before(x)
+    labelled_only = torch.nn.functional.cross_entropy(logits[:, :, 10:20, 10:20],
+                                                      y[:, 10:20, 10:20])
+    assert losses[0] == pytest.approx(float(labelled_only), rel=1e-4)
+
+
+def test_partial_label_bank_marks_polygons_and_ignores_the_rest(tmp_path):
+    image = np.full((100, 100, 3), (40, 100, 40), np.uint8)
+    _write_rgb(tmp_path / 'a.png', image)
+    _via(tmp_path / 'via_train.json', {'a.png': [[(30, 20), (49, 20), (49, 39), (30, 39)]]})
+    bank = training.partial_label_bank(tmp_path, scale=0.5)
+    assert len(bank) == 1 and bank.images[0].shape == (50, 50, 3)
+    target = bank.flowers[0]
+    assert set(np.unique(target)) == {1, training.IGNORE}
+    assert (target == 1).sum() == pytest.approx(100, abs=15)
 
 
 def test_recipe_mixes_real_tiles_and_reports_mining_rounds(tmp_path):
@@ -254,7 +301,7 @@ def test_recipe_mixes_real_tiles_and_reports_mining_rounds(tmp_path):
     report = training.run_recipe(cfg)
     real = report['real_data']
     assert real['negatives']['tiles'] == 4 and len(real['negatives']['skipped']) == 1
-    assert real['real_cutouts']['count'] == 1
+    assert real['real_cutouts']['count'] == 1 and real['labelled_photos']['photos'] == 1
     assert [r['step'] for r in report['mining']] == [0, 2]
     assert all('val_fp_fraction' in r for r in report['mining'])
     assert 'fp_fraction' in report['final_negatives_val']

@@ -63,12 +63,13 @@ def add_arguments(parser):
                              'trained on (default: shared/data/real_negatives/val; "none")')
     parser.add_argument('--cutouts', default='', metavar='DIR',
                         help='folder with via_train.json: its labelled blossoms are pasted onto '
-                             'the real tiles (default: shared/data/real_photos/fruitcount; '
-                             '"none")')
-    parser.add_argument('--mix', type=float, nargs=3, default=(0.375, 0.25, 0.375),
-                        metavar=('RENDERED', 'NEGATIVE', 'COMPOSITE'),
-                        help='batch shares of rendered portraits, real negatives and blossoms '
-                             'on real tiles (default: %(default)s)')
+                             'the real tiles and its photographs trained on (polygons only; '
+                             'default: shared/data/real_photos/fruitcount; "none")')
+    parser.add_argument('--mix', type=float, nargs=4, default=(0.375, 0.125, 0.25, 0.25),
+                        metavar=('RENDERED', 'NEGATIVE', 'COMPOSITE', 'LABELLED'),
+                        help='batch shares of rendered portraits, real negatives, blossoms '
+                             'on real tiles and crops of the --cutouts photographs (their '
+                             'polygons as flower, the rest ignored) (default: %(default)s)')
     parser.add_argument('--mine-every', type=int, default=300,
                         help='steps between hard-negative mining rounds (default: %(default)s)')
     parser.add_argument('--checkpoint-every', type=int, default=50)
@@ -113,7 +114,7 @@ def run(args):
         if args.compare_steps < 0:
             raise ValueError(f'--compare-steps: must be ≥ 0, got {args.compare_steps}')
         if min(args.mix) < 0 or not sum(args.mix) > 0:
-            raise ValueError(f'--mix: expected three non-negative shares, got {args.mix}')
+            raise ValueError(f'--mix: expected four non-negative shares, got {args.mix}')
         if not args.lr > 0:
             raise ValueError(f'--lr: must be positive, got {args.lr}')
         final = None

@@ -26,7 +26,7 @@ from flower_seg_ros.core.training.crops import (
 from flower_seg_ros.core.training.evaluation import (
     evaluate_sets, negative_scores, network_segmenter, score_image)
 from flower_seg_ros.core.training.loop import (
-    Logger, make_optimizer, poly_lr, run_phase, set_trainable, to_batch, train_mode)
+    IGNORE, Logger, make_optimizer, poly_lr, run_phase, set_trainable, to_batch, train_mode)
 from flower_seg_ros.core.training.mining import HardNegativeMiner
 from flower_seg_ros.core.training.recipe import (
     _finetune_steps, finetune_real, FINETUNE_SEED_BASE, fresh_head, PRETRAIN_SEED_BASE,
@@ -35,18 +35,19 @@ from flower_seg_ros.core.training.scenes import (
     APPLEA_NET_SHAPE, default_scale_for, GOPRO_NET_SCALE, read_scene, render_cache,
     scene_net_shape, SceneBank)
 from flower_seg_ros.core.training.sources import (
-    Cutout, fruitcount_cutouts, load_labelled_bank, NegativeBank, synthetic_cutouts)
+    Cutout, fruitcount_cutouts, load_labelled_bank, NegativeBank, partial_label_bank,
+    synthetic_cutouts)
 
 __all__ = [
-    'APPLEA_NET_SHAPE', 'Cutout', 'FINETUNE_SEED_BASE', 'GOPRO_NET_SCALE', 'PRETRAIN_SEED_BASE',
-    'VAL_SEED_BASE', 'HardNegativeMiner', 'Logger',
-    'MIN_FLOWER_PIXELS', 'NegativeBank', 'PORTRAIT_SIZE', 'RecipeConfig', 'SCALES',
-    'SURGERY_KEEP', 'SceneBank', '_finetune_steps', 'augment_photometric',
-    'composite_blossoms', 'default_scale_for', 'evaluate_sets', 'extract_portrait',
-    'finetune_real', 'fresh_head', 'fruitcount_cutouts', 'load_labelled_bank',
-    'make_optimizer', 'mixed_batches', 'negative_scores', 'network_segmenter', 'placement_map',
-    'poly_lr', 'portrait_batches', 'portrait_index', 'pretrain_batches', 'random_crop',
-    'read_scene', 'render_cache', 'replace_background', 'run_phase', 'run_recipe',
-    'scene_net_shape', 'score_image', 'set_trainable', 'synthetic_cutouts', 'tile_statistics',
-    'to_batch', 'train_mode',
+    '_finetune_steps', 'APPLEA_NET_SHAPE', 'augment_photometric', 'composite_blossoms',
+    'Cutout', 'default_scale_for', 'evaluate_sets', 'extract_portrait', 'finetune_real',
+    'FINETUNE_SEED_BASE', 'fresh_head', 'fruitcount_cutouts', 'GOPRO_NET_SCALE',
+    'HardNegativeMiner', 'IGNORE', 'load_labelled_bank', 'Logger', 'make_optimizer',
+    'MIN_FLOWER_PIXELS', 'mixed_batches', 'negative_scores', 'NegativeBank',
+    'network_segmenter', 'partial_label_bank', 'placement_map', 'poly_lr', 'portrait_batches',
+    'portrait_index', 'PORTRAIT_SIZE', 'pretrain_batches', 'PRETRAIN_SEED_BASE', 'random_crop',
+    'read_scene', 'RecipeConfig', 'render_cache', 'replace_background', 'run_phase',
+    'run_recipe', 'SCALES', 'scene_net_shape', 'SceneBank', 'score_image', 'set_trainable',
+    'SURGERY_KEEP', 'synthetic_cutouts', 'tile_statistics', 'to_batch', 'train_mode',
+    'VAL_SEED_BASE',
 ]

@@ -72,12 +72,13 @@ def portrait_batches(bank, index, batch_size, seed, augment=True, scales=SCALES,
 
 
 def mixed_batches(bank, index, batch_size, seed, negatives, cutout_sets, miner=None,
-                  mix=(0.5, 0.25, 0.25), augment=True, scales=SCALES, size=PORTRAIT_SIZE,
+                  mix=(0.5, 0.25, 0.25, 0.0), augment=True, scales=SCALES, size=PORTRAIT_SIZE,
                   phase_id=2, real_background=0.3, background_classes=(), crop_scales=(0.35, 1.6),
-                  diameter=(8.0, 60.0)):
-    """``batch_fn`` mixing rendered portraits, real negatives and blossoms on real tiles.
+                  diameter=(8.0, 60.0), labelled=None, labelled_scales=(0.7, 1.4)):
+    """``batch_fn`` mixing rendered portraits, real negatives, composites and real blossoms.
 
-    Each batch holds, in proportions ``mix`` (rounded, synthetic first):
+    Each batch holds, in proportions ``mix`` (four shares, rounded, rendered portraits taking
+    what rounding leaves):
 
     * portraits of the rendered ``bank`` from the portrait ``index`` (shuffled epochs, as
       :func:`portrait_batches`); with probability ``real_background`` the pixels of the
@@ -86,21 +87,28 @@ def mixed_batches(bank, index, batch_size, seed, negatives, cutout_sets, miner=N
       ``crop_scales``, all background, drawn by ``miner``'s weights when given (hard-negative
       mining), uniformly otherwise;
     * composites: a crop of a real tile with blossoms from one of ``cutout_sets`` (lists of
-      Cutout; one set drawn per composite) pasted by :func:`composite_blossoms`.
+      Cutout; one set drawn per composite) pasted by :func:`composite_blossoms`;
+    * crops of partly labelled real photographs (``labelled``, a SceneBank whose targets hold
+      ``IGNORE`` where nobody labelled), centred on a labelled blossom pixel, at a random
+      scale in ``labelled_scales``.
     """
     from flower_seg_ros.core.training.compositing import composite_blossoms, replace_background
 
     if len(index) == 0:
         raise ValueError('index: no portraits to train on')
-    if len(mix) != 3 or min(mix) < 0 or sum(mix) <= 0:
-        raise ValueError(f'mix: expected three non-negative shares, got {mix}')
+    if len(mix) != 4 or min(mix) < 0 or sum(mix) <= 0:
+        raise ValueError(f'mix: expected four non-negative shares, got {mix}')
     cutout_sets = [list(c) for c in cutout_sets if len(c)]
     shares = np.asarray(mix, np.float64) / float(sum(mix))
     n_neg = int(round(batch_size * shares[1]))
     n_comp = int(round(batch_size * shares[2])) if cutout_sets else 0
-    n_syn = max(0, batch_size - n_neg - n_comp)
+    n_lab = int(round(batch_size * shares[3])) if labelled is not None and len(labelled) else 0
     if negatives is None or not len(negatives):
-        n_syn, n_neg, n_comp = batch_size, 0, 0
+        n_neg, n_comp = 0, 0
+    n_syn = max(0, batch_size - n_neg - n_comp - n_lab)
+    labelled_pixels = [] if not n_lab else [np.flatnonzero(t == 1) for t in labelled.flowers]
+    if n_lab and not any(len(p) for p in labelled_pixels):
+        raise ValueError('labelled: no labelled blossom pixel to centre a crop on')
     n = len(index)
     perms = {}
 
@@ -144,8 +152,16 @@ def mixed_batches(bank, index, batch_size, seed, negatives, cutout_sets, miner=N
             img, tgt = composite_blossoms(tile, cutouts, rng, diameter=diameter)
             images.append(img)
             targets.append(tgt)
+        for _ in range(n_lab):
+            i = int(rng.choice([k for k, p in enumerate(labelled_pixels) if len(p)]))
+            k = labelled_pixels[i][int(rng.integers(len(labelled_pixels[i])))]
+            center = divmod(int(k), labelled.flowers[i].shape[1])
+            img, tgt = random_crop(labelled.images[i], labelled.flowers[i], rng, size,
+                                   scales=labelled_scales, center=center)
+            images.append(img)
+            targets.append(tgt)
         if augment:
-            images = [augment_photometric(img, tgt > 0, rng)
+            images = [augment_photometric(img, tgt == 1, rng)
                       for img, tgt in zip(images, targets)]
         return to_batch(images, targets)
     return batch_fn

@@ -4,7 +4,8 @@
 objects onto a real flowerless tile and returns the image and its flower mask. The blossoms
 are made to belong to the tile rather than to our renderer:
 
-* **where**: in clusters of 2-7 along a line (a branch) centred on canopy pixels; the
+* **where**: in clusters of 2-12 along a line (a branch) centred on canopy pixels (dense bloom
+  is clusters that overlap); the
   placement map (:func:`placement_map`) excludes bright, blue or colourless sky, except for a
   few blossoms per tile that go anywhere (real blossoms do stand against sky gaps);
 * **size**: one diameter per cluster drawn from ``diameter`` (8-60 network px: phone and
@@ -124,7 +125,7 @@ def paste(canvas, mask, cutout, center, diameter, angle, light, rng):
     return bool(landed.any())
 
 
-def composite_blossoms(tile, cutouts, rng, clusters=(1, 4), per_cluster=(2, 7),
+def composite_blossoms(tile, cutouts, rng, clusters=(1, 5), per_cluster=(2, 12),
                        diameter=(8.0, 60.0)):
     """Paste clusters of blossoms onto a uint8 RGB ``tile``; return ``(image, mask uint8)``.
 
@@ -150,7 +151,7 @@ def composite_blossoms(tile, cutouts, rng, clusters=(1, 4), per_cluster=(2, 7),
         theta = rng.uniform(0.0, np.pi)
         direction = np.array([np.sin(theta), np.cos(theta)])
         normal = np.array([direction[1], -direction[0]])
-        length = d0 * rng.uniform(1.5, 4.0)
+        length = d0 * rng.uniform(1.5, 5.0)
         for _ in range(int(rng.integers(per_cluster[0], per_cluster[1] + 1))):
             anywhere = rng.random() < ANYWHERE_FRACTION
             for _attempt in range(4):

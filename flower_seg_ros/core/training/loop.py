@@ -10,6 +10,9 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+#: Target value left out of the loss (pixels of a partly labelled photograph nobody marked).
+IGNORE = 255
+
 
 def poly_lr(base_lr, step, total, power=0.9):
     """Return the paper's polynomial learning rate ``base_lr·(1 − step/total)^power``."""
@@ -130,7 +133,7 @@ def run_phase(name, model, opt, batch_fn, steps, base_lr, ckpt_path, logger, pow
         _set_lr(opt, lr)
         x, y = batch_fn(step)
         logits = model(x)
-        loss = F.cross_entropy(logits, y, weight=weight)
+        loss = F.cross_entropy(logits, y, weight=weight, ignore_index=IGNORE)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()

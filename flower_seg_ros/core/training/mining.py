@@ -1,9 +1,10 @@
 """Hard-negative mining over the flowerless real tiles.
 
 Between fine-tuning phases :class:`HardNegativeMiner` scores every training tile with the
-current network and sets the sampling weight of each tile to ``floor + its false-positive
-fraction``: tiles where the network still sees flowers (soil and stones, sky gaps, nets,
-posts) come back to the batches more often, without forgetting the others. Each round's mean
+current network and draws the negative slots half uniformly, half in proportion to each tile's
+false-positive fraction (``hard``): tiles where the network still sees flowers (soil and
+stones, sky gaps, nets, posts) come back to the batches more often, without the easy ones
+being forgotten or a few pale tiles (which may resemble dense bloom) taking over. Each round's mean
 false-positive fraction is kept in ``history``, so the report shows it falling phase by phase.
 """
 
@@ -14,16 +15,16 @@ import numpy as np
 class HardNegativeMiner:
     """Sampling weights over a :class:`NegativeBank`, renewed by :meth:`mine`."""
 
-    def __init__(self, bank, threshold=0.3, floor=0.02, scale=0.5):
+    def __init__(self, bank, threshold=0.3, hard=0.5, scale=0.5):
         if not len(bank):
             raise ValueError('bank: no negative images to mine')
         if not 0.0 < threshold < 1.0:
             raise ValueError(f'threshold: must lie in (0, 1), got {threshold}')
-        if floor <= 0.0:
-            raise ValueError(f'floor: must be positive, got {floor}')
+        if not 0.0 <= hard <= 1.0:
+            raise ValueError(f'hard: must lie in [0, 1], got {hard}')
         self.bank = bank
         self.threshold = float(threshold)
-        self.floor = float(floor)
+        self.hard = float(hard)
         self.scale = float(scale)
         self.weights = np.full(len(bank), 1.0 / len(bank))
         self.history = []
@@ -32,8 +33,9 @@ class HardNegativeMiner:
         """Score all tiles with ``model``, renew the weights, record and return the round."""
         result = negative_scores(model, self.bank, self.scale, self.threshold)
         fp = result['fp_fraction']
-        weights = self.floor + fp
-        self.weights = weights / weights.sum()
+        uniform = np.full(len(fp), 1.0 / len(fp))
+        self.weights = uniform if fp.sum() <= 0 else (
+            (1.0 - self.hard) * uniform + self.hard * fp / fp.sum())
         top = np.argsort(fp)[::-1][:5]
         record = {'step': int(step), 'fp_fraction': float(fp.mean()),
                   'tiles_with_fp': int(np.count_nonzero(fp > 0)),

@@ -13,8 +13,9 @@ Here (see docs/MODEL_CARD.md), :func:`run_recipe`:
 2. **Surgery**: keeps the leaf and flower rows of the classifier as (background, flower).
 3. **Fine-tunes** on batches that mix (``RecipeConfig.mix``) portraits of 100 synthetic AppleA
    scenes laid out like the real USDA AppleA training masks, flowerless real orchard tiles
-   (pure negatives, drawn by hard-negative mining weights) and composites (blossoms pasted on
-   real tiles); AdamW at 1e-4·(1 − i/N)^0.9. Without real tiles, rendered portraits only.
+   (pure negatives, drawn by hard-negative mining weights), composites (blossoms pasted on
+   real tiles) and crops of real photographs labelled only by blossom polygons (the other
+   pixels ignored); AdamW at 1e-4·(1 − i/N)^0.9. Without real tiles, rendered portraits only.
 
 ``RecipeConfig.init`` continues the fine-tuning from given two-branch weights (no pretraining,
 surgery or fresh-head comparison). :func:`finetune_real` fine-tunes on a user's labelled
@@ -33,12 +34,13 @@ from flower_seg_ros.core.training.batches import (
     mixed_batches, portrait_batches, pretrain_batches)
 from flower_seg_ros.core.training.crops import portrait_index, PORTRAIT_SIZE
 from flower_seg_ros.core.training.evaluation import evaluate_sets, negative_scores
-from flower_seg_ros.core.training.loop import Logger, make_optimizer, run_phase, train_mode
+from flower_seg_ros.core.training.loop import (
+    IGNORE, Logger, make_optimizer, run_phase, train_mode)
 from flower_seg_ros.core.training.mining import HardNegativeMiner
 from flower_seg_ros.core.training.scenes import (
     APPLEA_NET_SHAPE, read_scene, render_cache, scene_net_shape, SceneBank)
 from flower_seg_ros.core.training.sources import (
-    fruitcount_cutouts, load_labelled_bank, NegativeBank, synthetic_cutouts)
+    fruitcount_cutouts, load_labelled_bank, NegativeBank, partial_label_bank, synthetic_cutouts)
 from flower_seg_ros.core.validation import check_int
 import numpy as np
 import torch
@@ -86,8 +88,8 @@ class RecipeConfig:
     init: str = ''                     # two-branch weights to continue fine-tuning from
     negatives: str = ''                # flowerless real tiles ('' default folder, 'none' off)
     negatives_val: str = ''            # tiles only measured, never trained on ('none' off)
-    cutouts: str = ''                  # VIA-labelled real blossoms ('' FruitCount, 'none' off)
-    mix: tuple = (0.375, 0.25, 0.375)  # batch shares: rendered, real negatives, composites
+    cutouts: str = ''                  # VIA-labelled real photos ('' FruitCount, 'none' off)
+    mix: tuple = (0.375, 0.125, 0.25, 0.25)  # rendered, negatives, composites, labelled photos
     mine_every: int = 300              # hard-negative mining round every this many steps
     real_background: float = 0.3       # rendered portraits with real sky and ground pixels
     extra: dict = field(default_factory=dict)
@@ -213,6 +215,7 @@ def run_recipe(cfg, resume=True, final_path=None, logger=None):
         batch_fn = mixed_batches(
             fine_bank, index, cfg.batch_size, cfg.seed, real['negatives'], real['cutout_sets'],
             miner=miner, mix=tuple(cfg.mix), augment=cfg.augment, size=cfg.portrait_size,
+            labelled=real['labelled'],
             real_background=cfg.real_background,
             background_classes=[classes.index('sky'), classes.index('ground')])
     else:
@@ -366,7 +369,7 @@ def _finetune_steps(cfg, ckpt_path, model, batch_fn, val_sets, deadline, logger,
         t = time.time()
         train_mode(probe)
         x, y = batch_fn(step)
-        loss = F.cross_entropy(probe(x), y)
+        loss = F.cross_entropy(probe(x), y, ignore_index=IGNORE)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -401,7 +404,7 @@ def _real_sources(cfg, fine_bank, logger):
     from flower_seg_ros.core import datasets
     negatives_root = _resolve(cfg.negatives, datasets.REAL_NEGATIVES / 'train')
     result = {'negatives': None, 'negatives_val': None, 'cutout_sets': [], 'miner': None,
-              'summary': {'negatives': None}}
+              'labelled': None, 'summary': {'negatives': None}}
     if negatives_root is None:
         logger.line('no real negatives: fine-tuning on rendered portraits only')
         return result
@@ -422,6 +425,11 @@ def _real_sources(cfg, fine_bank, logger):
         cutout_sets.append(real_cuts)
         summary['real_cutouts'] = {'folder': str(cutout_root), 'count': len(real_cuts),
                                    'via_files': ['via_train.json']}
+        labelled = partial_label_bank(cutout_root)
+        result['labelled'] = labelled
+        summary['labelled_photos'] = {'folder': str(cutout_root), 'photos': len(labelled),
+                                      'via_files': ['via_train.json'],
+                                      'labels': 'blossom polygons; every other pixel ignored'}
     synth_cuts = synthetic_cutouts(fine_bank.images, fine_bank.flowers, rng)
     cutout_sets.append(synth_cuts)
     summary['synthetic_cutouts'] = len(synth_cuts)

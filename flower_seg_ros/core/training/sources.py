@@ -6,6 +6,9 @@
 * :class:`Cutout`: one blossom with a soft alpha, cut from a real photograph along a VIA
   polygon (:func:`fruitcount_cutouts`) or from a rendered scene along its flower mask
   (:func:`synthetic_cutouts`).
+* :func:`partial_label_bank`: real photographs whose only labels are blossom polygons (VIA),
+  every other pixel ``IGNORE``: the network learns real blossoms in their real context without
+  being told that the unlabelled blossoms beside them are background.
 * :func:`load_labelled_bank`: a user's labelled photographs at network resolution.
 
 A file that cannot serve (corrupt, grey-scale, CMYK, tiny, a mask of another size) is skipped
@@ -17,6 +20,7 @@ import pathlib
 
 import cv2
 from flower_seg_ros.core import datasets
+from flower_seg_ros.core.training.loop import IGNORE
 from flower_seg_ros.core.training.scenes import default_scale_for, SceneBank
 import numpy as np
 
@@ -126,6 +130,39 @@ def fruitcount_cutouts(folder=datasets.FRUITCOUNT, via_names=('via_train.json',)
             if cut is not None:
                 cutouts.append(cut)
     return cutouts, skipped
+
+
+def partial_label_bank(folder=datasets.FRUITCOUNT, via_names=('via_train.json',), scale=0.5):
+    """Photographs of ``folder`` with their VIA blossom polygons, at network ``scale``.
+
+    Targets: 1 inside a polygon, :data:`IGNORE` everywhere else (sparse labels say nothing
+    about the other pixels). Photographs without a polygon are left out; unreadable ones are
+    listed in the bank's ``skipped``. Returns a :class:`SceneBank` (``flowers`` = targets).
+    """
+    from flower_seg_ros.core.portraits import resize_image
+    folder = pathlib.Path(folder)
+    paths = [folder / name for name in via_names]
+    missing = [str(p) for p in paths if not p.is_file()]
+    if missing:
+        raise ValueError(f'labelled photos: annotation files not found: {", ".join(missing)}')
+    images, targets, skipped = [], [], []
+    for name, regions in sorted(datasets.parse_via(paths).items()):
+        if not regions:
+            continue
+        try:
+            image = datasets.load_photo(folder / name)
+        except ValueError as error:
+            skipped.append((str(folder / name), str(error)))
+            continue
+        labelled = np.logical_or.reduce([datasets.shape_mask(s, image.shape) for s in regions])
+        small = resize_image(image, scale)
+        size = (small.shape[1], small.shape[0])
+        labelled = cv2.resize(labelled.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST)
+        images.append(small)
+        targets.append(np.where(labelled > 0, 1, IGNORE).astype(np.uint8))
+    bank = SceneBank.from_arrays(images, targets)
+    bank.skipped = skipped
+    return bank
 
 
 def synthetic_cutouts(images, flower_masks, rng, limit=400, min_area=25):
