@@ -268,6 +268,10 @@ def test_evaluate_bad_crf_values(tmp_path, model_path, capsys):
                          (['--crf-sweep', '--crf-sweep-compat', '-2'], '--crf-sweep-compat')):
         assert _run(base + argv) == 2
         assert capsys.readouterr().err.startswith(f'flower-seg evaluate: {option}:')
+    # AppleB's network scale 0.5 / resolution scale 0.1 = 5 is out of range: a clear error
+    assert _run(base + ['--species', 'AppleB', '--images', '1', '--resolution-scale', '0.1',
+                        '--cache-dir', str(tmp_path / 'cache')]) == 2
+    assert 'AppleB: network scale 5' in capsys.readouterr().err
     with pytest.raises(SystemExit) as exit_info:            # argparse: unknown refinement
         _run(base + ['--refinements', 'crf'])
     assert exit_info.value.code == 2

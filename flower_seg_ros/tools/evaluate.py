@@ -327,6 +327,13 @@ def run(args):
     except ValueError as error:
         print(f'flower-seg evaluate: {error}', file=sys.stderr)
         return 2
+    for eval_set in sets:
+        if not 0.0 < eval_set.network_scale <= 4.0:
+            print(f'flower-seg evaluate: {eval_set.name}: network scale '
+                  f'{eval_set.network_scale:g} (after --resolution-scale '
+                  f'{args.resolution_scale:g}) is outside (0, 4]; use a larger '
+                  '--resolution-scale or set --scale', file=sys.stderr)
+            return 2
     if args.resolution_scale != 1.0 and args.data is None:
         seen = ('the network sees the same pixels as at native resolution (its scale is '
                 'divided by the same factor)' if args.scale is None else
