@@ -43,32 +43,12 @@ def pretrain_batches(bank, batch_size, crop, seed, augment=True, flower_class=5,
 
 def portrait_batches(bank, index, batch_size, seed, augment=True, scales=SCALES,
                      size=PORTRAIT_SIZE, phase_id=2):
-    """``batch_fn`` for fine-tuning: the portrait ``index`` in shuffled epochs (per seed)."""
-    n = len(index)
-    if n == 0:
-        raise ValueError('index: no portraits to train on')
-    perms = {}
+    """``batch_fn`` for fine-tuning: the portrait ``index`` in shuffled epochs (per seed).
 
-    def order(epoch):
-        if epoch not in perms:
-            perms.clear()
-            perms[epoch] = np.random.default_rng([int(seed), phase_id, 7, epoch]).permutation(n)
-        return perms[epoch]
-
-    def batch_fn(step):
-        rng = _step_rng(seed, phase_id, step)
-        images, targets = [], []
-        for b in range(batch_size):
-            k = step * batch_size + b
-            i, si, y, x, flip, _ = index[order(k // n)[k % n]]
-            img, tgt = extract_portrait(bank.images[i], bank.flowers[i], scales[si], y, x,
-                                        size, flip)
-            if augment:
-                img = augment_photometric(img, tgt > 0, rng)
-            images.append(img)
-            targets.append(tgt)
-        return to_batch(images, targets)
-    return batch_fn
+    Rendered portraits only: :func:`mixed_batches` without real data.
+    """
+    return mixed_batches(bank, index, batch_size, seed, None, [], augment=augment,
+                         scales=scales, size=size, phase_id=phase_id)
 
 
 def mixed_batches(bank, index, batch_size, seed, negatives, cutout_sets, miner=None,

@@ -103,21 +103,18 @@ def _cut(image, mask, origin, margin=3, feather=0.8):
     return Cutout(np.ascontiguousarray(image[y0:y1, x0:x1]), alpha, origin)
 
 
-def fruitcount_cutouts(folder=datasets.FRUITCOUNT, via_names=('via_train.json',)):
-    """Cut the labelled blossoms (VIA polygons) of ``folder`` out of their photographs.
+def _via_photos(folder, via_names, skipped):
+    """Yield ``(name, image, regions)`` of the labelled photographs of VIA files in ``folder``.
 
-    Only the annotation files named in ``via_names`` are used, so the photographs of the
-    others (FruitCount's ``via_val.json``: ``Tree_9_East_a``) stay out of training and measure
-    recall on blossoms the network never saw. Returns ``(cutouts, skipped)``.
+    Photographs without a region are left out; unreadable ones are appended to ``skipped`` as
+    ``(path, reason)``. A missing annotation file raises ValueError.
     """
     folder = pathlib.Path(folder)
     paths = [folder / name for name in via_names]
     missing = [str(p) for p in paths if not p.is_file()]
     if missing:
-        raise ValueError(f'cutouts: annotation files not found: {", ".join(missing)}')
-    shapes = datasets.parse_via(paths)
-    cutouts, skipped = [], []
-    for name, regions in sorted(shapes.items()):
+        raise ValueError(f'via_names: annotation files not found: {", ".join(missing)}')
+    for name, regions in sorted(datasets.parse_via(paths).items()):
         if not regions:
             continue
         try:
@@ -125,6 +122,18 @@ def fruitcount_cutouts(folder=datasets.FRUITCOUNT, via_names=('via_train.json',)
         except ValueError as error:
             skipped.append((str(folder / name), str(error)))
             continue
+        yield name, image, regions
+
+
+def fruitcount_cutouts(folder=datasets.FRUITCOUNT, via_names=('via_train.json',)):
+    """Cut the labelled blossoms (VIA polygons) of ``folder`` out of their photographs.
+
+    Only the annotation files named in ``via_names`` are used, so the photographs of the
+    others (FruitCount's ``via_val.json``: ``Tree_9_East_a``) stay out of training and measure
+    recall on blossoms the network never saw. Returns ``(cutouts, skipped)``.
+    """
+    cutouts, skipped = [], []
+    for name, image, regions in _via_photos(folder, via_names, skipped):
         for k, shape in enumerate(regions):
             cut = _cut(image, datasets.shape_mask(shape, image.shape), f'{name}#{k}')
             if cut is not None:
@@ -140,20 +149,8 @@ def partial_label_bank(folder=datasets.FRUITCOUNT, via_names=('via_train.json',)
     listed in the bank's ``skipped``. Returns a :class:`SceneBank` (``flowers`` = targets).
     """
     from flower_seg_ros.core.portraits import resize_image
-    folder = pathlib.Path(folder)
-    paths = [folder / name for name in via_names]
-    missing = [str(p) for p in paths if not p.is_file()]
-    if missing:
-        raise ValueError(f'labelled photos: annotation files not found: {", ".join(missing)}')
     images, targets, skipped = [], [], []
-    for name, regions in sorted(datasets.parse_via(paths).items()):
-        if not regions:
-            continue
-        try:
-            image = datasets.load_photo(folder / name)
-        except ValueError as error:
-            skipped.append((str(folder / name), str(error)))
-            continue
+    for _, image, regions in _via_photos(folder, via_names, skipped):
         labelled = np.logical_or.reduce([datasets.shape_mask(s, image.shape) for s in regions])
         small = resize_image(image, scale)
         size = (small.shape[1], small.shape[0])
