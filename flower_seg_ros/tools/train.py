@@ -13,6 +13,8 @@ import pathlib
 import sys
 
 HELP = 'train the flower network (synthetic recipe, or fine-tune on labelled photos)'
+# core.network.ENCODERS, spelled out so that building the parser does not import torch
+ENCODER_CHOICES = ('efficientnet-lite0', 'efficientnet-lite2')
 
 
 def add_arguments(parser):
@@ -31,6 +33,10 @@ def add_arguments(parser):
                         help='starting two-branch weights. With --data: default the shipped '
                              'weights. Synthetic recipe: continue fine-tuning from WEIGHTS '
                              '(no pretraining, surgery or fresh-head comparison)')
+    parser.add_argument('--encoder', default=None, choices=ENCODER_CHOICES,
+                        help='synthetic recipe: the encoder to pretrain from ImageNet '
+                             '(default: efficientnet-lite0); --data and --init take the '
+                             "weights' own encoder")
     parser.add_argument('--scale', type=float, default=None,
                         help='with --data: image-to-network scale (default 0.25 for '
                              '≥4000 px wide photos, else 0.5)')
@@ -117,6 +123,9 @@ def run(args):
             raise ValueError(f'--mix: expected four non-negative shares, got {args.mix}')
         if not args.lr > 0:
             raise ValueError(f'--lr: must be positive, got {args.lr}')
+        if args.encoder and (args.data or args.init):
+            raise ValueError('--encoder: only for the synthetic recipe without --init (the '
+                             'starting weights bring their own encoder)')
         final = None
         if args.install:
             final = network.default_model_path()
@@ -144,7 +153,8 @@ def run(args):
                 render_workers=args.render_workers, threads=args.threads,
                 progress=not args.no_progress,
                 deadline=parse_deadline(args.deadline) if args.deadline else 0.0,
-                init=args.init or '', negatives=args.negatives,
+                init=args.init or '', encoder=args.encoder or 'efficientnet-lite0',
+                negatives=args.negatives,
                 negatives_val=args.negatives_val, cutouts=args.cutouts, mix=tuple(args.mix),
                 mine_every=args.mine_every,
                 scene_shape=tuple(args.scene_size) if args.scene_size

@@ -71,7 +71,8 @@ class RecipeConfig:
     finetune_lr: float = 1e-4
     power: float = 0.9
     weight_decay: float = 1e-4
-    freeze_blocks: int = 3             # stem + blocks 0..freeze_blocks-1 stay fixed
+    freeze_blocks: int = None          # stem + blocks < n fixed (None: stride-4 end, 3 / 4)
+    encoder: str = 'efficientnet-lite0'  # pretraining's encoder (cfg.init brings its own)
     compare_steps: int = 50            # surgery vs fresh two-class head after this many steps
     val_scenes: int = 4                # per validation species (AppleA, Peach)
     eval_every: int = 250
@@ -117,6 +118,13 @@ def _scene_jobs(cfg, root):
     return pre, fine, val
 
 
+def _freeze_blocks(freeze_blocks, model):
+    """``freeze_blocks``, or for None the end of ``model``'s stride-4 stage."""
+    if freeze_blocks is None:
+        return net_mod.stride4_end(model.arch['encoder'])
+    return freeze_blocks
+
+
 def fresh_head(model, seed):
     """Copy of ``model`` (two classes) with the classifier re-initialised (no surgery)."""
     new = net_mod.FlowerNet(num_classes=2, **model.arch)
@@ -137,6 +145,7 @@ def run_recipe(cfg, resume=True, final_path=None, logger=None):
     ``flower_net.pt`` (the two-branch result, also copied to ``final_path`` if given),
     ``report.json`` with losses, timings and sanity F1s. Returns the report dict.
     """
+    net_mod.encoder_spec(cfg.encoder)  # an unknown encoder fails before any rendering
     out = pathlib.Path(cfg.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     logger = logger or Logger(out, echo=not cfg.progress)
@@ -180,9 +189,10 @@ def run_recipe(cfg, resume=True, final_path=None, logger=None):
         else:
             bank = SceneBank([j[4] for j in pre_jobs])
             pre_model = net_mod.build_flower_net(num_classes=len(SCENE_CLASSES),
-                                                 class_names=SCENE_CLASSES)
+                                                 class_names=SCENE_CLASSES, encoder=cfg.encoder)
             opt = make_optimizer(pre_model, cfg.pretrain_lr, cfg.weight_decay,
-                                 cfg.encoder_lr_factor, cfg.freeze_blocks)
+                                 cfg.encoder_lr_factor,
+                                 _freeze_blocks(cfg.freeze_blocks, pre_model))
             t = time.time()
             losses = run_phase('pretrain', pre_model, opt,
                                pretrain_batches(bank, cfg.batch_size, cfg.pretrain_crop, cfg.seed,
@@ -229,8 +239,8 @@ def run_recipe(cfg, resume=True, final_path=None, logger=None):
             model = init_model
         else:
             model = net_mod.surgery(pre_model, SURGERY_KEEP)
-        opt = make_optimizer(model, cfg.finetune_lr, cfg.weight_decay, 1.0, cfg.freeze_blocks,
-                             cfg.classifier_lr_factor)
+        opt = make_optimizer(model, cfg.finetune_lr, cfg.weight_decay, 1.0,
+                             _freeze_blocks(cfg.freeze_blocks, model), cfg.classifier_lr_factor)
         evals = report.setdefault('finetune_evals', {})
         steps = _finetune_steps(cfg, out / 'finetune.ckpt', model, batch_fn, val_sets,
                                 deadline, logger, resume,
@@ -324,8 +334,8 @@ def run_recipe(cfg, resume=True, final_path=None, logger=None):
     if pre_model is not None and cfg.compare_steps > 0 and 'fresh' not in compare \
             and not late and 'surgery' in compare:
         fresh = fresh_head(net_mod.surgery(pre_model, SURGERY_KEEP), cfg.seed)
-        opt = make_optimizer(fresh, cfg.finetune_lr, cfg.weight_decay, 1.0, cfg.freeze_blocks,
-                             cfg.classifier_lr_factor)
+        opt = make_optimizer(fresh, cfg.finetune_lr, cfg.weight_decay, 1.0,
+                             _freeze_blocks(cfg.freeze_blocks, fresh), cfg.classifier_lr_factor)
         losses = run_phase('fresh-head', fresh, opt, batch_fn, steps,
                            cfg.finetune_lr, out / 'fresh.ckpt', logger, cfg.power,
                            cfg.checkpoint_every, resume, stop_at=cfg.compare_steps,
@@ -363,7 +373,8 @@ def _finetune_steps(cfg, ckpt_path, model, batch_fn, val_sets, deadline, logger,
         return cfg.finetune_steps
     import copy
     probe = copy.deepcopy(model)
-    opt = make_optimizer(probe, cfg.finetune_lr, cfg.weight_decay, 1.0, cfg.freeze_blocks)
+    opt = make_optimizer(probe, cfg.finetune_lr, cfg.weight_decay, 1.0,
+                         _freeze_blocks(cfg.freeze_blocks, probe))
     times = []
     for step in range(6):
         t = time.time()
@@ -467,13 +478,15 @@ def _mean_activations(model, val_sets):
 
 
 def finetune_real(samples, out_dir, init=None, steps=500, batch_size=8, lr=1e-4, power=0.9,
-                  seed=0, scale=None, augment=True, freeze_blocks=3, checkpoint_every=50,
+                  seed=0, scale=None, augment=True, freeze_blocks=None, checkpoint_every=50,
                   resume=True, progress=True, final_path=None, weight_decay=1e-4,
                   classifier_lr_factor=10.0):
     """Fine-tune a two-branch network (``init``: a weights file, default the shipped one).
 
     Uses the portrait recipe (five scales, mirrored flower portraits, polynomial LR) on the
-    given labelled samples. Returns a report dict; the result is ``out_dir/flower_net.pt``.
+    given labelled samples. ``freeze_blocks`` None freezes the stem and the blocks up to the
+    end of the encoder's stride-4 stage (Lite0 3, Lite2 4). Returns a report dict; the result
+    is ``out_dir/flower_net.pt``.
     """
     steps = check_int(steps, 'steps', 1)
     batch_size = check_int(batch_size, 'batch_size', 1)
@@ -486,7 +499,8 @@ def finetune_real(samples, out_dir, init=None, steps=500, batch_size=8, lr=1e-4,
     for path, reason in bank.skipped:
         logger.line(f'skipped {path}: {reason}')
     index = portrait_index(bank.flowers)
-    opt = make_optimizer(model, lr, weight_decay, 1.0, freeze_blocks, classifier_lr_factor)
+    opt = make_optimizer(model, lr, weight_decay, 1.0, _freeze_blocks(freeze_blocks, model),
+                         classifier_lr_factor)
     t = time.time()
     losses = run_phase('finetune-real', model, opt,
                        portrait_batches(bank, index, batch_size, seed, augment),
