@@ -265,15 +265,24 @@ def test_ignored_pixels_do_not_count_in_the_loss(tmp_path):
     assert losses[0] == pytest.approx(float(labelled_only), rel=1e-4)
 
 
-def test_partial_label_bank_marks_polygons_and_ignores_the_rest(tmp_path):
+def test_partial_label_bank_marks_polygons_sure_background_and_ignores_the_rest(tmp_path):
     image = np.full((100, 100, 3), (40, 100, 40), np.uint8)
+    image[80:, :] = 20                                   # dark: never a petal
     _write_rgb(tmp_path / 'a.png', image)
     _via(tmp_path / 'via_train.json', {'a.png': [[(30, 20), (49, 20), (49, 39), (30, 39)]]})
     bank = training.partial_label_bank(tmp_path, scale=0.5)
     assert len(bank) == 1 and bank.images[0].shape == (50, 50, 3)
     target = bank.flowers[0]
-    assert set(np.unique(target)) == {1, training.IGNORE}
     assert (target == 1).sum() == pytest.approx(100, abs=15)
+    assert (target[41:] == 0).all() and (target[:38] != 0).all()   # only the dark rows
+    # a teacher's confident background counts too, but never near a polygon
+    left_is_background = lambda small: np.where(np.arange(50) < 10, 0.0, 0.9)[None].repeat(50, 0)  # noqa: E731, E501
+    taught = training.partial_label_bank(tmp_path, scale=0.5, teacher=left_is_background)
+    target = taught.flowers[0]
+    assert (target[30:38, :10] == 0).all() and (target[30:38, 10:] != 0).all()
+    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (13, 13))       # within 6 px
+    near = cv2.dilate((target == 1).astype(np.uint8), disc) > 0
+    assert not (near & (target == 0)).any()
 
 
 def test_recipe_mixes_real_tiles_and_reports_mining_rounds(tmp_path):

@@ -69,13 +69,14 @@ def add_arguments(parser):
                              'trained on (default: shared/data/real_negatives/val; "none")')
     parser.add_argument('--cutouts', default='', metavar='DIR',
                         help='folder with via_train.json: its labelled blossoms are pasted onto '
-                             'the real tiles and its photographs trained on (polygons only; '
+                             'the real tiles and its photographs trained on (polygons as flower; '
                              'default: shared/data/real_photos/fruitcount; "none")')
-    parser.add_argument('--mix', type=float, nargs=4, default=(0.375, 0.125, 0.25, 0.25),
+    parser.add_argument('--mix', type=float, nargs=4, default=(0.375, 0.25, 0.25, 0.125),
                         metavar=('RENDERED', 'NEGATIVE', 'COMPOSITE', 'LABELLED'),
                         help='batch shares of rendered portraits, real negatives, blossoms '
                              'on real tiles and crops of the --cutouts photographs (their '
-                             'polygons as flower, the rest ignored) (default: %(default)s)')
+                             'polygons as flower, sure background as background, the rest '
+                             'ignored) (default: %(default)s)')
     parser.add_argument('--mine-every', type=int, default=300,
                         help='steps between hard-negative mining rounds (default: %(default)s)')
     parser.add_argument('--checkpoint-every', type=int, default=50)

@@ -33,7 +33,8 @@ from flower_seg_ros.core import network as net_mod
 from flower_seg_ros.core.training.batches import (
     mixed_batches, portrait_batches, pretrain_batches)
 from flower_seg_ros.core.training.crops import portrait_index, PORTRAIT_SIZE
-from flower_seg_ros.core.training.evaluation import evaluate_sets, negative_scores
+from flower_seg_ros.core.training.evaluation import (
+    evaluate_sets, negative_scores, network_segmenter)
 from flower_seg_ros.core.training.loop import (
     IGNORE, Logger, make_optimizer, run_phase, train_mode)
 from flower_seg_ros.core.training.mining import HardNegativeMiner
@@ -90,7 +91,7 @@ class RecipeConfig:
     negatives: str = ''                # flowerless real tiles ('' default folder, 'none' off)
     negatives_val: str = ''            # tiles only measured, never trained on ('none' off)
     cutouts: str = ''                  # VIA-labelled real photos ('' FruitCount, 'none' off)
-    mix: tuple = (0.375, 0.125, 0.25, 0.25)  # rendered, negatives, composites, labelled photos
+    mix: tuple = (0.375, 0.25, 0.25, 0.125)  # rendered, negatives, composites, labelled photos
     mine_every: int = 300              # hard-negative mining round every this many steps
     real_background: float = 0.3       # rendered portraits with real sky and ground pixels
     extra: dict = field(default_factory=dict)
@@ -436,11 +437,22 @@ def _real_sources(cfg, fine_bank, logger):
         cutout_sets.append(real_cuts)
         summary['real_cutouts'] = {'folder': str(cutout_root), 'count': len(real_cuts),
                                    'via_files': ['via_train.json']}
-        labelled = partial_label_bank(cutout_root)
+        teacher_path = cfg.init or (net_mod.default_model_path()
+                                    if net_mod.default_model_path().is_file() else None)
+        teacher = None
+        if teacher_path:
+            segmenter = network_segmenter(net_mod.load_flower_net(teacher_path))
+            teacher = lambda image: segmenter.score(image).fg  # noqa: E731
+        labelled = partial_label_bank(cutout_root, teacher=teacher)
+        fractions = [float(np.mean(t == 0)) for t in labelled.flowers]
         result['labelled'] = labelled
         summary['labelled_photos'] = {'folder': str(cutout_root), 'photos': len(labelled),
                                       'via_files': ['via_train.json'],
-                                      'labels': 'blossom polygons; every other pixel ignored'}
+                                      'labels': 'blossom polygons = flower; dark pixels and '
+                                                'pixels the teacher scores < 0.05, > 8 px from '
+                                                'a polygon = background; the rest ignored',
+                                      'teacher': str(teacher_path),
+                                      'background_fraction': fractions}
     synth_cuts = synthetic_cutouts(fine_bank.images, fine_bank.flowers, rng)
     cutout_sets.append(synth_cuts)
     summary['synthetic_cutouts'] = len(synth_cuts)

@@ -141,12 +141,18 @@ def fruitcount_cutouts(folder=datasets.FRUITCOUNT, via_names=('via_train.json',)
     return cutouts, skipped
 
 
-def partial_label_bank(folder=datasets.FRUITCOUNT, via_names=('via_train.json',), scale=0.5):
+def partial_label_bank(folder=datasets.FRUITCOUNT, via_names=('via_train.json',), scale=0.5,
+                       teacher=None, margin=8, dark=0.3, teacher_below=0.05):
     """Photographs of ``folder`` with their VIA blossom polygons, at network ``scale``.
 
-    Targets: 1 inside a polygon, :data:`IGNORE` everywhere else (sparse labels say nothing
-    about the other pixels). Photographs without a polygon are left out; unreadable ones are
-    listed in the bank's ``skipped``. Returns a :class:`SceneBank` (``flowers`` = targets).
+    Targets: 1 inside a polygon; 0 (background) for pixels farther than ``margin`` network
+    pixels from every polygon that are dark (HSV value < ``dark``: petals never are) or that
+    ``teacher`` (a callable giving the flower probability of an image, e.g. the weights being
+    continued) scores below ``teacher_below``; :data:`IGNORE` everywhere else, because sparse
+    labels leave many visible blossoms unmarked. Without any background the network learns
+    that every pixel of such a photograph is flower. Photographs without a polygon are left
+    out; unreadable ones are listed in the bank's ``skipped``. Returns a :class:`SceneBank`
+    (``flowers`` = targets).
     """
     from flower_seg_ros.core.portraits import resize_image
     images, targets, skipped = [], [], []
@@ -155,8 +161,14 @@ def partial_label_bank(folder=datasets.FRUITCOUNT, via_names=('via_train.json',)
         small = resize_image(image, scale)
         size = (small.shape[1], small.shape[0])
         labelled = cv2.resize(labelled.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST)
+        target = np.where(labelled > 0, 1, IGNORE).astype(np.uint8)
+        far = cv2.distanceTransform((labelled == 0).astype(np.uint8), cv2.DIST_L2, 3) > margin
+        sure = cv2.cvtColor(small, cv2.COLOR_RGB2HSV)[..., 2] < dark * 255
+        if teacher is not None:
+            sure |= np.asarray(teacher(small)) < teacher_below
+        target[far & sure] = 0
         images.append(small)
-        targets.append(np.where(labelled > 0, 1, IGNORE).astype(np.uint8))
+        targets.append(target)
     bank = SceneBank.from_arrays(images, targets)
     bank.skipped = skipped
     return bank
