@@ -208,6 +208,38 @@ def test_miner_oversamples_the_tiles_the_network_marks():
         training.HardNegativeMiner(_bank([1, 2])).load_state(miner.state())
 
 
+class BrightnessClassifier(torch.nn.Module):
+    """m_B = 0, m_F = (mean normalised input) + bias: a known, monotone flower score."""
+
+    num_classes = 2
+
+    def __init__(self):
+        super().__init__()
+        self.classifier = torch.nn.Conv2d(1, 2, 1)
+        with torch.no_grad():
+            self.classifier.weight[:] = torch.tensor([0.0, 1.0]).view(2, 1, 1, 1)
+            self.classifier.bias[:] = 0.0
+
+    def forward(self, x):
+        return self.classifier(x.mean(dim=1, keepdim=True))
+
+
+def test_calibration_lets_the_target_fraction_of_flowerless_pixels_pass_tau0():
+    ramp = np.tile(np.linspace(0, 255, 64, dtype=np.float32), (64, 1))
+    bank = training.NegativeBank(images=[np.repeat(ramp[..., None], 3, 2).astype(np.uint8)] * 2,
+                                 sources=['a', 'b'], paths=['r0.png', 'r1.png'])
+    model = BrightnessClassifier()
+    result = training.calibrate_flower_bias(model, bank, target_fp=0.1, tau0=0.3, stride=1)
+    assert result['fp_before'] > 0.3                      # brighter half of the ramp passes
+    assert result['fp_after'] == pytest.approx(0.1, abs=0.03)
+    assert result['bias'] < 0 and float(model.classifier.bias[1].detach()) == pytest.approx(
+        result['bias'])
+    fg = training.network_segmenter(model, scale=0.5).score(bank.images[0]).fg
+    assert np.mean(fg > 0.3) == pytest.approx(0.1, abs=0.04)   # the pipeline sees it too
+    with pytest.raises(ValueError, match='target_fp'):
+        training.calibrate_flower_bias(model, bank, target_fp=0.0)
+
+
 def test_mixed_batches_hold_rendered_negative_and_composite_portraits():
     rng = np.random.default_rng(0)
     images = [rng.integers(0, 255, (96, 128, 3), dtype=np.uint8) for _ in range(2)]
@@ -314,8 +346,14 @@ def test_recipe_mixes_real_tiles_and_reports_mining_rounds(tmp_path):
     assert [r['step'] for r in report['mining']] == [0, 2]
     assert all('val_fp_fraction' in r for r in report['mining'])
     assert 'fp_fraction' in report['final_negatives_val']
+    assert report['calibration']['images'] == 4 and 'bias' in report['calibration']
     info = network.load_flower_net(tmp_path / 'run' / 'flower_net.pt').training_info
     assert 'real flowerless tiles' in info['recipe'] and info['real_data']['negatives']
+    assert info['calibration'] == report['calibration']
+    again = training.run_recipe(cfg)                      # resumed: calibrated once only
+    assert again['calibration'] == report['calibration']
+    assert network.load_flower_net(tmp_path / 'run' / 'flower_net.pt').training_info[
+        'calibration'] == report['calibration']
     bad = training.RecipeConfig(**{**cfg.__dict__, 'out_dir': str(tmp_path / 'r2'),
                                    'negatives_val': str(root)})
     with pytest.raises(ValueError, match='training folder itself'):

@@ -77,6 +77,10 @@ def add_arguments(parser):
                              'on real tiles and crops of the --cutouts photographs (their '
                              'polygons as flower, sure background as background, the rest '
                              'ignored) (default: %(default)s)')
+    parser.add_argument('--calibrate-fp', type=float, default=0.004, metavar='F',
+                        help='after fine-tuning with real tiles, shift the flower score so that '
+                             'this fraction of the flowerless training pixels passes tau0 0.3 '
+                             '(0: no calibration; default: %(default)s)')
     parser.add_argument('--mine-every', type=int, default=300,
                         help='steps between hard-negative mining rounds (default: %(default)s)')
     parser.add_argument('--checkpoint-every', type=int, default=50)
@@ -122,6 +126,8 @@ def run(args):
             raise ValueError(f'--compare-steps: must be ≥ 0, got {args.compare_steps}')
         if min(args.mix) < 0 or not sum(args.mix) > 0:
             raise ValueError(f'--mix: expected four non-negative shares, got {args.mix}')
+        if not 0.0 <= args.calibrate_fp < 1.0:
+            raise ValueError(f'--calibrate-fp: must lie in [0, 1), got {args.calibrate_fp}')
         if not args.lr > 0:
             raise ValueError(f'--lr: must be positive, got {args.lr}')
         if args.encoder and (args.data or args.init):
@@ -157,13 +163,14 @@ def run(args):
                 init=args.init or '', encoder=args.encoder or 'efficientnet-lite0',
                 negatives=args.negatives,
                 negatives_val=args.negatives_val, cutouts=args.cutouts, mix=tuple(args.mix),
-                mine_every=args.mine_every,
+                mine_every=args.mine_every, calibrate_fp=args.calibrate_fp,
                 scene_shape=tuple(args.scene_size) if args.scene_size
                 else training.APPLEA_NET_SHAPE)
             report = training.run_recipe(cfg, resume=not args.no_resume, final_path=final)
             if args.install and args.output:
                 network.default_model_path().write_bytes(pathlib.Path(args.output).read_bytes())
-            report = {k: report[k] for k in ('timings', 'final_eval', 'final_negatives_val',
+            report = {k: report[k] for k in ('timings', 'calibration', 'final_eval',
+                                             'final_negatives_val',
                                              'mining', 'compare') if k in report}
     except (ValueError, network.ModelFileError) as exc:
         print(f'flower-seg train: error: {exc}', file=sys.stderr)

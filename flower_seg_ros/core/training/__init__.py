@@ -24,7 +24,7 @@ from flower_seg_ros.core.training.compositing import (
 from flower_seg_ros.core.training.crops import (
     extract_portrait, MIN_FLOWER_PIXELS, portrait_index, PORTRAIT_SIZE, random_crop, SCALES)
 from flower_seg_ros.core.training.evaluation import (
-    evaluate_sets, negative_scores, network_segmenter, score_image)
+    calibrate_flower_bias, evaluate_sets, negative_scores, network_segmenter, score_image)
 from flower_seg_ros.core.training.loop import (
     IGNORE, Logger, make_optimizer, poly_lr, run_phase, set_trainable, to_batch, train_mode)
 from flower_seg_ros.core.training.mining import HardNegativeMiner
@@ -39,11 +39,11 @@ from flower_seg_ros.core.training.sources import (
     synthetic_cutouts)
 
 __all__ = [
-    '_finetune_steps', 'APPLEA_NET_SHAPE', 'augment_photometric', 'composite_blossoms',
+    'APPLEA_NET_SHAPE', 'augment_photometric', 'calibrate_flower_bias', 'composite_blossoms',
     'Cutout', 'default_scale_for', 'evaluate_sets', 'extract_portrait', 'finetune_real',
-    'FINETUNE_SEED_BASE', 'fresh_head', 'fruitcount_cutouts', 'GOPRO_NET_SCALE',
-    'HardNegativeMiner', 'IGNORE', 'load_labelled_bank', 'Logger', 'make_optimizer',
-    'MIN_FLOWER_PIXELS', 'mixed_batches', 'negative_scores', 'NegativeBank',
+    'FINETUNE_SEED_BASE', '_finetune_steps', 'fresh_head', 'fruitcount_cutouts',
+    'GOPRO_NET_SCALE', 'HardNegativeMiner', 'IGNORE', 'load_labelled_bank', 'Logger',
+    'make_optimizer', 'MIN_FLOWER_PIXELS', 'mixed_batches', 'negative_scores', 'NegativeBank',
     'network_segmenter', 'partial_label_bank', 'placement_map', 'poly_lr', 'portrait_batches',
     'portrait_index', 'PORTRAIT_SIZE', 'pretrain_batches', 'PRETRAIN_SEED_BASE', 'random_crop',
     'read_scene', 'RecipeConfig', 'render_cache', 'replace_background', 'run_phase',

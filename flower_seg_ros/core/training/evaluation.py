@@ -71,3 +71,34 @@ def negative_scores(model, bank, scale=0.5, threshold=0.3, batch_size=8):
     by_source = {s: float(fractions[[k for k, src in enumerate(bank.sources) if src == s]].mean())
                  for s in bank.source_names()}
     return {'fp_fraction': fractions, 'max_score': np.asarray(maxima), 'by_source': by_source}
+
+
+def calibrate_flower_bias(model, bank, target_fp, tau0=0.3, scale=0.5, stride=2,
+                          limit=6.0):
+    """Shift the flower score m_F so that ``target_fp`` of flowerless pixels pass ``tau0``.
+
+    Every image of ``bank`` (a NegativeBank of real photographs without flowers) is scored at
+    ``scale``; ``d = m_F - m_B`` is sampled every ``stride`` pixels. The bias ``b`` with
+    ``P(d + b > logit(tau0)) = target_fp`` is added to the flower row of ``model``'s
+    classifier (in place), which moves every threshold of the pipeline (``tau0``, ``tau_F``,
+    ``tau_B``) together, as a recalibration of Eq. 2 would. ``b`` is clipped to
+    ``[-limit, limit]``. Returns a dict with the bias and the false-positive fractions at
+    ``tau0`` before and after.
+    """
+    if not 0.0 < target_fp < 1.0:
+        raise ValueError(f'target_fp: must lie in (0, 1), got {target_fp}')
+    was_training = model.training
+    segmenter = network_segmenter(model, scale=scale)
+    samples = []
+    for image in bank.images:
+        maps = segmenter.score(image)
+        samples.append((maps.m_f - maps.m_b)[::stride, ::stride].ravel())
+    d = np.concatenate(samples)
+    edge = float(np.log(tau0 / (1.0 - tau0)))
+    bias = float(np.clip(edge - np.quantile(d, 1.0 - target_fp), -limit, limit))
+    with torch.no_grad():
+        model.classifier.bias[1] += bias
+    model.train(was_training)
+    return {'bias': bias, 'target_fp': float(target_fp), 'tau0': float(tau0),
+            'scale': float(scale), 'images': len(bank.images),
+            'fp_before': float(np.mean(d > edge)), 'fp_after': float(np.mean(d + bias > edge))}

@@ -17,6 +17,11 @@ Here (see docs/MODEL_CARD.md), :func:`run_recipe`:
    real tiles) and crops of real photographs labelled only by blossom polygons (the other
    pixels ignored); AdamW at 1e-4·(1 − i/N)^0.9. Without real tiles, rendered portraits only.
 
+4. **Calibrates** (with real tiles): adds the bias to the flower score that lets
+   ``RecipeConfig.calibrate_fp`` of the flowerless training pixels pass τ0 = 0.3
+   (:func:`~flower_seg_ros.core.training.evaluation.calibrate_flower_bias`): the real data
+   make the network cautious, and the node's thresholds should keep their meaning.
+
 ``RecipeConfig.init`` continues the fine-tuning from given two-branch weights (no pretraining,
 surgery or fresh-head comparison). :func:`finetune_real` fine-tunes on a user's labelled
 photographs. Everything checkpoints, so a run resumes where it stopped.
@@ -34,7 +39,7 @@ from flower_seg_ros.core.training.batches import (
     mixed_batches, portrait_batches, pretrain_batches)
 from flower_seg_ros.core.training.crops import portrait_index, PORTRAIT_SIZE
 from flower_seg_ros.core.training.evaluation import (
-    evaluate_sets, negative_scores, network_segmenter)
+    calibrate_flower_bias, evaluate_sets, negative_scores, network_segmenter)
 from flower_seg_ros.core.training.loop import (
     IGNORE, Logger, make_optimizer, run_phase, train_mode)
 from flower_seg_ros.core.training.mining import HardNegativeMiner
@@ -94,6 +99,7 @@ class RecipeConfig:
     mix: tuple = (0.375, 0.25, 0.25, 0.125)  # rendered, negatives, composites, labelled photos
     mine_every: int = 300              # hard-negative mining round every this many steps
     real_background: float = 0.3       # rendered portraits with real sky and ground pixels
+    calibrate_fp: float = 0.004        # flowerless real pixels passing tau0 after calibration
     extra: dict = field(default_factory=dict)
 
 
@@ -316,6 +322,18 @@ def run_recipe(cfg, resume=True, final_path=None, logger=None):
         net_mod.save_flower_net(model, final_run, training=training)
         save_report()
     model = net_mod.load_flower_net(final_run)
+    if miner is not None and cfg.calibrate_fp > 0 and 'calibration' not in model.training_info:
+        # after fine-tuning (and in a resumed run whose fine-tuning had ended without it)
+        calibration = calibrate_flower_bias(model, miner.bank, cfg.calibrate_fp)
+        info = dict(model.training_info)
+        info['calibration'] = calibration
+        net_mod.save_flower_net(model, final_run, training=info)
+        model = net_mod.load_flower_net(final_run)
+        report['calibration'] = calibration
+        logger.line(f'calibration: flower bias {calibration["bias"]:+.3f}, false positives on '
+                    f'the training tiles {calibration["fp_before"]:.4f} -> '
+                    f'{calibration["fp_after"]:.4f} (target {cfg.calibrate_fp})')
+        save_report()
     report['final_eval'] = evaluate_sets(model, val_sets)
     logger.line(f'final eval: {_f1_summary(report["final_eval"])}')
     if real['negatives_val'] is not None and 'final_negatives_val' not in report:
