@@ -12,16 +12,17 @@
     rgr_work_scale: 0.5    # RGR resolution as a fraction of the image (1.0 = full, as the paper)
     min_flower_area: 30    # image pixels; smaller components are not counted
     split_touching: false  # split touching flowers when counting
-    # Refinement method (dynamic, re-refines): rgr (the paper's), densecrf, rgr+densecrf, or
-    # none (score > tau0); the DenseCRF weights below (dynamic, re-refine)
-    refinement: rgr
+    # Refinement method (dynamic, re-refines): rgr (the paper's), densecrf, rgr+densecrf (the
+    # default: chosen on real photographs, see the README), or none (score > tau0); the
+    # DenseCRF weights below (dynamic, re-refine)
+    refinement: rgr+densecrf
     crf_gaussian_sxy: 3.0      # smoothness kernel width, image pixels
     crf_gaussian_compat: 3.0   # smoothness kernel weight, 0 = off
     crf_bilateral_sxy: 80.0    # appearance kernel width, image pixels
     crf_bilateral_srgb: 13.0   # appearance kernel colour width, 8-bit RGB units
     crf_bilateral_compat: 10.0  # appearance kernel weight, 0 = off
     crf_iterations: 5          # mean-field iterations
-    crf_work_scale: 0.5        # CRF resolution as a fraction of the image
+    crf_work_scale: 0.25       # CRF resolution as a fraction of the image
     # Scoring (dynamic: applies from the next frame)
     portrait_size: 321     # portrait side r, network pixels
     overlap: 0.1           # portrait overlap s, in [0, 0.5)

@@ -87,7 +87,7 @@ PARAMETERS = {
                        'resolution as in the paper; 0.5 = the network resolution at scale 0.5, '
                        'about 4x faster). Votes are resized back to the image.',
         'floating_point_range': _float_range(0.05, 1.0)}),
-    'refinement': ('rgr', {
+    'refinement': ('rgr+densecrf', {
         'description': 'Refinement of the flower scores: rgr (the paper, Monte Carlo region '
                        'growing), densecrf (fully connected CRF on the softmax), rgr+densecrf '
                        '(the CRF on the RGR mean vote) or none (score > tau0). Dynamic: '
@@ -113,7 +113,7 @@ PARAMETERS = {
     'crf_iterations': (5, {
         'description': 'DenseCRF mean-field iterations.',
         'integer_range': _int_range(1, 50)}),
-    'crf_work_scale': (0.5, {
+    'crf_work_scale': (0.25, {
         'description': 'Resolution the DenseCRF runs at, as a fraction of the image (1.0 = '
                        'full resolution; 0.5 about 4x faster); the kernel widths scale with it '
                        'and the marginal is resized back.',

@@ -114,7 +114,7 @@ def test_segment_refinement_options_reach_the_config():
     assert (crf.bilateral_sxy, crf.bilateral_srgb, crf.bilateral_compat) == (40.0, 20.0, 5.0)
     assert (crf.iterations, crf.work_scale) == (8, 0.25)
     default = segment.build_config(parser.parse_args(['x.png', '-o', 'out']))
-    assert default.refinement == 'rgr'
+    assert default.refinement == 'rgr+densecrf' and default.densecrf.work_scale == 0.25
 
 
 def test_segment_bad_refinement_options_exit_2(tmp_path, model_path, capsys):

@@ -207,18 +207,19 @@ def _set_and_wait_republished(ros, name, value, stamp):
 
 def test_refinement_switch_rerefines_and_republishes(ros):
     frame = rh.flower_frame(seed=17, n_flowers=12)
-    assert ros.client.get_parameter(NODE, 'refinement') == 'rgr'   # config/segmenter.yaml
+    assert ros.client.get_parameter(NODE, 'refinement') == 'rgr+densecrf'   # the yaml
     first = ros.publish(frame)
     stamp = rh.stamp_ns(first.header)
-    mask_rgr = rh.mask_array(ros.wait_mask(stamp))
+    mask_default = rh.mask_array(ros.wait_mask(stamp))
     diag = ros.wait_diag(lambda d: d.get('last_stamp') == _fmt(stamp))
-    assert diag['refinement'] == 'rgr'
+    assert diag['refinement'] == 'rgr+densecrf'
     republished = _int(diag, 'frames_republished')
     processed = _int(diag, 'frames_processed')
     try:
-        # rgr -> densecrf: the last frame comes again, same header, refined by the CRF.
+        # rgr+densecrf -> densecrf: the last frame comes again, same header, refined by
+        # the CRF on the softmax alone.
         mask_crf = _set_and_wait_republished(ros, 'refinement', 'densecrf', stamp)
-        assert (mask_crf != mask_rgr).any(), 'rgr -> densecrf did not change the mask'
+        assert (mask_crf != mask_default).any(), 'rgr+densecrf -> densecrf: same mask'
         ros.wait_diag(lambda d: _int(d, 'frames_republished') > republished
                       and d.get('refinement') == 'densecrf')
         # The CRF weights are dynamic too: no pairwise terms at all is the unary's arg max.
@@ -232,14 +233,14 @@ def test_refinement_switch_rerefines_and_republishes(ros):
         _set_and_wait_republished(ros, 'crf_gaussian_compat', 3.0, stamp)
         restored = _set_and_wait_republished(ros, 'crf_bilateral_compat', 10.0, stamp)
         np.testing.assert_array_equal(restored, mask_crf)
-        # Back to RGR: the first mask again (RGR is deterministic), from the cached scores.
+        # Back to the default: the first mask again (deterministic), from the cached scores.
         np.testing.assert_array_equal(
-            _set_and_wait_republished(ros, 'refinement', 'rgr', stamp), mask_rgr)
-        diag = ros.wait_diag(lambda d: d.get('refinement') == 'rgr'
+            _set_and_wait_republished(ros, 'refinement', 'rgr+densecrf', stamp), mask_default)
+        diag = ros.wait_diag(lambda d: d.get('refinement') == 'rgr+densecrf'
                              and _int(d, 'frames_republished') == republished + 6)
         assert _int(diag, 'frames_processed') == processed + 1   # one new frame only
     finally:
-        for name, value in (('refinement', 'rgr'), ('crf_gaussian_compat', 3.0),
+        for name, value in (('refinement', 'rgr+densecrf'), ('crf_gaussian_compat', 3.0),
                             ('crf_bilateral_compat', 10.0)):
             ros.client.set_parameter(NODE, name, value)
 

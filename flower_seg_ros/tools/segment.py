@@ -28,8 +28,12 @@ CRF_OPTIONS = {
                          'appearance kernel weight, 0 = off (default 10)'),
     'iterations': ('iterations', int, 'mean-field iterations (default 5)'),
     'work-scale': ('work_scale', float, 'resolution the CRF runs at, as a fraction of the image '
-                   'in (0, 1] (default 1.0 = full resolution; 0.5 is about 4x faster)'),
+                   'in (0, 1] (default 0.25, as the node; 1.0 = full resolution, ~10x slower)'),
 }
+
+#: CRF resolution unless ``--crf-work-scale`` says otherwise: the node's default, measured to
+#: refine FruitCount and the real negatives as well as 0.5 at a third of the time (README).
+DEFAULT_CRF_WORK_SCALE = 0.25
 
 CSV_FIELDS = ('file', 'flower_count', 'flower_pixel_fraction', 'seconds', 'status', 'error',
               'mask')
@@ -55,11 +59,12 @@ def add_arguments(parser):
     parser.add_argument('--sets', type=int, default=None,
                         help='number of RGR Monte Carlo sets (default 10)')
     parser.add_argument('--seed', type=int, default=None, help='RGR random seed (default 0)')
-    parser.add_argument('--refinement', default='rgr',
+    parser.add_argument('--refinement', default='rgr+densecrf',
                         choices=('rgr', 'densecrf', 'rgr+densecrf', 'none'),
-                        help='refinement of the scores: rgr (the paper, default), densecrf '
-                             '(fully connected CRF on the softmax), rgr+densecrf (the CRF on '
-                             'the RGR mean vote) or none (score > tau0)')
+                        help='refinement of the scores: rgr (the paper), densecrf (fully '
+                             'connected CRF on the softmax), rgr+densecrf (the CRF on the RGR '
+                             'mean vote; the default, chosen on real photographs) or none '
+                             '(score > tau0)')
     for suffix, (_, kind, text) in CRF_OPTIONS.items():
         parser.add_argument(f'--crf-{suffix}', type=kind, default=None,
                             help=f'DenseCRF {text}')
@@ -131,7 +136,7 @@ def build_config(args):
         ('batch_size', args.batch_size), ('min_flower_area', args.min_area)) if value is not None}
     if args.split_touching:
         changes['split_touching'] = True
-    crf_changes = {}
+    crf_changes = {'work_scale': DEFAULT_CRF_WORK_SCALE}
     for suffix, (name, _, _) in CRF_OPTIONS.items():
         value = getattr(args, 'crf_' + suffix.replace('-', '_'), None)
         if value is not None:
