@@ -460,7 +460,9 @@ def _real_sources(cfg, fine_bank, logger):
         teacher = None
         if teacher_path:
             segmenter = network_segmenter(net_mod.load_flower_net(teacher_path))
-            teacher = lambda image: segmenter.score(image).fg  # noqa: E731
+
+            def teacher(image):
+                return segmenter.score(image).fg
         labelled = partial_label_bank(cutout_root, teacher=teacher)
         fractions = [float(np.mean(t == 0)) for t in labelled.flowers]
         result['labelled'] = labelled
