@@ -429,6 +429,13 @@ def _resolve(setting, default):
     return default if default.exists() else None
 
 
+def _flower_probability(segmenter):
+    """Return a function giving ``segmenter``'s flower probability map of an image."""
+    def flower_probability(image):
+        return segmenter.score(image).fg
+    return flower_probability
+
+
 def _real_sources(cfg, fine_bank, logger):
     """Load the real tiles, the validation tiles and the blossom cut-outs of ``cfg``."""
     from flower_seg_ros.core import datasets
@@ -457,12 +464,8 @@ def _real_sources(cfg, fine_bank, logger):
                                    'via_files': ['via_train.json']}
         teacher_path = cfg.init or (net_mod.default_model_path()
                                     if net_mod.default_model_path().is_file() else None)
-        teacher = None
-        if teacher_path:
-            segmenter = network_segmenter(net_mod.load_flower_net(teacher_path))
-
-            def teacher(image):
-                return segmenter.score(image).fg
+        teacher = _flower_probability(
+            network_segmenter(net_mod.load_flower_net(teacher_path))) if teacher_path else None
         labelled = partial_label_bank(cutout_root, teacher=teacher)
         fractions = [float(np.mean(t == 0)) for t in labelled.flowers]
         result['labelled'] = labelled
