@@ -50,18 +50,26 @@ def method_keys(refinements=('rgr',)):
     return ('hsv', 'cnn', *refinement_keys(refinements))
 
 
-def _refine_all(segmenter, image, scores, refinements, timer, stage):
-    """Refine ``scores`` with every refinement; return ``{key: SegmentationResult}``.
+def _method_masks(segmenter, image, hsv_mask, tau0, refinements, timer, stage):
+    """Score ``image`` once and return ``(masks, refined)`` for every method.
 
-    Each refinement's seconds (refinement + counting) go to ``timer`` under
-    ``'<stage>: <label> + counting'``.
+    ``masks`` maps ``'hsv'``, ``'cnn'`` (fg > ``tau0``) and each refinement key to a bool mask;
+    ``refined`` maps each refinement key to its ``SegmentationResult``. The network's and each
+    refinement's seconds (refinement + counting) go to ``timer`` under ``'<stage>: ...'``.
     """
+    import numpy as np
+
+    start = time.perf_counter()
+    scores = segmenter.score(image)
+    timer.add(f'{stage}: network scores', time.perf_counter() - start)
     refined = {}
     for key in refinements:
         start = time.perf_counter()
         refined[key] = segmenter.refine(image, scores, rgr=None, refinement=key)
         timer.add(f'{stage}: {REFINEMENT_LABELS[key]} + counting', time.perf_counter() - start)
-    return refined
+    masks = {'hsv': hsv_mask(image), 'cnn': scores.fg > tau0,
+             **{key: np.asarray(r.mask, bool) for key, r in refined.items()}}
+    return masks, refined
 
 
 def labelled_recall(pred, label_masks, min_cover=REAL_MIN_COVER):
@@ -135,12 +143,8 @@ def evaluate_real_photos(folder, segmenter, hsv_mask, tau0, overlay_count, out_d
         path = folder / name
         image = load_image(path)
         labels = [shape_mask(s, image.shape) for s in shapes[name]]
-        start = time.perf_counter()
-        scores = segmenter.score(image)
-        timer.add('real photos: network scores', time.perf_counter() - start)
-        refined = _refine_all(segmenter, image, scores, refinements, timer, 'real photos')
-        masks = {'hsv': hsv_mask(image), 'cnn': scores.fg > tau0,
-                 **{key: np.asarray(r.mask, bool) for key, r in refined.items()}}
+        masks, refined = _method_masks(segmenter, image, hsv_mask, tau0, refinements, timer,
+                                       'real photos')
         for method in methods:
             stats = labelled_recall(masks[method], labels)
             fraction = float(masks[method].mean())
@@ -222,12 +226,8 @@ def evaluate_negatives(folder, segmenter, hsv_mask, tau0, out_dir, timer, progre
         except ValueError as error:
             skipped.append({'path': str(path), 'reason': str(error)})
             continue
-        start = time.perf_counter()
-        scores = segmenter.score(image)
-        timer.add('real negatives: network scores', time.perf_counter() - start)
-        refined = _refine_all(segmenter, image, scores, refinements, timer, 'real negatives')
-        masks = {'hsv': hsv_mask(image), 'cnn': scores.fg > tau0,
-                 **{key: np.asarray(r.mask, bool) for key, r in refined.items()}}
+        masks, refined = _method_masks(segmenter, image, hsv_mask, tau0, refinements, timer,
+                                       'real negatives')
         for method in methods:
             mask = masks[method]
             flowers = (refined[method].count.count if method in refined
