@@ -24,7 +24,7 @@ from flower_seg_ros.core.training.compositing import (
 from flower_seg_ros.core.training.crops import (
     extract_portrait, MIN_FLOWER_PIXELS, portrait_index, PORTRAIT_SIZE, random_crop, SCALES)
 from flower_seg_ros.core.training.evaluation import (
-    calibrate_flower_bias, evaluate_sets, negative_scores, network_segmenter, score_image)
+    calibrate_flower_bias, evaluate_sets, negative_scores, network_segmenter)
 from flower_seg_ros.core.training.loop import (
     IGNORE, Logger, make_optimizer, poly_lr, run_phase, set_trainable, to_batch, train_mode)
 from flower_seg_ros.core.training.mining import HardNegativeMiner
@@ -47,7 +47,7 @@ __all__ = [
     'network_segmenter', 'partial_label_bank', 'placement_map', 'poly_lr', 'portrait_batches',
     'portrait_index', 'PORTRAIT_SIZE', 'pretrain_batches', 'PRETRAIN_SEED_BASE', 'random_crop',
     'read_scene', 'RecipeConfig', 'render_cache', 'replace_background', 'run_phase',
-    'run_recipe', 'SCALES', 'scene_net_shape', 'SceneBank', 'score_image', 'set_trainable',
+    'run_recipe', 'SCALES', 'scene_net_shape', 'SceneBank', 'set_trainable',
     'SURGERY_KEEP', 'synthetic_cutouts', 'tile_statistics', 'to_batch', 'train_mode',
     'VAL_SEED_BASE',
 ]

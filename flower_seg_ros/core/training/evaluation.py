@@ -22,11 +22,6 @@ def network_segmenter(model, scale=1.0, size=PORTRAIT_SIZE, overlap=0.10, batch_
                                                   scale=scale, batch_size=batch_size))
 
 
-def score_image(model, image, size=PORTRAIT_SIZE, overlap=0.10, batch_size=8):
-    """Flower probability H×W (Eq. 2) of an image already at network resolution."""
-    return network_segmenter(model, 1.0, size, overlap, batch_size).score(image).fg
-
-
 def evaluate_sets(model, val_sets, thresholds=(0.3, 0.5)):
     """Pixel F1 of thresholded flower scores, from TP/FP/FN summed over each set's scenes.
 
