@@ -81,6 +81,10 @@ def add_arguments(parser):
                         help='after fine-tuning with real tiles, shift the flower score so that '
                              'this fraction of the flowerless training pixels passes tau0 0.3 '
                              '(0: no calibration; default: %(default)s)')
+    parser.add_argument('--distractors', type=float, default=0.35, metavar='P',
+                        help='probability that a fine-tuning crop gets real-orchard flower '
+                             'look-alikes (stones, sky gaps, hail nets, posts, buildings, weeds, '
+                             'pale fruit) painted on its background (default: %(default)s)')
     parser.add_argument('--mine-every', type=int, default=300,
                         help='steps between hard-negative mining rounds (default: %(default)s)')
     parser.add_argument('--checkpoint-every', type=int, default=50)
@@ -164,6 +168,7 @@ def run(args):
                 negatives=args.negatives,
                 negatives_val=args.negatives_val, cutouts=args.cutouts, mix=tuple(args.mix),
                 mine_every=args.mine_every, calibrate_fp=args.calibrate_fp,
+                distractors=args.distractors,
                 scene_shape=tuple(args.scene_size) if args.scene_size
                 else training.APPLEA_NET_SHAPE)
             report = training.run_recipe(cfg, resume=not args.no_resume, final_path=final)

@@ -54,7 +54,8 @@ def portrait_batches(bank, index, batch_size, seed, augment=True, scales=SCALES,
 def mixed_batches(bank, index, batch_size, seed, negatives, cutout_sets, miner=None,
                   mix=(0.5, 0.25, 0.25, 0.0), augment=True, scales=SCALES, size=PORTRAIT_SIZE,
                   phase_id=2, real_background=0.3, background_classes=(), crop_scales=(0.35, 1.6),
-                  diameter=(8.0, 60.0), labelled=None, labelled_scales=(0.7, 1.4)):
+                  diameter=(8.0, 60.0), labelled=None, labelled_scales=(0.7, 1.4),
+                  distractors=0.0):
     """``batch_fn`` mixing rendered portraits, real negatives, composites and real blossoms.
 
     Each batch holds, in proportions ``mix`` (four shares, rounded, rendered portraits taking
@@ -71,13 +72,21 @@ def mixed_batches(bank, index, batch_size, seed, negatives, cutout_sets, miner=N
     * crops of partly labelled real photographs (``labelled``, a SceneBank whose targets hold
       ``IGNORE`` where nobody labelled), centred on a labelled blossom pixel, at a random
       scale in ``labelled_scales``.
+
+    With probability ``distractors`` a rendered portrait, negative or composite also gets
+    flower look-alikes of real orchards painted onto its background
+    (:func:`~flower_seg_ros.core.training.distractors.add_distractors`: stones, sky gaps,
+    hail nets, posts, buildings, weeds, pale fruit), textured from another real tile.
     """
     from flower_seg_ros.core.training.compositing import composite_blossoms, replace_background
+    from flower_seg_ros.core.training.distractors import add_distractors
 
     if len(index) == 0:
         raise ValueError('index: no portraits to train on')
     if len(mix) != 4 or min(mix) < 0 or sum(mix) <= 0:
         raise ValueError(f'mix: expected four non-negative shares, got {mix}')
+    if not 0.0 <= distractors <= 1.0:
+        raise ValueError(f'distractors: expected a probability in [0, 1], got {distractors}')
     cutout_sets = [list(c) for c in cutout_sets if len(c)]
     shares = np.asarray(mix, np.float64) / float(sum(mix))
     n_neg = int(round(batch_size * shares[1]))
@@ -140,6 +149,12 @@ def mixed_batches(bank, index, batch_size, seed, negatives, cutout_sets, miner=N
                                    scales=labelled_scales, center=center)
             images.append(img)
             targets.append(tgt)
+        if distractors > 0.0:
+            # Labelled real photographs (the last n_lab) keep their own pixels.
+            for b in range(len(images) - n_lab):
+                if rng.random() < distractors:
+                    texture = tile_crop(rng, False)[0] if n_neg else None
+                    images[b] = add_distractors(images[b], targets[b], rng, texture=texture)
         if augment:
             images = [augment_photometric(img, tgt == 1, rng)
                       for img, tgt in zip(images, targets)]

@@ -100,6 +100,7 @@ class RecipeConfig:
     mine_every: int = 300              # hard-negative mining round every this many steps
     real_background: float = 0.3       # rendered portraits with real sky and ground pixels
     calibrate_fp: float = 0.004        # flowerless real pixels passing tau0 after calibration
+    distractors: float = 0.35          # crops with real-orchard look-alikes painted in
     extra: dict = field(default_factory=dict)
 
 
@@ -233,7 +234,7 @@ def run_recipe(cfg, resume=True, final_path=None, logger=None):
             fine_bank, index, cfg.batch_size, cfg.seed, real['negatives'], real['cutout_sets'],
             miner=miner, mix=tuple(cfg.mix), augment=cfg.augment, size=cfg.portrait_size,
             labelled=real['labelled'],
-            real_background=cfg.real_background,
+            real_background=cfg.real_background, distractors=cfg.distractors,
             background_classes=[classes.index('sky'), classes.index('ground')])
     else:
         batch_fn = portrait_batches(fine_bank, index, cfg.batch_size, cfg.seed, cfg.augment,
