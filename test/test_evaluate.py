@@ -344,3 +344,29 @@ def test_evaluate_modules_import_one_way():
             elif isinstance(node, ast.Import):
                 imported.update(a.name for a in node.names)
         assert 'flower_seg_ros.tools.evaluate' not in imported, name     # never back
+
+
+def test_evaluate_measures_the_flowerless_photos_again_with_look_alikes(tmp_path, model_path,
+                                                                        monkeypatch):
+    monkeypatch.setattr(evaluate_sets, 'source_hash', lambda folder: 'pinned')
+    negatives = tmp_path / 'negatives' / 'orchard'
+    negatives.mkdir(parents=True)
+    image = np.full((96, 96, 3), (40, 110, 40), np.uint8)
+    cv2.imwrite(str(negatives / 'tile.png'), image)
+    out = tmp_path / 'eval'
+    rc = _run(['-o', str(out), '--model', str(model_path), '--species', 'AppleB',
+               '--images', '1', '--resolution-scale', '0.04', '--scale', '0.5',
+               '--portrait-size', '32', '--sets', '2', '--sweep', '0.3',
+               '--sweep-images', '1', '--hsv-train-images', '1', '--overlays', '0',
+               '--real-negatives', str(tmp_path / 'negatives'), '--negatives-look-alikes',
+               '--no-progress', '--no-cache'])
+    assert rc == 0
+    sources = json.loads((out / 'results.json').read_text())['real_negatives']['sources']
+    assert set(sources) == {'orchard', 'orchard + look-alikes'}
+    rows = _csv_rows(out / 'real_negatives.csv')
+    assert {r['source'] for r in rows} == {'orchard', 'orchard + look-alikes'}
+    # The plain green tile holds nothing flower-like, even for the HSV baseline.
+    hsv = {r['source']: float(r['marked_fraction']) for r in rows if r['method'] == 'HSV-based'}
+    assert hsv['orchard'] == 0.0
+    report = (out / 'report.md').read_text()
+    assert '| orchard + look-alikes |' in report

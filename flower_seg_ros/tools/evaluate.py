@@ -131,6 +131,11 @@ def add_arguments(parser):
                         help='also report false positives on flowerless real photographs in '
                              'DIR, one sub-folder per source (default DIR '
                              '../shared/data/real_negatives/val next to the repository)')
+    parser.add_argument('--negatives-look-alikes', action='store_true',
+                        help='with --real-negatives: measure every flowerless photograph a '
+                             'second time with real-orchard flower look-alikes painted in '
+                             '(stones, sky gaps, hail nets, posts, buildings, weeds, pale '
+                             'fruit; seeded by file name), reported as "<source> + look-alikes"')
     parser.add_argument('--negatives-scale', type=float, default=0.5,
                         help='network scale for the flowerless photographs (default 0.5, as '
                              '`flower-seg segment` uses for photographs under 4000 px)')
@@ -396,7 +401,8 @@ def run(args):
             negatives, negative_rows = evaluate_negatives(
                 args.real_negatives, segmenter_for(args.negatives_scale, min_area),
                 lambda image: apply_hsv(image, thresholds, min(1.0, args.negatives_scale)),
-                args.tau0, out_dir, timer, progress, refinements=refinements)
+                args.tau0, out_dir, timer, progress, refinements=refinements,
+                look_alikes=args.negatives_look_alikes)
         except ValueError as error:
             print(f'flower-seg evaluate: {error}', file=sys.stderr)
             return 2

@@ -189,7 +189,7 @@ def evaluate_real_photos(folder, segmenter, hsv_mask, tau0, overlay_count, out_d
 
 
 def evaluate_negatives(folder, segmenter, hsv_mask, tau0, out_dir, timer, progress=True,
-                       overlays_per_source=2, refinements=('rgr',)):
+                       overlays_per_source=2, refinements=('rgr',), look_alikes=False):
     """Measure false positives on flowerless real photographs: every marked pixel is wrong.
 
     ``folder`` holds one sub-folder per source (or the images directly). Per source and
@@ -198,7 +198,15 @@ def evaluate_negatives(folder, segmenter, hsv_mask, tau0, out_dir, timer, progre
     refinement's result; connected components of at least the pipeline's ``min_flower_area``
     for the other two) and the worst image of the first refinement (the thresholded CNN when
     there is none). Unreadable files are skipped and listed. Returns ``(summary, rows)``.
+
+    With ``look_alikes`` every image is measured a second time, as the source
+    ``<source> + look-alikes``, with flower look-alikes of real orchards painted in (stones,
+    sky gaps, hail nets, posts, buildings, weeds, pale fruit: the training distractors of
+    :mod:`flower_seg_ros.core.training.distractors`), seeded by the file name so that every
+    run and every model sees the same ones.
     """
+    import zlib
+
     import numpy as np
     from tqdm import tqdm
 
@@ -226,24 +234,33 @@ def evaluate_negatives(folder, segmenter, hsv_mask, tau0, out_dir, timer, progre
         except ValueError as error:
             skipped.append({'path': str(path), 'reason': str(error)})
             continue
-        masks, refined = _method_masks(segmenter, image, hsv_mask, tau0, refinements, timer,
-                                       'real negatives')
-        for method in methods:
-            mask = masks[method]
-            flowers = (refined[method].count.count if method in refined
-                       else count_flowers(mask, min_area=min_area).count)
-            marked = int(np.count_nonzero(mask))
-            entry = per.setdefault((source, method), {'pixels': 0, 'marked': 0, 'flowers': 0,
-                                                      'images': 0})
-            entry['pixels'] += mask.size
-            entry['marked'] += marked
-            entry['flowers'] += flowers
-            entry['images'] += 1
-            rows.append({'source': source, 'image': path.name, 'method': METHOD_NAMES[method],
-                         'marked_fraction': f'{marked / mask.size:.5f}',
-                         'false_flowers': flowers})
-            if method == primary and marked / mask.size > worst.get(source, (-1.0,))[0]:
-                worst[source] = (marked / mask.size, path.name, image, mask)
+        variants = [(source, image)]
+        if look_alikes:
+            from flower_seg_ros.core.training.distractors import add_distractors
+            rng = np.random.default_rng(zlib.crc32(f'{source}/{path.name}'.encode()))
+            painted = add_distractors(image, np.zeros(image.shape[:2], np.uint8), rng,
+                                      texture=image[::-1, ::-1], count=(2, 3))
+            variants.append((f'{source} + look-alikes', painted))
+        for name, variant in variants:
+            masks, refined = _method_masks(segmenter, variant, hsv_mask, tau0, refinements,
+                                           timer, 'real negatives')
+            for method in methods:
+                mask = masks[method]
+                flowers = (refined[method].count.count if method in refined
+                           else count_flowers(mask, min_area=min_area).count)
+                marked = int(np.count_nonzero(mask))
+                entry = per.setdefault((name, method), {'pixels': 0, 'marked': 0,
+                                                        'flowers': 0, 'images': 0})
+                entry['pixels'] += mask.size
+                entry['marked'] += marked
+                entry['flowers'] += flowers
+                entry['images'] += 1
+                rows.append({'source': name, 'image': path.name,
+                             'method': METHOD_NAMES[method],
+                             'marked_fraction': f'{marked / mask.size:.5f}',
+                             'false_flowers': flowers})
+                if method == primary and marked / mask.size > worst.get(name, (-1.0,))[0]:
+                    worst[name] = (marked / mask.size, path.name, variant, mask)
     summary = {}
     for (source, method), e in per.items():
         summary.setdefault(source, {})[METHOD_NAMES[method]] = {
@@ -256,7 +273,8 @@ def evaluate_negatives(folder, segmenter, hsv_mask, tau0, out_dir, timer, progre
             break
         panel = error_overlay(image, mask, np.zeros(mask.shape, bool))
         add_caption(panel, f'{source}/{name}: {short} marks {100 * fraction:.1f} % (magenta)')
-        out = Path(out_dir) / f'negative_{source}_{Path(name).stem}.png'
+        slug = source.replace(' + ', '_')
+        out = Path(out_dir) / f'negative_{slug}_{Path(name).stem}.png'
         write_small_png(out, panel, max_side=500)
         overlays.append(out.name)
     return {'folder': str(folder.resolve()), 'scale': segmenter.config.scale,
