@@ -119,6 +119,38 @@ def test_bad_input():
         usda_mask_paths('/nonexistent/folder')
 
 
+def test_render_steps_import_one_way():
+    # render wires describe, draw and camera, which share only primitives (and the data
+    # modules): none of them imports render or one of its siblings.
+    import ast
+    from pathlib import Path
+
+    from flower_seg_ros.core import synthetic
+    package = 'flower_seg_ros.core.synthetic'
+    folder = Path(synthetic.__file__).parent
+    steps = {'primitives', 'describe', 'draw', 'camera', 'render'}
+    allowed = {'primitives': set(), 'describe': {'primitives'}, 'draw': {'primitives'},
+               'camera': {'primitives'}}
+    for name, siblings in allowed.items():
+        imported = set()
+        for node in ast.walk(ast.parse((folder / f'{name}.py').read_text())):
+            module = getattr(node, 'module', None) or ''
+            if isinstance(node, ast.ImportFrom) and module == package:
+                imported.update(a.name for a in node.names)
+            elif isinstance(node, ast.ImportFrom) and module.startswith(package + '.'):
+                imported.add(module[len(package) + 1:])
+            elif isinstance(node, ast.Import):
+                imported.update(a.name[len(package) + 1:] for a in node.names
+                                if a.name.startswith(package + '.'))
+        assert imported & steps <= siblings, name
+    # The split keeps every public name where users import it from.
+    from flower_seg_ros.core.synthetic import render
+    for public in ('BRANCH', 'BUD', 'FLOWER', 'FLOWER_MASK_CLASSES', 'gaussian_blur', 'GROUND',
+                   'hsv_to_rgb', 'jpeg_params', 'LEAF', 'PANEL', 'render_scene', 'Scene',
+                   'SCENE_CLASSES', 'SKY'):
+        assert hasattr(render, public), public
+
+
 def test_hsv_statistics_known_values():
     pixels = np.array([[0, 0, 0], [90, 50, 50], [180, 100, 100], [270, 100, 100]], float)
     mu_h, iqr_h, mu_s, iqr_s, mu_v, iqr_v = hsv_statistics(pixels)

@@ -2,7 +2,8 @@
 
 ``render_scene(species, seed, shape=None, layout_mask=None)`` returns a :class:`Scene` (image,
 per-pixel class ids over ``SCENE_CLASSES``, and the evaluation ``flower_mask``). See
-:mod:`.render` for how a scene is built, :mod:`.profiles` for the species calibration
+:mod:`.render` for how a scene is built (:mod:`.describe`, :mod:`.draw` and :mod:`.camera` are
+its steps, :mod:`.primitives` what they share), :mod:`.profiles` for the species calibration
 (Tables 2 and 3), :mod:`.layout` for layouts taken from real masks and :mod:`.hsv_stats` for how
 the HSV statistics are measured.
 """
