@@ -9,9 +9,41 @@ from concurrent.futures import ThreadPoolExecutor
 import threading
 
 from flower_seg_ros.core.refinement.rgr_params import _BLOCKED
+from llvmlite import ir
 import numba
+from numba.core import cgutils, types
 from numba.cpython.unsafe.numbers import trailing_zeros
+from numba.extending import intrinsic
 import numpy as np
+
+#: Queue entries this far ahead of the one being popped have their pixel's records
+#: prefetched (the pops jump across the crop, so most records are not in cache).
+_PREFETCH_AHEAD = 6
+
+
+@intrinsic
+def _prefetch(typingctx, array, index):
+    """Hint the CPU to fetch ``array[index]`` (1-D, no bounds check) into its caches."""
+    signature = types.void(array, index)
+
+    def codegen(context, builder, sig, args):
+        array_type = sig.args[0]
+        ary = context.make_array(array_type)(context, builder, args[0])
+        pointer = cgutils.get_item_pointer2(
+            context, builder, data=ary.data, shape=cgutils.unpack_tuple(builder, ary.shape),
+            strides=cgutils.unpack_tuple(builder, ary.strides), layout=array_type.layout,
+            inds=[args[1]], wraparound=False, boundscheck=False)
+        byte_pointer = ir.PointerType(ir.IntType(8))
+        i32 = ir.IntType(32)
+        function = cgutils.get_or_insert_function(
+            builder.module, ir.FunctionType(ir.VoidType(), [byte_pointer, i32, i32, i32]),
+            'llvm.prefetch.p0')
+        # Read access, high temporal locality, data cache.
+        builder.call(function, [builder.bitcast(pointer, byte_pointer), i32(0), i32(3), i32(1)])
+        return context.get_dummy_value()
+
+    return signature, codegen
+
 
 #: Bucket queue: a key ``d`` goes to bucket ``(bits(float32(d)) >> 16) - _BUCKET_BASE``,
 #: i.e. buckets are 1/128 of an octave of ``d`` wide (0.8 %, 0.4 % in colour distance)
@@ -101,6 +133,7 @@ def _grow_set(template, colour, crops, candidates, uniforms, spatial_weight, out
     fdy = np.array(_DY, np.float32)
     fdx = np.array(_DX, np.float32)
     offsets = np.empty(8, np.int64)
+    dist8 = np.empty(8, np.float32)
     # Per bucket: head chunk and read position, tail chunk and write position.
     head_chunk = np.full(_N_BUCKETS, -1, np.int32)
     head_pos = np.zeros(_N_BUCKETS, np.int32)
@@ -163,6 +196,16 @@ def _grow_set(template, colour, crops, candidates, uniforms, spatial_weight, out
                 hc = head_chunk[cur]
                 hp = head_pos[cur]
                 pix = np.uint64(pool[hc * _CHUNK + hp])
+                if hp + _PREFETCH_AHEAD < _CHUNK:
+                    # Past the bucket's tail the slot holds an old entry or garbage: a
+                    # prefetch never faults, so a wasted hint is all that costs.
+                    ahead = np.int64(pool[hc * _CHUNK + hp + _PREFETCH_AHEAD])
+                    _prefetch(flat, 2 * (ahead - stride))
+                    _prefetch(flat, 2 * ahead)
+                    _prefetch(flat, 2 * (ahead + stride))
+                    _prefetch(colour, ahead - stride)
+                    _prefetch(colour, ahead)
+                    _prefetch(colour, ahead + stride)
                 hp += 1
                 if hc == tail_chunk[cur] and hp == tail_pos[cur]:
                     chunk_next[hc] = free_chunk
@@ -208,6 +251,8 @@ def _grow_set(template, colour, crops, candidates, uniforms, spatial_weight, out
             c2 = cent[k, 2]
             py = np.float32(yy) - cent[k, 4]
             px = np.float32(xx) - cent[k, 3]
+            # All eight distances first, then the offers that beat the neighbour's best, in
+            # neighbour order: one data-dependent branch per offer, not per neighbour.
             for o in range(8):
                 j = np.uint64(np.int64(pix) + offsets[o])
                 col = colour[j]
@@ -216,42 +261,50 @@ def _grow_set(template, colour, crops, candidates, uniforms, spatial_weight, out
                 d2 = np.float32((col >> 16) & 255) - c2
                 dy = py + fdy[o]
                 dx = px + fdx[o]
-                d = ls2 * d0 * d0 + d1 * d1 + d2 * d2 + w * (dx * dx + dy * dy)
-                if d < recf[2 * j + 1]:
-                    recf[2 * j + 1] = d
-                    flat[2 * j] = -3 - k
-                    key32[0] = d
-                    b = (key_bits[0] >> 16) - _BUCKET_BASE
-                    if b < 0:
-                        b = 0
-                    elif b >= _N_BUCKETS:
-                        b = _N_BUCKETS - 1
-                    tc = tail_chunk[b]
-                    tp = tail_pos[b]
-                    if tc < 0 or tp == _CHUNK:
-                        if free_chunk >= 0:
-                            nc = free_chunk
-                            free_chunk = chunk_next[nc]
-                        elif n_alloc < n_chunks:
-                            nc = n_alloc
-                            n_alloc += 1
-                        else:
-                            return -1
-                        chunk_next[nc] = -1
-                        if tc < 0:
-                            head_chunk[b] = nc
-                            head_pos[b] = 0
-                            nonempty[b >> 6] |= one << np.uint64(b & 63)
-                        else:
-                            chunk_next[tc] = nc
-                        tc = nc
-                        tp = 0
-                        tail_chunk[b] = nc
-                    pool[tc * _CHUNK + tp] = np.int32(j)
-                    tail_pos[b] = tp + 1
-                    live += 1
-                    if b < cur:
-                        cur = b
+                dist8[o] = ls2 * d0 * d0 + d1 * d1 + d2 * d2 + w * (dx * dx + dy * dy)
+            better = 0
+            for o in range(8):
+                j = np.uint64(np.int64(pix) + offsets[o])
+                better |= np.int64(dist8[o] < recf[2 * j + 1]) << o
+            while better != 0:
+                o = trailing_zeros(better)
+                better &= better - 1
+                j = np.uint64(np.int64(pix) + offsets[o])
+                d = dist8[o]
+                recf[2 * j + 1] = d
+                flat[2 * j] = -3 - k
+                key32[0] = d
+                b = (key_bits[0] >> 16) - _BUCKET_BASE
+                if b < 0:
+                    b = 0
+                elif b >= _N_BUCKETS:
+                    b = _N_BUCKETS - 1
+                tc = tail_chunk[b]
+                tp = tail_pos[b]
+                if tc < 0 or tp == _CHUNK:
+                    if free_chunk >= 0:
+                        nc = free_chunk
+                        free_chunk = chunk_next[nc]
+                    elif n_alloc < n_chunks:
+                        nc = n_alloc
+                        n_alloc += 1
+                    else:
+                        return -1
+                    chunk_next[nc] = -1
+                    if tc < 0:
+                        head_chunk[b] = nc
+                        head_pos[b] = 0
+                        nonempty[b >> 6] |= one << np.uint64(b & 63)
+                    else:
+                        chunk_next[tc] = nc
+                    tc = nc
+                    tp = 0
+                    tail_chunk[b] = nc
+                pool[tc * _CHUNK + tp] = np.int32(j)
+                tail_pos[b] = tp + 1
+                live += 1
+                if b < cur:
+                    cur = b
     frac = np.empty(k_seeds, np.float32)
     for s in range(k_seeds):
         frac[s] = cent[s, 6] / cent[s, 5]
