@@ -162,6 +162,27 @@ def test_growth_confined_to_near_detections():
     assert not result.spread[regions.far].any()
 
 
+def test_weak_detection_votes_zero_beside_flowers():
+    # A blob scored between tau_b and tau0 has no pixel that votes flower: all its clusters
+    # vote 0 (the kernel skips growing such a crop, and its seeds must not take another
+    # crop's votes) while the flowers beside it are refined as usual.
+    image, truth = blossom_scene((200, 400), seed=7)
+    truth[:, 230:] = False
+    # A flower in the top-left corner makes the first cluster in packed order a flower one.
+    corner = np.zeros_like(truth, np.uint8)
+    cv2.circle(corner, (0, 0), 30, 1, -1)
+    truth |= corner > 0
+    image[truth] = (238, 232, 226)
+    score = coarse_score(truth, 'blurred')
+    cv2.circle(score, (330, 100), 25, 0.2, -1)
+    image[75:126, 305:356] = (238, 232, 226)
+    regions = rgr_regions(score)
+    assert not regions.far[100, 330] and regions.seeds[:, 280:].any()
+    result = refine_rgr(image, score, RGRParams(n_sets=3))
+    assert not result.mean_vote[:, 260:].any() and not result.spread[:, 260:].any()
+    assert iou(result.mask, truth) > iou(score > 0.3, truth)
+
+
 def test_regions():
     _, truth = blossom_scene((200, 320), seed=5)
     truth[:, 200:] = False

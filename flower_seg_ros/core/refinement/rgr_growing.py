@@ -8,7 +8,7 @@ the sets on a thread pool.
 from concurrent.futures import ThreadPoolExecutor
 import threading
 
-from flower_seg_ros.core.refinement.rgr_params import _BLOCKED
+from flower_seg_ros.core.refinement.rgr_params import _BLOCKED, _FREE
 from llvmlite import ir
 import numba
 from numba.core import cgutils, types
@@ -88,7 +88,8 @@ def _grow_set(template, colour, crops, candidates, uniforms, spatial_weight, out
     of each pixel as ``L | a << 8 | b << 16 | v << 24``; ``crops`` rows are
     ``(start, stop, row stride)`` of each crop in the packed arrays (a pixel's crop
     coordinates follow from its index and the stride). Pixels never reached get their own
-    vote. ``rec`` ((P, 2) int32), ``pool`` (int32, ``_CHUNK`` per chunk) and ``chunk_next``
+    vote; a crop without a pixel of vote 1 is not grown (all its votes are 0 either way).
+    ``rec`` ((P, 2) int32), ``pool`` (int32, ``_CHUNK`` per chunk) and ``chunk_next``
     (int32, one per chunk) are work buffers, reused across sets. Returns 0, or -1 when
     ``pool`` ran out of chunks (``out`` is then incomplete: retry with more chunks).
 
@@ -107,7 +108,10 @@ def _grow_set(template, colour, crops, candidates, uniforms, spatial_weight, out
     Pixel indices are unsigned (no negative-index wraparound code), ``rec`` is addressed
     flat, and crop rows come from a float reciprocal of the stride (no 64-bit division).
     Blocked, seed and labelled pixels have ``best = -inf``, so the single test
-    ``d < best`` rejects them (one unpredictable branch per neighbour instead of two).
+    ``d < best`` rejects them; the eight tests are made without branching and only the
+    offers that pass take one. The records of the queue entry ``_PREFETCH_AHEAD`` behind
+    the one popped are prefetched: pops jump across the crop, and waiting for memory was
+    about half of the time on a large crop.
     """
     n_pix = template.shape[0]
     flat = rec.reshape(-1)
@@ -145,6 +149,19 @@ def _grow_set(template, colour, crops, candidates, uniforms, spatial_weight, out
     n_chunks = chunk_next.shape[0]
     for c in range(crops.shape[0]):
         start, stop, stride = crops[c, 0], crops[c, 1], crops[c, 2]
+        has_vote = False
+        for i in range(start, stop):
+            if colour[i] >> 24:
+                has_vote = True
+                break
+        if not has_vote:
+            # No pixel of the crop has S > tau0: every cluster would vote 0 and so would
+            # every pixel left unreached, so growth cannot change the crop's votes. Unmark
+            # its seeds so that they too take their own (zero) vote.
+            for i in range(start, stop):
+                if flat[2 * i] == 0:
+                    flat[2 * i] = _FREE
+            continue
         for o in range(8):
             offsets[o] = _DY[o] * stride + _DX[o]
         inv_stride = 1.0 / stride
