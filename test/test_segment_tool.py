@@ -2,6 +2,7 @@
 
 import argparse
 import csv
+import re
 
 import cv2
 from flower_seg_ros.tools import segment
@@ -115,6 +116,16 @@ def test_segment_refinement_options_reach_the_config():
     assert (crf.iterations, crf.work_scale) == (8, 0.25)
     default = segment.build_config(parser.parse_args(['x.png', '-o', 'out']))
     assert default.refinement == 'rgr+densecrf' and default.densecrf.work_scale == 0.25
+    assert default.rgr.work_scale == 0.5 and default.scale == 0.5      # the node's defaults
+    # The refinement resolutions follow --scale unless given.
+    photo = segment.build_config(parser.parse_args(['x.png', '-o', 'out', '--scale', '0.25']))
+    assert (photo.scale, photo.rgr.work_scale, photo.densecrf.work_scale) == (0.25, 0.25, 0.125)
+    big = segment.build_config(parser.parse_args(['x.png', '-o', 'out', '--scale', '2']))
+    assert (big.rgr.work_scale, big.densecrf.work_scale) == (1.0, 1.0)
+    given = segment.build_config(parser.parse_args(
+        ['x.png', '-o', 'out', '--scale', '0.25', '--rgr-work-scale', '1', '--crf-work-scale',
+         '0.5']))
+    assert (given.rgr.work_scale, given.densecrf.work_scale) == (1.0, 0.5)
 
 
 def test_segment_bad_refinement_options_exit_2(tmp_path, model_path, capsys):
@@ -127,10 +138,33 @@ def test_segment_bad_refinement_options_exit_2(tmp_path, model_path, capsys):
     err = capsys.readouterr().err
     assert '--refinement' in err and "invalid choice: 'crf'" in err
     for option, value in (('--crf-work-scale', '0'), ('--crf-bilateral-sxy', '-1'),
-                          ('--crf-iterations', '0'), ('--crf-bilateral-compat', '-2')):
+                          ('--crf-iterations', '0'), ('--crf-bilateral-compat', '-2'),
+                          ('--rgr-work-scale', '1.5')):
         rc = main(['segment', str(good), '-o', str(out), '--model', str(model_path),
                    '--refinement', 'densecrf', option, value])
         assert rc == 2
         err = capsys.readouterr().err
         assert f'flower-seg segment: {option}: must' in err, err
     assert not (out / 'a_mask.png').exists()
+
+
+def test_segment_timings_name_every_stage(tmp_path, model_path, capsys):
+    image = tmp_path / 'a.png'
+    cv2.imwrite(str(image), _scene(48, 64, 4))
+    rc = main(['segment', str(image), '-o', str(tmp_path / 'out'), '--model', str(model_path),
+               '--scale', '1.0', '--portrait-size', '32', '--sets', '2', '--no-progress',
+               '--timings'])
+    assert rc == 0
+    err = capsys.readouterr().err
+    line = next(text for text in err.splitlines() if text.startswith('timings a.png: '))
+    for part in ('network ', 'resize ', 'split ', 'fusion+softmax ', 'refinement ', 'grow ',
+                 'crf_', 'counting ', 'pipeline ', 'read ', 'write '):
+        assert part in line, (part, line)
+    medians = next(text for text in err.splitlines() if text.startswith('median seconds'))
+    assert 'over 1 image(s)' in medians and 'refinement ' in medians
+    # The groups add up to the pipeline's total.
+    values = {name: float(value) for name, value in
+              re.findall(r'(network|fusion\+softmax|refinement|counting|pipeline) '
+                         r'([0-9.]+) s', line)}
+    assert sum(values[k] for k in ('network', 'fusion+softmax', 'refinement', 'counting')) == \
+        pytest.approx(values['pipeline'], abs=0.03)

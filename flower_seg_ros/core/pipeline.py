@@ -104,6 +104,9 @@ class SegmentationResult:
     spread: np.ndarray  # float32 H×W, RGR vote spread (uncertainty); zeros: densecrf, none
     timings: dict  # stage name -> seconds, in pipeline order
     refinement: str = 'rgr'  # the refinement method that made ``mask``
+    # seconds of the refinement's own stages (RGR: regions, lab, grow, combine, resize; the
+    # CRF's as crf_*), part of ``timings['refine']``
+    refine_timings: dict = field(default_factory=dict)
 
     @property
     def total_time(self):
@@ -218,8 +221,10 @@ class FlowerSegmenter:
                   'rgr+densecrf': RGRDenseCRFParams(rgr=rgr, densecrf=densecrf),
                   'none': ThresholdParams(tau0=rgr.tau0)}[method]
         timings = dict(scores.timings)
+        refine_timings = {}
         start = time.perf_counter()
-        refined = refine(image, scores.fg, method, params, bg_score=scores.bg)
+        refined = refine(image, scores.fg, method, params, bg_score=scores.bg,
+                         timings=refine_timings)
         mid = time.perf_counter()
         split_touching = self.config.split_touching
         markers = (scores.fg > rgr.tau0
@@ -230,7 +235,8 @@ class FlowerSegmenter:
         timings['count'] = time.perf_counter() - mid
         return SegmentationResult(mask=refined.mask, count=count, scores=scores,
                                   mean_vote=refined.mean_vote, spread=refined.spread,
-                                  timings=timings, refinement=method)
+                                  timings=timings, refinement=method,
+                                  refine_timings=refine_timings)
 
     def segment(self, image):
         """Run the whole pipeline on an RGB uint8 image."""

@@ -11,6 +11,7 @@ CSV row; the other files are still processed and the exit code is 1.
 
 import csv
 from pathlib import Path
+import statistics
 import sys
 import time
 
@@ -28,12 +29,27 @@ CRF_OPTIONS = {
                          'appearance kernel weight, 0 = off (default 10)'),
     'iterations': ('iterations', int, 'mean-field iterations (default 5)'),
     'work-scale': ('work_scale', float, 'resolution the CRF runs at, as a fraction of the image '
-                   'in (0, 1] (default 0.25, as the node; 1.0 = full resolution, ~10x slower)'),
+                   'in (0, 1] (default: half of --scale, at most 1: 0.25 at the default scale '
+                   '0.5, as the node; 1.0 = full resolution, ~10x slower)'),
 }
 
-#: CRF resolution unless ``--crf-work-scale`` says otherwise: the node's default, measured to
-#: refine FruitCount and the real negatives as well as 0.5 at a third of the time (README).
-DEFAULT_CRF_WORK_SCALE = 0.25
+#: Refinement resolutions unless ``--rgr-work-scale`` / ``--crf-work-scale`` say otherwise,
+#: as factors of ``--scale`` (capped at 1): at the default scale 0.5 they are the node's
+#: defaults (RGR 0.5, CRF 0.25; the CRF's measured to refine FruitCount and the real
+#: negatives as well as 0.5 at a third of the time, README). Following the scale keeps the
+#: refinement at the network's level of detail, so a 5184x3456 photo at scale 0.25 is
+#: refined at the same number of pixels per flower as a 2704x1520 frame at 0.5.
+RGR_WORK_SCALE_PER_SCALE = 1.0
+CRF_WORK_SCALE_PER_SCALE = 0.5
+
+#: ``--timings`` groups: printed name -> the pipeline stages (``SegmentationResult.timings``)
+#: it adds up.
+TIMING_GROUPS = (
+    ('network', ('resize', 'split', 'network')),
+    ('fusion+softmax', ('fuse', 'resize_back', 'softmax')),
+    ('refinement', ('refine',)),
+    ('counting', ('count',)),
+)
 
 CSV_FIELDS = ('file', 'flower_count', 'flower_pixel_fraction', 'seconds', 'status', 'error',
               'mask')
@@ -59,6 +75,10 @@ def add_arguments(parser):
     parser.add_argument('--sets', type=int, default=None,
                         help='number of RGR Monte Carlo sets (default 10)')
     parser.add_argument('--seed', type=int, default=None, help='RGR random seed (default 0)')
+    parser.add_argument('--rgr-work-scale', type=float, default=None,
+                        help='resolution RGR runs at, as a fraction of the image in (0, 1] '
+                             '(default: --scale, at most 1; 1.0 = full resolution as the '
+                             'paper)')
     parser.add_argument('--refinement', default='rgr+densecrf',
                         choices=('rgr', 'densecrf', 'rgr+densecrf', 'none'),
                         help='refinement of the scores: rgr (the paper), densecrf (fully '
@@ -80,6 +100,10 @@ def add_arguments(parser):
     parser.add_argument('--recursive', action='store_true',
                         help='look for images in sub-folders of folder inputs too')
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
+    parser.add_argument('--timings', action='store_true',
+                        help='print per-stage seconds of each image (network, fusion + '
+                             'softmax, refinement and its stages, counting, reading and '
+                             'writing) and their medians at the end')
 
 
 def collect_inputs(inputs, recursive=False):
@@ -126,17 +150,26 @@ def build_config(args):
     import dataclasses
 
     from flower_seg_ros.core.pipeline import PipelineConfig
+    from flower_seg_ros.core.portraits import check_scale
     from flower_seg_ros.core.refinement import DenseCRFParams, RGRParams
 
+    scale = check_scale(PipelineConfig().scale if args.scale is None else args.scale)
+    rgr_work_scale = (min(1.0, RGR_WORK_SCALE_PER_SCALE * scale)
+                      if args.rgr_work_scale is None else args.rgr_work_scale)
     rgr_changes = {name: value for name, value in (
         ('tau0', args.tau0), ('n_sets', args.sets), ('seed', args.seed)) if value is not None}
-    rgr = dataclasses.replace(RGRParams(), **rgr_changes)
+    try:
+        rgr = dataclasses.replace(RGRParams(), work_scale=rgr_work_scale, **rgr_changes)
+    except ValueError as error:
+        name, _, reason = str(error).partition(':')
+        option = {'work_scale': '--rgr-work-scale', 'n_sets': '--sets'}.get(name, f'--{name}')
+        raise ValueError(f'{option}:{reason}') from None
     changes = {name: value for name, value in (
         ('portrait_size', args.portrait_size), ('overlap', args.overlap), ('scale', args.scale),
         ('batch_size', args.batch_size), ('min_flower_area', args.min_area)) if value is not None}
     if args.split_touching:
         changes['split_touching'] = True
-    crf_changes = {'work_scale': DEFAULT_CRF_WORK_SCALE}
+    crf_changes = {'work_scale': min(1.0, CRF_WORK_SCALE_PER_SCALE * scale)}
     for suffix, (name, _, _) in CRF_OPTIONS.items():
         value = getattr(args, 'crf_' + suffix.replace('-', '_'), None)
         if value is not None:
@@ -151,6 +184,34 @@ def build_config(args):
         raise ValueError(f'{option}:{reason}') from None
     return dataclasses.replace(PipelineConfig(), rgr=rgr, refinement=args.refinement,
                                densecrf=densecrf, **changes)
+
+
+def timing_line(name, result, read_s, write_s):
+    """Return the ``--timings`` line of one image: seconds per stage group and sub-stage."""
+    parts = []
+    for group, stages in TIMING_GROUPS:
+        seconds = sum(result.timings.get(stage, 0.0) for stage in stages)
+        if group == 'network':
+            detail = ', '.join(f'{stage} {result.timings.get(stage, 0.0):.2f}'
+                               for stage in stages)
+        elif group == 'refinement':
+            detail = ', '.join(f'{stage} {value:.2f}'
+                               for stage, value in result.refine_timings.items()
+                               if stage != 'total')
+        else:
+            detail = ''
+        parts.append(f'{group} {seconds:.2f} s' + (f' ({detail})' if detail else ''))
+    return (f'timings {name}: ' + ' | '.join(parts)
+            + f' | pipeline {result.total_time:.2f} s; read {read_s:.2f} s, '
+            f'write {write_s:.2f} s')
+
+
+def timing_groups(result, read_s, write_s):
+    """Return ``{group: seconds}`` of one image for the ``--timings`` medians."""
+    groups = {group: sum(result.timings.get(stage, 0.0) for stage in stages)
+              for group, stages in TIMING_GROUPS}
+    groups.update({'pipeline': result.total_time, 'read': read_s, 'write': write_s})
+    return groups
 
 
 def run(args):
@@ -182,12 +243,16 @@ def run(args):
             return 2
     bar = tqdm(list(zip(files, output_stems(files))), desc='segment', unit='image',
                file=sys.stderr, disable=args.no_progress)
+    timed = []
     for path, stem in bar:
         try:
+            start = time.perf_counter()
             image = load_image(path)
+            read_s = time.perf_counter() - start
             start = time.perf_counter()
             result = segmenter.segment(image)
             seconds = time.perf_counter() - start
+            start = time.perf_counter()
             mask = np.asarray(result.mask, dtype=bool)
             if mask.shape != image.shape[:2]:
                 raise RuntimeError(f'pipeline returned a {mask.shape} mask for a '
@@ -199,6 +264,10 @@ def run(args):
                 centroids = [inst.centroid for inst in result.count.instances]
                 write_rgb(out_dir / f'{stem}_overlay.jpg',
                           detection_overlay(image, mask, centroids, count=result.count.count))
+            if args.timings:
+                write_s = time.perf_counter() - start
+                tqdm.write(timing_line(path.name, result, read_s, write_s), file=sys.stderr)
+                timed.append(timing_groups(result, read_s, write_s))
             rows.append({'file': str(path), 'flower_count': result.count.count,
                          'flower_pixel_fraction': f'{mask.mean():.6f}',
                          'seconds': f'{seconds:.3f}', 'status': 'ok', 'error': '',
@@ -208,6 +277,10 @@ def run(args):
             tqdm.write(f'flower-seg segment: skipping {path}: {message}', file=sys.stderr)
             rows.append({'file': str(path), 'status': 'error', 'error': message})
     bar.close()
+    if timed:
+        medians = ', '.join(f'{group} {statistics.median(t[group] for t in timed):.2f} s'
+                            for group in timed[0])
+        print(f'median seconds over {len(timed)} image(s): {medians}', file=sys.stderr)
     csv_path = out_dir / 'counts.csv'
     with open(csv_path, 'w', newline='') as stream:
         writer = csv.DictWriter(stream, fieldnames=CSV_FIELDS, restval='')
