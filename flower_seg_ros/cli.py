@@ -16,6 +16,7 @@ SUBCOMMANDS = {
     'train': 'train',
     'bench': 'bench',
     'bench-node': 'bench_node',
+    'bench-stream': 'bench_stream',
     'synth': 'synth',
 }
 

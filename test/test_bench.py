@@ -76,3 +76,42 @@ def test_bench_rejects_bad_arguments(capsys):
     err = capsys.readouterr().err
     assert 'sizes' in err and 'repeat' in err and 'scale' in err and 'rgr-work-scales' in err
     assert 'crf-work-scales' in err
+
+
+def run_stream(argv):
+    from flower_seg_ros.tools import bench_stream
+
+    parser = argparse.ArgumentParser()
+    bench_stream.add_arguments(parser)
+    return bench_stream.run(parser.parse_args(argv))
+
+
+def test_bench_stream_on_cpu_prints_frames_per_second(model_path, capsys):
+    rc = run_stream(['--model', str(model_path), '--size', '240x160', '--scale', '1.0',
+                     '--frames', '1', '--warm-up', '0', '--sets', '2', '--scenes', '1'])
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert out.startswith('device cpu (CPU')
+    for row in ('network', 'scores', 'end to end'):
+        line = next(text for text in out.splitlines() if text.startswith(row))
+        median, best, fps = (float(v) for v in line[len(row):].split()[:3])
+        assert 0 < best <= median and fps == pytest.approx(1 / median, rel=0.01, abs=0.006)
+    assert 'end-to-end stages (median s): resize ' in out and 'refine ' in out
+
+
+def test_bench_stream_without_cuda_fails_clearly(capsys):
+    import torch
+
+    from flower_seg_ros.tools import bench_stream
+
+    if torch.cuda.is_available():
+        pytest.skip('this machine has CUDA')
+    assert run_stream(['--device', 'cuda:0']) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("flower-seg bench-stream: device: 'cuda:0': CUDA is not available")
+    assert torch.__version__ in err
+    for bad, why in (('tpu', 'not a torch device'), ('meta', 'only cpu and cuda')):
+        with pytest.raises(ValueError, match=why):
+            bench_stream.check_device(bad)
+    assert bench_stream.check_device('cpu').type == 'cpu'
+    assert run_stream(['--frames', '0']) == 2

@@ -253,6 +253,23 @@ def test_scorer_shapes_and_channels():
         TorchPortraitScorer(net, batch_size=0)
 
 
+def test_device_path_scores_as_the_host_path():
+    # The accelerator path (one upload, batches on the device, one download) run on the CPU:
+    # same scores as the per-batch host path, whatever the batch split.
+    torch.manual_seed(1)
+    net = build_flower_net(pretrained_encoder=False).eval()
+    rng = np.random.default_rng(1)
+    portraits = rng.integers(0, 256, (5, 33, 33, 3), dtype=np.uint8)
+    host = TorchPortraitScorer(net, batch_size=2)(portraits)
+    device = TorchPortraitScorer(net, batch_size=2)._score_on_device(portraits)
+    assert device.shape == (5, 2, 33, 33) and device.dtype == np.float32
+    np.testing.assert_allclose(device, host, atol=1e-5)
+    whole = TorchPortraitScorer(net, batch_size=8)._score_on_device(portraits)
+    np.testing.assert_allclose(whole, host, atol=1e-4)
+    tensor = network.normalise_batch(torch.from_numpy(portraits))
+    np.testing.assert_allclose(tensor.numpy(), network.normalise_batch(portraits).numpy())
+
+
 def test_count_flops_on_known_layers():
     model = nn.Sequential(nn.Conv2d(3, 8, 3, padding=1), nn.Conv2d(8, 8, 3, padding=1,
                                                                    groups=8))

@@ -464,8 +464,14 @@ def default_num_threads():
 
 
 def normalise_batch(portraits, device='cpu'):
-    """Convert uint8 N×H×W×3 RGB to an ImageNet-normalised float32 N×3×H×W tensor."""
-    x = torch.from_numpy(np.ascontiguousarray(portraits)).to(device)
+    """Convert uint8 N×H×W×3 RGB to an ImageNet-normalised float32 N×3×H×W tensor.
+
+    ``portraits`` is a numpy array or a uint8 tensor (already on ``device`` or not).
+    """
+    if torch.is_tensor(portraits):
+        x = portraits.to(device)
+    else:
+        x = torch.from_numpy(np.ascontiguousarray(portraits)).to(device)
     x = x.permute(0, 3, 1, 2).float().div_(255.0)
     mean = torch.tensor(IMAGENET_MEAN, device=device).view(1, 3, 1, 1)
     std = torch.tensor(IMAGENET_STD, device=device).view(1, 3, 1, 1)
@@ -490,6 +496,9 @@ class TorchPortraitScorer:
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
         self.batch_size = batch_size
+        if self.device.type == 'cuda':
+            # Portraits are all the same size: let cuDNN pick its fastest kernels once.
+            torch.backends.cudnn.benchmark = True
         if self.device.type == 'cpu':
             threads = num_threads if num_threads is not None else default_num_threads()
             if torch.get_num_threads() != threads:
@@ -507,13 +516,31 @@ class TorchPortraitScorer:
             raise ValueError(f'portraits: expected dtype uint8, got {portraits.dtype}')
         if portraits.ndim != 4 or portraits.shape[3] != 3 or min(portraits.shape[1:3]) < 1:
             raise ValueError(f'portraits: expected shape (N, r, r, 3), got {portraits.shape}')
+        if self.device.type == 'cpu':
+            return self._score_on_host(portraits)
+        return self._score_on_device(portraits)
+
+    def _score_on_host(self, portraits):
         n, h, w = portraits.shape[:3]
         out = np.empty((n, 2, h, w), dtype=np.float32)
         with torch.inference_mode():
             for start in range(0, n, self.batch_size):
                 x = normalise_batch(portraits[start:start + self.batch_size], self.device)
-                out[start:start + len(x)] = self.model(x).float().cpu().numpy()
+                out[start:start + len(x)] = self.model(x).float().numpy()
         return out
+
+    def _score_on_device(self, portraits):
+        # One upload of the uint8 portraits, the batches queued without waiting, one
+        # download at the end: a .cpu() per batch would wait for the device each time and
+        # leave it idle while the next batch is prepared. (Runs on the CPU too: the tests.)
+        n, h, w = portraits.shape[:3]
+        with torch.inference_mode():
+            uploaded = torch.from_numpy(np.ascontiguousarray(portraits)).to(self.device)
+            scores = torch.empty((n, 2, h, w), dtype=torch.float32, device=self.device)
+            for start in range(0, n, self.batch_size):
+                x = normalise_batch(uploaded[start:start + self.batch_size], self.device)
+                scores[start:start + len(x)] = self.model(x).float()
+            return scores.cpu().numpy()
 
 
 def count_flops(model, input_shape=(1, 3, 321, 321)):
