@@ -104,12 +104,11 @@ def count_flowers(mask, min_area=30, split_touching=False, split_depth=2.0, max_
         lut[keep] = np.arange(1, int(keep.sum()) + 1, dtype=np.int32)
         flat[where] = lut[flat[where]]
         where = where[flat[where] > 0]
+    # Splitting relabels pixels but never changes which pixels are labelled: ``where`` holds.
     if split_touching:
         labels = _split_touching(labels, min_area, split_depth)
-        where = None
     elif markers is not None:
         labels = _split_at_markers(labels, markers, min_area)
-        where = None
     return _describe(labels, where)
 
 
@@ -147,16 +146,12 @@ def _split_at_markers(labels, markers, min_area):
         if (areas < min_area).any() or (pieces[region] == 0).any():
             continue
         target = out[box]
-        # Piece 1 keeps the component's label; the others get new ones (renumbered below).
+        # Piece 1 keeps the component's label; the others get the next free ones. Every
+        # piece is non-empty, so the labels stay 1..n without gaps, in label order.
         for k in range(2, int(pieces.max()) + 1):
             target[pieces == k] = next_label
             next_label += 1
-    # Renumber 1..n without gaps, in label order.
-    present = np.unique(out)
-    present = present[present > 0]
-    lut = np.zeros(next_label, dtype=np.int32)
-    lut[present] = np.arange(1, present.size + 1, dtype=np.int32)
-    return lut[out]
+    return out
 
 
 def _split_touching(labels, min_area, depth):
