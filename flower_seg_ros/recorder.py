@@ -5,7 +5,10 @@ Usage: python -m flower_seg_ros.recorder [--out demo_out] [--frames N] [--timeou
 Subscribes (relative names) ``mask``, ``overlay``, ``flowers`` and ``diagnostics``. For each
 processed frame it prints the bloom count, the end-to-end latency (mask receipt here minus
 ``header.stamp``, i.e. including transport) and the node's own receipt-to-mask-published
-latency from its diagnostics, and writes ``<out>/mask_NNNN.png`` and ``<out>/overlay_NNNN.png``.
+latency from its diagnostics, split into the time the frame waited in the node's one-slot
+mailbox (a frame that arrives while the previous one is processed waits for it) and the
+processing time (the figure ``flower-seg bench-node`` reports), and writes
+``<out>/mask_NNNN.png`` and ``<out>/overlay_NNNN.png``.
 Exits 0 after ``--frames`` frames, 1 on timeout. Subscribing to ``overlay`` is what makes the
 node publish overlays.
 """
@@ -87,8 +90,12 @@ class Recorder(Node):
                 sec, nanosec = stamp.split('.')
                 key = (int(sec), int(nanosec))
                 if key in self.frames and self.frames[key]['node_latency'] is None:
-                    self.frames[key]['node_latency'] = float(values['last_latency_s'])
-                    self._maybe_print(self.frames[key])
+                    record = self.frames[key]
+                    record['node_latency'] = float(values['last_latency_s'])
+                    for name in ('queue_wait', 'processing'):
+                        if f'last_{name}_s' in values:
+                            record[name] = float(values[f'last_{name}_s'])
+                    self._maybe_print(record)
 
     def _save(self, msg, kind, index):
         if self.max_frames is not None and index >= self.max_frames:
@@ -111,6 +118,9 @@ class Recorder(Node):
         record['printed'] = True
         node = (f'{record["node_latency"]:.3f} s' if record['node_latency'] is not None
                 else 'n/a')
+        if 'processing' in record and 'queue_wait' in record:
+            node += (f' (waited {record["queue_wait"]:.3f} s, processing '
+                     f'{record["processing"]:.3f} s)')
         print(f'frame {record["index"]:4d}  stamp {_stamp_seconds(record["stamp"]):.3f}  '
               f'blooms {record["count"]:4d}  latency: node {node}, end-to-end '
               f'{record["e2e"]:.3f} s  -> {self.out_dir}/mask_{record["index"]:04d}.png',

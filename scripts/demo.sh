@@ -37,7 +37,10 @@ trap 'cleanup' EXIT
 
 echo "[demo] ROS_DOMAIN_ID=$ROS_DOMAIN_ID, loopback DDS ($FASTRTPS_DEFAULT_PROFILES_FILE)"
 echo "[demo] output: $out (node logs in $out/logs)"
-python -m flower_seg_ros.recorder --out "$out" --frames "$frames" \
+# The player and the recorder run at a lower priority: they share the two cores with the node
+# (the recorder encodes a 2704x1520 overlay PNG per frame), and the latency printed should be
+# the node's, as flower-seg bench-node measures it, not theirs.
+nice -n 10 python -m flower_seg_ros.recorder --out "$out" --frames "$frames" \
   --timeout "${DEMO_TIMEOUT:-600}" &
 recorder=$!
 pids+=("$recorder")
@@ -48,7 +51,7 @@ segmenter_pid=$!
 pids+=("$segmenter_pid")
 player_args=(-p "rate:=${DEMO_RATE:-0.5}" -p wait_for_subscribers:=true -p loop:=true)
 if [ -n "${DEMO_IMAGES:-}" ]; then player_args+=(-p "path:=$DEMO_IMAGES"); fi
-image_player --ros-args "${player_args[@]}" >"$out/logs/image_player.log" 2>&1 &
+nice -n 10 image_player --ros-args "${player_args[@]}" >"$out/logs/image_player.log" 2>&1 &
 player_pid=$!
 pids+=("$player_pid")
 echo "[demo] segmenter loading the network; frames start once it subscribes ..."
