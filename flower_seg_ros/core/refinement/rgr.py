@@ -25,6 +25,12 @@ resized copy of the image and scores and resizes the votes back, for frame rates
 full-resolution growth cannot reach. The compiled kernels use
 numba (``cache=True``): the first call in a process loads (or, on a fresh install, compiles)
 them; :func:`warm_up` triggers that explicitly.
+
+This module is the driver (:func:`refine_rgr`); the parts live beside it, in the order of
+the data: :mod:`.rgr_params` (parameters, results, shared constants), :mod:`.rgr_regions`
+(regions, crops, skeletons, packing), :mod:`.rgr_growing` (the compiled growth of one seed
+set, the sets on threads) and :mod:`.rgr_voting` (mean and spread of the votes). Every
+name this module exported before the split is still importable from it.
 """
 
 import math
