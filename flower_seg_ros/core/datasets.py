@@ -1,6 +1,6 @@
-"""Image + mask datasets on disk: the USDA flower release as laid out, or plain folders.
+"""Image + mask datasets on disk: the USDA release as laid out, plain folders, annotations.
 
-Two layouts are understood by :func:`find_dataset`:
+Three layouts are understood by :func:`find_dataset`:
 
 * The USDA release (Dias, Tabb, Medeiros 2018; doi:10.15482/USDA.ADC/1423466) as it unpacks::
 
@@ -19,6 +19,18 @@ Two layouts are understood by :func:`find_dataset`:
   have any image extension, for example ``a.jpg`` <-> ``a.png``), optionally split into
   ``ROOT/<split>/images`` + ``ROOT/<split>/masks``. Without ``masks/`` the samples carry
   ``mask_path=None``.
+
+* The annotation layout that ``flower-seg annotate`` writes: the photographs directly in
+  ``DIR`` and their labels in ``DIR/masks/``::
+
+    DIR/<stem>.jpg                 (any image extension)
+    DIR/masks/<stem>.png           the full mask, 0/255, image size: fully labelled
+    DIR/masks/<stem>.traces.png    freehand traces, image size: 0 not traced,
+                                   1 background trace, 2 flower trace
+
+  A photograph with traces but no mask is partly labelled (its untraced pixels carry no
+  label); one with neither is unlabelled (``mask_path`` and ``traces_path`` None).
+  ``*.traces.png`` files are never taken for masks, in the plain layout either.
 
 Masks are binary images, 0/255 or 0/1 (one channel, or three equal channels).
 """
@@ -44,6 +56,10 @@ REAL_NEGATIVES = SHARED_DATA / 'real_negatives'
 FRUITCOUNT = SHARED_DATA / 'real_photos' / 'fruitcount'
 #: Real photographs smaller than this on either side are refused as training or test images.
 MIN_PHOTO_SIDE = 64
+#: File-name ending of the freehand traces beside a mask (``masks/<stem>.traces.png``).
+TRACES_SUFFIX = '.traces.png'
+#: Values of a traces file.
+TRACE_NONE, TRACE_BACKGROUND, TRACE_FLOWER = 0, 1, 2
 
 # species -> list of (split, image folder, label folder) relative to the release root.
 _USDA_LAYOUT = {
@@ -64,6 +80,14 @@ class Sample:
     mask_path: Path | None
     species: str | None = None   # USDA species name; None for plain folders
     split: str | None = None     # 'train' / 'val' for the USDA layout or a split sub-folder
+    traces_path: Path | None = None  # freehand traces (annotation layout), None if none
+
+    @property
+    def status(self):
+        """``'labelled'`` (a mask), ``'partly labelled'`` (traces only) or ``'unlabelled'``."""
+        if self.mask_path is not None:
+            return 'labelled'
+        return 'partly labelled' if self.traces_path is not None else 'unlabelled'
 
 
 def list_images(folder):
@@ -81,12 +105,33 @@ def is_usda_layout(root):
                for entries in _USDA_LAYOUT.values() for _, img, lab in entries)
 
 
+def dataset_layout(root):
+    """Return the layout of ``root``: ``'usda'``, ``'plain'``, ``'splits'``, ``'annotate'``.
+
+    ``'plain'``: ``ROOT/images`` (+ ``masks/``); ``'splits'``: ``ROOT/<split>/images``;
+    ``'annotate'``: photographs directly in ``ROOT``. None when it is none of them.
+    """
+    root = Path(root)
+    if not root.is_dir():
+        return None
+    if is_usda_layout(root):
+        return 'usda'
+    if (root / 'images').is_dir():
+        return 'plain'
+    if any((root / s / 'images').is_dir() for s in SPLITS):
+        return 'splits'
+    if list_images(root):
+        return 'annotate'
+    return None
+
+
 def find_dataset(root, species=None, split=None):
     """List the samples of a dataset folder.
 
     Args:
         root: the USDA release root, or a folder with ``images/`` (+ ``masks/``), or a folder
-            with ``<split>/images`` sub-folders.
+            with ``<split>/images`` sub-folders, or photographs with their labels in
+            ``masks/`` (the annotation layout, no splits).
         species: USDA only: one of ``USDA_SPECIES`` (or a sequence of them); None = all present.
         split: ``'train'`` or ``'val'``; None = all. USDA: AppleA has both, the other species
             only ``'val'``. Plain folders: selects ``ROOT/<split>/``.
@@ -119,11 +164,18 @@ def find_dataset(root, species=None, split=None):
         for s in SPLITS:
             if (root / s / 'images').is_dir():
                 samples += _find_plain(root, s)
+    elif list_images(root):
+        if species is not None or split is not None:
+            raise ValueError(f'{"species" if species is not None else "split"}: {root} holds '
+                             'photographs with their labels in masks/ (the annotation layout), '
+                             'which has neither species nor splits')
+        samples = _find_annotate(root)
     else:
         raise ValueError(
             f'root: {root} holds neither the USDA release layout (e.g. AppleA/FlowerImages + '
             f'AppleA_Labels, AppleB + AppleB_Labels, Peach/PeachSelected + PeachLabels, '
-            f'Pear/Pear + PearLabels) nor an images/ (+ masks/) folder')
+            f'Pear/Pear + PearLabels), an images/ (+ masks/) folder nor photographs (the '
+            f'annotation layout: DIR/*.jpg + DIR/masks/)')
     if not samples:
         what = ', '.join(x for x in (
             f'species {species}' if species is not None else '',
@@ -201,32 +253,60 @@ def _find_plain(root, split):
         raise ValueError(f'root: {image_dir} does not exist (plain layout: images/ + masks/'
                          + ('' if split is None else f', split {split!r} -> {split}/images/')
                          + ')')
-    images = list_images(image_dir)
-    if not images:
+    stems = _images_by_stem(image_dir)
+    if not stems:
         raise ValueError(f'root: no images found in {image_dir}')
-    stems = {}
-    for path in images:
-        if path.stem in stems:
-            raise ValueError(f'root: two images share the stem {path.stem!r}: '
-                             f'{stems[path.stem]} and {path}')
-        stems[path.stem] = path
-    masks = {}
+    masks, traces = _label_files(mask_dir)
     if mask_dir.is_dir():
-        for path in list_images(mask_dir):
-            if path.stem in masks:
-                raise ValueError(f'root: two masks share the stem {path.stem!r}: '
-                                 f'{masks[path.stem]} and {path}')
-            masks[path.stem] = path
-        no_image = sorted(set(masks) - set(stems))
-        no_mask = sorted(set(stems) - set(masks))
+        no_image = sorted((set(masks) | set(traces)) - set(stems))
+        no_mask = sorted(set(stems) - set(masks) - set(traces))
         if no_image:
             raise ValueError(f'root: mask(s) without an image in {image_dir}: '
-                             + ', '.join(str(masks[s]) for s in no_image[:5]))
+                             + ', '.join(str(masks.get(s) or traces[s]) for s in no_image[:5]))
         if no_mask:
             raise ValueError(f'root: image(s) without a mask in {mask_dir}: '
                              + ', '.join(str(stems[s]) for s in no_mask[:5]))
     return [Sample(name=stem, image_path=stems[stem], mask_path=masks.get(stem),
-                   species=None, split=split)
+                   species=None, split=split, traces_path=traces.get(stem))
+            for stem in sorted(stems, key=_natural_key)]
+
+
+def _images_by_stem(folder):
+    stems = {}
+    for path in list_images(folder):
+        if path.stem in stems:
+            raise ValueError(f'root: two images share the stem {path.stem!r}: '
+                             f'{stems[path.stem]} and {path}')
+        stems[path.stem] = path
+    return stems
+
+
+def _label_files(mask_dir):
+    """Masks and traces of ``mask_dir`` by stem: ``({stem: mask}, {stem: traces})``."""
+    masks, traces = {}, {}
+    if not Path(mask_dir).is_dir():
+        return masks, traces
+    for path in list_images(mask_dir):
+        if path.name.lower().endswith(TRACES_SUFFIX):
+            traces[path.name[:-len(TRACES_SUFFIX)]] = path
+            continue
+        if path.stem in masks:
+            raise ValueError(f'root: two masks share the stem {path.stem!r}: '
+                             f'{masks[path.stem]} and {path}')
+        masks[path.stem] = path
+    return masks, traces
+
+
+def _find_annotate(root):
+    stems = _images_by_stem(root)
+    masks, traces = _label_files(root / 'masks')
+    orphans = sorted(set(masks) - set(stems)) + sorted(set(traces) - set(stems))
+    if orphans:
+        paths = [str(masks.get(s) or traces[s]) for s in orphans[:5]]
+        raise ValueError(f'root: label file(s) in {root / "masks"} without a photograph in '
+                         f'{root}: ' + ', '.join(paths) + ' (move them out of masks/)')
+    return [Sample(name=stem, image_path=stems[stem], mask_path=masks.get(stem),
+                   traces_path=traces.get(stem))
             for stem in sorted(stems, key=_natural_key)]
 
 
@@ -336,6 +416,34 @@ def load_mask(path, shape=None, image_path=None):
             f'path: mask {path} is {mask.shape[1]}x{mask.shape[0]} (WxH) but {image_text} is '
             f'{shape[1]}x{shape[0]}')
     return mask > 0
+
+
+def load_traces(path, shape=None, image_path=None):
+    """Read a traces file (0 not traced, 1 background, 2 flower) as a uint8 H×W array.
+
+    Raises:
+        ValueError naming the file if it is unreadable, holds other values or channels that
+        differ, or is of a different size than ``shape`` (naming the image too).
+    """
+    path, traces = _read(path, 'traces')
+    if traces.ndim == 3:
+        first = traces[:, :, 0]
+        if any(np.any(traces[:, :, c] != first) for c in range(1, min(3, traces.shape[2]))):
+            raise ValueError(f'path: traces {path} is a colour image (its channels differ); '
+                             'expected one channel of 0/1/2')
+        traces = first
+    if traces.dtype != np.uint8:
+        raise ValueError(f'path: traces {path} has pixel type {traces.dtype}; expected uint8')
+    values = np.unique(traces)
+    if not set(values.tolist()) <= {TRACE_NONE, TRACE_BACKGROUND, TRACE_FLOWER}:
+        raise ValueError(f'path: traces {path} holds values {values[:8].tolist()} (expected 0 '
+                         'not traced, 1 background, 2 flower)')
+    if shape is not None and tuple(traces.shape) != tuple(shape[:2]):
+        image_text = f'image {image_path}' if image_path is not None else 'the image'
+        raise ValueError(
+            f'path: traces {path} is {traces.shape[1]}x{traces.shape[0]} (WxH) but '
+            f'{image_text} is {shape[1]}x{shape[0]}')
+    return np.ascontiguousarray(traces)
 
 
 def load_sample(sample):

@@ -3,9 +3,12 @@
 Without ``--data``: render (and cache) synthetic scenes, pretrain a 7-class network, keep the
 leaf and flower branches (surgery), fine-tune on 100 synthetic AppleA scenes laid out like the
 real USDA AppleA training masks, and compare against a fresh two-class head. With
-``--data ROOT`` (the USDA release as laid out, or ``images/`` + ``masks/`` folders): fine-tune
-a two-branch network (``--init``, default the shipped weights) on those photographs.
-Checkpoints go to ``--out``; ``--resume`` (the default) continues an interrupted run.
+``--data DIR`` (photographs with ``masks/`` as ``flower-seg annotate`` writes them, the USDA
+release as laid out, or ``images/`` + ``masks/`` folders): few-shot fine-tuning of a two-branch
+network (``--init``, default the shipped weights) on those photographs mixed with rendered
+scenes and real flowerless tiles (:mod:`flower_seg_ros.core.training.fewshot`), a held-out
+check that prints F1 before and after, ``--minutes`` budget, and a model card beside the
+weights. Checkpoints go to ``--out``; an interrupted run resumes (``--no-resume``: start over).
 """
 
 import json
@@ -26,9 +29,9 @@ def add_arguments(parser):
                              'synthetic recipe')
     parser.add_argument('--species', default=None,
                         help='with --data on the USDA layout: species to use (e.g. AppleA)')
-    parser.add_argument('--split', default='train',
-                        help='with --data: split to train on (train, val or all; '
-                             'default: %(default)s)')
+    parser.add_argument('--split', default=None,
+                        help='with --data: split to train on (train, val or all; default: '
+                             'train where the layout has splits, else every photograph)')
     parser.add_argument('--init', default=None, metavar='WEIGHTS',
                         help='starting two-branch weights. With --data: default the shipped '
                              'weights. Synthetic recipe: continue fine-tuning from WEIGHTS '
@@ -41,10 +44,26 @@ def add_arguments(parser):
                         help='with --data: image-to-network scale (default 0.25 for '
                              '≥4000 px wide photos, else 0.5)')
     parser.add_argument('--steps', type=int, default=None,
-                        help='fine-tuning steps (default: 1700 synthetic, 500 with --data)')
+                        help='fine-tuning steps (default: 1700 synthetic, 500 with --data; '
+                             'with --minutes at most this many)')
+    parser.add_argument('--minutes', type=float, default=0.0, metavar='N',
+                        help='with --data: budget of the whole run in minutes; the number of '
+                             'steps is chosen to fit and every run stops cleanly at its share, '
+                             'still writing weights (default: no budget)')
+    parser.add_argument('--check-runs', type=int, default=1, metavar='K',
+                        help='with --data: held-out check runs before the final one, each '
+                             'holding out --holdout photographs and printing their F1 before '
+                             'and after (0: no check; default: %(default)s)')
+    parser.add_argument('--holdout', type=int, default=1, metavar='N',
+                        help='with --data: photographs held out per check run (default: '
+                             '%(default)s, leave-one-out)')
+    parser.add_argument('--tau0', type=float, default=0.3,
+                        help="with --data: the check's threshold (default: %(default)s)")
     parser.add_argument('--pretrain-steps', type=int, default=300)
     parser.add_argument('--pretrain-scenes', type=int, default=60)
-    parser.add_argument('--finetune-scenes', type=int, default=100)
+    parser.add_argument('--finetune-scenes', type=int, default=None,
+                        help='rendered scenes of the fine-tuning batches (default: 100, 8 with '
+                             '--data)')
     parser.add_argument('--compare-steps', type=int, default=50,
                         help='steps of the surgery vs fresh-head comparison (0: skip)')
     parser.add_argument('--val-scenes', type=int, default=4,
@@ -71,12 +90,16 @@ def add_arguments(parser):
                         help='folder with via_train.json: its labelled blossoms are pasted onto '
                              'the real tiles and its photographs trained on (polygons as flower; '
                              'default: shared/data/real_photos/fruitcount; "none")')
-    parser.add_argument('--mix', type=float, nargs=4, default=(0.375, 0.25, 0.25, 0.125),
+    parser.add_argument('--mix', type=float, nargs=4, default=None,
                         metavar=('RENDERED', 'NEGATIVE', 'COMPOSITE', 'LABELLED'),
                         help='batch shares of rendered portraits, real negatives, blossoms '
-                             'on real tiles and crops of the --cutouts photographs (their '
-                             'polygons as flower, sure background as background, the rest '
-                             'ignored) (default: %(default)s)')
+                             'on real tiles and crops of labelled photographs: the --data '
+                             'photographs, else the --cutouts ones (their polygons as flower, '
+                             'sure background as background, the rest ignored) (default: '
+                             '0.375 0.25 0.25 0.125; with --data 0.25 0.125 0.125 0.5)')
+    parser.add_argument('--negatives-per-source', type=int, default=None, metavar='N',
+                        help='at most N real tiles of each source (default: all; 100 with '
+                             '--data)')
     parser.add_argument('--calibrate-fp', type=float, default=0.004, metavar='F',
                         help='after fine-tuning with real tiles, shift the flower score so that '
                              'this fraction of the flowerless training pixels passes tau0 0.3 '
@@ -115,16 +138,61 @@ def parse_deadline(text, now=None):
     return when if when > now else when + 86400
 
 
+def _command():
+    import shlex
+    return 'flower-seg ' + ' '.join(shlex.quote(a) for a in sys.argv[1:])
+
+
+def _few_shot(args, final):
+    """Run the few-shot fine-tuning of ``--data`` and return the summary to print."""
+    from flower_seg_ros.core import datasets, training
+    layout = datasets.dataset_layout(args.data)
+    split = args.split
+    if split is None:
+        split = 'train' if layout in ('usda', 'splits') else 'all'
+    samples = datasets.find_dataset(args.data, species=args.species,
+                                    split=None if split == 'all' else split)
+    if args.check_runs < 0:
+        raise ValueError(f'--check-runs: must be ≥ 0, got {args.check_runs}')
+    _positive(args.holdout, '--holdout')
+    if not 0.0 < args.tau0 < 1.0:
+        raise ValueError(f'--tau0: must lie in (0, 1), got {args.tau0}')
+    if args.minutes < 0:
+        raise ValueError(f'--minutes: must be ≥ 0, got {args.minutes}')
+    changes = {}
+    if args.mix is not None:
+        changes['mix'] = tuple(args.mix)
+    if args.finetune_scenes is not None:
+        changes['finetune_scenes'] = args.finetune_scenes
+    if args.negatives_per_source is not None:
+        changes['negatives_per_source'] = args.negatives_per_source
+    cfg = training.few_shot_config(
+        out_dir=args.out, seed=args.seed, batch_size=args.batch_size,
+        finetune_steps=args.steps or 500, finetune_lr=args.lr,
+        checkpoint_every=args.checkpoint_every, augment=not args.no_augment,
+        render_workers=args.render_workers, threads=args.threads,
+        progress=not args.no_progress, init=args.init or '', negatives=args.negatives,
+        cutouts=args.cutouts, calibrate_fp=args.calibrate_fp,
+        scene_shape=tuple(args.scene_size) if args.scene_size else training.APPLEA_NET_SHAPE,
+        **changes)
+    card = training.finetune_few_shot(
+        samples, cfg, scale=args.scale, minutes=args.minutes, check_runs=args.check_runs,
+        holdout=args.holdout, tau0=args.tau0, final_path=final, resume=not args.no_resume,
+        command=_command())
+    return {k: card[k] for k in ('steps', 'steps_done', 'minutes', 'check', 'calibration',
+                                 'skipped')}
+
+
 def run(args):
     from flower_seg_ros.core import network, training
     try:
         for name in ('steps', 'pretrain_steps', 'pretrain_scenes', 'finetune_scenes',
                      'batch_size', 'val_scenes', 'eval_every', 'checkpoint_every',
-                     'mine_every'):
+                     'mine_every', 'negatives_per_source'):
             _positive(getattr(args, name), '--' + name.replace('_', '-'))
         if args.compare_steps < 0:
             raise ValueError(f'--compare-steps: must be ≥ 0, got {args.compare_steps}')
-        if min(args.mix) < 0 or not sum(args.mix) > 0:
+        if args.mix is not None and (min(args.mix) < 0 or not sum(args.mix) > 0):
             raise ValueError(f'--mix: expected four non-negative shares, got {args.mix}')
         if not 0.0 <= args.calibrate_fp < 1.0:
             raise ValueError(f'--calibrate-fp: must lie in [0, 1), got {args.calibrate_fp}')
@@ -139,21 +207,14 @@ def run(args):
         if args.output:
             final = pathlib.Path(args.output)
         if args.data:
-            from flower_seg_ros.core.datasets import find_dataset
-            split = None if args.split == 'all' else args.split
-            samples = find_dataset(args.data, species=args.species, split=split)
-            report = training.finetune_real(
-                samples, args.out, init=args.init, steps=args.steps or 500,
-                batch_size=args.batch_size, lr=args.lr, seed=args.seed, scale=args.scale,
-                augment=not args.no_augment, checkpoint_every=args.checkpoint_every,
-                resume=not args.no_resume, progress=not args.no_progress, final_path=final)
+            report = _few_shot(args, final)
             if args.install and args.output:
                 network.default_model_path().write_bytes(pathlib.Path(args.output).read_bytes())
         else:
             cfg = training.RecipeConfig(
                 out_dir=args.out, seed=args.seed, batch_size=args.batch_size,
                 pretrain_scenes=args.pretrain_scenes, pretrain_steps=args.pretrain_steps,
-                finetune_scenes=args.finetune_scenes, finetune_steps=args.steps or 1700,
+                finetune_scenes=args.finetune_scenes or 100, finetune_steps=args.steps or 1700,
                 finetune_lr=args.lr, compare_steps=args.compare_steps,
                 val_scenes=args.val_scenes, eval_every=args.eval_every,
                 checkpoint_every=args.checkpoint_every, augment=not args.no_augment,
@@ -162,7 +223,9 @@ def run(args):
                 deadline=parse_deadline(args.deadline) if args.deadline else 0.0,
                 init=args.init or '', encoder=args.encoder or 'efficientnet-lite0',
                 negatives=args.negatives,
-                negatives_val=args.negatives_val, cutouts=args.cutouts, mix=tuple(args.mix),
+                negatives_val=args.negatives_val, cutouts=args.cutouts,
+                mix=tuple(args.mix or training.RecipeConfig.mix),
+                negatives_per_source=args.negatives_per_source or 0,
                 mine_every=args.mine_every, calibrate_fp=args.calibrate_fp,
                 scene_shape=tuple(args.scene_size) if args.scene_size
                 else training.APPLEA_NET_SHAPE)

@@ -12,8 +12,9 @@ Modules, in the order the data flows through them:
   fine-tuning batches;
 * :mod:`.loop` -- optimiser groups, polynomial LR, checkpointed training phases;
 * :mod:`.evaluation`, :mod:`.mining` -- measurements while training, hard-negative mining;
-* :mod:`.recipe` -- :func:`run_recipe` (pretrain, surgery, fine-tune) and
-  :func:`finetune_real`.
+* :mod:`.recipe` -- :func:`run_recipe` (pretrain, surgery, fine-tune);
+* :mod:`.fewshot` -- :func:`finetune_few_shot`: the recipe's fine-tuning continued on a
+  user's labelled photographs, with a held-out check and a model card.
 """
 
 from flower_seg_ros.core.training.augmentation import augment_photometric
@@ -24,30 +25,35 @@ from flower_seg_ros.core.training.compositing import (
 from flower_seg_ros.core.training.crops import (
     extract_portrait, MIN_FLOWER_PIXELS, portrait_index, PORTRAIT_SIZE, random_crop, SCALES)
 from flower_seg_ros.core.training.evaluation import (
-    calibrate_flower_bias, evaluate_sets, negative_scores, network_segmenter)
+    calibrate_flower_bias, evaluate_sets, labelled_photo_scores, negative_scores,
+    network_segmenter)
+from flower_seg_ros.core.training.fewshot import (
+    card_paths, few_shot_config, FEW_SHOT_MIX, finetune_few_shot, holdout_folds, write_card)
 from flower_seg_ros.core.training.loop import (
     IGNORE, Logger, make_optimizer, poly_lr, run_phase, set_trainable, to_batch, train_mode)
 from flower_seg_ros.core.training.mining import HardNegativeMiner
 from flower_seg_ros.core.training.recipe import (
-    _finetune_steps, finetune_real, FINETUNE_SEED_BASE, fresh_head, PRETRAIN_SEED_BASE,
+    _finetune_steps, FINETUNE_SEED_BASE, fresh_head, PRETRAIN_SEED_BASE,
     RecipeConfig, run_recipe, SURGERY_KEEP, VAL_SEED_BASE)
 from flower_seg_ros.core.training.scenes import (
     APPLEA_NET_SHAPE, default_scale_for, GOPRO_NET_SCALE, read_scene, render_cache,
     scene_net_shape, SceneBank)
 from flower_seg_ros.core.training.sources import (
-    Cutout, fruitcount_cutouts, load_labelled_bank, NegativeBank, partial_label_bank,
+    Cutout, fruitcount_cutouts, load_labelled_bank, load_target, NegativeBank, partial_label_bank,
     synthetic_cutouts)
 
 __all__ = [
-    'APPLEA_NET_SHAPE', 'augment_photometric', 'calibrate_flower_bias', 'composite_blossoms',
-    'Cutout', 'default_scale_for', 'evaluate_sets', 'extract_portrait', 'finetune_real',
-    'FINETUNE_SEED_BASE', '_finetune_steps', 'fresh_head', 'fruitcount_cutouts',
-    'GOPRO_NET_SCALE', 'HardNegativeMiner', 'IGNORE', 'load_labelled_bank', 'Logger',
+    'APPLEA_NET_SHAPE', 'augment_photometric', 'calibrate_flower_bias', 'card_paths',
+    'composite_blossoms', 'Cutout', 'default_scale_for', 'evaluate_sets', 'extract_portrait',
+    'FEW_SHOT_MIX', 'few_shot_config', 'finetune_few_shot', 'FINETUNE_SEED_BASE',
+    '_finetune_steps', 'fresh_head', 'fruitcount_cutouts', 'GOPRO_NET_SCALE',
+    'HardNegativeMiner', 'holdout_folds', 'IGNORE', 'labelled_photo_scores',
+    'load_labelled_bank', 'load_target', 'Logger',
     'make_optimizer', 'MIN_FLOWER_PIXELS', 'mixed_batches', 'negative_scores', 'NegativeBank',
     'network_segmenter', 'partial_label_bank', 'placement_map', 'poly_lr', 'portrait_batches',
     'portrait_index', 'PORTRAIT_SIZE', 'pretrain_batches', 'PRETRAIN_SEED_BASE', 'random_crop',
     'read_scene', 'RecipeConfig', 'render_cache', 'replace_background', 'run_phase',
     'run_recipe', 'SCALES', 'scene_net_shape', 'SceneBank', 'set_trainable',
     'SURGERY_KEEP', 'synthetic_cutouts', 'tile_statistics', 'to_batch', 'train_mode',
-    'VAL_SEED_BASE',
+    'VAL_SEED_BASE', 'write_card',
 ]

@@ -6,7 +6,7 @@ A resumed run therefore sees exactly the batches the interrupted one would have 
 from flower_seg_ros.core.training.augmentation import augment_photometric
 from flower_seg_ros.core.training.crops import (
     extract_portrait, PORTRAIT_SIZE, random_crop, SCALES)
-from flower_seg_ros.core.training.loop import to_batch
+from flower_seg_ros.core.training.loop import IGNORE, to_batch
 import numpy as np
 
 
@@ -54,7 +54,8 @@ def portrait_batches(bank, index, batch_size, seed, augment=True, scales=SCALES,
 def mixed_batches(bank, index, batch_size, seed, negatives, cutout_sets, miner=None,
                   mix=(0.5, 0.25, 0.25, 0.0), augment=True, scales=SCALES, size=PORTRAIT_SIZE,
                   phase_id=2, real_background=0.3, background_classes=(), crop_scales=(0.35, 1.6),
-                  diameter=(8.0, 60.0), labelled=None, labelled_scales=(0.7, 1.4)):
+                  diameter=(8.0, 60.0), labelled=None, labelled_scales=(0.7, 1.4),
+                  labelled_anywhere=0.0):
     """``batch_fn`` mixing rendered portraits, real negatives, composites and real blossoms.
 
     Each batch holds, in proportions ``mix`` (four shares, rounded, rendered portraits taking
@@ -70,7 +71,9 @@ def mixed_batches(bank, index, batch_size, seed, negatives, cutout_sets, miner=N
       Cutout; one set drawn per composite) pasted by :func:`composite_blossoms`;
     * crops of partly labelled real photographs (``labelled``, a SceneBank whose targets hold
       ``IGNORE`` where nobody labelled), centred on a labelled blossom pixel, at a random
-      scale in ``labelled_scales``.
+      scale in ``labelled_scales``; a ``labelled_anywhere`` share of them is centred on any
+      labelled pixel instead (blossom or background), so a fully labelled photograph's soil,
+      sky and posts are seen too.
     """
     from flower_seg_ros.core.training.compositing import composite_blossoms, replace_background
 
@@ -86,9 +89,16 @@ def mixed_batches(bank, index, batch_size, seed, negatives, cutout_sets, miner=N
     if negatives is None or not len(negatives):
         n_neg, n_comp = 0, 0
     n_syn = max(0, batch_size - n_neg - n_comp - n_lab)
+    if not 0.0 <= labelled_anywhere <= 1.0:
+        raise ValueError(f'labelled_anywhere: must lie in [0, 1], got {labelled_anywhere}')
     labelled_pixels = [] if not n_lab else [np.flatnonzero(t == 1) for t in labelled.flowers]
-    if n_lab and not any(len(p) for p in labelled_pixels):
-        raise ValueError('labelled: no labelled blossom pixel to centre a crop on')
+    known_pixels = [] if not (n_lab and labelled_anywhere) else [
+        np.flatnonzero(t != IGNORE) for t in labelled.flowers]
+    if not any(len(p) for p in labelled_pixels):
+        if any(len(p) for p in known_pixels):
+            labelled_anywhere = 1.0          # background traces only: centre on them
+        elif n_lab:
+            raise ValueError('labelled: no labelled blossom pixel to centre a crop on')
     n = len(index)
     perms = {}
 
@@ -133,8 +143,12 @@ def mixed_batches(bank, index, batch_size, seed, negatives, cutout_sets, miner=N
             images.append(img)
             targets.append(tgt)
         for _ in range(n_lab):
-            i = int(rng.choice([k for k, p in enumerate(labelled_pixels) if len(p)]))
-            k = labelled_pixels[i][int(rng.integers(len(labelled_pixels[i])))]
+            # the recipe's batches (labelled_anywhere 0) draw exactly what they drew before
+            pool = (known_pixels if labelled_anywhere and (
+                labelled_anywhere >= 1.0 or rng.random() < labelled_anywhere)
+                else labelled_pixels)
+            i = int(rng.choice([k for k, p in enumerate(pool) if len(p)]))
+            k = pool[i][int(rng.integers(len(pool[i])))]
             center = divmod(int(k), labelled.flowers[i].shape[1])
             img, tgt = random_crop(labelled.images[i], labelled.flowers[i], rng, size,
                                    scales=labelled_scales, center=center)

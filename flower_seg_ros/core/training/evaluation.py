@@ -9,7 +9,7 @@ from flower_seg_ros.core import network as net_mod
 from flower_seg_ros.core.metrics import confusion, segmentation_scores
 from flower_seg_ros.core.pipeline import FlowerSegmenter, PipelineConfig
 from flower_seg_ros.core.training.crops import PORTRAIT_SIZE
-from flower_seg_ros.core.training.scenes import read_scene
+from flower_seg_ros.core.training.scenes import default_scale_for, read_scene
 import numpy as np
 import torch
 
@@ -97,3 +97,66 @@ def calibrate_flower_bias(model, bank, target_fp, tau0=0.3, scale=0.5, stride=2,
     return {'bias': bias, 'target_fp': float(target_fp), 'tau0': float(tau0),
             'scale': float(scale), 'images': len(bank.images),
             'fp_before': float(np.mean(d > edge)), 'fp_after': float(np.mean(d + bias > edge))}
+
+
+def labelled_photo_scores(model, samples, scale, taus=(0.3,), refine=True, progress=False):
+    """F1 of ``model`` on a user's labelled photographs, at each τ0, over the labelled pixels.
+
+    Each photograph of ``samples`` (``datasets.Sample`` with a mask or traces) is scored once
+    by the pipeline at ``scale`` (None: 0.25 from 4000 px, else 0.5; portraits, fusion,
+    softmax); the CNN row thresholds the flower score at each τ0 of ``taus``, the CNN + RGR
+    row refines it with the pipeline's RGR at that τ0 (``refine``). Only labelled pixels
+    count: every pixel of a fully labelled photograph, the traced ones of a partly labelled
+    one. Returns ``{'cnn': {tau: scores}, 'rgr': {tau: scores}, 'photos': [...]}`` with the
+    dataset figures of :func:`~flower_seg_ros.core.metrics.segmentation_scores` over the
+    summed TP/FP/FN and, per photograph, its confusion at each τ0.
+    """
+    import dataclasses
+
+    from tqdm import tqdm
+
+    from flower_seg_ros.core import datasets
+    from flower_seg_ros.core.refinement import RGRParams
+    from flower_seg_ros.core.training.loop import IGNORE
+    from flower_seg_ros.core.training.sources import load_target
+
+    samples = list(samples)
+    if not samples:
+        raise ValueError('samples: no labelled photograph to score')
+    was_training = model.training
+    segmenters = {}
+    methods = ('cnn', 'rgr') if refine else ('cnn',)
+    taus = [float(t) for t in taus]
+    totals = {(m, t): [] for m in methods for t in taus}
+    photos = []
+    for sample in tqdm(samples, desc='score photos', disable=not progress, dynamic_ncols=True):
+        image = datasets.load_photo(sample.image_path)
+        target = load_target(sample, image.shape)
+        valid = target != IGNORE
+        if not valid.any():
+            raise ValueError(f'samples: {sample.traces_path} marks no pixel')
+        truth = target == 1
+        s = scale if scale is not None else default_scale_for(image.shape)
+        if s not in segmenters:
+            segmenters[s] = network_segmenter(model, scale=s)
+        segmenter = segmenters[s]
+        scores = segmenter.score(image)
+        entry = {'name': sample.name, 'status': sample.status,
+                 'labelled_fraction': float(valid.mean())}
+        for t in taus:
+            masks = {'cnn': scores.fg > t}
+            if refine:
+                rgr = dataclasses.replace(RGRParams(), tau0=t, tau_f=None)
+                masks['rgr'] = np.asarray(segmenter.refine(image, scores, rgr=rgr).mask, bool)
+            for m in methods:
+                pred = masks[m]
+                conf = (confusion(pred, truth) if valid.all() else
+                        confusion(pred[valid][None], truth[valid][None]))
+                totals[(m, t)].append(conf)
+                entry[f'{m}@{t:g}'] = {'tp': conf.tp, 'fp': conf.fp, 'fn': conf.fn}
+        photos.append(entry)
+    model.train(was_training)
+    out = {m: {f'{t:g}': segmentation_scores(sum(totals[(m, t)]))
+               for t in taus} for m in methods}
+    out['photos'] = photos
+    return out

@@ -23,8 +23,8 @@ Here (see docs/MODEL_CARD.md), :func:`run_recipe`:
    make the network cautious, and the node's thresholds should keep their meaning.
 
 ``RecipeConfig.init`` continues the fine-tuning from given two-branch weights (no pretraining,
-surgery or fresh-head comparison). :func:`finetune_real` fine-tunes on a user's labelled
-photographs. Everything checkpoints, so a run resumes where it stopped.
+surgery or fresh-head comparison); :mod:`.fewshot` continues it on a user's own photographs
+with the same batches. Everything checkpoints, so a run resumes where it stopped.
 """
 
 from dataclasses import asdict, dataclass, field
@@ -46,8 +46,7 @@ from flower_seg_ros.core.training.mining import HardNegativeMiner
 from flower_seg_ros.core.training.scenes import (
     APPLEA_NET_SHAPE, read_scene, render_cache, scene_net_shape, SceneBank)
 from flower_seg_ros.core.training.sources import (
-    fruitcount_cutouts, load_labelled_bank, NegativeBank, partial_label_bank, synthetic_cutouts)
-from flower_seg_ros.core.validation import check_int
+    fruitcount_cutouts, NegativeBank, partial_label_bank, synthetic_cutouts)
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -94,6 +93,7 @@ class RecipeConfig:
     deadline: float = 0.0              # time.time() by which the recipe must end (0: none)
     init: str = ''                     # two-branch weights to continue fine-tuning from
     negatives: str = ''                # flowerless real tiles ('' default folder, 'none' off)
+    negatives_per_source: int = 0      # at most this many tiles of each source (0: all)
     negatives_val: str = ''            # tiles only measured, never trained on ('none' off)
     cutouts: str = ''                  # VIA-labelled real photos ('' FruitCount, 'none' off)
     mix: tuple = (0.375, 0.25, 0.25, 0.125)  # rendered, negatives, composites, labelled photos
@@ -436,8 +436,12 @@ def _flower_probability(segmenter):
     return flower_probability
 
 
-def _real_sources(cfg, fine_bank, logger):
-    """Load the real tiles, the validation tiles and the blossom cut-outs of ``cfg``."""
+def _real_sources(cfg, fine_bank, logger, labelled_photos=True):
+    """Load the real tiles, the validation tiles and the blossom cut-outs of ``cfg``.
+
+    ``labelled_photos`` also loads the ``cfg.cutouts`` photographs as a partly labelled bank
+    (the recipe's fourth share); few-shot fine-tuning fills that share with the user's own.
+    """
     from flower_seg_ros.core import datasets
     negatives_root = _resolve(cfg.negatives, datasets.REAL_NEGATIVES / 'train')
     result = {'negatives': None, 'negatives_val': None, 'cutout_sets': [], 'miner': None,
@@ -445,7 +449,8 @@ def _real_sources(cfg, fine_bank, logger):
     if negatives_root is None:
         logger.line('no real negatives: fine-tuning on rendered portraits only')
         return result
-    negatives = NegativeBank.load(negatives_root, progress=cfg.progress)
+    negatives = NegativeBank.load(negatives_root, limit=cfg.negatives_per_source or None,
+                                  progress=cfg.progress)
     for path, reason in negatives.skipped:
         logger.line(f'negatives: skipped {path}: {reason}')
     val_root = _resolve(cfg.negatives_val, datasets.REAL_NEGATIVES / 'val')
@@ -462,6 +467,7 @@ def _real_sources(cfg, fine_bank, logger):
         cutout_sets.append(real_cuts)
         summary['real_cutouts'] = {'folder': str(cutout_root), 'count': len(real_cuts),
                                    'via_files': ['via_train.json']}
+    if cutout_root is not None and labelled_photos:
         teacher_path = cfg.init or (net_mod.default_model_path()
                                     if net_mod.default_model_path().is_file() else None)
         teacher = _flower_probability(
@@ -510,48 +516,3 @@ def _mean_activations(model, val_sets):
     x = net_mod.normalise_batch(image[None, :PORTRAIT_SIZE, :PORTRAIT_SIZE])
     logits = model(x)[0]
     return {name: float(logits[i].mean()) for i, name in enumerate(model.class_names)}
-
-
-def finetune_real(samples, out_dir, init=None, steps=500, batch_size=8, lr=1e-4, power=0.9,
-                  seed=0, scale=None, augment=True, freeze_blocks=None, checkpoint_every=50,
-                  resume=True, progress=True, final_path=None, weight_decay=1e-4,
-                  classifier_lr_factor=10.0):
-    """Fine-tune a two-branch network (``init``: a weights file, default the shipped one).
-
-    Uses the portrait recipe (five scales, mirrored flower portraits, polynomial LR) on the
-    given labelled samples. ``freeze_blocks`` None freezes the stem and the blocks up to the
-    end of the encoder's stride-4 stage (Lite0 3, Lite2 4). Returns a report dict; the result
-    is ``out_dir/flower_net.pt``.
-    """
-    steps = check_int(steps, 'steps', 1)
-    batch_size = check_int(batch_size, 'batch_size', 1)
-    out = pathlib.Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    logger = Logger(out, echo=not progress)
-    torch.manual_seed(seed)
-    model = net_mod.load_flower_net(init)
-    bank = load_labelled_bank(samples, scale, progress)
-    for path, reason in bank.skipped:
-        logger.line(f'skipped {path}: {reason}')
-    index = portrait_index(bank.flowers)
-    opt = make_optimizer(model, lr, weight_decay, 1.0, _freeze_blocks(freeze_blocks, model),
-                         classifier_lr_factor)
-    t = time.time()
-    losses = run_phase('finetune-real', model, opt,
-                       portrait_batches(bank, index, batch_size, seed, augment),
-                       steps, lr, out / 'finetune_real.ckpt', logger, power, checkpoint_every,
-                       resume, progress=progress)
-    result = out / 'flower_net.pt'
-    info = dict(getattr(model, 'training_info', {}) or {})
-    info['real_finetune'] = {'images': len(bank), 'steps': steps, 'batch_size': batch_size,
-                             'portraits': int(len(index)), 'seed': seed,
-                             'date': time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}
-    net_mod.save_flower_net(model, result, training=info)
-    if final_path is not None:
-        pathlib.Path(final_path).write_bytes(result.read_bytes())
-    report = {'images': len(bank), 'skipped': bank.skipped, 'portraits': int(len(index)),
-              'steps': steps,
-              'first10': float(np.mean(losses[:10])), 'last10': float(np.mean(losses[-10:])),
-              'wall_s': time.time() - t, 'weights': str(result)}
-    (out / 'report_real.json').write_text(json.dumps(report, indent=1))
-    return report

@@ -9,7 +9,9 @@
 * :func:`partial_label_bank`: real photographs whose only labels are blossom polygons (VIA),
   every other pixel ``IGNORE``: the network learns real blossoms in their real context without
   being told that the unlabelled blossoms beside them are background.
-* :func:`load_labelled_bank`: a user's labelled photographs at network resolution.
+* :func:`load_labelled_bank`: a user's labelled photographs at network resolution, fully
+  labelled (a mask) or partly (freehand traces, the untraced pixels ``IGNORE``), their
+  targets from :func:`load_target`.
 
 A file that cannot serve (corrupt, grey-scale, CMYK, tiny, a mask of another size) is skipped
 and listed in the bank's ``skipped`` with its path and the reason; loading goes on.
@@ -195,36 +197,62 @@ def synthetic_cutouts(images, flower_masks, rng, limit=400, min_area=25):
     return cutouts
 
 
+def load_target(sample, shape):
+    """Training target of a labelled ``sample`` at full size: 1 flower, 0 background, IGNORE.
+
+    A mask (``sample.mask_path``) labels every pixel; without one, the freehand traces
+    (``sample.traces_path``: 2 flower, 1 background) label the traced pixels and every other
+    pixel is :data:`IGNORE`. ``shape`` is the photograph's; a label file of another size, an
+    unreadable one or a sample without labels raises ValueError naming the file.
+    """
+    if sample.mask_path is not None:
+        mask = datasets.load_mask(sample.mask_path, shape=shape, image_path=sample.image_path)
+        return mask.astype(np.uint8)
+    if sample.traces_path is None:
+        raise ValueError(f'sample: {sample.image_path} has neither a mask nor traces')
+    traces = datasets.load_traces(sample.traces_path, shape=shape, image_path=sample.image_path)
+    target = np.full(traces.shape, IGNORE, np.uint8)
+    target[traces == datasets.TRACE_BACKGROUND] = 0
+    target[traces == datasets.TRACE_FLOWER] = 1
+    return target
+
+
 def load_labelled_bank(samples, scale=None, progress=True):
     """Load labelled samples (``datasets.Sample``) resized to network resolution.
 
-    Samples whose image or mask cannot be read, or whose mask is of another size, are skipped
-    and listed in the bank's ``skipped``; ValueError when none is left.
+    Targets come from :func:`load_target` (``IGNORE`` where a partly labelled photograph is
+    not traced). Samples without labels, whose image or label file cannot be read, or whose
+    label file is of another size, are skipped and listed in the bank's ``skipped``;
+    ValueError when none is left. The bank's ``samples`` are the loaded ones, in order.
     """
     from tqdm import tqdm
 
     from flower_seg_ros.core.portraits import resize_image
-    images, masks, skipped = [], [], []
+    images, targets, skipped, loaded = [], [], [], []
     for sample in tqdm(samples, desc='load', disable=not progress, dynamic_ncols=True):
-        if sample.mask_path is None:
-            skipped.append((str(sample.image_path), 'no mask'))
+        if sample.mask_path is None and sample.traces_path is None:
+            skipped.append((str(sample.image_path), 'unlabelled (no mask, no traces)'))
             continue
         try:
             image = datasets.load_photo(sample.image_path)
-            mask = datasets.load_mask(sample.mask_path, shape=image.shape[:2],
-                                      image_path=sample.image_path)
+            target = load_target(sample, image.shape)
         except ValueError as error:
             skipped.append((str(sample.image_path), str(error)))
             continue
+        if not np.any(target != IGNORE):
+            skipped.append((str(sample.image_path), 'its traces mark no pixel'))
+            continue
         s = scale if scale is not None else default_scale_for(image.shape)
         image = resize_image(image, s)
-        mask = cv2.resize(mask.astype(np.uint8), (image.shape[1], image.shape[0]),
-                          interpolation=cv2.INTER_NEAREST)
+        target = cv2.resize(target, (image.shape[1], image.shape[0]),
+                            interpolation=cv2.INTER_NEAREST)
         images.append(image)
-        masks.append(mask)
+        targets.append(target)
+        loaded.append(sample)
     if not images:
         first = skipped[0][1] if skipped else 'no samples'
         raise ValueError(f'data: no usable labelled photograph ({first})')
-    bank = SceneBank.from_arrays(images, masks)
+    bank = SceneBank.from_arrays(images, targets)
     bank.skipped = skipped
+    bank.samples = loaded
     return bank
