@@ -255,3 +255,46 @@ def test_train_cli_on_an_annotated_folder_and_bad_input(tmp_path, usda_masks, in
     assert main(common + ['--out', str(tmp_path / 'run2')]) == 2
     err = capsys.readouterr().err
     assert 'no usable labelled photograph' in err and '10x10' in err
+
+
+def test_evaluate_before_after_on_the_labelled_photographs(tmp_path, usda_masks, init_weights,
+                                                           capsys):
+    root = _annotated(tmp_path / 'dir', n_full=2, n_partly=1, n_unlabelled=1)
+    cfg = _config(tmp_path, init_weights, finetune_steps=3)
+    training.finetune_few_shot(datasets.find_dataset(root), cfg, scale=1.0, check_runs=0,
+                               final_path=tmp_path / 'tuned.pt')
+    out = tmp_path / 'eval'
+    common = ['evaluate', '--data', str(root), '--scale', '1.0', '--no-progress',
+              '--sweep', '0.2', '0.5', '-o', str(out)]
+    assert main(common + ['--model', str(tmp_path / 'tuned.pt')]) == 0
+    table = capsys.readouterr().out
+    assert 'CNN + RGR: before' in table and 'CNN + RGR: after' in table
+    results = json.loads((out / 'results.json').read_text())
+    # the baseline is the weights the model was fine-tuned from (its model card)
+    assert results['weights'] == {'before': str(init_weights), 'after': str(tmp_path / 'tuned.pt')}
+    assert results['taus'] == [0.2, 0.3, 0.5]
+    for name in ('before', 'after'):
+        photos = results['models'][name]['photos']
+        assert [p['name'] for p in photos] == ['p0', 'p1', 'p2']     # p3 is unlabelled
+        assert photos[2]['status'] == 'partly labelled' and photos[2]['labelled_fraction'] < 1
+        for key in ('cnn', 'rgr'):
+            assert set(results['models'][name][key]) == {'0.2', '0.3', '0.5'}
+    # the sums of the per-photograph confusions are the table's figures
+    tp = sum(p['rgr@0.3']['tp'] for p in results['models']['after']['photos'])
+    fp = sum(p['rgr@0.3']['fp'] for p in results['models']['after']['photos'])
+    fn = sum(p['rgr@0.3']['fn'] for p in results['models']['after']['photos'])
+    f1 = results['models']['after']['rgr']['0.3']['f1']
+    assert f1 == pytest.approx(2 * tp / (2 * tp + fp + fn) if tp + fp + fn else 1.0)
+    assert results['trained_on_scored'] == ['p0', 'p1', 'p2']
+    report = (out / 'report.md').read_text()
+    assert 'not held-out' in report and 'Best τ0' in report
+    assert (out / 'tau0_sweep.csv').read_text().count('\n') == 1 + 2 * 2 * 3
+    # an explicit baseline; bad input gets a clear message and exit status 2
+    assert main(common + ['--model', str(tmp_path / 'tuned.pt'), '--baseline',
+                          str(tmp_path / 'tuned.pt')]) == 0
+    assert list(json.loads((out / 'results.json').read_text())['models']) == ['model']
+    capsys.readouterr()
+    assert main(common + ['--model', str(tmp_path / 'missing.pt')]) == 2
+    assert 'missing.pt' in capsys.readouterr().err
+    assert main(['evaluate', '--baseline', str(init_weights), '-o', str(out)]) == 2
+    assert '--data' in capsys.readouterr().err

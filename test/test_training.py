@@ -142,25 +142,32 @@ def test_fresh_head_differs_only_in_classifier():
         assert torch.equal(a[k], b[k]) == (not k.startswith('classifier.')), k
 
 
-def test_finetune_real_on_plain_folders(tmp_path):
+def test_few_shot_on_plain_folders(tmp_path):
+    """The images/ + masks/ layout still trains (now through the few-shot machinery)."""
     root = tmp_path / 'data'
     (root / 'images').mkdir(parents=True)
     (root / 'masks').mkdir()
+    (tmp_path / 'usda').mkdir()
     for i in range(2):
         image, mask = _toy_scene(10 + i)
         cv2.imwrite(str(root / 'images' / f'im{i}.png'), image[..., ::-1])
         cv2.imwrite(str(root / 'masks' / f'im{i}.png'), mask * 255)
+        cv2.imwrite(str(tmp_path / 'usda' / f'{i}.png'), cv2.resize(mask * 255, (96, 64)))
     init = network.save_flower_net(network.build_flower_net(), tmp_path / 'init.pt')
     from flower_seg_ros.core.datasets import find_dataset
     samples = find_dataset(root)
-    report = training.finetune_real(samples, tmp_path / 'run', init=init, steps=2,
-                                    batch_size=2, scale=1.0, progress=False)
-    assert report['images'] == 2 and report['steps'] == 2
+    cfg = training.few_shot_config(
+        out_dir=str(tmp_path / 'run'), init=str(init), finetune_steps=2, batch_size=2,
+        finetune_scenes=1, scene_shape=(64, 96), portrait_size=65, render_workers=1,
+        usda_masks=str(tmp_path / 'usda'), negatives='none', cutouts='none', progress=False)
+    card = training.finetune_few_shot(samples, cfg, scale=1.0, check_runs=0)
+    assert len(card['photos']) == 2 and card['steps_done'] == 2
     model = network.load_flower_net(tmp_path / 'run' / 'flower_net.pt')
-    assert model.training_info['real_finetune']['steps'] == 2
+    assert model.training_info['few_shot']['steps'] == 2
+    bad = training.few_shot_config(**{**cfg.__dict__, 'out_dir': str(tmp_path / 'run2'),
+                                      'init': str(tmp_path / 'missing.pt')})
     with pytest.raises(network.ModelFileError, match='missing.pt'):
-        training.finetune_real(samples, tmp_path / 'run2', init=tmp_path / 'missing.pt',
-                               steps=1, progress=False)
+        training.finetune_few_shot(samples, bad, scale=1.0)
 
 
 def test_recipe_end_to_end_tiny(tmp_path):

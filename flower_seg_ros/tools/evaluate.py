@@ -27,6 +27,9 @@ sparsely labelled real blossoms (VIA polygons); precision and IoU are never repo
 Outputs in OUT: ``report.md``, ``summary.csv``, ``per_image.csv``, ``tau0_sweep.csv``,
 ``results.json``, ``tau0_sweep.png``, overlays (TP blue, FN red, FP magenta) and, with
 ``--crf-sweep``, ``crf_sweep.csv``.
+
+``--baseline W0`` (or ``--data`` on a folder labelled by ``flower-seg annotate``) makes the
+before/after table of a fine-tuning instead (:mod:`flower_seg_ros.tools.evaluate_photos`).
 """
 
 import dataclasses
@@ -66,7 +69,13 @@ def add_arguments(parser):
                         help='network weights (default: the weights shipped in the package)')
     parser.add_argument('--data', default=None, metavar='ROOT',
                         help='evaluate a real dataset (USDA release layout or images/+masks/) '
-                             'instead of the synthetic sets')
+                             'instead of the synthetic sets; a folder of photographs labelled '
+                             'by `flower-seg annotate` gets the before/after table')
+    parser.add_argument('--baseline', default=None, metavar='W0',
+                        help='with --data: the before/after table of --model against W0 on '
+                             'the labelled photographs, with the τ0 sweep (default W0 for an '
+                             'annotated folder: the weights --model was fine-tuned from, else '
+                             'the shipped ones)')
     parser.add_argument('--split', default='val', choices=('train', 'val', 'all'),
                         help='split of --data to evaluate (default val)')
     parser.add_argument('--species', nargs='+', default=None, choices=tuple(SET_SIZES),
@@ -233,6 +242,17 @@ def _model_training_info(path):
 
 
 def run(args):
+    from flower_seg_ros.tools import evaluate_photos
+    try:
+        if evaluate_photos.wanted(args):
+            return evaluate_photos.run(args)
+    except ValueError as error:
+        print(f'flower-seg evaluate: {error}', file=sys.stderr)
+        return 2
+    return _run_tables(args)
+
+
+def _run_tables(args):
     import torch
 
     from flower_seg_ros.core.datasets import find_dataset

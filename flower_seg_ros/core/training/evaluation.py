@@ -109,7 +109,9 @@ def labelled_photo_scores(model, samples, scale, taus=(0.3,), refine=True, progr
     count: every pixel of a fully labelled photograph, the traced ones of a partly labelled
     one. Returns ``{'cnn': {tau: scores}, 'rgr': {tau: scores}, 'photos': [...]}`` with the
     dataset figures of :func:`~flower_seg_ros.core.metrics.segmentation_scores` over the
-    summed TP/FP/FN and, per photograph, its confusion at each τ0.
+    summed TP/FP/FN and, per photograph, its confusion at each τ0; ``skipped`` lists the
+    ``(path, reason)`` of photographs that cannot be scored (unreadable, a label file of
+    another size, traces that mark nothing). ValueError when none can.
     """
     import dataclasses
 
@@ -128,13 +130,18 @@ def labelled_photo_scores(model, samples, scale, taus=(0.3,), refine=True, progr
     methods = ('cnn', 'rgr') if refine else ('cnn',)
     taus = [float(t) for t in taus]
     totals = {(m, t): [] for m in methods for t in taus}
-    photos = []
+    photos, skipped = [], []
     for sample in tqdm(samples, desc='score photos', disable=not progress, dynamic_ncols=True):
-        image = datasets.load_photo(sample.image_path)
-        target = load_target(sample, image.shape)
+        try:
+            image = datasets.load_photo(sample.image_path)
+            target = load_target(sample, image.shape)
+        except ValueError as error:
+            skipped.append((str(sample.image_path), str(error)))
+            continue
         valid = target != IGNORE
         if not valid.any():
-            raise ValueError(f'samples: {sample.traces_path} marks no pixel')
+            skipped.append((str(sample.image_path), 'its traces mark no pixel'))
+            continue
         truth = target == 1
         s = scale if scale is not None else default_scale_for(image.shape)
         if s not in segmenters:
@@ -156,7 +163,11 @@ def labelled_photo_scores(model, samples, scale, taus=(0.3,), refine=True, progr
                 entry[f'{m}@{t:g}'] = {'tp': conf.tp, 'fp': conf.fp, 'fn': conf.fn}
         photos.append(entry)
     model.train(was_training)
+    if not photos:
+        raise ValueError('samples: no photograph could be scored ('
+                         + '; '.join(f'{p}: {r}' for p, r in skipped[:3]) + ')')
     out = {m: {f'{t:g}': segmentation_scores(sum(totals[(m, t)]))
                for t in taus} for m in methods}
     out['photos'] = photos
+    out['skipped'] = skipped
     return out
