@@ -14,7 +14,7 @@ torch.set_num_threads(2)
 
 
 def _photo(seed, shape=(96, 128)):
-    """A green photograph with bright discs (blossoms) and its 0/1 mask."""
+    """Return a green photograph with bright discs (blossoms) and its 0/1 mask."""
     rng = np.random.default_rng(seed)
     image = np.clip(np.full(shape + (3,), (40, 110, 40), np.float64)
                     + rng.normal(0, 12, shape + (3,)), 0, 255).astype(np.uint8)
@@ -56,7 +56,7 @@ def _annotated(root, n_full=3, n_partly=1, n_unlabelled=1):
 
 @pytest.fixture()
 def usda_masks(tmp_path, monkeypatch):
-    """A few layout masks for the rendered scenes (the USDA AppleA masks stand-in)."""
+    """Point the rendered scenes at a few layout masks (the USDA AppleA masks stand-in)."""
     folder = tmp_path / 'usda'
     for i in range(2):
         mask = np.zeros((64, 96), np.uint8)
