@@ -9,7 +9,7 @@ setup(
     version='0.1.0',
     packages=find_packages(exclude=['test']),
     package_data={
-        package_name: ['models/*.pt', 'data/samples/*'],
+        package_name: ['models/*.pt', 'data/samples/*', 'annotation/static/*'],
     },
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),

@@ -17,6 +17,8 @@ SUBCOMMANDS = {
     'bench': 'bench',
     'bench-node': 'bench_node',
     'synth': 'synth',
+    'annotate': 'annotate',
+    'bench-annotate': 'bench_annotate',
 }
 
 

@@ -1,0 +1,269 @@
+"""The label files of an annotation folder, as ``flower-seg annotate`` writes them.
+
+A folder ``DIR`` of photographs is labelled in place::
+
+    DIR/<stem>.<jpg|jpeg|png|tif|...>     the photograph
+    DIR/masks/<stem>.png                  the full mask: uint8 0 / 255, the photo's size
+    DIR/masks/<stem>.traces.png           the user's traces: uint8, the photo's size,
+                                          0 = not traced, 1 = background, 2 = flower
+
+A photograph with a mask is *labelled*; one with traces but no mask is *partly labelled*
+(training treats its untraced pixels as "ignore"). Both files are written atomically (a
+temporary file in ``masks/`` and :func:`os.replace`), so an interrupted save leaves either
+the old file or the new one, never a torn one. This module is free of ROS and of the web
+server; the training side reads the same files through :func:`read_mask` and
+:func:`read_traces`.
+"""
+
+from dataclasses import dataclass
+import hashlib
+import os
+from pathlib import Path
+import tempfile
+
+import cv2
+from flower_seg_ros.core.datasets import IMAGE_EXTENSIONS
+import numpy as np
+
+#: Sub-folder of the photo folder that holds the label files.
+MASKS_DIR = 'masks'
+#: Suffix of the traces file beside ``<stem>.png``.
+TRACES_SUFFIX = '.traces.png'
+#: Trace values.
+TRACE_NONE, TRACE_BACKGROUND, TRACE_FLOWER = 0, 1, 2
+#: Status of a photograph in the folder.
+LABELLED, PARTLY_LABELLED, UNLABELLED, UNREADABLE = (
+    'labelled', 'partly labelled', 'unlabelled', 'unreadable')
+
+
+class LabelFileError(ValueError):
+    """A label file on disk that cannot be used (wrong size, wrong values, undecodable)."""
+
+
+def mask_path(folder, stem):
+    """Return ``folder/masks/<stem>.png``."""
+    return Path(folder) / MASKS_DIR / f'{stem}.png'
+
+
+def traces_path(folder, stem):
+    """Return ``folder/masks/<stem>.traces.png``."""
+    return Path(folder) / MASKS_DIR / f'{stem}{TRACES_SUFFIX}'
+
+
+def list_photos(folder):
+    """Return the photographs of ``folder`` (not its sub-folders) as ``{stem: path}``, sorted.
+
+    Hidden files are skipped. Two files with the same stem (``a.jpg`` and ``a.png``) would
+    share one mask file, so the second one in name order is left out.
+    """
+    photos = {}
+    for path in sorted(Path(folder).iterdir()):
+        if (path.is_file() and path.suffix.lower() in IMAGE_EXTENSIONS
+                and not path.name.startswith('.')):
+            photos.setdefault(path.stem, path)
+    return photos
+
+
+def image_size(path):
+    """Return ``(height, width)`` of an image file from its header, without decoding it.
+
+    Raises
+    ------
+    LabelFileError
+        When the file is missing or is not an image PIL can identify.
+    """
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(path) as image:
+            width, height = image.size
+    except (OSError, UnidentifiedImageError, Image.DecompressionBombError) as error:
+        raise LabelFileError(f'{Path(path).name} is not a readable image ({error})') from None
+    return height, width
+
+
+def _read_grey(path, what):
+    data = np.fromfile(str(path), np.uint8)
+    array = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+    if array is None:
+        raise LabelFileError(f'{MASKS_DIR}/{Path(path).name}: not a readable PNG {what}')
+    if array.ndim == 3:
+        # A mask saved by another tool in colour: all channels must agree.
+        if not (array[..., :3] == array[..., :1]).all():
+            raise LabelFileError(f'{MASKS_DIR}/{Path(path).name}: a colour image, expected a '
+                                 f'single-channel {what}')
+        array = array[..., 0]
+    if array.dtype != np.uint8:
+        raise LabelFileError(f'{MASKS_DIR}/{Path(path).name}: {array.dtype} pixels, expected '
+                             f'uint8')
+    return array
+
+
+def _check_size(array, shape, path, what):
+    if array.shape != tuple(shape):
+        raise LabelFileError(
+            f'{MASKS_DIR}/{Path(path).name} is {array.shape[1]}x{array.shape[0]} but the photo '
+            f'is {shape[1]}x{shape[0]}: this {what} belongs to another image size')
+
+
+def read_mask(path, shape):
+    """Read a mask file as a bool ``shape`` array (pixels above 127 are flower).
+
+    Raises
+    ------
+    LabelFileError
+        When the file cannot be decoded or its size is not ``shape`` (height, width).
+    """
+    mask = _read_grey(path, 'mask')
+    _check_size(mask, shape, path, 'mask')
+    return mask > 127
+
+
+def read_traces(path, shape):
+    """Read a traces file as a uint8 ``shape`` array of 0 / 1 / 2.
+
+    Raises
+    ------
+    LabelFileError
+        When the file cannot be decoded, its size is not ``shape`` or a value exceeds 2.
+    """
+    traces = _read_grey(path, 'traces file')
+    _check_size(traces, shape, path, 'traces file')
+    if traces.max(initial=0) > TRACE_FLOWER:
+        raise LabelFileError(f'{MASKS_DIR}/{Path(path).name}: values up to {traces.max()}, '
+                             'expected 0 (none), 1 (background) and 2 (flower)')
+    return traces
+
+
+def encode_png(array, compression=1):
+    """Return the PNG bytes of a uint8 2-D array (fast compression: masks compress well)."""
+    ok, data = cv2.imencode('.png', np.ascontiguousarray(array, np.uint8),
+                            [cv2.IMWRITE_PNG_COMPRESSION, compression])
+    if not ok:
+        raise ValueError('could not encode the PNG')
+    return data.tobytes()
+
+
+def file_version(*paths):
+    """Return a short digest of the contents of ``paths`` (a missing file counts as absent).
+
+    Two readers that see the same version saw the same files: a save that names an older
+    version than the one on disk was prepared from files someone else has replaced since.
+    """
+    digest = hashlib.sha1()
+    for path in paths:
+        try:
+            data = Path(path).read_bytes()
+        except FileNotFoundError:
+            digest.update(b'absent;')
+            continue
+        digest.update(len(data).to_bytes(8, 'little'))
+        digest.update(data)
+    return digest.hexdigest()[:16]
+
+
+def label_version(folder, stem):
+    """Return :func:`file_version` of the mask and traces files of ``stem``."""
+    return file_version(mask_path(folder, stem), traces_path(folder, stem))
+
+
+def _temp_file(path, data):
+    """Write ``data`` to a new temporary file beside ``path``; return its path.
+
+    The data is flushed and synced before returning, so a later :func:`os.replace` publishes
+    a complete file. On failure the temporary file is removed and the error raised.
+    """
+    handle, name = tempfile.mkstemp(prefix=f'.{path.name}.', suffix='.tmp', dir=path.parent)
+    try:
+        with os.fdopen(handle, 'wb') as stream:
+            stream.write(data)
+            stream.flush()
+            os.fsync(stream.fileno())
+    except BaseException:
+        os.unlink(name)
+        raise
+    return Path(name)
+
+
+def write_files_atomically(files, set_aside_first=()):
+    """Replace several files, each atomically: all temporary files first, then the renames.
+
+    ``files`` maps a path to its new bytes, or to ``None`` to leave that path alone. When
+    writing any temporary file fails (a full disk, a file size limit) no target has been
+    touched yet: the temporary files are removed and the :class:`OSError` raised. The
+    paths in ``set_aside_first`` are renamed by :func:`set_aside` once every temporary file
+    is complete, before the renames; their new names are returned.
+    """
+    temps = []
+    try:
+        for path, data in files.items():
+            if data is not None:
+                path = Path(path)
+                path.parent.mkdir(parents=True, exist_ok=True)
+                temps.append((_temp_file(path, data), path))
+    except BaseException:
+        for temp, _ in temps:
+            temp.unlink(missing_ok=True)
+        raise
+    kept = [set_aside(path) for path in set_aside_first]
+    for temp, path in temps:
+        os.replace(temp, path)
+    return kept
+
+
+def set_aside(path):
+    """Rename an unusable label file to ``<name>.bak`` (``.bak2``, ... if taken); return it.
+
+    Used before a save replaces a file of the wrong size, so that nothing already on disk is
+    lost: the ``.bak`` name matches no label pattern, so training ignores it.
+    """
+    path = Path(path)
+    n = 1
+    while True:
+        target = path.with_name(path.name + ('.bak' if n == 1 else f'.bak{n}'))
+        if not target.exists():
+            os.replace(path, target)
+            return target
+        n += 1
+
+
+@dataclass
+class PhotoStatus:
+    """What the folder holds for one photograph."""
+
+    stem: str
+    file: str  # the photo's file name
+    status: str  # LABELLED, PARTLY_LABELLED, UNLABELLED or UNREADABLE
+    message: str = ''  # why the photo is unreadable, or what is wrong with its label files
+    height: int = 0
+    width: int = 0
+
+
+def photo_status(folder, stem, photo):
+    """Return the :class:`PhotoStatus` of ``photo`` from the headers of its files.
+
+    A label file of the wrong size or that cannot be decoded does not count (the status is
+    then that of the other file) and ``message`` says what is wrong with it; a save replaces
+    it after setting it aside (:func:`set_aside`).
+    """
+    try:
+        height, width = image_size(photo)
+    except LabelFileError as error:
+        return PhotoStatus(stem, photo.name, UNREADABLE, str(error))
+    problems, usable = [], {}
+    for kind, path in (('mask', mask_path(folder, stem)), ('traces', traces_path(folder, stem))):
+        if not path.is_file():
+            continue
+        try:
+            file_shape = image_size(path)
+        except LabelFileError as error:
+            problems.append(f'{MASKS_DIR}/{path.name}: {error}')
+            continue
+        if file_shape != (height, width):
+            problems.append(f'{MASKS_DIR}/{path.name} is {file_shape[1]}x{file_shape[0]} but the '
+                            f'photo is {width}x{height}')
+            continue
+        usable[kind] = path
+    status = (LABELLED if 'mask' in usable else
+              PARTLY_LABELLED if 'traces' in usable else UNLABELLED)
+    return PhotoStatus(stem, photo.name, status, '; '.join(problems), height, width)

@@ -1,0 +1,114 @@
+"""``flower-seg annotate DIR``: label photographs in the browser (freehand traces + RGR).
+
+Serves a page on ``http://127.0.0.1:PORT/`` (loopback only; every file of the page ships in the
+package) that shows each photograph of ``DIR`` with the current model's mask, lets the user
+paint flower and background traces, grows them into a mask with RGR (Refine), toggles blobs
+and saves ``DIR/masks/<stem>.png`` and ``DIR/masks/<stem>.traces.png`` (see
+:mod:`flower_seg_ros.core.annotations`). ``--port 0`` picks a free port. The address is
+printed once the server listens; Ctrl+C stops it.
+"""
+
+import errno
+from pathlib import Path
+import sys
+import threading
+
+HELP = 'Label photos in the browser: traces + RGR into masks for fine-tuning (127.0.0.1 only).'
+DEFAULT_PORT = 8765
+
+
+def add_arguments(parser):
+    parser.add_argument('folder', metavar='DIR', help='folder of photographs to label')
+    parser.add_argument('--port', type=int, default=DEFAULT_PORT,
+                        help=f'port on 127.0.0.1 (default {DEFAULT_PORT}; 0 = any free port)')
+    parser.add_argument('--model', default=None, metavar='WEIGHTS',
+                        help='network weights whose mask is the starting point (default: the '
+                             'weights shipped in the package)')
+    parser.add_argument('--scale', type=float, default=None,
+                        help='image-to-network scale factor (default 0.5, for 2704x1520 frames; '
+                             '0.75 for phone photos, 0.25 for 5184x3456 DSLR photos)')
+    parser.add_argument('--tau0', type=float, default=None,
+                        help='RGR vote threshold tau0 in (0, 1) (default 0.3)')
+    parser.add_argument('--display-side', type=int, default=None,
+                        help='longest side of the copy the page paints on, in pixels '
+                             '(default 2560)')
+    parser.add_argument('--sets', type=int, default=None,
+                        help='Monte Carlo sets of the RGR of Refine (default 4)')
+    parser.add_argument('--work-megapixels', type=float, default=None,
+                        help='Refine runs RGR on the photo resized to at most this many '
+                             'megapixels (default 3; 5184x3456 runs at x0.41)')
+    parser.add_argument('--device', default='cpu', help="torch device, e.g. 'cpu' or 'cuda'")
+    parser.add_argument('--verbose', action='store_true', help='log every request')
+
+
+def _fail(message, code=2):
+    print(f'flower-seg annotate: {message}', file=sys.stderr)
+    return code
+
+
+def run(args):
+    folder = Path(args.folder)
+    if not folder.is_dir():
+        return _fail(f'{folder}: no such folder')
+    if not 0 <= args.port <= 65535:
+        return _fail(f'--port: must lie in [0, 65535], got {args.port}')
+    if args.display_side is not None and args.display_side < 64:
+        return _fail(f'--display-side: must be at least 64, got {args.display_side}')
+    if args.sets is not None and args.sets < 1:
+        return _fail(f'--sets: must be at least 1, got {args.sets}')
+    if args.work_megapixels is not None and not args.work_megapixels > 0:
+        return _fail(f'--work-megapixels: must be positive, got {args.work_megapixels}')
+
+    from flower_seg_ros.annotation.server import AnnotationServer
+    from flower_seg_ros.annotation.workspace import DISPLAY_SIDE, Workspace
+    from flower_seg_ros.core import annotations
+    from flower_seg_ros.core.refinement.rgr import warm_up
+    from flower_seg_ros.core.refinement.seeded import REFINE_SETS, WORK_PIXELS
+
+    photos = annotations.list_photos(folder)
+    if not photos:
+        return _fail(f'{folder} holds no photographs (looked for '
+                     f'{", ".join(annotations.IMAGE_EXTENSIONS)})')
+    try:
+        # Bind before loading the model so that a taken port is reported at once.
+        server = AnnotationServer(None, args.port, verbose=args.verbose)
+    except OSError as error:
+        if error.errno == errno.EADDRINUSE:
+            return _fail(f'port {args.port} on 127.0.0.1 is already in use (another annotate '
+                         'running?); stop it or choose another port with --port', 1)
+        return _fail(f'cannot listen on 127.0.0.1:{args.port}: {error.strerror or error}', 1)
+    try:
+        segmenter = _segmenter(args)
+    except ValueError as error:  # ModelFileError, bad --scale / --tau0
+        server.server_close()
+        return _fail(str(error))
+    # Load (or compile) RGR's kernels while the user opens the page.
+    threading.Thread(target=warm_up, name='rgr-warm-up', daemon=True).start()
+    server.workspace = Workspace(
+        folder, segmenter, display_side=args.display_side or DISPLAY_SIDE,
+        work_pixels=WORK_PIXELS if args.work_megapixels is None else args.work_megapixels * 1e6,
+        n_sets=args.sets or REFINE_SETS)
+    print(f'flower-seg annotate: {len(photos)} photos in {folder.resolve()}; labels go to '
+          f'{folder.resolve() / annotations.MASKS_DIR}', flush=True)
+    print(f'flower-seg annotate: open {server.url} (Ctrl+C stops)', flush=True)
+    try:
+        server.serve_forever()
+    except KeyboardInterrupt:
+        print('flower-seg annotate: stopped', file=sys.stderr)
+    finally:
+        server.workspace.close()
+        server.server_close()
+    return 0
+
+
+def _segmenter(args):
+    import dataclasses
+
+    from flower_seg_ros.core.pipeline import FlowerSegmenter, PipelineConfig
+    from flower_seg_ros.core.refinement import RGRParams
+
+    rgr = RGRParams() if args.tau0 is None else RGRParams(tau0=args.tau0)
+    config = PipelineConfig(rgr=rgr)
+    if args.scale is not None:
+        config = dataclasses.replace(config, scale=args.scale)
+    return FlowerSegmenter.from_model_file(args.model, device=args.device, config=config)
