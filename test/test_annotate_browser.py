@@ -85,7 +85,8 @@ def wait_idle(driver, stem=None, timeout=90):
     from selenium.webdriver.support.ui import WebDriverWait
 
     def ready(d):
-        body = d.execute_script('return [document.body.dataset.loaded, document.body.dataset.busy]')
+        body = d.execute_script(
+            'return [document.body.dataset.loaded, document.body.dataset.busy]')
         loaded_ok = bool(body[0]) if stem is None else body[0] in (stem, f'error:{stem}')
         return loaded_ok and body[1] == '0'
     WebDriverWait(driver, timeout).until(ready)
@@ -217,7 +218,7 @@ def test_draw_refine_save_writes_the_label_files_and_the_page_resumes(driver, se
 
 
 def _mask_pixel(driver):
-    """A display pixel inside the mask drawn on the page, or None."""
+    """Return a display pixel inside the mask drawn on the page, or None."""
     return driver.execute_script(
         'const c = document.getElementById("mask-layer");'
         'const d = c.getContext("2d").getImageData(0, 0, c.width, c.height).data;'
