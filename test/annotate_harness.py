@@ -1,4 +1,4 @@
-"""Helpers of the annotation tests: a folder of small real photos and a real server process."""
+"""Helpers of the annotation tests: a folder of small photos and a real server process."""
 
 import base64
 import gzip
@@ -21,10 +21,10 @@ PHOTO_SIZE = (240, 320)  # height, width
 
 
 def real_crops(count, size=PHOTO_SIZE):
-    """Return ``count`` crops ``(rgb, truth mask)`` of the shipped AppleB samples.
+    """Return ``count`` crops ``(rgb, truth mask)`` of the shipped sample frames.
 
-    The crops are real blossom photographs with their hand-made masks, chosen where 5-35 %
-    of the pixels are flower so that each holds flowers and background.
+    The samples are rendered AppleB-like orchard frames with their masks; the crops are
+    chosen where 5-35 % of the pixels are flower so that each holds flowers and background.
     """
     crops = []
     for index in range(3):
@@ -44,7 +44,7 @@ def real_crops(count, size=PHOTO_SIZE):
 
 
 def make_folder(folder, stems):
-    """Write one real crop per stem as ``folder/<stem>.jpg``; return ``{stem: truth}``."""
+    """Write one crop per stem as ``folder/<stem>.jpg``; return ``{stem: truth}``."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     truths = {}

@@ -1,7 +1,7 @@
 """The annotation page in a real browser: Debian's chromium, headless, driven by Selenium.
 
-A real ``flower-seg annotate`` process serves a folder of small real blossom photos (crops of
-the shipped AppleB samples); the tests paint with pointer events, refine, toggle, undo,
+A real ``flower-seg annotate`` process serves a folder of small photos (crops of the shipped
+sample frames) and the shipped weights; the tests paint with pointer events, refine, toggle, undo,
 save and reopen, then read the files the page saved. ``scripts/install_browser.sh`` (called
 by ``scripts/test.sh``) installs the browser; without it these tests skip, saying why.
 """

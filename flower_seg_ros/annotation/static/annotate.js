@@ -645,7 +645,7 @@ $('show-traces').addEventListener('change', (event) => {
 
 // For the browser tests and the curious: the page's state and a display-pixel -> screen mapping.
 window.annotator = {
-  state, traceLabels,
+  state, traceLabels, fit, zoomAt,
   displayToClient(x, y) {
     const rect = viewport.getBoundingClientRect();
     return [rect.left + state.tx + x * state.zoom, rect.top + state.ty + y * state.zoom];
