@@ -152,6 +152,10 @@ def drawing(size):
             press(driver, 'f')
             points = [(w * (0.3 + 0.4 * i / 600), h * (0.4 + 0.1 * (i % 50) / 50))
                       for i in range(600)]
+            # The same page left alone first: drops that happen anyway (a loaded machine).
+            driver.execute_script(RECORD_FRAMES)
+            time.sleep(10)
+            idle = driver.execute_script('return window.__frames')
             driver.execute_script(RECORD_FRAMES)
             start = time.perf_counter()
             drag(driver, points, duration=16)
@@ -160,14 +164,15 @@ def drawing(size):
         finally:
             driver.quit()
             server.stop()
-    intervals = sorted(b - a for a, b in zip(frames, frames[1:]))
-    drawn = len(points)
-    print(f'drawing on {width}x{height} (display {w}x{h}, zoomed): {drawn} pointer moves in '
-          f'{seconds:.1f} s, {len(frames)} animation frames')
-    print(f'  frame interval: median {statistics.median(intervals):.1f} ms, '
-          f'p95 {intervals[int(0.95 * (len(intervals) - 1))]:.1f} ms, '
-          f'max {intervals[-1]:.1f} ms; over 33 ms: '
-          f'{sum(1 for i in intervals if i > 33.4)} of {len(intervals)}')
+    print(f'drawing on {width}x{height} (display {w}x{h}, zoomed): {len(points)} pointer '
+          f'moves in {seconds:.1f} s')
+    for name, times in (('idle page, 10 s', idle), ('while drawing', frames)):
+        intervals = sorted(b - a for a, b in zip(times, times[1:]))
+        print(f'  {name}: {len(times)} frames, interval median '
+              f'{statistics.median(intervals):.1f} ms, '
+              f'p95 {intervals[int(0.95 * (len(intervals) - 1))]:.1f} ms, '
+              f'max {intervals[-1]:.1f} ms; over 33 ms: '
+              f'{sum(1 for i in intervals if i > 33.4)} of {len(intervals)}')
 
 
 def main():
