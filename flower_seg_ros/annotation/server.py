@@ -161,9 +161,7 @@ class AnnotationHandler(BaseHTTPRequestHandler):
             raise AnnotationError(404, f'no such page: {path}')
         stem, what = unquote(match['stem']), match['what']
         if what is None:
-            info = workspace.info(stem)
-            workspace.prefetch_after(stem)
-            return self._json(200, info)
+            return self._json(200, workspace.info(stem))
         if what == 'photo.jpg':
             return self._send(200, workspace.photo_jpeg(stem), 'image/jpeg')
         if what == 'mask.png':

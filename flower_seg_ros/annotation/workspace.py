@@ -179,8 +179,10 @@ class Workspace:
                                                                      files.UNREADABLE)]
         later = [s for s in stems if s > stem] or stems
         target = next((s for s in later if s != stem), None)
-        if target is not None:
-            self._prefetch.submit(self._quiet_score, target)
+        with self._scores_lock:
+            if target is None or target in self._scores:
+                return
+        self._prefetch.submit(self._quiet_score, target)
 
     def _quiet_score(self, stem):
         try:
@@ -279,6 +281,7 @@ class Workspace:
         start = time.perf_counter()
         image, fg = self.scores(stem)
         scored = time.perf_counter()
+        self.prefetch_after(stem)  # now that this photo's scores are in, not alongside them
         traces = self.decode_traces(stem, traces_gz, image.shape[:2])
         timings = {}
         params = RGRParams(**{**self._rgr_fields(), 'n_sets': self.n_sets,
@@ -330,9 +333,8 @@ class Workspace:
             if version != current:
                 raise AnnotationError(
                     409, f'{stem} was saved from another tab or window after this page opened '
-                         'it; nothing was written. Reload the photo to see that save (your '
-                         'strokes here are lost on reload), or keep drawing here and reload '
-                         'later.')
+                         'it; nothing was written. Open the photo again to see that save (the '
+                         'unsaved strokes of this tab are then dropped).')
             status = files.photo_status(self.folder, stem, self._photo(stem))
             set_aside = [path for path in (mask_file, traces_file)
                          if path.is_file() and not self._usable(path, status)]

@@ -8,9 +8,12 @@ with its network-like scores. The traces are ``--strokes`` flower strokes across
 as many background strokes across the foliage, 12 display pixels wide, as a user paints
 them. Printed: the median and maximum over ``--repeat`` runs of the server-side Refine and of
 the whole HTTP request to a real server on 127.0.0.1 (what the page waits for, without the
-browser's PNG decode), with the stage timings of the last run.
+browser's PNG decode), with the stage timings of the last run, the process CPU time of the
+server-side Refine (all threads; on a busy machine the wall time is inflated, the CPU time
+much less) and the load average.
 """
 
+import os
 import statistics
 import sys
 import time
@@ -104,11 +107,12 @@ def run(args):
         server = AnnotationServer(workspace, 0)
         threading.Thread(target=server.serve_forever, daemon=True).start()
         body = json.dumps({'traces': base64.b64encode(traces_gz).decode()}).encode()
-        local, remote, details = [], [], {}
+        local, cpu, remote, details = [], [], [], {}
         for _ in range(args.repeat):
-            start = time.perf_counter()
+            start, start_cpu = time.perf_counter(), time.process_time()
             _, details = workspace.refine(stem, traces_gz)
             local.append(time.perf_counter() - start)
+            cpu.append(time.process_time() - start_cpu)
             request = urllib.request.Request(
                 f'{server.url}api/images/{stem}/refine', data=body,
                 headers={'Content-Type': 'application/json'})
@@ -123,7 +127,10 @@ def run(args):
           f'{display[1]}x{display[0]}, RGR at x{details["work_scale"]}, '
           f'{len(local)} runs:')
     print(f'  server-side refine: median {statistics.median(local):.2f} s, '
-          f'max {max(local):.2f} s')
+          f'max {max(local):.2f} s; CPU time (all threads) median '
+          f'{statistics.median(cpu):.2f} s')
+    print(f'  load average (1 min) at the end: {os.getloadavg()[0]:.1f} on '
+          f'{os.cpu_count()} cores')
     print(f'  HTTP round trip:    median {statistics.median(remote):.2f} s, '
           f'max {max(remote):.2f} s')
     stages = ', '.join(f'{name} {seconds:.2f}' for name, seconds in details['stages'].items())
