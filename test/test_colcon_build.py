@@ -49,6 +49,15 @@ def test_executables_share_files_and_ament_index(install):
     assert site, 'package not installed into the prefix site-packages'
 
 
+def test_annotation_page_assets_are_installed(install):
+    static = list((install / 'flower_seg_ros').glob(
+        'lib/python3*/site-packages/flower_seg_ros/annotation/static'))
+    assert static, 'the annotation page is not installed'
+    source = ROOT / 'flower_seg_ros' / 'annotation' / 'static'
+    for name in ('index.html', 'annotate.js', 'annotate.css', 'icon.svg'):
+        assert (static[0] / name).read_bytes() == (source / name).read_bytes(), name
+
+
 def _sourced(install, command):
     """Bash command line: source install/setup.bash, then ``command``."""
     return f'source {shlex.quote(str(install / "setup.bash"))} && {command}'
