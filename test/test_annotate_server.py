@@ -27,6 +27,8 @@ def folder(tmp_path_factory):
     make_folder(folder, STEMS)
     (folder / 'broken.jpg').write_bytes(b'\xff\xd8\xff\xe0 truncated')
     (folder / 'notes.txt').write_text('not a photo')
+    whole = (folder / 'p1.jpg').read_bytes()
+    (folder / 'trunc.jpg').write_bytes(whole[:len(whole) // 3])  # a header, a third of the data
     masks = folder / annotations.MASKS_DIR
     masks.mkdir()
     cv2.imwrite(str(annotations.mask_path(folder, 'p4')), np.zeros((7, 9), np.uint8))
@@ -51,7 +53,7 @@ def test_list_reports_each_status(server, folder):
     status, payload = server.get('/api/images')
     assert status == 200
     by_stem = {image['stem']: image for image in payload['images']}
-    assert set(by_stem) == {*STEMS, 'broken'}  # notes.txt is no photo
+    assert set(by_stem) == {*STEMS, 'broken', 'trunc'}  # notes.txt is no photo
     assert by_stem['broken']['status'] == annotations.UNREADABLE
     assert by_stem['p4']['status'] == annotations.UNLABELLED
     assert 'p4.png is 9x7 but the photo is 320x240' in by_stem['p4']['message']
@@ -65,6 +67,18 @@ def test_info_of_an_unreadable_photo_is_a_clear_error(server):
     assert 'broken.jpg' in payload['error'] and 'not a readable image' in payload['error']
     status, payload = server.get('/api/images/nope')
     assert status == 404 and 'no photograph "nope"' in payload['error']
+
+
+def test_a_photo_that_fails_to_decode_is_reported_and_listed_as_unreadable(server):
+    status, info = server.get('/api/images/trunc')
+    assert status == 200  # its header is fine
+    labels = np.zeros((info['display_height'], info['display_width']), np.uint8)
+    status, payload = server.post('/api/images/trunc/refine', {'traces': traces_b64(labels)})
+    assert status == 422 and payload['error'] == 'trunc.jpg is not a readable image'
+    _, listing = server.get('/api/images')
+    trunc, = (image for image in listing['images'] if image['stem'] == 'trunc')
+    assert trunc['status'] == annotations.UNREADABLE
+    assert server.get('/api/images/trunc')[0] == 422
 
 
 def test_refine_forces_the_traces_and_returns_a_full_size_mask(server):

@@ -143,7 +143,7 @@ class Workspace:
         try:
             image = load_image(path)
         except ValueError as error:
-            message = f'{path.name}: ' + str(error).removeprefix('path: ').replace(str(path), '')
+            message = str(error).removeprefix('path: ').replace(str(path), path.name)
             self._unreadable[stem] = message
             raise AnnotationError(422, message) from None
         self._unreadable.pop(stem, None)
