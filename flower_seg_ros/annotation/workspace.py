@@ -53,6 +53,19 @@ def display_shape(shape, display_side=DISPLAY_SIDE):
     return max(1, int(round(height * scale))), max(1, int(round(width * scale)))
 
 
+def mask_png(mask):
+    """Return a bool mask as a 1-bit PNG: what the page receives (5x faster to encode).
+
+    The files in ``masks/`` stay 8-bit 0/255 (the label file contract); a 1-bit PNG decodes
+    to the same 0/255 values in the browser and in OpenCV.
+    """
+    ok, data = cv2.imencode('.png', mask.astype(np.uint8) * 255,
+                            [cv2.IMWRITE_PNG_BILEVEL, 1, cv2.IMWRITE_PNG_COMPRESSION, 1])
+    if not ok:
+        raise AnnotationError(500, 'could not encode the mask')
+    return data.tobytes()
+
+
 class Workspace:
     """Label the photographs of ``folder`` with a :class:`FlowerSegmenter`'s scores.
 
@@ -219,7 +232,7 @@ class Workspace:
             mask = files.read_mask(path, shape)
         except files.LabelFileError as error:
             raise AnnotationError(409, str(error)) from None
-        return files.encode_png(mask.astype(np.uint8) * 255)
+        return mask_png(mask)
 
     def saved_traces_png(self, stem):
         """Return the saved traces at display size as an RGBA PNG in the page's colours."""
@@ -289,7 +302,7 @@ class Workspace:
         decoded = time.perf_counter()
         result = refine_seeded(image, fg, traces, params, timings)
         refined = time.perf_counter()
-        png = files.encode_png(result.mask.astype(np.uint8) * 255)
+        png = mask_png(result.mask)
         done = time.perf_counter()
         stages = {'traces': decoded - scored, **timings, 'png': done - refined}
         return png, {'seconds': round(done - scored, 3), 'score_seconds': round(scored - start, 3),
@@ -301,10 +314,10 @@ class Workspace:
         rgr = self.segmenter.config.rgr
         return {name: getattr(rgr, name) for name in rgr.__dataclass_fields__}
 
-    def toggle(self, stem, mask_png, x, y):
+    def toggle(self, stem, mask_data, x, y):
         """Toggle the blob at image pixel ``(x, y)``; return ``(mask PNG, details)``."""
         image, fg = self.scores(stem)
-        mask = self.decode_mask(mask_png, image.shape[:2])
+        mask = self.decode_mask(mask_data, image.shape[:2])
         try:
             new_mask, turned_on, changed = toggle_blob(
                 mask, (x, y), fg, candidate_score=self.segmenter.config.rgr.tau_b)
@@ -314,17 +327,18 @@ class Workspace:
             raise AnnotationError(422, 'No blob here: click inside a flower blob to remove it, '
                                        'or near a faint detection to add it; paint anything '
                                        'else with the flower brush.')
-        return (files.encode_png(new_mask.astype(np.uint8) * 255),
+        return (mask_png(new_mask),
                 {'turned_on': turned_on, 'changed': changed})
 
-    def save(self, stem, mask_png, traces_gz, version):
+    def save(self, stem, mask_data, traces_gz, version):
         """Write the label files of ``stem`` if ``version`` is still the one on disk.
 
-        ``mask_png`` None saves the traces only (a partly labelled photo); a mask already
-        on disk is then kept as ``<stem>.png.bak``. Returns the new version.
+        ``mask_data`` (PNG bytes) None saves the traces only (a partly labelled photo); a mask
+        already on disk is then kept as ``<stem>.png.bak``. Returns ``(new version, names of
+        the files set aside)``.
         """
         shape = self._shape(stem)
-        mask = None if mask_png is None else self.decode_mask(mask_png, shape)
+        mask = None if mask_data is None else self.decode_mask(mask_data, shape)
         traces = self.decode_traces(stem, traces_gz, shape)
         mask_file = files.mask_path(self.folder, stem)
         traces_file = files.traces_path(self.folder, stem)

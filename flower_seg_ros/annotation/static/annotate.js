@@ -13,7 +13,7 @@ const $ = (id) => document.getElementById(id);
 const state = {
   folder: '', images: [], stem: null, info: null, version: null,
   tool: 'flower', size: 12, zoom: 1, tx: 0, ty: 0,
-  strokes: [], history: [], future: [], baseTraces: null,
+  strokes: [], savedStrokes: 0, history: [], future: [], baseTraces: null,
   mask: null, maskToken: 0, busy: 0, loadToken: 0,
   showMask: true, showTraces: true, space: false, drag: null,
 };
@@ -194,8 +194,9 @@ function saveDraft() {
   if (!state.stem) return;
   try {
     if (state.strokes.length) {
-      localStorage.setItem(draftKey(state.stem),
-        JSON.stringify({version: state.version, strokes: state.strokes}));
+      // ``saved``: how many of the strokes the saved traces of ``version`` already hold.
+      localStorage.setItem(draftKey(state.stem), JSON.stringify(
+        {version: state.version, saved: state.savedStrokes, strokes: state.strokes}));
     } else {
       localStorage.removeItem(draftKey(state.stem));
     }
@@ -343,6 +344,7 @@ async function openImage(stem) {
   state.stem = stem;
   state.info = null;
   state.strokes = [];
+  state.savedStrokes = 0;
   state.history = [];
   state.future = [];
   state.baseTraces = null;
@@ -374,9 +376,12 @@ async function openImage(stem) {
     const draft = JSON.parse(localStorage.getItem(draftKey(stem)) || 'null');
     let restored = '';
     if (draft && draft.version === info.version && draft.strokes.length) {
+      // Replaying strokes that the saved traces already hold paints the same pixels again.
       state.strokes = draft.strokes;
+      state.savedStrokes = Math.min(draft.saved || 0, draft.strokes.length);
       state.history = draft.strokes.map((stroke) => ({kind: 'stroke', stroke}));
-      restored = ` Restored ${draft.strokes.length} unsaved stroke(s) from this browser.`;
+      const unsaved = draft.strokes.length - state.savedStrokes;
+      if (unsaved > 0) restored = ` Restored ${unsaved} unsaved stroke(s) from this browser.`;
     }
     redrawTraces();
     updateUndo();
@@ -471,9 +476,12 @@ async function save(tracesOnly) {
     const result = await api(`/api/images/${encodeURIComponent(stem)}/save`, {
       mask: tracesOnly ? null : await blobToBase64(state.mask),
       traces: await tracesPayload(), version: state.version});
-    state.version = result.version;
     localStorage.removeItem(draftKey(stem));
-    saveDraft();
+    if (stem === state.stem) {
+      state.version = result.version;
+      state.savedStrokes = state.strokes.length;
+      saveDraft();
+    }
     setStatus(stem, result.status, result.message);
     const kept = result.set_aside.length ?
       ` The old unusable file(s) were kept as ${result.set_aside.join(', ')}.` : '';
