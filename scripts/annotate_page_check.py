@@ -124,9 +124,14 @@ def screenshot(target, fruitcount):
 
 
 RECORD_FRAMES = """
+window.__generation = (window.__generation || 0) + 1;
+const generation = window.__generation;
 window.__frames = [];
-const tick = (t) => { window.__frames.push(t); if (window.__frames.length < 100000)
-  requestAnimationFrame(tick); };
+const tick = (t) => {
+  if (generation !== window.__generation) return;  // a newer recorder took over
+  window.__frames.push(t);
+  requestAnimationFrame(tick);
+};
 requestAnimationFrame(tick);
 """
 
