@@ -18,6 +18,8 @@ SUBCOMMANDS = {
     'bench-node': 'bench_node',
     'bench-stream': 'bench_stream',
     'synth': 'synth',
+    'annotate': 'annotate',
+    'bench-annotate': 'bench_annotate',
 }
 
 
