@@ -22,15 +22,14 @@ from pathlib import Path
 import tempfile
 
 import cv2
-from flower_seg_ros.core.datasets import IMAGE_EXTENSIONS
+from flower_seg_ros.core.datasets import (  # noqa: F401 - the trace values are re-exported
+    IMAGE_EXTENSIONS, TRACE_BACKGROUND, TRACE_FLOWER, TRACE_NONE, TRACES_SUFFIX)
 import numpy as np
 
 #: Sub-folder of the photo folder that holds the label files.
 MASKS_DIR = 'masks'
-#: Suffix of the traces file beside ``<stem>.png``.
-TRACES_SUFFIX = '.traces.png'
-#: Trace values.
-TRACE_NONE, TRACE_BACKGROUND, TRACE_FLOWER = 0, 1, 2
+# TRACES_SUFFIX (the traces file beside ``<stem>.png``) and the trace values TRACE_NONE,
+# TRACE_BACKGROUND, TRACE_FLOWER are the datasets module's: the training side reads the same files.
 #: Status of a photograph in the folder.
 LABELLED, PARTLY_LABELLED, UNLABELLED, UNREADABLE = (
     'labelled', 'partly labelled', 'unlabelled', 'unreadable')
