@@ -31,6 +31,7 @@
     # Read-only (start-up only)
     model_path: ''         # empty = weights shipped with the package
     device: cpu            # torch device, e.g. cpu or cuda:0
+    input_transport: raw   # raw: subscribe image; compressed: image/compressed (JPEG/PNG)
     # Input QoS (sensor data: best effort, keep last 1) can be overridden, e.g.:
     # qos_overrides./image.subscription.reliability: reliable
     # qos_overrides./image.subscription.depth: 1

@@ -5,6 +5,10 @@ is_bigendian, data) to :func:`check_layout` in the subscription callback (cheap,
 to :func:`decode_rgb` on its worker thread. Both raise :class:`ImageFormatError` (a
 ``ValueError``) whose message names the offending field, so the node can log it and count the
 frame as bad. The encoders build the field values of the node's output images.
+
+``sensor_msgs/CompressedImage`` (JPEG or PNG, as image_transport's ``compressed`` plugin and
+most recorders write it) goes through :func:`check_compressed` (header only: format, size) and
+:func:`decode_compressed_rgb` in the same way.
 """
 
 import numpy as np
@@ -136,6 +140,140 @@ def decode_rgb(encoding, height, width, step, data, is_bigendian=False, max_pixe
     pattern = encoding.split('_')[1][:4]
     code = getattr(cv2, _BAYER_TO_RGB[pattern])
     return cv2.cvtColor(np.ascontiguousarray(pixels), code)
+
+
+#: CompressedImage formats decoded here (the codec part of the ``format`` field).
+COMPRESSED_FORMATS = ('jpeg', 'png')
+
+_JPEG_START = b'\xff\xd8'
+_JPEG_END = b'\xff\xd9'
+_PNG_SIGNATURE = b'\x89PNG\r\n\x1a\n'
+# JPEG start-of-frame markers (baseline, progressive, lossless, ...) carrying the image size.
+_JPEG_SOF = frozenset((0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE,
+                       0xCF))
+
+
+def compressed_codec(format_field):
+    """Return ``'jpeg'`` or ``'png'`` for a CompressedImage ``format`` string.
+
+    Accepts the plain names (``jpeg``, ``jpg``, ``png``) and image_transport's
+    ``"<encoding>; <codec> compressed <encoding>"`` form (e.g. ``"bgr8; jpeg compressed
+    bgr8"``). Raises :class:`ImageFormatError` (reason ``'unknown_format'``) for anything else,
+    such as ``compressedDepth``.
+    """
+    text = str(format_field).strip().lower()
+    words = text.replace(';', ' ').split()
+    if 'compresseddepth' not in words:
+        for word in words:
+            if word in ('jpeg', 'jpg'):
+                return 'jpeg'
+            if word == 'png':
+                return 'png'
+    raise ImageFormatError(
+        f'format: unsupported compressed format {format_field!r} (supported: '
+        f'{", ".join(COMPRESSED_FORMATS)}, also as "<encoding>; <codec> compressed ...")',
+        'unknown_format')
+
+
+def compressed_size(format_field, data):
+    """Return (codec, height, width) of compressed image ``data`` from its header alone.
+
+    Raises:
+        ImageFormatError: reason ``'unknown_format'`` (``format`` not JPEG/PNG) or
+            ``'corrupt_compressed'`` (the data is not a whole image of that codec: wrong
+            signature, no size header, or a JPEG without its end marker, i.e. truncated).
+    """
+    codec = compressed_codec(format_field)
+    data = bytes(data) if not isinstance(data, (bytes, bytearray)) else data
+    if codec == 'png':
+        if len(data) < 24 or data[:8] != _PNG_SIGNATURE or data[12:16] != b'IHDR':
+            raise ImageFormatError('data: not a PNG image (no PNG signature and IHDR header)',
+                                   'corrupt_compressed')
+        width = int.from_bytes(data[16:20], 'big')
+        height = int.from_bytes(data[20:24], 'big')
+        return codec, height, width
+    if data[:2] != _JPEG_START:
+        raise ImageFormatError('data: not a JPEG image (no start-of-image marker)',
+                               'corrupt_compressed')
+    if not bytes(data[-64:]).rstrip(b'\x00').endswith(_JPEG_END):
+        raise ImageFormatError('data: JPEG without its end-of-image marker (truncated)',
+                               'corrupt_compressed')
+    position = 2
+    while position + 4 <= len(data):
+        if data[position] != 0xFF:
+            break
+        marker = data[position + 1]
+        length = int.from_bytes(data[position + 2:position + 4], 'big')
+        if marker in _JPEG_SOF and position + 9 <= len(data):
+            height = int.from_bytes(data[position + 5:position + 7], 'big')
+            width = int.from_bytes(data[position + 7:position + 9], 'big')
+            return codec, height, width
+        position += 2 + length
+    raise ImageFormatError('data: JPEG without a frame header (corrupt)', 'corrupt_compressed')
+
+
+def check_compressed(format_field, data, max_pixels=None):
+    """Check a CompressedImage's format and header size without decoding; return the codec.
+
+    Raises:
+        ImageFormatError: reason 'unknown_format', 'corrupt_compressed', 'zero_size' or
+            'too_large' (more than ``max_pixels`` pixels).
+    """
+    codec, height, width = compressed_size(format_field, data)
+    if height <= 0 or width <= 0:
+        raise ImageFormatError(f'height/width: image is empty ({width}×{height})', 'zero_size')
+    if max_pixels is not None and height * width > max_pixels:
+        raise ImageFormatError(
+            f'height/width: {width}×{height} = {height * width} pixels exceeds the cap '
+            f'max_input_pixels={max_pixels}', 'too_large')
+    return codec
+
+
+def decode_compressed_rgb(format_field, data, max_pixels=None):
+    """Decode a CompressedImage (JPEG or PNG) to a contiguous H×W×3 ``uint8`` RGB array.
+
+    Grey images are replicated to three channels, alpha is dropped and 16-bit PNGs are reduced
+    to 8 bits as :func:`decode_rgb` does. Raises :class:`ImageFormatError` as
+    :func:`check_compressed`, and with reason ``'corrupt_compressed'`` when the decoder fails.
+    """
+    import cv2
+    check_compressed(format_field, data, max_pixels)
+    buffer = np.frombuffer(data, dtype=np.uint8)
+    pixels = cv2.imdecode(buffer, cv2.IMREAD_UNCHANGED)
+    if pixels is None or pixels.size == 0:
+        raise ImageFormatError(f'data: the {compressed_codec(format_field)} data does not '
+                               'decode (corrupt)', 'corrupt_compressed')
+    if pixels.dtype == np.uint16:
+        pixels = _to_8bit(pixels)
+    if pixels.dtype != np.uint8:
+        raise ImageFormatError(f'data: unsupported sample type {pixels.dtype}',
+                               'corrupt_compressed')
+    if pixels.ndim == 2:
+        return np.repeat(pixels[:, :, None], 3, axis=2)
+    if pixels.shape[2] == 4:
+        return np.ascontiguousarray(pixels[:, :, 2::-1])
+    return np.ascontiguousarray(pixels[:, :, ::-1])
+
+
+def encode_compressed(image, codec='jpeg', quality=90):
+    """Return (format, data bytes) of a CompressedImage holding an H×W×3 RGB ``uint8`` image.
+
+    ``format`` is written as image_transport's compressed plugin does (``"rgb8; jpeg
+    compressed bgr8"``).
+    """
+    import cv2
+    image = np.asarray(image)
+    if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
+        raise ValueError(
+            f'image: expected an H×W×3 uint8 array, got {image.dtype} {image.shape}')
+    if codec not in COMPRESSED_FORMATS:
+        raise ValueError(f'codec: expected one of {COMPRESSED_FORMATS}, got {codec!r}')
+    params = [cv2.IMWRITE_JPEG_QUALITY, int(quality)] if codec == 'jpeg' else []
+    ok, encoded = cv2.imencode('.jpg' if codec == 'jpeg' else '.png',
+                               np.ascontiguousarray(image[:, :, ::-1]), params)
+    if not ok:
+        raise ValueError(f'image: {codec} encoding failed')
+    return f'rgb8; {codec} compressed bgr8', encoded.tobytes()
 
 
 def _to_8bit(pixels):

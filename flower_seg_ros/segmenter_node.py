@@ -3,7 +3,9 @@
 Topics (relative names, so namespaces and ``-r`` remapping work):
 
 - subscribes ``image`` (sensor_msgs/Image), sensor-data QoS with depth 1, overridable with the
-  ``qos_overrides./image.subscription.*`` parameters;
+  ``qos_overrides./image.subscription.*`` parameters; with the read-only parameter
+  ``input_transport:=compressed`` it subscribes ``image/compressed``
+  (sensor_msgs/CompressedImage, JPEG or PNG, image_transport's naming) instead;
 - publishes ``mask`` (mono8, 0/255, input size and header), ``bloom_count``
   (std_msgs/UInt32), ``flowers`` (geometry_msgs/PoseArray, input header, one pose per counted
   flower at its centroid in pixel coordinates: the stamped count is ``len(poses)``),
@@ -43,11 +45,14 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import (HistoryPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy)
 from rclpy.qos_overriding_options import QoSOverridingOptions
-from sensor_msgs.msg import Image
+from sensor_msgs.msg import CompressedImage, Image
 from std_msgs.msg import UInt32
 
 
 NODE_NAME = 'segmenter'
+
+# input_transport -> (message type, relative topic), image_transport's naming.
+INPUT_TRANSPORTS = {'raw': (Image, 'image'), 'compressed': (CompressedImage, 'image/compressed')}
 
 # Parameters that only change refinement and counting: a change re-refines the last frame.
 REFINE_PARAMETERS = ('tau0', 'tau_b', 'tau_f_factor', 'mc_sets', 'rgr_work_scale',
@@ -139,6 +144,11 @@ PARAMETERS = {
     'device': ('cpu', {
         'description': 'Torch device for the network, e.g. cpu or cuda:0.',
         'read_only': True}),
+    'input_transport': ('raw', {
+        'description': 'raw: subscribe image (sensor_msgs/Image); compressed: subscribe '
+                       'image/compressed (sensor_msgs/CompressedImage, JPEG or PNG).',
+        'additional_constraints': 'one of raw, compressed',
+        'read_only': True}),
     'max_input_pixels': (20_000_000, {
         'description': 'Frames with more pixels (height x width) are skipped and counted as bad.',
         'integer_range': _int_range(1, 1_000_000_000)}),
@@ -202,8 +212,7 @@ class SegmenterNode(Node):
         self._uncertainty_pub = self.create_publisher(Image, 'uncertainty', out_qos,
                                                       qos_overriding_options=overridable())
         self._diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
-        self._sub = self.create_subscription(Image, 'image', self._on_image, image_qos,
-                                             qos_overriding_options=overridable())
+        self._sub = self._subscribe_input(image_qos, overridable())
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         self._diag_timer = self.create_timer(1.0, self._publish_diagnostics)
@@ -287,14 +296,27 @@ class SegmenterNode(Node):
             f'{name}={self._values[name]}' for name in sorted(changed)))
 
     # ----------------------------------------------------------------- input
+    def _subscribe_input(self, qos, qos_options):
+        """Subscribe ``image`` or, with ``input_transport:=compressed``, ``image/compressed``."""
+        transport = self._values['input_transport']
+        if transport not in INPUT_TRANSPORTS:
+            raise ValueError(f'input_transport: {transport!r} is not one of '
+                             f'{", ".join(INPUT_TRANSPORTS)}')
+        msg_type, topic = INPUT_TRANSPORTS[transport]
+        return self.create_subscription(msg_type, topic, self._on_image, qos,
+                                        qos_overriding_options=qos_options)
+
     def _on_image(self, msg):
         received = time.monotonic()
         with self._lock:
             self._stats['received'] += 1
             cap = int(self._values['max_input_pixels'])
         try:
-            image_codec.check_layout(msg.encoding, msg.height, msg.width, msg.step,
-                                     len(msg.data), max_pixels=cap)
+            if isinstance(msg, CompressedImage):
+                image_codec.check_compressed(msg.format, msg.data, max_pixels=cap)
+            else:
+                image_codec.check_layout(msg.encoding, msg.height, msg.width, msg.step,
+                                         len(msg.data), max_pixels=cap)
         except image_codec.ImageFormatError as error:
             self._count_bad(error)
             return
@@ -345,8 +367,11 @@ class SegmenterNode(Node):
     def _process(self, frame, segmenter):
         msg = frame.msg
         started = time.monotonic()
-        image = image_codec.decode_rgb(msg.encoding, msg.height, msg.width, msg.step, msg.data,
-                                       is_bigendian=bool(msg.is_bigendian))
+        if isinstance(msg, CompressedImage):
+            image = image_codec.decode_compressed_rgb(msg.format, msg.data)
+        else:
+            image = image_codec.decode_rgb(msg.encoding, msg.height, msg.width, msg.step,
+                                           msg.data, is_bigendian=bool(msg.is_bigendian))
         scores = segmenter.score(image)
         result = segmenter.refine(image, scores)
         if self._stop:
@@ -425,7 +450,7 @@ class SegmenterNode(Node):
                 'uncertainty_published': self._stats['uncertainty'],
             }
             for reason in ('unknown_encoding', 'bad_step', 'bad_data_length', 'zero_size',
-                           'too_large'):
+                           'too_large', 'unknown_format', 'corrupt_compressed'):
                 values['bad_' + reason] = self._bad_reasons[reason]
             values.update(self._last_frame)
             values['tau0'] = self._values['tau0']

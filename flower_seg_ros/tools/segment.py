@@ -7,6 +7,10 @@ writes ``OUT/<stem>_mask.png`` (0/255, the input's size), with
 ``OUT/counts.csv`` with one row per input (file, flower_count, flower_pixel_fraction, seconds,
 status, error, mask). An unreadable or otherwise failing file is reported on stderr and in its
 CSV row; the other files are still processed and the exit code is 1.
+
+With ``--topic`` the inputs are rosbag2 recordings (sqlite3 or MCAP) and the camera topic's
+frames are segmented instead, here or with ``--ray`` on a Ray cluster: see
+:mod:`flower_seg_ros.tools.segment_bags`.
 """
 
 import csv
@@ -14,7 +18,8 @@ from pathlib import Path
 import sys
 import time
 
-HELP = 'Segment and count flowers in image files or folders (CNN + RGR); writes masks + CSV.'
+HELP = ('Segment and count flowers in image files or folders, or in a camera topic of rosbag2 '
+        'bags (--topic; --ray for a Ray cluster); writes masks or a result bag + CSV.')
 
 #: ``--crf-*`` options: option suffix -> DenseCRFParams field.
 CRF_OPTIONS = {
@@ -41,7 +46,8 @@ CSV_FIELDS = ('file', 'flower_count', 'flower_pixel_fraction', 'seconds', 'statu
 
 def add_arguments(parser):
     parser.add_argument('inputs', nargs='+', metavar='INPUT',
-                        help='image files and/or folders of images')
+                        help='image files and/or folders of images; with --topic, rosbag2 '
+                             'bags (folders with metadata.yaml, or .db3 / .mcap files)')
     parser.add_argument('-o', '--output', required=True, metavar='OUT',
                         help='output folder (created if needed)')
     parser.add_argument('--model', default=None, metavar='PATH',
@@ -80,6 +86,29 @@ def add_arguments(parser):
     parser.add_argument('--recursive', action='store_true',
                         help='look for images in sub-folders of folder inputs too')
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
+    bags = parser.add_argument_group('rosbag2 input (with --topic)')
+    bags.add_argument('--topic', default=None,
+                      help='camera topic of the bags (sensor_msgs/Image or CompressedImage), '
+                           'e.g. /cam/image_raw; OUT/counts.csv gets one row per frame and a '
+                           'rerun skips the frames it holds')
+    bags.add_argument('--write-bag', default=None, metavar='DIR',
+                      help='also write DIR/<bag name>, a bag with <ns>/mask (mono8) and '
+                           '<ns>/flowers (PoseArray) on the input headers and times')
+    bags.add_argument('--write-bag-storage', default='mcap', choices=('mcap', 'sqlite3'),
+                      help='storage format of the result bags (default mcap)')
+    bags.add_argument('--chunk-frames', type=int, default=None,
+                      help='frames per unit of work, by recording time (default 50)')
+    bags.add_argument('--ray', nargs='?', const='', default=None, metavar='ADDRESS',
+                      help='run the chunks on Ray: a new local Ray without ADDRESS, else the '
+                           'cluster at ADDRESS (e.g. 10.0.0.5:6379 or auto)')
+    bags.add_argument('--workers', type=int, default=None,
+                      help='Ray actors, one network each (default: cluster CPUs / '
+                           '--cpus-per-worker)')
+    bags.add_argument('--cpus-per-worker', type=float, default=1.0,
+                      help='CPUs Ray reserves per actor (default 1)')
+    bags.add_argument('--retries', type=int, default=2,
+                      help='times a failed Ray chunk is sent out again, and a dead actor '
+                           'restarted (default 2)')
 
 
 def collect_inputs(inputs, recursive=False):
@@ -153,6 +182,31 @@ def build_config(args):
                                densecrf=densecrf, **changes)
 
 
+def _check_bag_options(args):
+    """Refuse bag-only options without ``--topic`` and bags given without it."""
+    from flower_seg_ros.tools.bag_io import is_bag
+    if args.topic is None:
+        for name in ('write_bag', 'ray', 'workers', 'chunk_frames'):
+            if getattr(args, name, None) is not None:
+                raise ValueError(f'--{name.replace("_", "-")} needs --topic (bag input)')
+        bags = [item for item in args.inputs if is_bag(item)]
+        if bags:
+            raise ValueError(f'{bags[0]} is a rosbag2 bag: name its camera topic with --topic')
+        return
+    if args.chunk_frames is None:
+        args.chunk_frames = 50
+    if args.chunk_frames < 1:
+        raise ValueError(f'--chunk-frames: must be >= 1, got {args.chunk_frames}')
+    if args.workers is not None and args.workers < 1:
+        raise ValueError(f'--workers: must be >= 1, got {args.workers}')
+    if args.retries < 0:
+        raise ValueError(f'--retries: must be >= 0, got {args.retries}')
+    if not args.cpus_per_worker > 0:
+        raise ValueError(f'--cpus-per-worker: must be > 0, got {args.cpus_per_worker}')
+    if args.overlay:
+        raise ValueError('--overlay is for image files; with --topic use --write-bag')
+
+
 def run(args):
     import cv2
     import numpy as np
@@ -164,9 +218,13 @@ def run(args):
 
     try:
         config = build_config(args)
+        _check_bag_options(args)
     except ValueError as error:
         print(f'flower-seg segment: {error}', file=sys.stderr)
         return 2
+    if args.topic is not None:
+        from flower_seg_ros.tools import segment_bags
+        return segment_bags.run(args, config)
     files, problems = collect_inputs(args.inputs, args.recursive)
     out_dir = Path(args.output)
     out_dir.mkdir(parents=True, exist_ok=True)
