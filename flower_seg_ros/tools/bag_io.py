@@ -13,9 +13,8 @@ single ``.db3`` / ``.mcap`` file.
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 
-import numpy as np
-
 from flower_seg_ros import image_codec
+import numpy as np
 
 IMAGE_TYPE = 'sensor_msgs/msg/Image'
 COMPRESSED_TYPE = 'sensor_msgs/msg/CompressedImage'

@@ -187,22 +187,31 @@ class CountsCsv:
     def __init__(self, path):
         self.path = Path(path)
         self.rows = []
+        self.appended = 0             # rows added by this run
         if self.path.is_file() and self.path.stat().st_size > 0:
             with open(self.path, newline='') as stream:
                 reader = csv.DictReader(stream)
                 if tuple(reader.fieldnames or ()) != CSV_FIELDS:
                     raise ValueError(
                         f'{self.path}: exists with other columns ({reader.fieldnames}); not a '
-                        'bag run\'s counts.csv, so it is not overwritten; choose another -o')
+                        'counts.csv of a bag run, so it is not overwritten; choose another -o')
                 # A row cut short by a crash has missing fields (None): done again.
                 self.rows = [row for row in reader if None not in row.values()]
+            # Rewritten without such a row before anything is appended after it.
+            self._rewrite(self.rows)
+        else:
+            self._rewrite([])
         self._stream = open(self.path, 'a', newline='')
         self._writer = csv.DictWriter(self._stream, fieldnames=CSV_FIELDS, restval='')
-        if not self.rows:
-            self._stream.seek(0)
-            self._stream.truncate()
-            self._writer.writeheader()
-            self._stream.flush()
+
+    def _rewrite(self, rows):
+        """Replace the file by ``rows`` through a temporary file (an interruption keeps it)."""
+        temporary = self.path.with_name(self.path.name + '.tmp')
+        with open(temporary, 'w', newline='') as stream:
+            writer = csv.DictWriter(stream, fieldnames=CSV_FIELDS, restval='')
+            writer.writeheader()
+            writer.writerows(rows)
+        os.replace(temporary, self.path)
 
     def done(self):
         """Return the set of :func:`frame_key` keys of the frames already done."""
@@ -213,6 +222,7 @@ class CountsCsv:
         for row in rows:
             self._writer.writerow(row)
             self.rows.append(row)
+            self.appended += 1
         self._stream.flush()
 
     def finish(self, bag_order):
@@ -236,12 +246,7 @@ class CountsCsv:
         rank = {bag: i for i, bag in enumerate(bag_order)}
         rows.sort(key=lambda r: (rank.get(r['bag'], len(rank)), r['bag'], r['topic'],
                                  int(r['log_time_ns'])))
-        temporary = self.path.with_name(self.path.name + '.tmp')
-        with open(temporary, 'w', newline='') as stream:
-            writer = csv.DictWriter(stream, fieldnames=CSV_FIELDS, restval='')
-            writer.writeheader()
-            writer.writerows(rows)
-        os.replace(temporary, self.path)
+        self._rewrite(rows)
         self.rows = rows
         return rows
 
@@ -377,7 +382,7 @@ def run(args, config):
         rows = counts.finish(bags)
     elapsed = time.perf_counter() - started
     return _summary(rows, bags, args.topic, problems, failed_chunks, results, counts.path,
-                    bar.n, elapsed)
+                    counts.appended, elapsed)
 
 
 def _run_here(chunks, done, args, config, counts, results, bar):
