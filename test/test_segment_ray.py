@@ -1,0 +1,127 @@
+"""`flower-seg segment BAG --topic --ray` on a real local Ray (``ray.init(num_cpus=2)``).
+
+Same CSV as the single-process run, result bags in order, a killed worker's chunks retried,
+and chunks that keep failing reported (and done by a rerun).
+"""
+
+import argparse
+import csv
+import threading
+import time
+
+import bag_harness as bh
+from flower_seg_ros.tools import ray_pool, segment
+import pytest
+
+ray = pytest.importorskip('ray')
+
+TOPIC = '/cam/image_raw'
+FAST = ['--scale', '1.0', '--portrait-size', '32', '--sets', '1', '--refinement', 'rgr',
+        '--no-progress']
+
+
+def main(argv):
+    parser = argparse.ArgumentParser(prog='flower-seg segment')
+    segment.add_arguments(parser)
+    return segment.run(parser.parse_args(argv))
+
+
+def rows_of(path):
+    with open(path, newline='') as stream:
+        return list(csv.DictReader(stream))
+
+
+@pytest.fixture(scope='module')
+def local_ray():
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        yield
+    finally:
+        ray.shutdown()
+
+
+@pytest.fixture(scope='module')
+def bags(tmp_path_factory):
+    folder = tmp_path_factory.mktemp('bags')
+    frames = bh.sample_frames(96)
+    return [bh.record(folder / 'row1', frames * 2, storage='mcap'),
+            bh.record(folder / 'row2', frames, storage='sqlite3', compressed='png')]
+
+
+def test_ray_two_workers_give_the_single_process_csv_and_ordered_result_bags(
+        tmp_path, local_ray, bags, model_path, capsys):
+    common = ['--topic', TOPIC, '--model', str(model_path), '--chunk-frames', '2'] + FAST
+    assert main([str(b) for b in bags] + ['-o', str(tmp_path / 'here')] + common) == 0
+    assert main([str(b) for b in bags] + ['-o', str(tmp_path / 'ray'), '--ray', '--workers',
+                                          '2', '--write-bag', str(tmp_path / 'res')]
+                + common) == 0
+    err = capsys.readouterr().err
+    assert 'Ray with 2 CPU(s): 2 worker(s), 5 chunk(s)' in err
+    here, on_ray = rows_of(tmp_path / 'here' / 'counts.csv'), rows_of(tmp_path / 'ray' /
+                                                                      'counts.csv')
+    assert len(on_ray) == 9
+    drop = ('seconds',)
+    assert [{k: v for k, v in r.items() if k not in drop} for r in on_ray] == [
+        {k: v for k, v in r.items() if k not in drop} for r in here]
+    masks = bh.read_topic(tmp_path / 'res' / 'row1', '/cam/mask')
+    assert [t for t, _ in masks] == [bh.log_time_of(i) for i in range(6)]
+    assert len(bh.read_topic(tmp_path / 'res' / 'row2', '/cam/flowers')) == 3
+
+
+def _kill_first_worker_when_busy(stop, csv_path):
+    """Kill the run's first actor (Ray restarts it) once a chunk is back: it is working."""
+    while not stop.is_set():
+        if csv_path.is_file() and len(csv_path.read_text().splitlines()) > 1:
+            names = sorted(n for n in ray.util.list_named_actors()
+                           if n.startswith(ray_pool.ACTOR_PREFIX))
+            ray.kill(ray.get_actor(names[0]), no_restart=False)
+            return
+        time.sleep(0.05)
+
+
+def test_killed_worker_chunks_are_retried_and_nothing_is_lost(tmp_path, local_ray, bags,
+                                                              model_path, capsys):
+    stop = threading.Event()
+    killer = threading.Thread(target=_kill_first_worker_when_busy,
+                              args=(stop, tmp_path / 'out' / 'counts.csv'))
+    killer.start()
+    try:
+        rc = main([str(bags[0]), '-o', str(tmp_path / 'out'), '--topic', TOPIC, '--model',
+                   str(model_path), '--chunk-frames', '1', '--ray', '--workers', '2',
+                   '--retries', '2'] + FAST)
+    finally:
+        stop.set()
+        killer.join()
+    err = capsys.readouterr().err
+    assert rc == 0, err
+    assert 'failed on worker 0' in err and 'retrying (1/2)' in err
+    rows = rows_of(tmp_path / 'out' / 'counts.csv')
+    assert [r['log_time_ns'] for r in rows] == [str(bh.log_time_of(i)) for i in range(6)]
+    assert all(r['status'] == 'ok' for r in rows)
+
+
+def test_chunks_failing_after_the_retries_are_reported_and_a_rerun_does_them(
+        tmp_path, local_ray, bags, model_path, capsys):
+    stop = threading.Event()
+    killer = threading.Thread(target=_kill_first_worker_when_busy,
+                              args=(stop, tmp_path / 'out' / 'counts.csv'))
+    argv = [str(bags[0]), '-o', str(tmp_path / 'out'), '--topic', TOPIC, '--model',
+            str(model_path), '--chunk-frames', '1', '--ray', '--workers', '2'] + FAST
+    killer.start()
+    try:
+        rc = main(argv + ['--retries', '0'])
+    finally:
+        stop.set()
+        killer.join()
+    err = capsys.readouterr().err
+    assert rc == 1
+    failed = [line for line in err.splitlines() if line.startswith('  failed:')]
+    assert failed and all(f'bag {bags[0].resolve()}, topic {TOPIC}' in line
+                          for line in failed)
+    assert all('failed 1 time(s) on Ray' in line for line in failed)
+    kept = rows_of(tmp_path / 'out' / 'counts.csv')
+    assert len(kept) == 6 - len(failed)          # the other worker's chunks are all there
+    assert main(argv) == 0
+    assert f'resuming: {len(kept)} frame(s)' in capsys.readouterr().err
+    rows = rows_of(tmp_path / 'out' / 'counts.csv')
+    assert [r['log_time_ns'] for r in rows] == [str(bh.log_time_of(i)) for i in range(6)]
