@@ -16,6 +16,7 @@ SUBCOMMANDS = {
     'train': 'train',
     'bench': 'bench',
     'bench-node': 'bench_node',
+    'bench-bags': 'bench_bags',
     'synth': 'synth',
 }
 

@@ -91,19 +91,33 @@ def run_chunks(chunks, done, args, config, on_result, log=print):
         workers = args.workers or max(1, int(cpus // per_worker))
         log(f'flower-seg segment: Ray with {cpus} CPU(s): {workers} worker(s), '
             f'{len(chunks)} chunk(s)')
-        return _dispatch(ray, chunks, done, args, config, model_bytes, workers, on_result, log)
+        actors = start_workers(ray, args, config, model_bytes, workers)
+        try:
+            return dispatch(ray, actors, chunks, done, args, on_result, log)
+        finally:
+            for actor in actors:
+                ray.kill(actor)
     finally:
         if started_ray:
             ray.shutdown()
 
 
-def _dispatch(ray, chunks, done, args, config, model_bytes, workers, on_result, log):
+def start_workers(ray, args, config, model_bytes, workers):
+    """Create ``workers`` actors holding the network (``model_bytes``); return their handles.
+
+    They load the network in the background; the first chunks wait for that on the actor.
+    """
     remote = ray.remote(SegmentWorker)
     model_ref = ray.put(model_bytes)
     run_id = os.urandom(3).hex()
-    actors = [remote.options(num_cpus=float(args.cpus_per_worker), max_restarts=args.retries,
-                             max_task_retries=0, name=f'{ACTOR_PREFIX}-{run_id}-{i}')
-              .remote(model_ref, config, args.device) for i in range(workers)]
+    return [remote.options(num_cpus=float(args.cpus_per_worker), max_restarts=args.retries,
+                           max_task_retries=0, name=f'{ACTOR_PREFIX}-{run_id}-{i}')
+            .remote(model_ref, config, args.device) for i in range(workers)]
+
+
+def dispatch(ray, actors, chunks, done, args, on_result, log=print):
+    """Send ``chunks`` to ``actors``, retrying failed ones; return the failed (chunk, reason)."""
+    workers = len(actors)
     deaths = collections.Counter()
     queue = collections.deque((chunk, 0) for chunk in chunks)
     in_flight = {}                     # object ref -> (actor index, chunk, attempt)
@@ -116,44 +130,40 @@ def _dispatch(ray, chunks, done, args, config, model_bytes, workers, on_result, 
         failed.append((chunk, reason))
         on_result(segment_bags.ChunkResult(chunk, error=reason))
 
-    try:
-        while queue or in_flight:
-            alive = [i for i in range(workers) if deaths[i] <= args.retries]
-            if not alive and not in_flight:
-                for chunk, _ in queue:
-                    fail(chunk, 'no Ray worker left (all died more often than --retries)')
-                break
-            for i in alive:
-                while queue and load[i] < QUEUED_PER_WORKER:
-                    chunk, attempt = queue.popleft()
-                    ref = actors[i].process.remote(chunk, done_of[chunk.index], write_masks)
-                    in_flight[ref] = (i, chunk, attempt)
-                    load[i] += 1
-            ready, _ = ray.wait(list(in_flight), num_returns=1)
-            i, chunk, attempt = in_flight.pop(ready[0])
-            load[i] -= 1
-            try:
-                result = ray.get(ready[0])
-            except ray.exceptions.RayError as error:
-                if isinstance(error, ray.exceptions.RayActorError):
-                    deaths[i] += 1
-                reason = _reason(error)
-                if attempt < args.retries:
-                    log(f'flower-seg segment: chunk {chunk.index} ({chunk.describe()}) failed '
-                        f'on worker {i}: {reason}; retrying ({attempt + 1}/{args.retries})')
-                    queue.appendleft((chunk, attempt + 1))
-                else:
-                    log(f'flower-seg segment: chunk {chunk.index} ({chunk.describe()}) failed '
-                        f'{attempt + 1} time(s): {reason}')
-                    fail(chunk, f'failed {attempt + 1} time(s) on Ray: {reason}')
-                continue
-            if result.error:
-                log(f'flower-seg segment: {result.error}')
-                failed.append((chunk, result.error))
-            on_result(result)
-    finally:
-        for actor in actors:
-            ray.kill(actor)
+    while queue or in_flight:
+        alive = [i for i in range(workers) if deaths[i] <= args.retries]
+        if not alive and not in_flight:
+            for chunk, _ in queue:
+                fail(chunk, 'no Ray worker left (all died more often than --retries)')
+            break
+        for i in alive:
+            while queue and load[i] < QUEUED_PER_WORKER:
+                chunk, attempt = queue.popleft()
+                ref = actors[i].process.remote(chunk, done_of[chunk.index], write_masks)
+                in_flight[ref] = (i, chunk, attempt)
+                load[i] += 1
+        ready, _ = ray.wait(list(in_flight), num_returns=1)
+        i, chunk, attempt = in_flight.pop(ready[0])
+        load[i] -= 1
+        try:
+            result = ray.get(ready[0])
+        except ray.exceptions.RayError as error:
+            if isinstance(error, ray.exceptions.RayActorError):
+                deaths[i] += 1
+            reason = _reason(error)
+            if attempt < args.retries:
+                log(f'flower-seg segment: chunk {chunk.index} ({chunk.describe()}) failed '
+                    f'on worker {i}: {reason}; retrying ({attempt + 1}/{args.retries})')
+                queue.appendleft((chunk, attempt + 1))
+            else:
+                log(f'flower-seg segment: chunk {chunk.index} ({chunk.describe()}) failed '
+                    f'{attempt + 1} time(s): {reason}')
+                fail(chunk, f'failed {attempt + 1} time(s) on Ray: {reason}')
+            continue
+        if result.error:
+            log(f'flower-seg segment: {result.error}')
+            failed.append((chunk, result.error))
+        on_result(result)
     return failed
 
 
