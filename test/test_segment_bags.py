@@ -230,3 +230,21 @@ def test_bag_options_need_topic_and_csv_of_another_run_is_kept(tmp_path, frames,
                 + FAST) == 2
     assert 'exists with other columns' in capsys.readouterr().err
     assert (out / 'counts.csv').read_text() == 'file,flower_count\na.png,3\n'
+
+
+@pytest.mark.parametrize('chunk_frames', [1, 2, 3, 50])
+def test_chunks_cover_every_frame_once(tmp_path, frames, chunk_frames):
+    from flower_seg_ros.tools import segment_bags
+    bag = bh.record(tmp_path / 'bag', (frames * 3)[:7], storage='mcap')
+    chunks = segment_bags.plan_chunks([bag_io.open_image_topic(bag, TOPIC)], chunk_frames)
+    assert len(chunks) == -(-7 // chunk_frames)
+    seen = [f.log_time for c in chunks for f in bag_io.read_frames(bag, TOPIC, c.start, c.stop)]
+    assert seen == [bh.log_time_of(i) for i in range(7)]
+
+
+@pytest.mark.parametrize('topic,namespace', [
+    ('/cam/image_raw', '/cam'), ('/cam/image/compressed', '/cam'), ('/image', ''),
+    ('/a/b/image_rect', '/a/b'), ('/image/compressed', ''),
+])
+def test_result_topics_sit_beside_the_camera(topic, namespace):
+    assert bag_io.output_namespace(topic) == namespace

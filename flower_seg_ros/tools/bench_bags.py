@@ -125,7 +125,8 @@ def run(args):
             ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
             try:
                 tic = time.perf_counter()
-                actors = ray_pool.start_workers(ray, seg_args, config, model_bytes, workers)
+                actors, _ = ray_pool.start_workers(ray, seg_args, config, model_bytes,
+                                                   workers)
                 ray.get([actor.where.remote() for actor in actors])
                 ray.get([actor.process.remote(chunks[0], (), False) for actor in actors])
                 startup = time.perf_counter() - tic

@@ -29,9 +29,14 @@ ACTOR_PREFIX = 'flower-seg-worker'
 class SegmentWorker:
     """A Ray actor body: the network, loaded once, and the pipeline settings of the run."""
 
-    def __init__(self, model_bytes, config, device='cpu'):
+    def __init__(self, model_refs, config, device='cpu'):
+        import ray
+
         from flower_seg_ros.core.pipeline import FlowerSegmenter
-        # torch.load wants a file; the bytes came from the driver through the object store.
+        # The weights' bytes come from the driver through the object store, wrapped in a list
+        # so that Ray passes the reference (the driver keeps it alive for restarts) and the
+        # actor fetches it here; torch.load wants a file.
+        model_bytes = ray.get(model_refs[0])
         with tempfile.NamedTemporaryFile(suffix='.pt', delete=False) as stream:
             stream.write(model_bytes)
             path = stream.name
@@ -91,28 +96,32 @@ def run_chunks(chunks, done, args, config, on_result, log=print):
         workers = args.workers or max(1, int(cpus // per_worker))
         log(f'flower-seg segment: Ray with {cpus} CPU(s): {workers} worker(s), '
             f'{len(chunks)} chunk(s)')
-        actors = start_workers(ray, args, config, model_bytes, workers)
+        actors, model_ref = start_workers(ray, args, config, model_bytes, workers)
         try:
             return dispatch(ray, actors, chunks, done, args, on_result, log)
         finally:
             for actor in actors:
                 ray.kill(actor)
+            del model_ref
     finally:
         if started_ray:
             ray.shutdown()
 
 
 def start_workers(ray, args, config, model_bytes, workers):
-    """Create ``workers`` actors holding the network (``model_bytes``); return their handles.
+    """Create ``workers`` actors holding the network (``model_bytes``).
 
-    They load the network in the background; the first chunks wait for that on the actor.
+    Returns (actor handles, the weights' object reference): keep the reference while the
+    actors run, since a restarted actor fetches the weights again. The actors load the network
+    in the background; the first chunks wait for that on the actor.
     """
     remote = ray.remote(SegmentWorker)
     model_ref = ray.put(model_bytes)
     run_id = os.urandom(3).hex()
-    return [remote.options(num_cpus=float(args.cpus_per_worker), max_restarts=args.retries,
-                           max_task_retries=0, name=f'{ACTOR_PREFIX}-{run_id}-{i}')
-            .remote(model_ref, config, args.device) for i in range(workers)]
+    actors = [remote.options(num_cpus=float(args.cpus_per_worker), max_restarts=args.retries,
+                             max_task_retries=0, name=f'{ACTOR_PREFIX}-{run_id}-{i}')
+              .remote([model_ref], config, args.device) for i in range(workers)]
+    return actors, model_ref
 
 
 def dispatch(ray, actors, chunks, done, args, on_result, log=print):

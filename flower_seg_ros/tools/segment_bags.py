@@ -399,8 +399,9 @@ def _run_here(chunks, done, args, config, counts, results, bar):
         bar.update(1)
 
     for chunk in chunks:
+        # Masks packed as PNG (a few kB each) until the chunk is written to the result bag.
         result = process_chunk(segmenter, chunk, done, write_masks=results is not None,
-                               on_frame=on_frame)
+                               pack_masks=True, on_frame=on_frame)
         if results is not None:
             results.add(result)
         if result.error:
