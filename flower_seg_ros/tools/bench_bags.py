@@ -119,6 +119,7 @@ def run(args):
         frames = sum(len(segment_bags.process_chunk(segmenter, c).rows) for c in chunks)
         local = time.perf_counter() - tic
         rows = [('one process', 1, local, frames, '')]
+        print(f'one process: {frames} frames in {local:.1f} s', flush=True)
         with open(args.model or default_model_path(), 'rb') as stream:
             model_bytes = stream.read()
         for workers in sorted({1, args.workers}):
@@ -139,6 +140,7 @@ def run(args):
                 rows.append((f'Ray, {workers} worker(s)', workers, wall, done,
                              f'actors started + warmed in {startup:.1f} s'
                              + (f'; {len(failed)} chunk(s) failed' if failed else '')))
+                print(f'Ray, {workers} worker(s): {done} frames in {wall:.1f} s', flush=True)
             finally:
                 ray.shutdown()
     print(f'{"run":<20} {"workers":>7} {"frames":>6} {"wall s":>8} {"frames/s":>9} '
