@@ -33,7 +33,8 @@ def rows_of(path):
 
 @pytest.fixture(scope='module')
 def local_ray():
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    # A new local Ray even where a cluster was started on the machine (ray start).
+    ray.init(address='local', num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         yield
     finally:

@@ -123,7 +123,8 @@ def run(args):
         with open(args.model or default_model_path(), 'rb') as stream:
             model_bytes = stream.read()
         for workers in sorted({1, args.workers}):
-            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+            ray.init(address='local', num_cpus=workers, include_dashboard=False,
+                     log_to_driver=False)
             try:
                 tic = time.perf_counter()
                 actors, _ = ray_pool.start_workers(ray, seg_args, config, model_bytes,

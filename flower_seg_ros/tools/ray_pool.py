@@ -1,8 +1,9 @@
 """Bag chunks on Ray: one actor per worker loads the network once and segments chunk after chunk.
 
 ``flower-seg segment BAG... --topic T --ray [ADDRESS]`` calls :func:`run_chunks`. Without an
-address it starts a local Ray (``ray.init()``; ``RAY_ADDRESS`` still applies); with one it joins
-that cluster (``ray start --head`` prints it; ``auto`` finds a cluster started on this machine).
+address it starts a new local Ray for the run (``ray.init(address='local')``, so a stale or
+foreign cluster on the machine is not joined by accident); with one it joins that cluster
+(``ray start --head`` prints it; ``auto`` finds a cluster started on this machine).
 The driver reads the weights file and puts its bytes in Ray's object store, so the model is
 needed on the driver's machine only; the bags must be readable at the same path on every node
 (a shared or copied folder), and the package installed in the Python that Ray runs there.
@@ -58,7 +59,7 @@ class SegmentWorker:
 
 
 def connect(address):
-    """Connect to Ray (start a local one for ``address`` '' or None); return True if we did.
+    """Connect to Ray (a new local one for ``address`` '' or None); return True if we did.
 
     Raises:
         ValueError: no cluster answers at ``address``.
@@ -67,7 +68,7 @@ def connect(address):
     if ray.is_initialized():
         return False
     try:
-        ray.init(address=address or None, include_dashboard=False, log_to_driver=False,
+        ray.init(address=address or 'local', include_dashboard=False, log_to_driver=False,
                  configure_logging=False)
     except (ConnectionError, RuntimeError) as error:
         raise ValueError(f'--ray {address}: cannot connect to a Ray cluster ({error})') from None
