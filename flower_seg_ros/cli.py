@@ -17,6 +17,7 @@ SUBCOMMANDS = {
     'bench': 'bench',
     'bench-node': 'bench_node',
     'bench-stream': 'bench_stream',
+    'bench-bags': 'bench_bags',
     'synth': 'synth',
     'annotate': 'annotate',
     'bench-annotate': 'bench_annotate',
