@@ -24,6 +24,7 @@ import fnmatch
 import pathlib
 import sys
 
+from flower_seg_ros.node_process import init_ros, InterruptOnce
 from rcl_interfaces.msg import IntegerRange, ParameterDescriptor
 import rclpy
 from rclpy.exceptions import ParameterException
@@ -162,7 +163,9 @@ class ImagePlayer(Node):
 
 def main(args=None):
     """Entry point of ``ros2 run flower_seg_ros image_player``."""
-    rclpy.init(args=args)
+    interrupts = InterruptOnce()
+    if not init_ros(args, 'image_player'):
+        return 1
     node = None
     code = 0
     try:
@@ -176,9 +179,11 @@ def main(args=None):
             print(f'[image_player] error: {error}', file=sys.stderr)
             code = 1
     finally:
+        interrupts.closing()
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+        interrupts.done()
     return code
 
 

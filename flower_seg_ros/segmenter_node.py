@@ -10,14 +10,18 @@ Topics (relative names, so namespaces and ``-r`` remapping work):
   ``diagnostics`` (diagnostic_msgs/DiagnosticArray), and, only while subscribed, ``overlay``
   (rgb8) and ``uncertainty`` (32FC1, the spread of the Monte Carlo votes, in [0, 0.5]).
 
-The subscription callback only checks the message layout and parks the frame in a one-slot
-mailbox; a worker thread runs the pipeline on the newest frame. A frame that replaces one still
-waiting in the mailbox is counted as dropped. Changing a refinement or counting parameter
-(``tau0`` and friends, ``refinement``, the ``crf_*`` weights) re-refines the last frame from
-its cached scores on the worker thread and republishes it with the same header.
+Topics, parameters and services exist as soon as the process has loaded the network. The
+worker thread first warms the pipeline up (one pass over a small synthetic frame: numba
+compiles RGR on a fresh install, torch initialises; seconds); meanwhile the diagnostics say
+``warming up`` and a frame that arrives waits in the mailbox for it. The subscription callback
+only checks the message layout and parks the frame in a one-slot mailbox; the worker runs the
+pipeline on the newest frame. A frame that replaces one still waiting in the mailbox is
+counted as dropped. Changing a refinement or counting parameter (``tau0`` and friends,
+``refinement``, the ``crf_*`` weights) re-refines the last frame from its cached scores on the
+worker thread and republishes it with the same header.
 
-``refinement`` selects the method (``rgr``, the paper's and the default; ``densecrf``;
-``rgr+densecrf``; ``none`` = ``S > tau0``, see :func:`flower_seg_ros.core.refinement.refine`).
+``refinement`` selects the method (``rgr``, the paper's; ``densecrf``; ``rgr+densecrf``, the
+default; ``none`` = ``S > tau0``, see :func:`flower_seg_ros.core.refinement.refine`).
 With ``densecrf`` and ``none`` the ``uncertainty`` image is all zeros (no Monte Carlo sets).
 The CRF (pydensecrf2) holds the Python GIL while it runs, so the node's callbacks (frame
 receipt, parameter services) wait for it meanwhile.
@@ -33,6 +37,7 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from flower_seg_ros import image_codec
+from flower_seg_ros.node_process import init_ros, InterruptOnce
 from geometry_msgs.msg import Pose, PoseArray
 import numpy as np
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
@@ -175,8 +180,6 @@ class SegmenterNode(Node):
             self._scorer = scorer
             self._segmenter = self._make_segmenter(self._config)
 
-        self._warm_up()
-
         self._lock = threading.Lock()
         self._wakeup = threading.Condition(self._lock)
         self._pending = None          # newest frame waiting for the worker
@@ -187,6 +190,9 @@ class SegmenterNode(Node):
         self._bad_reasons = collections.Counter()
         self._latencies = collections.deque(maxlen=100)
         self._last_frame = {}
+        self._warming_up = True       # until the worker's warm-up pass has ended
+        self._warm_up_error = None
+        self._warm_up_seconds = None
 
         image_qos = copy.copy(qos_profile_sensor_data)
         image_qos.depth = 1
@@ -214,7 +220,7 @@ class SegmenterNode(Node):
         self.get_logger().info(
             f'ready: subscribed to {self._sub.topic_name}, scale={self._values["scale"]}, '
             f'tau0={self._values["tau0"]}, refinement={self._values["refinement"]}, '
-            f'device={self._values["device"]}')
+            f'device={self._values["device"]}; warming up')
 
     # ----------------------------------------------------------------- configuration
     @staticmethod
@@ -241,18 +247,30 @@ class SegmenterNode(Node):
                               refinement=values['refinement'], densecrf=densecrf)
 
     def _warm_up(self):
-        """Run the pipeline once on a small synthetic frame before subscribing.
+        """Run the pipeline once on a small synthetic frame (on the worker thread).
 
         This loads (or compiles) the numba kernels of RGR and initialises torch, so the first
-        real frame has a normal latency and a shutdown never waits for a JIT compilation.
+        real frame has a normal latency. A failure is logged and shown in the diagnostics;
+        the node keeps running (each frame then reports its own error).
         """
         started = time.monotonic()
         yy, xx = np.mgrid[0:96, 0:96]
         frame = np.empty((96, 96, 3), dtype=np.uint8)
         frame[:] = (60, 110, 45)
         frame[(yy - 48) ** 2 + (xx - 40) ** 2 < 100] = (245, 240, 245)
-        self._segmenter.segment(frame)
-        self.get_logger().info(f'pipeline warmed up in {time.monotonic() - started:.2f} s')
+        with self._lock:
+            segmenter = self._segmenter
+        try:
+            segmenter.segment(frame)
+        except Exception as error:  # noqa: B902 - report it, frames may still work
+            self._warm_up_error = repr(error)
+            self.get_logger().error(f'pipeline warm-up failed: {error!r}')
+        seconds = time.monotonic() - started
+        with self._lock:
+            self._warming_up = False
+            self._warm_up_seconds = seconds
+        if self._warm_up_error is None and not self._stop:
+            self.get_logger().info(f'pipeline warmed up in {seconds:.2f} s')
 
     def _make_segmenter(self, config):
         from flower_seg_ros.core.pipeline import FlowerSegmenter
@@ -314,6 +332,7 @@ class SegmenterNode(Node):
 
     # ----------------------------------------------------------------- worker
     def _run_worker(self):
+        self._warm_up()
         while True:
             with self._lock:
                 while not (self._stop or self._pending is not None or self._refine_requested):
@@ -428,6 +447,9 @@ class SegmenterNode(Node):
                            'too_large'):
                 values['bad_' + reason] = self._bad_reasons[reason]
             values.update(self._last_frame)
+            values['state'] = 'warming up' if self._warming_up else 'running'
+            if self._warm_up_seconds is not None:
+                values['warm_up_s'] = self._warm_up_seconds
             values['tau0'] = self._values['tau0']
             values['refinement'] = self._values['refinement']
         if latencies:
@@ -442,10 +464,15 @@ class SegmenterNode(Node):
         status = DiagnosticStatus()
         status.name = f'{self.get_fully_qualified_name()}: flower segmentation'
         status.hardware_id = self.get_fully_qualified_name()
-        if values['pipeline_errors']:
+        if self._warm_up_error is not None:
+            status.level = DiagnosticStatus.ERROR
+            status.message = f'warm-up failed: {self._warm_up_error}'
+        elif values['pipeline_errors']:
             status.level, status.message = DiagnosticStatus.ERROR, 'pipeline errors'
         elif values['frames_bad']:
             status.level, status.message = DiagnosticStatus.WARN, 'bad frames skipped'
+        elif values['state'] == 'warming up':
+            status.level, status.message = DiagnosticStatus.OK, 'warming up'
         else:
             status.level, status.message = DiagnosticStatus.OK, 'ok'
         status.values = [KeyValue(key=key, value=_format(value))
@@ -460,12 +487,17 @@ class SegmenterNode(Node):
 
     # ----------------------------------------------------------------- shutdown
     def stop(self, timeout=1.0):
-        """Stop the worker thread and wait up to ``timeout`` s; return True when it ended."""
+        """Stop the worker thread and wait up to ``timeout`` s; return True when it ended.
+
+        A worker still warming up is not waited for (it has nothing to publish, and a numba
+        compilation cannot be interrupted): True as well.
+        """
         with self._lock:
             self._stop = True
             self._wakeup.notify_all()
-        self._worker.join(timeout)
-        return not self._worker.is_alive()
+            warming_up = self._warming_up
+        self._worker.join(0.0 if warming_up else timeout)
+        return warming_up or not self._worker.is_alive()
 
 
 def _image_msg(header, fields):
@@ -491,9 +523,12 @@ def main(args=None, fast_exit=True):
     After a clean shutdown (worker joined, node destroyed, ROS context shut down) the process
     leaves with ``os._exit`` when ``fast_exit`` is true: tearing down torch and the other
     extension modules in the interpreter's finalisation takes seconds on a busy machine, and
-    there is nothing left to release.
+    there is nothing left to release. Bad start-up input (ROS arguments, a parameters file,
+    a parameter value or type, the model file) gives one error line and exit status 1.
     """
-    rclpy.init(args=args)
+    interrupts = InterruptOnce()
+    if not init_ros(args, NODE_NAME):
+        return 1
     node = None
     code = 0
     try:
@@ -510,6 +545,7 @@ def main(args=None, fast_exit=True):
         if rclpy.ok():
             raise
     finally:
+        interrupts.closing()
         if node is not None:
             if not node.stop():
                 # The ROS context may be gone already (signal), so not through rosout.
@@ -517,6 +553,7 @@ def main(args=None, fast_exit=True):
                       file=sys.stderr)
             node.destroy_node()
         rclpy.try_shutdown()
+        interrupts.done()
     if fast_exit:
         sys.stdout.flush()
         sys.stderr.flush()

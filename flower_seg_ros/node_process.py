@@ -1,0 +1,72 @@
+"""Start-up and shutdown shared by the node executables (``segmenter``, ``image_player``).
+
+* :func:`init_ros`: ``rclpy.init`` that reports ROS arguments it cannot use (a missing or
+  malformed ``--params-file``, a bad ``-p`` or ``-r`` rule) as one error line, not a traceback.
+* :class:`InterruptOnce`: SIGINT raises ``KeyboardInterrupt`` for the first Ctrl-C only. Under
+  ``ros2 launch`` a Ctrl-C reaches every node twice (once from the terminal, to the whole
+  process group, once from launch itself); a second ``KeyboardInterrupt`` raised inside
+  ``destroy_node()`` used to end the node with a traceback and exit status -2.
+"""
+
+import re
+import signal
+import sys
+import threading
+
+import rclpy
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+# rcl appends the C source location of each error layer: ", at /project/src/parse.c:782".
+_SOURCE_LOCATION = re.compile(r', at \S+:\d+')
+
+
+def init_ros(args, name):
+    """Call ``rclpy.init(args=args)``; return True, or False after one error line on stderr.
+
+    ``name`` prefixes the line, e.g. ``[segmenter] error: Couldn't parse params file: ...``.
+    """
+    try:
+        rclpy.init(args=args)
+    except (_rclpy.RCLError, _rclpy.UnknownROSArgsError) as error:
+        message = _SOURCE_LOCATION.sub('', str(error))
+        message = message.removeprefix('failed to initialize rcl: ')
+        print(f'[{name}] error: {message}', file=sys.stderr)
+        return False
+    return True
+
+
+class InterruptOnce:
+    """SIGINT handler: ``KeyboardInterrupt`` on the first signal, nothing on later ones.
+
+    Install it before ``rclpy.init``: rclpy's own handler (which shuts the ROS context down,
+    so ``spin`` returns) then calls this one after its work. After :meth:`closing` no SIGINT
+    raises, so the clean-up (``destroy_node``, ``rclpy.try_shutdown``) runs to its end; call
+    :meth:`done` after ``rclpy.try_shutdown``. Installed only when called from the main thread
+    (Python's rule for signal handlers).
+    """
+
+    def __init__(self):
+        self.interrupted = False
+        self._closing = False
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGINT, self._on_sigint)
+
+    def closing(self):
+        """Ignore every SIGINT from now on: the clean-up has started."""
+        self._closing = True
+
+    def done(self):
+        """Ignore SIGINT for the rest of the process's life.
+
+        While the interpreter finalises it puts back the default action for signals that had
+        a Python handler, so a late second Ctrl-C would end the process with status -2.
+        """
+        self._closing = True
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    def _on_sigint(self, signum, frame):
+        if self.interrupted or self._closing:
+            return
+        self.interrupted = True
+        raise KeyboardInterrupt
