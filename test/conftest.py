@@ -1,7 +1,13 @@
 """Fixtures shared by the test files."""
 
+import pathlib
+import shutil
+import subprocess
+import sys
+
 from flower_seg_ros.core.network import default_model_path
 import pytest
+import ros_harness as rh
 
 
 @pytest.fixture(scope='session')
@@ -17,3 +23,21 @@ def model_path(tmp_path_factory):
     return save_flower_net(build_flower_net(pretrained_encoder=False),
                            tmp_path_factory.mktemp('model') / 'random.pt',
                            training={'note': 'random weights for the tool tests'})
+
+
+@pytest.fixture(scope='session')
+def colcon_install(tmp_path_factory):
+    """``colcon build`` the package once into a temporary base; return its install folder.
+
+    The source tree gets no build/ install/ log/. Every test that runs the package as a
+    colcon-installed user has it (``source install/setup.bash``) uses this one install.
+    """
+    colcon = shutil.which('colcon') or str(pathlib.Path(sys.executable).parent / 'colcon')
+    base = tmp_path_factory.mktemp('colcon')
+    command = [colcon, '--log-base', str(base / 'log'), 'build', '--base-paths', str(rh.ROOT),
+               '--build-base', str(base / 'build'), '--install-base', str(base / 'install')]
+    result = subprocess.run(command, cwd=str(base), env=rh.ros_env(0), capture_output=True,
+                            text=True, timeout=300)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert 'Summary: 1 package finished' in result.stdout
+    return base / 'install'

@@ -8,12 +8,16 @@ import array
 import contextlib
 import os
 import pathlib
+import re
+import shlex
+import shutil
 import signal
 import subprocess
 import sys
 import time
 
 import numpy as np
+import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 LOOPBACK_PROFILE = ROOT / 'config' / 'fastdds_loopback.xml'
@@ -235,3 +239,113 @@ class Outputs:
         for collected in (self.masks, self.counts, self.flowers, self.diagnostics,
                           self.overlays, self.uncertainty):
             collected.clear()
+
+
+# ----------------------------------------------------------------- the real ros2 CLI
+NO_ROS2_REASON = ('no ros2 CLI: neither shared/ros/ros2cli-jazzy installed into the venv '
+                  '(scripts/env.sh requirements-dev.txt does it) nor a system ROS 2 on PATH')
+
+
+def require_ros2():
+    """Return the path of the real ``ros2`` command (the venv's, else PATH's); else skip.
+
+    The launch tests need ``launch``, ``launch_ros`` and ``launch_testing`` importable too.
+    """
+    venv_bin = str(pathlib.Path(sys.executable).parent)
+    ros2 = shutil.which('ros2', path=venv_bin + os.pathsep + os.environ.get('PATH', ''))
+    if ros2 is None:
+        pytest.skip(NO_ROS2_REASON)
+    for module in ('launch', 'launch_ros', 'launch_testing', 'ros2launch', 'ros2param'):
+        pytest.importorskip(module, reason=NO_ROS2_REASON)
+    return ros2
+
+
+def sourced(install, command):
+    """Bash command line: source the colcon ``install/setup.bash`` as a user does, then run."""
+    return f'source {shlex.quote(str(install / "setup.bash"))} && {command}'
+
+
+class UserProcess:
+    """A command run as a user runs it: from a shell that sourced the colcon install.
+
+    It has its own process group (as a terminal's foreground job), so :meth:`interrupt`
+    reaches it and its children the way Ctrl-C does. stdout and stderr go to one log file
+    (a pipe nobody reads would block a chatty process).
+    """
+
+    def __init__(self, install, domain_id, command, log_path, env_extra=None):
+        self.log_path = pathlib.Path(log_path)
+        self._log = open(self.log_path, 'w')
+        self.process = subprocess.Popen(
+            ['bash', '-c', sourced(install, 'exec ' + command)],
+            env=ros_env(domain_id, env_extra), cwd=str(install), stdout=self._log,
+            stderr=subprocess.STDOUT, text=True, start_new_session=True)
+
+    def output(self):
+        if not self._log.closed:
+            self._log.flush()
+        return self.log_path.read_text(errors='replace')
+
+    def wait_for_output(self, pattern, timeout):
+        """Wait until the output matches the regular expression; return the match or None."""
+        deadline = time.monotonic() + timeout
+        while True:
+            found = re.search(pattern, self.output())
+            if found or time.monotonic() > deadline or self.process.poll() is not None:
+                return found or re.search(pattern, self.output())
+            time.sleep(0.2)
+
+    def interrupt(self, times=2, gap=0.05):
+        """Ctrl-C: SIGINT to the whole process group ``times`` times, as under ros2 launch."""
+        for _ in range(times):
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(self.process.pid, signal.SIGINT)
+            time.sleep(gap)
+
+    def stop(self, how='interrupt', timeout=10.0):
+        """Stop it and wait; return (seconds to exit, returncode, output).
+
+        ``how``: ``'interrupt'`` Ctrl-C twice; ``'sigterm'`` SIGTERM to the process (e.g.
+        ``ros2 launch``); ``'sigterm_child'`` SIGTERM to the processes it started (the node
+        under ``ros2 run``, which does not pass SIGTERM on), as a supervisor stops a node. A
+        process still running after ``timeout`` is killed and reported with infinite seconds.
+        """
+        started = time.monotonic()
+        if self.process.poll() is None:
+            if how == 'interrupt':
+                self.interrupt()
+            else:
+                pids = child_pids(self.process.pid) if how == 'sigterm_child' else []
+                for pid in pids or [self.process.pid]:
+                    with contextlib.suppress(ProcessLookupError):
+                        os.kill(pid, signal.SIGTERM)
+        try:
+            self.process.wait(timeout=timeout)
+            elapsed = time.monotonic() - started
+        except subprocess.TimeoutExpired:
+            self.kill()
+            elapsed = float('inf')
+        self._log.close()
+        return elapsed, self.process.returncode, self.log_path.read_text(errors='replace')
+
+    def kill(self):
+        """SIGKILL the whole process group (clean-up after a failed test)."""
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(self.process.pid, signal.SIGKILL)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            self.process.wait(timeout=10.0)
+
+
+def child_pids(pid):
+    """Return the ids of the direct children of process ``pid`` (Linux /proc)."""
+    children = pathlib.Path(f'/proc/{pid}/task/{pid}/children')
+    with contextlib.suppress(OSError):
+        return [int(child) for child in children.read_text().split()]
+    return []
+
+
+def run_ros2(install, domain_id, args, timeout=60.0, env_extra=None):
+    """Run ``ros2 ARGS`` after sourcing the install; return the CompletedProcess (text)."""
+    command = sourced(install, 'ros2 ' + ' '.join(shlex.quote(str(a)) for a in args))
+    return subprocess.run(['bash', '-c', command], env=ros_env(domain_id, env_extra),
+                          cwd=str(install), capture_output=True, text=True, timeout=timeout)

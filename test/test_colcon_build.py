@@ -9,7 +9,6 @@ from the installed copy and answer on its parameter service.
 import os
 import pathlib
 import shlex
-import shutil
 import signal
 import subprocess
 import sys
@@ -22,16 +21,8 @@ ROOT = rh.ROOT
 
 
 @pytest.fixture(scope='module')
-def install(tmp_path_factory):
-    colcon = shutil.which('colcon') or str(pathlib.Path(sys.executable).parent / 'colcon')
-    base = tmp_path_factory.mktemp('colcon')
-    command = [colcon, '--log-base', str(base / 'log'), 'build', '--base-paths', str(ROOT),
-               '--build-base', str(base / 'build'), '--install-base', str(base / 'install')]
-    result = subprocess.run(command, cwd=str(base), env=rh.ros_env(DOMAIN_ID),
-                            capture_output=True, text=True, timeout=300)
-    assert result.returncode == 0, result.stdout + result.stderr
-    assert 'Summary: 1 package finished' in result.stdout
-    return base / 'install'
+def install(colcon_install):
+    return colcon_install
 
 
 def test_executables_share_files_and_ament_index(install):
