@@ -547,7 +547,9 @@ def main(args=None, fast_exit=True):
     finally:
         interrupts.closing()
         if node is not None:
-            if not node.stop():
+            # Half a second lets a frame that is nearly done publish; longer, and a stop
+            # under ros2 launch on a busy machine passes 2 s (the CRF holds the GIL).
+            if not node.stop(timeout=0.5):
                 # The ROS context may be gone already (signal), so not through rosout.
                 print('[segmenter] worker still busy with a frame at shutdown; exiting anyway',
                       file=sys.stderr)

@@ -32,6 +32,8 @@ def _segmenter(context):
 
 
 def _on_segmenter_exit(event, context):
+    if context.is_shutdown:
+        return None   # stopping already (Ctrl-C); a second Shutdown would hang the launch
     if event.returncode != 0:
         # An exception is the one way a launch file makes `ros2 launch` exit non-zero.
         raise RuntimeError(f'segmenter exited with status {event.returncode}')

@@ -33,9 +33,12 @@ def install(colcon_install):
 
 @pytest.fixture(scope='module')
 def daemon(install):
-    """Run the ``ros2`` daemon of this domain (ros2 param starts one anyway); stop it after."""
-    result = rh.run_ros2(install, DOMAIN_ID, ['daemon', 'start'])
-    assert result.returncode == 0, result.stdout + result.stderr
+    """Stop the ``ros2`` daemon of this domain after the module (ros2 param starts one).
+
+    ``ros2 param`` works without it too (it then talks to the node directly), so a daemon
+    slow to start on a loaded machine is not an error.
+    """
+    rh.run_ros2(install, DOMAIN_ID, ['daemon', 'start'])
     yield
     rh.run_ros2(install, DOMAIN_ID, ['daemon', 'stop'])
 
@@ -115,14 +118,15 @@ def test_param_set_out_of_range_is_refused_with_the_range(install, cam0):
 
 def test_echo_once_gets_a_count_and_a_mono8_mask_with_the_camera_header(install, cam0):
     result = rh.run_ros2(install, DOMAIN_ID,
-                         ['topic', 'echo', '--once', '--no-arr', '/cam0/flower_mask'],
+                         ['topic', 'echo', '--once', '--no-arr', '/cam0/flower_mask',
+                          'sensor_msgs/msg/Image'],
                          timeout=120.0)
     assert result.returncode == 0, result.stdout + result.stderr
     assert 'encoding: mono8' in result.stdout
     assert 'frame_id: cam0_optical' in result.stdout
     assert 'width: 640' in result.stdout
-    result = rh.run_ros2(install, DOMAIN_ID, ['topic', 'echo', '--once', '/cam0/bloom_count'],
-                         timeout=60.0)
+    result = rh.run_ros2(install, DOMAIN_ID, ['topic', 'echo', '--once', '/cam0/bloom_count',
+                                              'std_msgs/msg/UInt32'], timeout=60.0)
     assert re.search(r'^data: \d+$', result.stdout, re.MULTILINE), result.stdout + result.stderr
 
 
