@@ -26,8 +26,9 @@ setup(
     entry_points={
         'console_scripts': [
             'flower-seg = flower_seg_ros.cli:main',
-            'segmenter = flower_seg_ros.segmenter_node:main',
-            'image_player = flower_seg_ros.image_player:main',
+            # node_process: SIGINT handled before the node modules' imports
+            'segmenter = flower_seg_ros.node_process:segmenter',
+            'image_player = flower_seg_ros.node_process:image_player',
         ],
     },
 )

@@ -161,9 +161,9 @@ class ImagePlayer(Node):
         self.get_logger().info(f'done: {why}')
 
 
-def main(args=None):
+def main(args=None, interrupts=None):
     """Entry point of ``ros2 run flower_seg_ros image_player``."""
-    interrupts = InterruptOnce()
+    interrupts = interrupts or InterruptOnce()
     if not init_ros(args, 'image_player'):
         return 1
     node = None

@@ -6,15 +6,19 @@
   ``ros2 launch`` a Ctrl-C reaches every node twice (once from the terminal, to the whole
   process group, once from launch itself); a second ``KeyboardInterrupt`` raised inside
   ``destroy_node()`` used to end the node with a traceback and exit status -2.
+* :func:`segmenter` and :func:`image_player`: the console scripts. They install
+  :class:`InterruptOnce` before importing the node modules (rclpy, torch, OpenCV: seconds), so a
+  Ctrl-C during those imports (launch stopping a player whose segmenter failed at once) ends
+  the process with status 0 instead of a ``KeyboardInterrupt`` traceback.
+
+This module imports nothing heavy at the top.
 """
 
+import importlib
 import re
 import signal
 import sys
 import threading
-
-import rclpy
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
 # rcl appends the C source location of each error layer: ", at /project/src/parse.c:782".
 _SOURCE_LOCATION = re.compile(r', at \S+:\d+')
@@ -25,6 +29,8 @@ def init_ros(args, name):
 
     ``name`` prefixes the line, e.g. ``[segmenter] error: Couldn't parse params file: ...``.
     """
+    import rclpy
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
     try:
         rclpy.init(args=args)
     except (_rclpy.RCLError, _rclpy.UnknownROSArgsError) as error:
@@ -70,3 +76,22 @@ class InterruptOnce:
             return
         self.interrupted = True
         raise KeyboardInterrupt
+
+
+def _run(module_name):
+    interrupts = InterruptOnce()
+    try:
+        module = importlib.import_module(module_name)
+    except KeyboardInterrupt:
+        return 0   # stopped before it started: nothing to clean up
+    return module.main(interrupts=interrupts)
+
+
+def segmenter():
+    """Console script ``segmenter`` (``ros2 run flower_seg_ros segmenter``)."""
+    return _run('flower_seg_ros.segmenter_node')
+
+
+def image_player():
+    """Console script ``image_player`` (``ros2 run flower_seg_ros image_player``)."""
+    return _run('flower_seg_ros.image_player')

@@ -517,7 +517,7 @@ def _format(value):
     return str(value)
 
 
-def main(args=None, fast_exit=True):
+def main(args=None, fast_exit=True, interrupts=None):
     """Entry point of ``ros2 run flower_seg_ros segmenter``.
 
     After a clean shutdown (worker joined, node destroyed, ROS context shut down) the process
@@ -526,7 +526,7 @@ def main(args=None, fast_exit=True):
     there is nothing left to release. Bad start-up input (ROS arguments, a parameters file,
     a parameter value or type, the model file) gives one error line and exit status 1.
     """
-    interrupts = InterruptOnce()
+    interrupts = interrupts or InterruptOnce()
     if not init_ros(args, NODE_NAME):
         return 1
     node = None

@@ -3,8 +3,10 @@
 The real launch: player and segmenter on the bundled 2704x1520 frames; a count arrives
 (``ros2 topic echo --once``), the params file given on the command line is the one in force
 (``ros2 param get``); then Ctrl-C (SIGINT to the process group, twice: the terminal's and
-launch's own) or SIGTERM to ``ros2 launch`` while the segmenter is busy: every process
-finishes cleanly, ``ros2 launch`` exits 0 within 2 s, no traceback. Bad start-up input ends
+launch's own) while the segmenter is busy: every process finishes cleanly, ``ros2 launch``
+exits 0 within 2 s, no traceback. (SIGTERM to ``ros2 launch`` itself cancels it and leaves
+its processes running, launch's documented behaviour; the nodes' own SIGTERM is tested in
+test_ros2_cli.py and test_segmenter_shutdown.py.) Bad start-up input ends
 the launch with status 1 and the error line, without hanging. Last, the ``launch_testing``
 test ``test/launch_tests/segmenter_launch.py`` runs under ``launch_test`` (domain 72).
 """
@@ -47,8 +49,7 @@ def _check_clean_launch_exit(elapsed, code, output):
     assert elapsed < 2.0, f'ros2 launch took {elapsed:.2f} s to exit\n{output}'
 
 
-@pytest.mark.parametrize('how', ['interrupt', 'sigterm'])
-def test_launch_counts_and_stops_cleanly_while_busy(install, daemon, tmp_path, how):
+def test_launch_counts_and_stops_cleanly_on_ctrl_c_while_busy(install, daemon, tmp_path):
     params = tmp_path / 'segmenter.yaml'
     params.write_text('/**:\n  ros__parameters:\n    tau0: 0.45\n')
     launch = rh.UserProcess(install, DOMAIN_ID,
@@ -63,7 +64,7 @@ def test_launch_counts_and_stops_cleanly_while_busy(install, daemon, tmp_path, h
         result = rh.run_ros2(install, DOMAIN_ID, ['param', 'get', '/segmenter', 'tau0'])
         assert result.stdout.strip() == 'Double value is: 0.45', result.stdout + result.stderr
         # Frames keep coming at 1 Hz and each takes the segmenter about that long: it is busy.
-        _check_clean_launch_exit(*launch.stop(how))
+        _check_clean_launch_exit(*launch.stop('interrupt'))
     finally:
         launch.kill()
 
