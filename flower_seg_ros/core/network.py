@@ -19,6 +19,7 @@ Weights files written by :func:`save_flower_net` hold a dict with ``state_dict``
 ``training`` (free-form information about how the weights were obtained).
 """
 
+import hashlib
 import importlib
 import os
 import pathlib
@@ -408,6 +409,15 @@ def save_flower_net(model, path, training=None, half=True):
     torch.save(payload, tmp)
     os.replace(tmp, path)
     return path
+
+
+def model_file_sha256(path):
+    """Return the SHA-256 hex digest of the weights file ``path`` (read in 1 MiB chunks)."""
+    digest = hashlib.sha256()
+    with open(path, 'rb') as stream:
+        for chunk in iter(lambda: stream.read(1 << 20), b''):
+            digest.update(chunk)
+    return digest.hexdigest()
 
 
 def load_flower_net(path=None, device='cpu'):

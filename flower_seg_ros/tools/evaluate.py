@@ -34,7 +34,6 @@ before/after table of a fine-tuning instead (:mod:`flower_seg_ros.tools.evaluate
 
 import dataclasses
 import datetime
-import hashlib
 import json
 import os
 from pathlib import Path
@@ -224,14 +223,6 @@ class _Timer:
         self.totals[name] = self.totals.get(name, 0.0) + seconds
 
 
-def _sha256(path):
-    digest = hashlib.sha256()
-    with open(path, 'rb') as stream:
-        for chunk in iter(lambda: stream.read(1 << 20), b''):
-            digest.update(chunk)
-    return digest.hexdigest()
-
-
 def _model_training_info(path):
     import torch
 
@@ -261,7 +252,8 @@ def _run_tables(args):
     import torch
 
     from flower_seg_ros.core.datasets import find_dataset
-    from flower_seg_ros.core.network import default_model_path, load_flower_net
+    from flower_seg_ros.core.network import (default_model_path, load_flower_net,
+                                             model_file_sha256)
     from flower_seg_ros.core.network import TorchPortraitScorer
     from flower_seg_ros.core.pipeline import FlowerSegmenter, PipelineConfig
     from flower_seg_ros.core.refinement import RGRParams
@@ -321,7 +313,7 @@ def _run_tables(args):
     out_dir = Path(args.output)
     out_dir.mkdir(parents=True, exist_ok=True)
     cache = EvalCache(None if args.no_cache else args.cache_dir)
-    model_sha = _sha256(model_path)
+    model_sha = model_file_sha256(model_path)
     timer = _Timer()
     notes = []
     try:

@@ -24,7 +24,6 @@ The result is ``OUT/flower_net.pt`` (the node loads it with ``model_path``) and 
 minutes, the check's F1 before and after.
 """
 
-import hashlib
 import json
 import pathlib
 import sys
@@ -74,14 +73,6 @@ def holdout_folds(order, check_runs, holdout):
     holdout = check_int(holdout, 'holdout', 1)
     runs = min(check_runs, len(order) // holdout) if len(order) > holdout else 0
     return [list(order[k * holdout:(k + 1) * holdout]) for k in range(runs)]
-
-
-def _sha256(path):
-    digest = hashlib.sha256()
-    with open(path, 'rb') as stream:
-        for chunk in iter(lambda: stream.read(1 << 20), b''):
-            digest.update(chunk)
-    return digest.hexdigest()
 
 
 def _pooled(entries, key):
@@ -277,7 +268,7 @@ def _card(report, info, cfg, init_path, base, bank, photos, scale, steps, minute
         'kind': 'few-shot fine-tuning on labelled photographs (flower-seg train --data)',
         'date': time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime()),
         'command': command,
-        'base_weights': {'path': str(init_path), 'sha256': _sha256(init_path),
+        'base_weights': {'path': str(init_path), 'sha256': net_mod.model_file_sha256(init_path),
                          'recipe': base.training_info.get('recipe', '')},
         'photos': [{'name': p.name, 'path': str(p.image_path), 'status': p.status}
                    for p in photos],
@@ -303,7 +294,7 @@ def _card(report, info, cfg, init_path, base, bank, photos, scale, steps, minute
     training['few_shot'] = {k: v for k, v in card.items() if k != 'real_data'}
     training['recipe'] = 'few-shot fine-tuning of ' + str(init_path)
     net_mod.save_flower_net(model, final, training=training)
-    card['weights_sha256'] = _sha256(final)
+    card['weights_sha256'] = net_mod.model_file_sha256(final)
     return card
 
 
