@@ -13,12 +13,12 @@ label in the result: whatever the growth did, what the user painted is what is s
 import math
 
 import cv2
+# The trace values of the label files (0 not traced, 1 background, 2 flower).
+from flower_seg_ros.core.datasets import TRACE_BACKGROUND, TRACE_FLOWER
 from flower_seg_ros.core.refinement.rgr import refine_rgr, RGRParams, RGRResult
 from flower_seg_ros.core.validation import check_rgb_image, check_score_map
 import numpy as np
 
-#: Trace values (the same as :mod:`flower_seg_ros.core.annotations`).
-TRACE_BACKGROUND, TRACE_FLOWER = 1, 2
 #: Default working size of :func:`refine_seeded`: RGR runs on at most this many pixels
 #: (x0.41 for a 5184x3456 photograph; growth costs about the working pixel count).
 WORK_PIXELS = 3.0e6
