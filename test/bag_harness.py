@@ -1,15 +1,34 @@
 """Record small rosbag2 bags with ``rosbags`` itself (as a recorder would) for the bag tests."""
 
+import argparse
+import csv
 from pathlib import Path
 
 import cv2
 from flower_seg_ros import image_codec
-from flower_seg_ros.tools import bag_io
+from flower_seg_ros.tools import bag_io, segment
 import numpy as np
 
 SAMPLES = Path(__file__).resolve().parents[1] / 'flower_seg_ros' / 'data' / 'samples'
 #: 1 s between frames from this log time on (ns), stamps 0.25 s before the log time.
 T0 = 1_700_000_000 * 10**9
+TOPIC = '/cam/image_raw'
+#: Small and fast: 96×54 frames at network scale 1, portraits of 32, one RGR set.
+FAST = ['--scale', '1.0', '--portrait-size', '32', '--sets', '1', '--refinement', 'rgr',
+        '--no-progress']
+
+
+def segment_main(argv):
+    """Run ``flower-seg segment`` with ``argv`` in this process; return its exit code."""
+    parser = argparse.ArgumentParser(prog='flower-seg segment')
+    segment.add_arguments(parser)
+    return segment.run(parser.parse_args(argv))
+
+
+def csv_rows(path):
+    """Return the rows of the CSV file ``path`` as dicts."""
+    with open(path, newline='') as stream:
+        return list(csv.DictReader(stream))
 
 
 def sample_frames(width=96, count=3):

@@ -5,7 +5,6 @@ resuming and bad input.
 """
 
 import argparse
-import csv
 
 import bag_harness as bh
 from flower_seg_ros.core.pipeline import FlowerSegmenter
@@ -13,21 +12,8 @@ from flower_seg_ros.tools import bag_io, segment
 import numpy as np
 import pytest
 
-TOPIC = '/cam/image_raw'
-# Small and fast: 96×54 frames at network scale 1, portraits of 32, one RGR set.
-FAST = ['--scale', '1.0', '--portrait-size', '32', '--sets', '1', '--refinement', 'rgr',
-        '--no-progress']
-
-
-def main(argv):
-    parser = argparse.ArgumentParser(prog='flower-seg segment')
-    segment.add_arguments(parser)
-    return segment.run(parser.parse_args(argv))
-
-
-def rows_of(path):
-    with open(path, newline='') as stream:
-        return list(csv.DictReader(stream))
+TOPIC, FAST = bh.TOPIC, bh.FAST
+main, rows_of = bh.segment_main, bh.csv_rows
 
 
 @pytest.fixture(scope='module')

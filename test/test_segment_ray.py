@@ -4,31 +4,17 @@ Same CSV as the single-process run, result bags in order, a killed worker's chun
 and chunks that keep failing reported (and done by a rerun).
 """
 
-import argparse
-import csv
 import threading
 import time
 
 import bag_harness as bh
-from flower_seg_ros.tools import ray_pool, segment
+from flower_seg_ros.tools import ray_pool
 import pytest
 
 ray = pytest.importorskip('ray')
 
-TOPIC = '/cam/image_raw'
-FAST = ['--scale', '1.0', '--portrait-size', '32', '--sets', '1', '--refinement', 'rgr',
-        '--no-progress']
-
-
-def main(argv):
-    parser = argparse.ArgumentParser(prog='flower-seg segment')
-    segment.add_arguments(parser)
-    return segment.run(parser.parse_args(argv))
-
-
-def rows_of(path):
-    with open(path, newline='') as stream:
-        return list(csv.DictReader(stream))
+TOPIC, FAST = bh.TOPIC, bh.FAST
+main, rows_of = bh.segment_main, bh.csv_rows
 
 
 @pytest.fixture(scope='module')
