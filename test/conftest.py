@@ -41,3 +41,23 @@ def colcon_install(tmp_path_factory):
     assert result.returncode == 0, result.stdout + result.stderr
     assert 'Summary: 1 package finished' in result.stdout
     return base / 'install'
+
+
+@pytest.fixture(scope='module')
+def ros2_install(colcon_install):
+    """Return the colcon install for tests of the real ``ros2`` CLI (skip, saying why, without)."""
+    rh.require_ros2()
+    return colcon_install
+
+
+@pytest.fixture(scope='module')
+def ros2_daemon(request, ros2_install):
+    """Start the ``ros2`` daemon of the module's ``DOMAIN_ID``; stop it after the module.
+
+    ``ros2 param`` works without it too (it then talks to the node directly), so a daemon
+    slow to start on a loaded machine is not an error.
+    """
+    domain_id = request.module.DOMAIN_ID
+    rh.run_ros2(ros2_install, domain_id, ['daemon', 'start'])
+    yield
+    rh.run_ros2(ros2_install, domain_id, ['daemon', 'stop'])

@@ -25,24 +25,6 @@ PARAMS = """/**:
 """
 
 
-@pytest.fixture(scope='module')
-def install(colcon_install):
-    rh.require_ros2()
-    return colcon_install
-
-
-@pytest.fixture(scope='module')
-def daemon(install):
-    """Stop the ``ros2`` daemon of this domain after the module (ros2 param starts one).
-
-    ``ros2 param`` works without it too (it then talks to the node directly), so a daemon
-    slow to start on a loaded machine is not an error.
-    """
-    rh.run_ros2(install, DOMAIN_ID, ['daemon', 'start'])
-    yield
-    rh.run_ros2(install, DOMAIN_ID, ['daemon', 'stop'])
-
-
 def _segmenter_command(*ros_args):
     return 'ros2 run flower_seg_ros segmenter --ros-args ' + ' '.join(ros_args)
 
@@ -54,17 +36,17 @@ def _check_clean_exit(elapsed, code, output):
 
 
 @pytest.fixture(scope='module')
-def cam0(install, daemon, tmp_path_factory):
+def cam0(ros2_install, ros2_daemon, tmp_path_factory):
     """Start the segmenter and the image player under /cam0, both with ``ros2 run``."""
     logs = tmp_path_factory.mktemp('cam0')
     params = logs / 'cam0.yaml'
     params.write_text(PARAMS)
     segmenter = rh.UserProcess(
-        install, DOMAIN_ID, _segmenter_command(
+        ros2_install, DOMAIN_ID, _segmenter_command(
             '-r', '__ns:=/cam0', '-r', 'mask:=flower_mask', '--params-file', str(params)),
         logs / 'segmenter.log')
     player = rh.UserProcess(
-        install, DOMAIN_ID, 'ros2 run flower_seg_ros image_player --ros-args '
+        ros2_install, DOMAIN_ID, 'ros2 run flower_seg_ros image_player --ros-args '
         '-r __ns:=/cam0 -p rate:=2.0 -p resize_width:=640 -p frame_id:=cam0_optical '
         '-p wait_for_subscribers:=true', logs / 'player.log')
     try:
@@ -76,13 +58,13 @@ def cam0(install, daemon, tmp_path_factory):
         segmenter.kill()
 
 
-def test_topic_list_shows_the_namespaced_and_remapped_topics(install, cam0):
+def test_topic_list_shows_the_namespaced_and_remapped_topics(ros2_install, cam0):
     segmenter, _ = cam0
     expected = {'/cam0/image', '/cam0/flower_mask', '/cam0/bloom_count', '/cam0/flowers',
                 '/cam0/diagnostics', '/cam0/overlay', '/cam0/uncertainty'}
     deadline = time.monotonic() + 30.0
     while True:
-        result = rh.run_ros2(install, DOMAIN_ID, ['topic', 'list', '--no-daemon'])
+        result = rh.run_ros2(ros2_install, DOMAIN_ID, ['topic', 'list', '--no-daemon'])
         topics = set(result.stdout.split())
         if expected <= topics or time.monotonic() > deadline:
             break
@@ -90,34 +72,34 @@ def test_topic_list_shows_the_namespaced_and_remapped_topics(install, cam0):
     assert '/mask' not in topics and '/cam0/mask' not in topics
 
 
-def test_param_get_reads_the_params_file(install, cam0):
-    result = rh.run_ros2(install, DOMAIN_ID, ['param', 'get', NODE, 'mc_sets'])
+def test_param_get_reads_the_params_file(ros2_install, cam0):
+    result = rh.run_ros2(ros2_install, DOMAIN_ID, ['param', 'get', NODE, 'mc_sets'])
     assert result.stdout.strip() == 'Integer value is: 5', result.stdout + result.stderr
-    result = rh.run_ros2(install, DOMAIN_ID, ['param', 'get', NODE, 'refinement'])
+    result = rh.run_ros2(ros2_install, DOMAIN_ID, ['param', 'get', NODE, 'refinement'])
     assert result.stdout.strip() == 'String value is: rgr+densecrf', result.stdout
 
 
-def test_param_describe_shows_description_and_range(install, cam0):
-    result = rh.run_ros2(install, DOMAIN_ID, ['param', 'describe', NODE, 'tau0'])
+def test_param_describe_shows_description_and_range(ros2_install, cam0):
+    result = rh.run_ros2(ros2_install, DOMAIN_ID, ['param', 'describe', NODE, 'tau0'])
     assert result.returncode == 0, result.stderr
     assert 'Type: double' in result.stdout
     assert 'RGR seed threshold tau0' in result.stdout
     assert 'Min value: 0.0' in result.stdout and 'Max value: 1.0' in result.stdout
-    result = rh.run_ros2(install, DOMAIN_ID, ['param', 'describe', NODE, 'model_path'])
+    result = rh.run_ros2(ros2_install, DOMAIN_ID, ['param', 'describe', NODE, 'model_path'])
     assert 'Read only: true' in result.stdout.replace('True', 'true'), result.stdout
 
 
-def test_param_set_out_of_range_is_refused_with_the_range(install, cam0):
-    result = rh.run_ros2(install, DOMAIN_ID, ['param', 'set', NODE, 'tau0', '1.5'])
+def test_param_set_out_of_range_is_refused_with_the_range(ros2_install, cam0):
+    result = rh.run_ros2(ros2_install, DOMAIN_ID, ['param', 'set', NODE, 'tau0', '1.5'])
     # ros2 param set reports the refusal on stderr (and still exits 0).
     assert 'Setting parameter failed' in result.stderr, result.stdout + result.stderr
     assert 'Min: 0.0, Max: 1.0, value: 1.5' in result.stderr, result.stderr
-    result = rh.run_ros2(install, DOMAIN_ID, ['param', 'get', NODE, 'tau0'])
+    result = rh.run_ros2(ros2_install, DOMAIN_ID, ['param', 'get', NODE, 'tau0'])
     assert result.stdout.strip() == 'Double value is: 0.35', result.stdout
 
 
-def test_echo_once_gets_a_count_and_a_mono8_mask_with_the_camera_header(install, cam0):
-    result = rh.run_ros2(install, DOMAIN_ID,
+def test_echo_once_gets_a_count_and_a_mono8_mask_with_the_camera_header(ros2_install, cam0):
+    result = rh.run_ros2(ros2_install, DOMAIN_ID,
                          ['topic', 'echo', '--once', '--no-arr', '/cam0/flower_mask',
                           'sensor_msgs/msg/Image'],
                          timeout=120.0)
@@ -125,20 +107,20 @@ def test_echo_once_gets_a_count_and_a_mono8_mask_with_the_camera_header(install,
     assert 'encoding: mono8' in result.stdout
     assert 'frame_id: cam0_optical' in result.stdout
     assert 'width: 640' in result.stdout
-    result = rh.run_ros2(install, DOMAIN_ID, ['topic', 'echo', '--once', '/cam0/bloom_count',
-                                              'std_msgs/msg/UInt32'], timeout=60.0)
+    result = rh.run_ros2(ros2_install, DOMAIN_ID, ['topic', 'echo', '--once', '/cam0/bloom_count',
+                                                   'std_msgs/msg/UInt32'], timeout=60.0)
     assert re.search(r'^data: \d+$', result.stdout, re.MULTILINE), result.stdout + result.stderr
 
 
-def test_param_set_in_range_takes_effect(install, cam0):
-    result = rh.run_ros2(install, DOMAIN_ID, ['param', 'set', NODE, 'tau0', '0.4'])
+def test_param_set_in_range_takes_effect(ros2_install, cam0):
+    result = rh.run_ros2(ros2_install, DOMAIN_ID, ['param', 'set', NODE, 'tau0', '0.4'])
     assert result.stdout.strip() == 'Set parameter successful', result.stdout + result.stderr
-    result = rh.run_ros2(install, DOMAIN_ID, ['param', 'get', NODE, 'tau0'])
+    result = rh.run_ros2(ros2_install, DOMAIN_ID, ['param', 'get', NODE, 'tau0'])
     assert result.stdout.strip() == 'Double value is: 0.4', result.stdout
 
 
-def test_topic_hz_of_the_masks_is_at_most_the_camera_rate(install, cam0, tmp_path):
-    hz = rh.UserProcess(install, DOMAIN_ID, 'ros2 topic hz --window 4 /cam0/flower_mask',
+def test_topic_hz_of_the_masks_is_at_most_the_camera_rate(ros2_install, cam0, tmp_path):
+    hz = rh.UserProcess(ros2_install, DOMAIN_ID, 'ros2 topic hz --window 4 /cam0/flower_mask',
                         tmp_path / 'hz.log')
     try:
         found = hz.wait_for_output(r'average rate: ([0-9.]+)', 90.0)
@@ -162,8 +144,8 @@ def test_ctrl_c_twice_while_busy_exits_cleanly(cam0):
 
 
 @pytest.mark.parametrize('how', ['interrupt', 'sigterm_child'])
-def test_idle_segmenter_under_ros2_run_exits_cleanly(install, tmp_path, how):
-    segmenter = rh.UserProcess(install, DOMAIN_ID, _segmenter_command('-r', '__ns:=/idle'),
+def test_idle_segmenter_under_ros2_run_exits_cleanly(ros2_install, tmp_path, how):
+    segmenter = rh.UserProcess(ros2_install, DOMAIN_ID, _segmenter_command('-r', '__ns:=/idle'),
                                tmp_path / 'segmenter.log')
     try:
         assert segmenter.wait_for_output(r'ready: subscribed to /idle/image', 90.0), \
@@ -173,8 +155,8 @@ def test_idle_segmenter_under_ros2_run_exits_cleanly(install, tmp_path, how):
         segmenter.kill()
 
 
-def test_wrong_typed_parameter_through_ros2_run_fails_with_one_line(install, tmp_path):
-    segmenter = rh.UserProcess(install, DOMAIN_ID, _segmenter_command('-p', 'tau0:=high'),
+def test_wrong_typed_parameter_through_ros2_run_fails_with_one_line(ros2_install, tmp_path):
+    segmenter = rh.UserProcess(ros2_install, DOMAIN_ID, _segmenter_command('-p', 'tau0:=high'),
                                tmp_path / 'segmenter.log')
     try:
         code = segmenter.process.wait(timeout=60.0)

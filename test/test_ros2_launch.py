@@ -15,30 +15,11 @@ import re
 import shlex
 import subprocess
 
-import pytest
 import ros_harness as rh
 
 DOMAIN_ID = 71
 LAUNCH_TESTING_DOMAIN_ID = 72
 LAUNCH = 'ros2 launch flower_seg_ros segmenter.launch.py'
-
-
-@pytest.fixture(scope='module')
-def install(colcon_install):
-    rh.require_ros2()
-    return colcon_install
-
-
-@pytest.fixture(scope='module')
-def daemon(install):
-    """Stop the ``ros2`` daemon of this domain after the module (ros2 param starts one).
-
-    ``ros2 param`` works without it too (it then talks to the node directly), so a daemon
-    slow to start on a loaded machine is not an error.
-    """
-    rh.run_ros2(install, DOMAIN_ID, ['daemon', 'start'])
-    yield
-    rh.run_ros2(install, DOMAIN_ID, ['daemon', 'stop'])
 
 
 def _check_clean_launch_exit(elapsed, code, output):
@@ -49,19 +30,19 @@ def _check_clean_launch_exit(elapsed, code, output):
     assert elapsed < 2.0, f'ros2 launch took {elapsed:.2f} s to exit\n{output}'
 
 
-def test_launch_counts_and_stops_cleanly_on_ctrl_c_while_busy(install, daemon, tmp_path):
+def test_launch_counts_and_stops_cleanly_on_ctrl_c_while_busy(ros2_install, ros2_daemon, tmp_path):
     params = tmp_path / 'segmenter.yaml'
     params.write_text('/**:\n  ros__parameters:\n    tau0: 0.45\n')
-    launch = rh.UserProcess(install, DOMAIN_ID,
+    launch = rh.UserProcess(ros2_install, DOMAIN_ID,
                             f'{LAUNCH} rate:=1.0 params_file:={shlex.quote(str(params))}',
                             tmp_path / 'launch.log')
     try:
         assert launch.wait_for_output(r'ready: subscribed to /image', 120.0), launch.output()
-        result = rh.run_ros2(install, DOMAIN_ID, ['topic', 'echo', '--once', '/bloom_count',
-                                                  'std_msgs/msg/UInt32'], timeout=180.0)
+        result = rh.run_ros2(ros2_install, DOMAIN_ID, ['topic', 'echo', '--once', '/bloom_count',
+                                                       'std_msgs/msg/UInt32'], timeout=180.0)
         assert re.search(r'^data: \d+$', result.stdout, re.MULTILINE), \
             result.stdout + result.stderr + launch.output()
-        result = rh.run_ros2(install, DOMAIN_ID, ['param', 'get', '/segmenter', 'tau0'])
+        result = rh.run_ros2(ros2_install, DOMAIN_ID, ['param', 'get', '/segmenter', 'tau0'])
         assert result.stdout.strip() == 'Double value is: 0.45', result.stdout + result.stderr
         # Frames keep coming at 1 Hz and each takes the segmenter about that long: it is busy.
         _check_clean_launch_exit(*launch.stop('interrupt'))
@@ -69,9 +50,9 @@ def test_launch_counts_and_stops_cleanly_on_ctrl_c_while_busy(install, daemon, t
         launch.kill()
 
 
-def test_launch_with_a_missing_params_file_fails_at_once(install, tmp_path):
+def test_launch_with_a_missing_params_file_fails_at_once(ros2_install, tmp_path):
     missing = tmp_path / 'missing.yaml'
-    launch = rh.UserProcess(install, DOMAIN_ID, f'{LAUNCH} params_file:={missing}',
+    launch = rh.UserProcess(ros2_install, DOMAIN_ID, f'{LAUNCH} params_file:={missing}',
                             tmp_path / 'launch.log')
     try:
         code = launch.process.wait(timeout=60.0)
@@ -83,10 +64,10 @@ def test_launch_with_a_missing_params_file_fails_at_once(install, tmp_path):
     assert 'process started' not in output   # nothing was started with the defaults
 
 
-def test_launch_with_a_wrong_typed_parameter_fails_without_hanging(install, tmp_path):
+def test_launch_with_a_wrong_typed_parameter_fails_without_hanging(ros2_install, tmp_path):
     params = tmp_path / 'segmenter.yaml'
     params.write_text('/**:\n  ros__parameters:\n    mc_sets: many\n')
-    launch = rh.UserProcess(install, DOMAIN_ID, f'{LAUNCH} params_file:={params}',
+    launch = rh.UserProcess(ros2_install, DOMAIN_ID, f'{LAUNCH} params_file:={params}',
                             tmp_path / 'launch.log')
     try:
         code = launch.process.wait(timeout=90.0)   # the player alone would wait forever
@@ -101,12 +82,12 @@ def test_launch_with_a_wrong_typed_parameter_fails_without_hanging(install, tmp_
     assert 'process has finished cleanly' in output   # the player, stopped by the launch
 
 
-def test_launch_testing_test_of_the_launch_file(install):
+def test_launch_testing_test_of_the_launch_file(ros2_install):
     rh.require_ros2()
     test_file = rh.ROOT / 'test' / 'launch_tests' / 'segmenter_launch.py'
-    command = rh.sourced(install, f'launch_test {shlex.quote(str(test_file))}')
+    command = rh.sourced(ros2_install, f'launch_test {shlex.quote(str(test_file))}')
     result = subprocess.run(['bash', '-c', command], env=rh.ros_env(LAUNCH_TESTING_DOMAIN_ID),
-                            cwd=str(install), capture_output=True, text=True, timeout=400)
+                            cwd=str(ros2_install), capture_output=True, text=True, timeout=400)
     output = result.stdout + result.stderr
     assert result.returncode == 0, output
     # Both the active tests and the post-shutdown checks ran.
