@@ -1,0 +1,169 @@
+#!/usr/bin/env python3
+"""Label the FruitCount tiles with ``flower-seg annotate``, through its HTTP API.
+
+The traces: FruitCount's blossom polygons (``via_train.json`` + ``via_val.json``) are the
+flower traces; the background cells of ``data/fruitcount_traces/background_cells.json``
+(picked by eye on a 12 x 16 grid over each tile) are the background traces, less every cell
+that comes within ``--margin`` pixels of a polygon. The script starts the real annotation
+server on a folder of links to the photographs, and for each tile opens it, runs Refine (the
+seeded RGR; its time is printed) and saves the traces only. The refined mask is not saved:
+outside the traces it is the model's own guess, and a label made of the model's guesses would
+score the model against itself. So every tile is partly labelled (untraced pixels IGNORE) for
+``flower-seg train --data`` and ``flower-seg evaluate --data``.
+
+    python scripts/label_fruitcount.py runs/fruitcount_labelled            # label via the server
+    python scripts/label_fruitcount.py runs/fruitcount_labelled --assemble  # links + saved traces
+
+``--assemble`` only builds the folder (links to the photographs, the traces committed in
+``data/fruitcount_traces/masks/``), e.g. for a leave-out run on another machine.
+"""
+
+import argparse
+import base64
+import gzip
+import json
+from pathlib import Path
+import re
+import shutil
+import subprocess
+import sys
+import time
+import urllib.request
+
+import cv2
+from flower_seg_ros.core import annotations, datasets
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+LABELS = ROOT / 'data' / 'fruitcount_traces'
+CELL = re.compile(r'^([A-Z])(\d+)$')
+
+
+def parse_cells(spec, grid):
+    """Return the (column, row) cells of ``'B3'`` or ``'A0-F3'`` (a rectangle of cells)."""
+    corners = []
+    for part in spec.split('-'):
+        match = CELL.match(part)
+        if not match:
+            raise ValueError(f'cell {spec!r}: expected a letter and a row number, e.g. B3')
+        column, row = ord(match[1]) - ord('A'), int(match[2])
+        if not (0 <= column < grid[0] and 0 <= row < grid[1]):
+            raise ValueError(f'cell {spec!r}: outside the {grid[0]} x {grid[1]} grid')
+        corners.append((column, row))
+    (c0, r0), (c1, r1) = corners[0], corners[-1]
+    return [(c, r) for c in range(min(c0, c1), max(c0, c1) + 1)
+            for r in range(min(r0, r1), max(r0, r1) + 1)]
+
+
+def traces_for(shape, polygons, cells, grid, margin):
+    """Trace labels (0 none, 1 background, 2 flower) of one tile of ``shape``."""
+    height, width = shape
+    flower = np.zeros(shape, bool)
+    for polygon in polygons:
+        flower |= datasets.shape_mask(polygon, shape).astype(bool)
+    near = cv2.dilate(flower.astype(np.uint8), np.ones((2 * margin + 1,) * 2, np.uint8)) > 0
+    traces = np.full(shape, datasets.TRACE_NONE, np.uint8)
+    dropped = 0
+    for column, row in cells:
+        x0, x1 = round(column * width / grid[0]), round((column + 1) * width / grid[0])
+        y0, y1 = round(row * height / grid[1]), round((row + 1) * height / grid[1])
+        if near[y0:y1, x0:x1].any():
+            dropped += 1
+            continue
+        traces[y0:y1, x0:x1] = datasets.TRACE_BACKGROUND
+    traces[flower] = datasets.TRACE_FLOWER
+    return traces, dropped
+
+
+def link_photos(folder, stems):
+    folder.mkdir(parents=True, exist_ok=True)
+    for stem in stems:
+        link = folder / f'{stem}.png'
+        if not link.exists():
+            link.symlink_to(Path(datasets.FRUITCOUNT) / f'{stem}.png')
+
+
+def post(url, payload):
+    request = urllib.request.Request(url, json.dumps(payload).encode(),
+                                     {'Content-Type': 'application/json'})
+    with urllib.request.urlopen(request, timeout=300) as reply:
+        return json.load(reply)
+
+
+def label(folder, stems, all_traces, port):
+    server = subprocess.Popen([shutil.which('flower-seg') or 'flower-seg', 'annotate',
+                               str(folder), '--port', str(port)],
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    base = f'http://127.0.0.1:{port}'
+    try:
+        for _ in range(600):
+            try:
+                urllib.request.urlopen(f'{base}/api/images', timeout=5).read()
+                break
+            except OSError:
+                if server.poll() is not None:
+                    sys.exit(f'annotate exited: {server.stdout.read()}')
+                time.sleep(0.5)
+        for stem in stems:
+            with urllib.request.urlopen(f'{base}/api/images/{stem}', timeout=60) as reply:
+                info = json.load(reply)
+            size = (info['display_width'], info['display_height'])
+            small = cv2.resize(all_traces[stem], size, interpolation=cv2.INTER_NEAREST)
+            traces = base64.b64encode(gzip.compress(small.tobytes())).decode()
+            refined = post(f'{base}/api/images/{stem}/refine', {'traces': traces})
+            saved = post(f'{base}/api/images/{stem}/save',
+                         {'traces': traces, 'version': info['version']})
+            print(f'{stem}: Refine {refined["seconds"]:.2f} s (mask '
+                  f'{100 * refined["flower_fraction"]:.1f} % of the tile); saved traces, '
+                  f'status {saved["status"]}')
+    finally:
+        server.terminate()
+        server.wait(timeout=30)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('folder', type=Path, help='folder to build (links + masks/)')
+    parser.add_argument('--assemble', action='store_true',
+                        help='only link the photographs and copy the committed traces')
+    parser.add_argument('--margin', type=int, default=6,
+                        help='drop background cells this close to a polygon (pixels)')
+    parser.add_argument('--port', type=int, default=8799)
+    args = parser.parse_args()
+
+    spec = json.loads((LABELS / 'background_cells.json').read_text())
+    stems = sorted(spec['cells'])
+    link_photos(args.folder, stems)
+    if args.assemble:
+        (args.folder / annotations.MASKS_DIR).mkdir(exist_ok=True)
+        for stem in stems:
+            name = f'{stem}{datasets.TRACES_SUFFIX}'
+            shutil.copyfile(LABELS / annotations.MASKS_DIR / name,
+                            args.folder / annotations.MASKS_DIR / name)
+        print(f'{args.folder}: {len(stems)} photographs with their traces')
+        return
+
+    fruitcount = Path(datasets.FRUITCOUNT)
+    polygons = datasets.parse_via([fruitcount / 'via_train.json', fruitcount / 'via_val.json'])
+    grid = tuple(spec['grid'])
+    all_traces = {}
+    for stem in stems:
+        image = datasets.load_photo(fruitcount / f'{stem}.png')
+        cells = [cell for item in spec['cells'][stem] for cell in parse_cells(item, grid)]
+        traces, dropped = traces_for(image.shape[:2], polygons.get(f'{stem}.png', []), cells,
+                                     grid, args.margin)
+        all_traces[stem] = traces
+        print(f'{stem}: {len(polygons.get(f"{stem}.png", []))} polygons, {len(cells)} cells '
+              f'({dropped} dropped near a polygon); traced: flower '
+              f'{100 * np.mean(traces == datasets.TRACE_FLOWER):.1f} %, background '
+              f'{100 * np.mean(traces == datasets.TRACE_BACKGROUND):.1f} %')
+    label(args.folder, stems, all_traces, args.port)
+    (LABELS / annotations.MASKS_DIR).mkdir(exist_ok=True)
+    for stem in stems:
+        name = f'{stem}{datasets.TRACES_SUFFIX}'
+        shutil.copyfile(args.folder / annotations.MASKS_DIR / name,
+                        LABELS / annotations.MASKS_DIR / name)
+
+
+if __name__ == '__main__':
+    main()
