@@ -7,7 +7,7 @@ import json
 import cv2
 from flower_seg_ros.core.datasets import parse_via, shape_mask
 from flower_seg_ros.tools import evaluate, evaluate_real, evaluate_sets
-from flower_seg_ros.tools.evaluate_real import labelled_recall
+from flower_seg_ros.tools.evaluate_real import labelled_recall, traced_confusion
 import numpy as np
 import pytest
 
@@ -87,6 +87,18 @@ def test_labelled_recall_hand_computed():
     assert 'precision' not in stats and 'iou' not in stats
 
 
+def test_traced_confusion_counts_only_traced_pixels():
+    traces = np.zeros((6, 8), np.uint8)
+    traces[0:2, 0:4] = 2                            # 8 flower pixels
+    traces[4:6, 0:8] = 1                            # 16 background pixels
+    pred = np.zeros((6, 8), bool)
+    pred[0:2, 0:2] = True                           # 4 of the flower traces
+    pred[4, 0:3] = True                             # 3 of the background traces
+    pred[2:4, :] = True                             # untraced: counted nowhere
+    conf = traced_confusion(pred, traces)
+    assert (conf.tp, conf.fp, conf.fn, conf.tn) == (4, 3, 4, 13)
+
+
 def _run(argv):
     parser = argparse.ArgumentParser(prog='flower-seg evaluate')
     evaluate.add_arguments(parser)
@@ -111,12 +123,20 @@ def test_evaluate_tiny_synthetic_set_plumbing(tmp_path, model_path, monkeypatch)
     cv2.imwrite(str(photos / 'p.png'), image)
     _via_project(photos / 'via_val.json', {'p.png': [_region(_square(7, 7, 17, 17)),
                                                      _region(_square(30, 25, 38, 33))]})
+    traces_dir = tmp_path / 'traces'
+    traces_dir.mkdir()
+    traces = np.zeros((40, 50), np.uint8)
+    traces[0:6, 40:50] = 1                          # a background corner
+    for square in (_square(7, 7, 17, 17), _square(30, 25, 38, 33)):
+        traces[shape_mask(square, traces.shape) > 0] = 2
+    cv2.imwrite(str(traces_dir / 'p.traces.png'), traces)
     out = tmp_path / 'eval'
     argv = ['--model', str(model_path), '--species', 'AppleB', 'Pear', '--images', '2',
             '--resolution-scale', '0.04', '--scale', '0.5', '--portrait-size', '32',
             '--sets', '2', '--sweep', '0.2', '0.4', '--sweep-images', '1',
             '--hsv-train-images', '1', '--overlays', '1', '--real-photos', str(photos),
-            '--real-overlays', '1', '--no-progress', '--cache-dir', str(tmp_path / 'cache')]
+            '--real-overlays', '1', '--no-progress', '--cache-dir', str(tmp_path / 'cache'),
+            '--real-traces', str(traces_dir)]
     assert _run(['-o', str(out), *argv]) == 0
     with open(out / 'per_image.csv', newline='') as stream:
         rows = list(csv.DictReader(stream))
@@ -147,6 +167,12 @@ def test_evaluate_tiny_synthetic_set_plumbing(tmp_path, model_path, monkeypatch)
     assert 'pixel recall' in real_section and '| Precision' not in real_section
     real = results['real_photos']['summary']['CNN + RGR']
     assert real['labelled'] == 2 and 0 <= real['detected'] <= 2
+    # The flower traces are the polygons, so the traced recall is the polygons' pixel recall.
+    traced = real['traced']
+    assert traced['images'] == 1 and traced['flower_pixels'] == 11 * 11 + 9 * 9
+    assert traced['background_pixels'] == 60 and 0 <= traced['background_marked'] <= 1
+    assert traced['recall'] == pytest.approx(real['pixel_recall'])
+    assert 'F1 on traced pixels' in real_section
     assert (out / 'real_photos.csv').is_file() and (out / 'real_p.png').is_file()
     assert (out / 'tau0_sweep.png').read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
     overlays = sorted(out.glob('overlay_*.png'))

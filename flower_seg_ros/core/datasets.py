@@ -54,6 +54,9 @@ SHARED_DATA = Path(__file__).resolve().parents[2] / '..' / 'shared' / 'data'
 REAL_NEGATIVES = SHARED_DATA / 'real_negatives'
 #: Real apple blossom photographs with sparse VIA polygon labels (FruitCount, MIT).
 FRUITCOUNT = SHARED_DATA / 'real_photos' / 'fruitcount'
+#: Traces of the FruitCount tiles made with ``flower-seg annotate`` (scripts/label_fruitcount.py):
+#: the blossom polygons as flower, background cells picked by eye as background.
+FRUITCOUNT_TRACES = Path(__file__).resolve().parents[2] / 'data' / 'fruitcount_traces' / 'masks'
 #: Real photographs smaller than this on either side are refused as training or test images.
 MIN_PHOTO_SIDE = 64
 #: File-name ending of the freehand traces beside a mask (``masks/<stem>.traces.png``).

@@ -43,8 +43,8 @@ import sys
 import time
 
 from flower_seg_ros.tools.evaluate_real import (
-    DEFAULT_REAL_NEGATIVES, DEFAULT_REAL_PHOTOS, evaluate_negatives, evaluate_real_photos,
-    refinement_keys, REFINEMENTS)
+    DEFAULT_REAL_NEGATIVES, DEFAULT_REAL_PHOTOS, DEFAULT_REAL_TRACES, evaluate_negatives,
+    evaluate_real_photos, refinement_keys, REFINEMENTS)
 from flower_seg_ros.tools.evaluate_report import (
     plot_sweep, render_negatives_table, render_table, write_outputs)
 from flower_seg_ros.tools.evaluate_sets import (
@@ -131,6 +131,11 @@ def add_arguments(parser):
                         help='also report recall on the labelled real blossoms in DIR '
                              '(VIA via_train.json / via_val.json; default DIR '
                              '../shared/data/real_photos/fruitcount next to the repository)')
+    parser.add_argument('--real-traces', default=str(DEFAULT_REAL_TRACES), metavar='DIR',
+                        help='with --real-photos: folder of <stem>.traces.png (flower-seg '
+                             'annotate) whose background traces give precision and F1 on the '
+                             "traced pixels (default: the repository's data/fruitcount_traces/"
+                             'masks when present; "none" to skip)')
     parser.add_argument('--real-scale', type=float, default=0.5,
                         help='network scale for the real photos (default 0.5: their labelled '
                              'blossoms are ~55 px across, AppleA flowers ~117 px at 0.25)')
@@ -199,6 +204,15 @@ def crf_sweep_grid(args, base):
             if (srgb, compat) not in grid:
                 grid.append((srgb, compat))
     return tuple(grid)
+
+
+def real_traces(value):
+    """Return the ``--real-traces`` folder: None for "none", or for a default that is absent."""
+    if value == 'none':
+        return None
+    if value == str(DEFAULT_REAL_TRACES) and not DEFAULT_REAL_TRACES.is_dir():
+        return None
+    return value
 
 
 def _check_pydensecrf():
@@ -403,7 +417,7 @@ def _run_tables(args):
                 args.real_photos, segmenter_for(args.real_scale, min_area),
                 lambda image: apply_hsv(image, thresholds, min(1.0, args.real_scale)),
                 args.tau0, args.real_overlays, out_dir, timer, progress,
-                refinements=refinements)
+                refinements=refinements, traces_dir=real_traces(args.real_traces))
         except ValueError as error:
             print(f'flower-seg evaluate: {error}', file=sys.stderr)
             return 2

@@ -1,7 +1,9 @@
 """Real photographs in ``flower-seg evaluate``: recall on sparse labels, false positives.
 
 * :func:`evaluate_real_photos`: recall on the labelled blossoms of real photographs (VIA
-  polygons). The labels are sparse, so precision and IoU cannot be measured there.
+  polygons). The labels are sparse, so precision and IoU cannot be measured on the whole
+  image; where traces (``masks/<stem>.traces.png`` of ``flower-seg annotate``) add background,
+  the F1 and precision on the traced pixels are reported beside the recall.
 * :func:`evaluate_negatives`: real orchard photographs without any flower, where every marked
   pixel and every counted flower is a false positive.
 
@@ -13,10 +15,11 @@ from pathlib import Path
 import sys
 import time
 
-from flower_seg_ros.core.datasets import FRUITCOUNT, REAL_NEGATIVES
+from flower_seg_ros.core.datasets import FRUITCOUNT, FRUITCOUNT_TRACES, REAL_NEGATIVES
 
 DEFAULT_REAL_PHOTOS = FRUITCOUNT
 DEFAULT_REAL_NEGATIVES = REAL_NEGATIVES / 'val'
+DEFAULT_REAL_TRACES = FRUITCOUNT_TRACES
 REAL_MIN_COVER = 0.3
 #: The refinements ``flower-seg evaluate --refinements`` accepts (core.refinement.METHODS,
 #: spelled out so that building the command line does not import the refinement code).
@@ -104,8 +107,23 @@ def labelled_recall(pred, label_masks, min_cover=REAL_MIN_COVER):
             'detected_fraction': detected / len(label_masks) if label_masks else float('nan')}
 
 
+def traced_confusion(pred, traces):
+    """Confusion of ``pred`` on the traced pixels only (2 flower, 1 background, 0 untraced)."""
+    import numpy as np
+
+    from flower_seg_ros.core.datasets import TRACE_BACKGROUND, TRACE_FLOWER
+    from flower_seg_ros.core.metrics import Confusion
+
+    flower, background = traces == TRACE_FLOWER, traces == TRACE_BACKGROUND
+    tp = int(np.count_nonzero(pred & flower))
+    fp = int(np.count_nonzero(pred & background))
+    return Confusion(tp, fp, int(np.count_nonzero(flower)) - tp,
+                     int(np.count_nonzero(background)) - fp)
+
+
 def evaluate_real_photos(folder, segmenter, hsv_mask, tau0, overlay_count, out_dir, timer,
-                         progress=True, held_out_via='via_val.json', refinements=('rgr',)):
+                         progress=True, held_out_via='via_val.json', refinements=('rgr',),
+                         traces_dir=None):
     """Recall on the labelled blossoms of the real photographs (VIA polygons).
 
     ``hsv_mask(image)`` is the HSV baseline's mask; ``refinements`` (names of
@@ -114,12 +132,18 @@ def evaluate_real_photos(folder, segmenter, hsv_mask, tau0, overlay_count, out_d
     totals over every labelled photograph, the summary gives them over the photographs of
     ``held_out_via`` alone: the training recipe cuts its real blossoms out of the other
     annotation files only, so these are blossoms no training run has seen.
+
+    ``traces_dir`` (a folder of ``<stem>.traces.png``, e.g. :data:`DEFAULT_REAL_TRACES`) adds,
+    for the photographs traced there, the confusion on the traced pixels: precision, F1 and
+    the fraction of the background traces marked (:func:`traced_confusion`).
     """
     import numpy as np
     from tqdm import tqdm
 
     from flower_seg_ros.core.counting import count_flowers
-    from flower_seg_ros.core.datasets import load_image, parse_via, shape_mask
+    from flower_seg_ros.core.datasets import (
+        load_image, load_traces, parse_via, shape_mask, TRACES_SUFFIX)
+    from flower_seg_ros.core.metrics import Confusion, segmentation_scores
     from flower_seg_ros.tools.overlays import add_caption, detection_overlay, outline
     from flower_seg_ros.tools.overlays import write_small_png
 
@@ -137,26 +161,47 @@ def evaluate_real_photos(folder, segmenter, hsv_mask, tau0, overlay_count, out_d
     rows, overlays = [], []
     groups = ('all', 'held_out')
     totals = {(g, m): {'label_pixels': 0, 'hit_pixels': 0, 'labelled': 0, 'detected': 0,
-                       'flower_fraction': []} for g in groups for m in methods}
+                       'flower_fraction': [], 'traced': Confusion(), 'traced_images': 0}
+              for g in groups for m in methods}
     names = sorted(name for name, s in shapes.items() if s)
+    traced = {}
+    if traces_dir is not None:
+        traces_dir = Path(traces_dir)
+        if not traces_dir.is_dir():
+            raise ValueError(f'real_traces: no such folder {traces_dir}')
+        traced = {name: traces_dir / f'{Path(name).stem}{TRACES_SUFFIX}' for name in names
+                  if (traces_dir / f'{Path(name).stem}{TRACES_SUFFIX}').is_file()}
     for name in tqdm(names, desc='real photos', disable=not progress, file=sys.stderr):
         path = folder / name
         image = load_image(path)
         labels = [shape_mask(s, image.shape) for s in shapes[name]]
+        traces = (load_traces(traced[name], shape=image.shape[:2], image_path=path)
+                  if name in traced else None)
         masks, refined = _method_masks(segmenter, image, hsv_mask, tau0, refinements, timer,
                                        'real photos')
         for method in methods:
             stats = labelled_recall(masks[method], labels)
             fraction = float(masks[method].mean())
+            conf = traced_confusion(masks[method], traces) if traces is not None else None
             for group in groups if name in held_out else groups[:1]:
                 for key in ('label_pixels', 'hit_pixels', 'labelled', 'detected'):
                     totals[group, method][key] += stats[key]
                 totals[group, method]['flower_fraction'].append(fraction)
-            rows.append({'image': name, 'held_out': int(name in held_out),
-                         'method': METHOD_NAMES[method],
-                         'labelled': stats['labelled'], 'detected': stats['detected'],
-                         'pixel_recall': f'{stats["pixel_recall"]:.4f}',
-                         'predicted_flower_fraction': f'{fraction:.4f}'})
+                if conf is not None:
+                    totals[group, method]['traced'] += conf
+                    totals[group, method]['traced_images'] += 1
+            row = {'image': name, 'held_out': int(name in held_out),
+                   'method': METHOD_NAMES[method],
+                   'labelled': stats['labelled'], 'detected': stats['detected'],
+                   'pixel_recall': f'{stats["pixel_recall"]:.4f}',
+                   'predicted_flower_fraction': f'{fraction:.4f}',
+                   'traced_precision': '', 'traced_f1': '', 'background_traces_marked': ''}
+            if conf is not None:
+                scores = segmentation_scores(conf)
+                row.update(traced_precision=f'{scores["precision"]:.4f}',
+                           traced_f1=f'{scores["f1"]:.4f}',
+                           background_traces_marked=f'{conf.fp / max(1, conf.fp + conf.tn):.4f}')
+            rows.append(row)
         if len(overlays) < overlay_count:
             union = np.logical_or.reduce(labels)
             if primary in refined:
@@ -181,8 +226,17 @@ def evaluate_real_photos(folder, segmenter, hsv_mask, tau0, overlay_count, out_d
             'labelled': t['labelled'], 'detected': t['detected'],
             'detected_fraction': t['detected'] / t['labelled'] if t['labelled'] else None,
             'mean_predicted_flower_fraction': float(np.mean(t['flower_fraction']))}
+        if t['traced_images']:
+            conf, scores = t['traced'], segmentation_scores(t['traced'])
+            summary[group][METHOD_NAMES[method]]['traced'] = {
+                'images': t['traced_images'], 'precision': scores['precision'],
+                'recall': scores['recall'], 'f1': scores['f1'],
+                'background_marked': conf.fp / max(1, conf.fp + conf.tn),
+                'flower_pixels': conf.tp + conf.fn, 'background_pixels': conf.fp + conf.tn}
     return {'folder': str(folder.resolve()), 'images': names, 'held_out': sorted(held_out),
             'held_out_via': held_out_via,
+            'traces_dir': str(traces_dir.resolve()) if traced else None,
+            'traced_images': sorted(traced),
             'via_files': [p.name for p in via_files], 'min_cover': REAL_MIN_COVER,
             'scale': segmenter.config.scale, 'summary': summary['all'],
             'summary_held_out': summary['held_out'], 'overlays': overlays}, rows

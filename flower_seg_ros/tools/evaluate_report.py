@@ -335,6 +335,22 @@ def render_report(info, results, real, tau0, sweep, negatives=None):
                              f'{s["labelled"]} ({_pct(s["detected_fraction"])}) | '
                              f'{_pct(s["mean_predicted_flower_fraction"])} |')
             lines.append('')
+        if real.get('traced_images'):
+            lines += [f'On the traced pixels of {len(real["traced_images"])} photographs '
+                      f'(`{real["traces_dir"]}`: the polygons as flower, background cells picked '
+                      'by eye: sky, soil, trunks, posts, leaves; everything else untraced), '
+                      'precision can be measured. Most background traces are open sky and '
+                      "soil, so this precision is an upper bound of the whole image's:", '',
+                      '| Method | photographs | F1 on traced pixels | precision | recall | '
+                      'background traces marked |', '|---|---:|---:|---:|---:|---:|']
+            for group, label in (('summary', 'all'), ('summary_held_out', 'held out')):
+                for method, s in real[group].items():
+                    if 'traced' in s:
+                        t = s['traced']
+                        lines.append(f'| {method} ({label}) | {t["images"]} | {_pct(t["f1"])} '
+                                     f'| {_pct(t["precision"])} | {_pct(t["recall"])} | '
+                                     f'{100 * t["background_marked"]:.2f} % |')
+            lines.append('')
         for overlay in real['overlays']:
             lines += [f'![{overlay}]({overlay})', '']
     if negatives is not None:
