@@ -317,6 +317,36 @@ def test_partial_label_bank_marks_polygons_sure_background_and_ignores_the_rest(
     assert not (near & (target == 0)).any()
 
 
+def test_partial_label_bank_takes_background_traces_and_keeps_held_out_photos_out(tmp_path):
+    image = np.full((100, 100, 3), (150, 150, 150), np.uint8)   # no pixel dark
+    for name in ('a.png', 'soil.png', 'held.png', 'unlabelled.png'):
+        _write_rgb(tmp_path / name, image)
+    square = [(30, 20), (49, 20), (49, 39), (30, 39)]
+    _via(tmp_path / 'via_train.json', {'a.png': [square]})
+    _via(tmp_path / 'via_val.json', {'held.png': [square]})
+    traces_dir = tmp_path / 'traces'
+    traces_dir.mkdir()
+    traces = np.zeros((100, 100), np.uint8)
+    traces[0:20, :] = 1                              # background, touching the polygon's top
+    traces[60:70, 60:70] = 2                         # a flower stroke
+    for stem in ('a', 'soil', 'held'):
+        assert cv2.imwrite(str(traces_dir / f'{stem}.traces.png'), traces)
+    bank = training.partial_label_bank(tmp_path, scale=0.5, traces_dir=traces_dir)
+    assert bank.names == ['a.png', 'soil.png']       # held.png is via_val's; unlabelled untraced
+    target, soil = bank.flowers
+    assert (target[:10] == 0).all() and (target[10:20, 15:25] == 1).all()
+    assert (target[30:35, 30:35] == 1).all() and (target[40:50, :30] == training.IGNORE).all()
+    assert (soil[:10] == 0).all() and (soil[30:35, 30:35] == 1).all()
+    assert (soil[10:30] == training.IGNORE).all()    # no polygon on the traced-only photo
+    without = training.partial_label_bank(tmp_path, scale=0.5)
+    assert without.names == ['a.png'] and not (without.flowers[0] == 0).any()
+    # a traces file of another size is skipped with its path, the rest goes on
+    assert cv2.imwrite(str(traces_dir / 'a.traces.png'), np.zeros((50, 50), np.uint8))
+    bank = training.partial_label_bank(tmp_path, scale=0.5, traces_dir=traces_dir)
+    assert bank.names == ['a.png', 'soil.png']
+    assert [p for p, _ in bank.skipped] == [str(traces_dir / 'a.traces.png')]
+
+
 def test_recipe_mixes_real_tiles_and_reports_mining_rounds(tmp_path):
     root = tmp_path / 'neg'
     val = tmp_path / 'neg_val'

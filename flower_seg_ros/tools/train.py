@@ -90,6 +90,11 @@ def add_arguments(parser):
                         help='folder with via_train.json: its labelled blossoms are pasted onto '
                              'the real tiles and its photographs trained on (polygons as flower; '
                              'default: shared/data/real_photos/fruitcount; "none")')
+    parser.add_argument('--real-traces', default='', metavar='DIR',
+                        help='synthetic recipe: <stem>.traces.png of the --cutouts photographs '
+                             '(flower-seg annotate) whose background traces are trained as '
+                             "background (default: the repository's data/fruitcount_traces/"
+                             'masks; "none")')
     parser.add_argument('--mix', type=float, nargs=4, default=None,
                         metavar=('RENDERED', 'NEGATIVE', 'COMPOSITE', 'LABELLED'),
                         help='batch shares of rendered portraits, real negatives, blossoms '
@@ -228,6 +233,7 @@ def run(args):
                 init=args.init or '', encoder=args.encoder or 'efficientnet-lite0',
                 negatives=args.negatives,
                 negatives_val=args.negatives_val, cutouts=args.cutouts,
+                real_traces=args.real_traces,
                 mix=tuple(args.mix or training.RecipeConfig.mix),
                 negatives_per_source=args.negatives_per_source or 0,
                 mine_every=args.mine_every, calibrate_fp=args.calibrate_fp,

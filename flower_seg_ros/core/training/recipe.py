@@ -96,6 +96,7 @@ class RecipeConfig:
     negatives_per_source: int = 0      # at most this many tiles of each source (0: all)
     negatives_val: str = ''            # tiles only measured, never trained on ('none' off)
     cutouts: str = ''                  # VIA-labelled real photos ('' FruitCount, 'none' off)
+    real_traces: str = ''              # traces adding background to them ('' the repo's, 'none')
     mix: tuple = (0.375, 0.25, 0.25, 0.125)  # rendered, negatives, composites, labelled photos
     mine_every: int = 300              # hard-negative mining round every this many steps
     real_background: float = 0.3       # rendered portraits with real sky and ground pixels
@@ -473,14 +474,20 @@ def _real_sources(cfg, fine_bank, logger, labelled_photos=True):
                                     if net_mod.default_model_path().is_file() else None)
         teacher = _flower_probability(
             network_segmenter(net_mod.load_flower_net(teacher_path))) if teacher_path else None
-        labelled = partial_label_bank(cutout_root, teacher=teacher)
+        traces_root = _resolve(cfg.real_traces, datasets.FRUITCOUNT_TRACES)
+        labelled = partial_label_bank(cutout_root, teacher=teacher, traces_dir=traces_root)
+        for path, reason in labelled.skipped:
+            logger.line(f'labelled photos: skipped {path}: {reason}')
         fractions = [float(np.mean(t == 0)) for t in labelled.flowers]
         result['labelled'] = labelled
         summary['labelled_photos'] = {'folder': str(cutout_root), 'photos': len(labelled),
+                                      'names': list(labelled.names),
                                       'via_files': ['via_train.json'],
                                       'labels': 'blossom polygons = flower; dark pixels and '
                                                 'pixels the teacher scores < 0.05, > 8 px from '
-                                                'a polygon = background; the rest ignored',
+                                                'a polygon = background; background traces = '
+                                                'background; the rest ignored',
+                                      'traces': str(traces_root) if traces_root else None,
                                       'teacher': str(teacher_path),
                                       'background_fraction': fractions}
     synth_cuts = synthetic_cutouts(fine_bank.images, fine_bank.flowers, rng)

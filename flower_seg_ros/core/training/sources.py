@@ -144,7 +144,7 @@ def fruitcount_cutouts(folder=datasets.FRUITCOUNT, via_names=('via_train.json',)
 
 
 def partial_label_bank(folder=datasets.FRUITCOUNT, via_names=('via_train.json',), scale=0.5,
-                       teacher=None, margin=8, dark=0.3, teacher_below=0.05):
+                       teacher=None, margin=8, dark=0.3, teacher_below=0.05, traces_dir=None):
     """Photographs of ``folder`` with their VIA blossom polygons, at network ``scale``.
 
     Targets: 1 inside a polygon; 0 (background) for pixels farther than ``margin`` network
@@ -152,13 +152,19 @@ def partial_label_bank(folder=datasets.FRUITCOUNT, via_names=('via_train.json',)
     ``teacher`` (a callable giving the flower probability of an image, e.g. the weights being
     continued) scores below ``teacher_below``; :data:`IGNORE` everywhere else, because sparse
     labels leave many visible blossoms unmarked. Without any background the network learns
-    that every pixel of such a photograph is flower. Photographs without a polygon are left
-    out; unreadable ones are listed in the bank's ``skipped``. Returns a :class:`SceneBank`
-    (``flowers`` = targets).
+    that every pixel of such a photograph is flower.
+
+    ``traces_dir`` (``<stem>.traces.png`` files of ``flower-seg annotate``, e.g.
+    :data:`~flower_seg_ros.core.datasets.FRUITCOUNT_TRACES`) adds what a person traced: its
+    background traces are background (outside the polygons), its flower traces flower. A traced
+    photograph of ``folder`` without a polygon in any ``via_*.json`` joins with its traces
+    alone; one with polygons only in other VIA files (e.g. the held-out ``via_val.json``) stays
+    out. Photographs without a polygon or traces are left out; unreadable ones are listed in
+    the bank's ``skipped``. Returns a :class:`SceneBank` (``flowers`` = targets).
     """
     from flower_seg_ros.core.portraits import resize_image
-    images, targets, skipped = [], [], []
-    for _, image, regions in _via_photos(folder, via_names, skipped):
+    images, targets, skipped, names, full_shapes = [], [], [], [], []
+    for name, image, regions in _via_photos(folder, via_names, skipped):
         labelled = np.logical_or.reduce([datasets.shape_mask(s, image.shape) for s in regions])
         small = resize_image(image, scale)
         size = (small.shape[1], small.shape[0])
@@ -171,9 +177,56 @@ def partial_label_bank(folder=datasets.FRUITCOUNT, via_names=('via_train.json',)
         target[far & sure] = 0
         images.append(small)
         targets.append(target)
+        names.append(name)
+        full_shapes.append(image.shape[:2])
+    if traces_dir is not None:
+        _add_traces(pathlib.Path(folder), pathlib.Path(traces_dir), scale, images, targets,
+                    names, full_shapes, skipped)
     bank = SceneBank.from_arrays(images, targets)
     bank.skipped = skipped
+    bank.names = names
     return bank
+
+
+def _add_traces(folder, traces_dir, scale, images, targets, names, full_shapes, skipped):
+    """Apply the traces of ``traces_dir`` to the loaded photographs; add traced-only ones."""
+    from flower_seg_ros.core.portraits import resize_image
+    with_polygons = {n for n, r in datasets.parse_via(sorted(folder.glob('via_*.json'))).items()
+                     if r}
+    loaded = {name: i for i, name in enumerate(names)}
+    for path in sorted(traces_dir.glob(f'*{datasets.TRACES_SUFFIX}')):
+        stem = path.name[:-len(datasets.TRACES_SUFFIX)]
+        photos = [p for p in folder.glob(f'{stem}.*')
+                  if p.suffix.lower() in datasets.IMAGE_EXTENSIONS]
+        if not photos:
+            continue
+        name = photos[0].name
+        if name not in loaded and name in with_polygons:
+            continue                        # labelled for another purpose, e.g. held out
+        try:
+            if name in loaded:
+                shape = images[loaded[name]].shape[:2]
+                full = datasets.load_traces(path, shape=full_shapes[loaded[name]],
+                                            image_path=photos[0])
+            else:
+                image = datasets.load_photo(photos[0])
+                full = datasets.load_traces(path, shape=image.shape[:2], image_path=photos[0])
+                small = resize_image(image, scale)
+                shape = small.shape[:2]
+        except ValueError as error:
+            skipped.append((str(path), str(error)))
+            continue
+        traces = cv2.resize(full, (shape[1], shape[0]), interpolation=cv2.INTER_NEAREST)
+        if name in loaded:
+            target = targets[loaded[name]]
+        else:
+            target = np.full(shape, IGNORE, np.uint8)
+            images.append(small)
+            targets.append(target)
+            names.append(name)
+            full_shapes.append(image.shape[:2])
+        target[(traces == datasets.TRACE_BACKGROUND) & (target != 1)] = 0
+        target[traces == datasets.TRACE_FLOWER] = 1
 
 
 def synthetic_cutouts(images, flower_masks, rng, limit=400, min_area=25):
