@@ -3,8 +3,9 @@
 
 The traces: FruitCount's blossom polygons (``via_train.json`` + ``via_val.json``) are the
 flower traces; the background cells of ``data/fruitcount_traces/background_cells.json``
-(picked by eye on a 12 x 16 grid over each tile) are the background traces, less every cell
-that comes within ``--margin`` pixels of a polygon. The script starts the real annotation
+(picked by eye on a 12 x 16 grid over each tile, and a few rectangles drawn on zoomed crops)
+are the background traces, less every cell that comes within ``--margin`` pixels of a polygon
+(and the rectangles' pixels that do). The script starts the real annotation
 server on a folder of links to the photographs, and for each tile opens it, runs Refine (the
 seeded RGR; its time is printed) and saves the traces only. The refined mask is not saved:
 outside the traces it is the model's own guess, and a label made of the model's guesses would
@@ -55,8 +56,12 @@ def parse_cells(spec, grid):
             for r in range(min(r0, r1), max(r0, r1) + 1)]
 
 
-def traces_for(shape, polygons, cells, grid, margin):
-    """Trace labels (0 none, 1 background, 2 flower) of one tile of ``shape``."""
+def traces_for(shape, polygons, cells, grid, margin, rects=()):
+    """Trace labels (0 none, 1 background, 2 flower) of one tile of ``shape``.
+
+    ``cells`` near a polygon are dropped whole; ``rects`` ([x0, y0, x1, y1], end exclusive)
+    lose only their pixels near a polygon.
+    """
     height, width = shape
     flower = np.zeros(shape, bool)
     for polygon in polygons:
@@ -71,6 +76,10 @@ def traces_for(shape, polygons, cells, grid, margin):
             dropped += 1
             continue
         traces[y0:y1, x0:x1] = datasets.TRACE_BACKGROUND
+    for x0, y0, x1, y1 in rects:
+        box = np.zeros(shape, bool)
+        box[y0:y1, x0:x1] = True
+        traces[box & ~near] = datasets.TRACE_BACKGROUND
     traces[flower] = datasets.TRACE_FLOWER
     return traces, dropped
 
@@ -151,7 +160,7 @@ def main():
         image = datasets.load_photo(fruitcount / f'{stem}.png')
         cells = [cell for item in spec['cells'][stem] for cell in parse_cells(item, grid)]
         traces, dropped = traces_for(image.shape[:2], polygons.get(f'{stem}.png', []), cells,
-                                     grid, args.margin)
+                                     grid, args.margin, spec.get('rects', {}).get(stem, ()))
         all_traces[stem] = traces
         print(f'{stem}: {len(polygons.get(f"{stem}.png", []))} polygons, {len(cells)} cells '
               f'({dropped} dropped near a polygon); traced: flower '

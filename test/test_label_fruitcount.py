@@ -33,6 +33,12 @@ def test_background_cells_near_a_polygon_are_dropped():
     assert np.all(traces[30:40, 30:40] == datasets.TRACE_BACKGROUND)
     assert np.count_nonzero(traces == datasets.TRACE_BACKGROUND) == 100
     assert np.count_nonzero(traces == datasets.TRACE_FLOWER) == 16
+    # a rectangle loses only its pixels within the margin of the polygon
+    traces, _ = label_fruitcount.traces_for((40, 40), [square], [], (4, 4), margin=6,
+                                            rects=[[0, 0, 40, 20]])
+    assert traces[0, 30] == datasets.TRACE_BACKGROUND and traces[0, 0] == datasets.TRACE_NONE
+    assert traces[15, 12] == datasets.TRACE_BACKGROUND       # 7 px right of the square
+    assert traces[3, 3] == datasets.TRACE_FLOWER and traces[30, 30] == datasets.TRACE_NONE
 
 
 def test_committed_traces_fit_their_photographs():
