@@ -62,7 +62,7 @@ def _wait_mask(client, outputs, stamp, timeout=30.0):
 
 def test_jpeg_and_png_frames_give_masks_with_the_input_header(ros):
     client, publisher, outputs, process = ros
-    frame = rh.flower_frame()
+    frame = rh.orchard_frame()
     stamp = int(time.time() * 1e9)
     masks = {}
     for k, codec in enumerate(('jpeg', 'png')):

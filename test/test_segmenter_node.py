@@ -206,7 +206,7 @@ def _set_and_wait_republished(ros, name, value, stamp):
 
 
 def test_refinement_switch_rerefines_and_republishes(ros):
-    frame = rh.flower_frame(seed=17, n_flowers=12)
+    frame = rh.orchard_frame(1)
     assert ros.client.get_parameter(NODE, 'refinement') == 'rgr+densecrf'   # the yaml
     first = ros.publish(frame)
     stamp = rh.stamp_ns(first.header)
