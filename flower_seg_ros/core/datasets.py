@@ -256,10 +256,10 @@ def _find_plain(root, split):
         raise ValueError(f'root: {image_dir} does not exist (plain layout: images/ + masks/'
                          + ('' if split is None else f', split {split!r} -> {split}/images/')
                          + ')')
-    stems = _images_by_stem(image_dir)
+    stems = images_by_stem(image_dir)
     if not stems:
         raise ValueError(f'root: no images found in {image_dir}')
-    masks, traces = _label_files(mask_dir)
+    masks, traces = label_files(mask_dir)
     if mask_dir.is_dir():
         no_image = sorted((set(masks) | set(traces)) - set(stems))
         no_mask = sorted(set(stems) - set(masks) - set(traces))
@@ -274,7 +274,8 @@ def _find_plain(root, split):
             for stem in sorted(stems, key=_natural_key)]
 
 
-def _images_by_stem(folder):
+def images_by_stem(folder):
+    """Images of ``folder`` by stem; ValueError when two share a stem."""
     stems = {}
     for path in list_images(folder):
         if path.stem in stems:
@@ -284,7 +285,7 @@ def _images_by_stem(folder):
     return stems
 
 
-def _label_files(mask_dir):
+def label_files(mask_dir):
     """Masks and traces of ``mask_dir`` by stem: ``({stem: mask}, {stem: traces})``."""
     masks, traces = {}, {}
     if not Path(mask_dir).is_dir():
@@ -301,8 +302,8 @@ def _label_files(mask_dir):
 
 
 def _find_annotate(root):
-    stems = _images_by_stem(root)
-    masks, traces = _label_files(root / 'masks')
+    stems = images_by_stem(root)
+    masks, traces = label_files(root / 'masks')
     orphans = sorted(set(masks) - set(stems)) + sorted(set(traces) - set(stems))
     if orphans:
         paths = [str(masks.get(s) or traces[s]) for s in orphans[:5]]

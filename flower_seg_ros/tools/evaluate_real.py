@@ -109,16 +109,18 @@ def labelled_recall(pred, label_masks, min_cover=REAL_MIN_COVER):
 
 def traced_confusion(pred, traces):
     """Confusion of ``pred`` on the traced pixels only (2 flower, 1 background, 0 untraced)."""
-    import numpy as np
+    from flower_seg_ros.core.datasets import TRACE_FLOWER, TRACE_NONE
+    from flower_seg_ros.core.metrics import Confusion, confusion
 
-    from flower_seg_ros.core.datasets import TRACE_BACKGROUND, TRACE_FLOWER
-    from flower_seg_ros.core.metrics import Confusion
+    traced = traces != TRACE_NONE
+    if not traced.any():
+        return Confusion()
+    return confusion(pred[traced][None], (traces == TRACE_FLOWER)[traced][None])
 
-    flower, background = traces == TRACE_FLOWER, traces == TRACE_BACKGROUND
-    tp = int(np.count_nonzero(pred & flower))
-    fp = int(np.count_nonzero(pred & background))
-    return Confusion(tp, fp, int(np.count_nonzero(flower)) - tp,
-                     int(np.count_nonzero(background)) - fp)
+
+def background_marked(conf):
+    """Share of the background traces marked flower: FP / (FP + TN) of a traced confusion."""
+    return conf.fp / max(1, conf.fp + conf.tn)
 
 
 def evaluate_real_photos(folder, segmenter, hsv_mask, tau0, overlay_count, out_dir, timer,
@@ -142,7 +144,7 @@ def evaluate_real_photos(folder, segmenter, hsv_mask, tau0, overlay_count, out_d
 
     from flower_seg_ros.core.counting import count_flowers
     from flower_seg_ros.core.datasets import (
-        load_image, load_traces, parse_via, shape_mask, TRACES_SUFFIX)
+        label_files, load_image, load_traces, parse_via, shape_mask)
     from flower_seg_ros.core.metrics import Confusion, segmentation_scores
     from flower_seg_ros.tools.overlays import add_caption, detection_overlay, outline
     from flower_seg_ros.tools.overlays import write_small_png
@@ -169,8 +171,8 @@ def evaluate_real_photos(folder, segmenter, hsv_mask, tau0, overlay_count, out_d
         traces_dir = Path(traces_dir)
         if not traces_dir.is_dir():
             raise ValueError(f'real_traces: no such folder {traces_dir}')
-        traced = {name: traces_dir / f'{Path(name).stem}{TRACES_SUFFIX}' for name in names
-                  if (traces_dir / f'{Path(name).stem}{TRACES_SUFFIX}').is_file()}
+        by_stem = label_files(traces_dir)[1]
+        traced = {name: by_stem[Path(name).stem] for name in names if Path(name).stem in by_stem}
     for name in tqdm(names, desc='real photos', disable=not progress, file=sys.stderr):
         path = folder / name
         image = load_image(path)
@@ -200,7 +202,7 @@ def evaluate_real_photos(folder, segmenter, hsv_mask, tau0, overlay_count, out_d
                 scores = segmentation_scores(conf)
                 row.update(traced_precision=f'{scores["precision"]:.4f}',
                            traced_f1=f'{scores["f1"]:.4f}',
-                           background_traces_marked=f'{conf.fp / max(1, conf.fp + conf.tn):.4f}')
+                           background_traces_marked=f'{background_marked(conf):.4f}')
             rows.append(row)
         if len(overlays) < overlay_count:
             union = np.logical_or.reduce(labels)
@@ -231,7 +233,7 @@ def evaluate_real_photos(folder, segmenter, hsv_mask, tau0, overlay_count, out_d
             summary[group][METHOD_NAMES[method]]['traced'] = {
                 'images': t['traced_images'], 'precision': scores['precision'],
                 'recall': scores['recall'], 'f1': scores['f1'],
-                'background_marked': conf.fp / max(1, conf.fp + conf.tn),
+                'background_marked': background_marked(conf),
                 'flower_pixels': conf.tp + conf.fn, 'background_pixels': conf.fp + conf.tn}
     return {'folder': str(folder.resolve()), 'images': names, 'held_out': sorted(held_out),
             'held_out_via': held_out_via,

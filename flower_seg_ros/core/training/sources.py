@@ -194,23 +194,22 @@ def _add_traces(folder, traces_dir, scale, images, targets, names, full_shapes, 
     with_polygons = {n for n, r in datasets.parse_via(sorted(folder.glob('via_*.json'))).items()
                      if r}
     loaded = {name: i for i, name in enumerate(names)}
-    for path in sorted(traces_dir.glob(f'*{datasets.TRACES_SUFFIX}')):
-        stem = path.name[:-len(datasets.TRACES_SUFFIX)]
-        photos = [p for p in folder.glob(f'{stem}.*')
-                  if p.suffix.lower() in datasets.IMAGE_EXTENSIONS]
-        if not photos:
+    photos = datasets.images_by_stem(folder)
+    for stem, path in sorted(datasets.label_files(traces_dir)[1].items()):
+        if stem not in photos:
             continue
-        name = photos[0].name
+        photo = photos[stem]
+        name = photo.name
         if name not in loaded and name in with_polygons:
             continue                        # labelled for another purpose, e.g. held out
         try:
             if name in loaded:
                 shape = images[loaded[name]].shape[:2]
                 full = datasets.load_traces(path, shape=full_shapes[loaded[name]],
-                                            image_path=photos[0])
+                                            image_path=photo)
             else:
-                image = datasets.load_photo(photos[0])
-                full = datasets.load_traces(path, shape=image.shape[:2], image_path=photos[0])
+                image = datasets.load_photo(photo)
+                full = datasets.load_traces(path, shape=image.shape[:2], image_path=photo)
                 small = resize_image(image, scale)
                 shape = small.shape[:2]
         except ValueError as error:
