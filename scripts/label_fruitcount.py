@@ -20,22 +20,21 @@ score the model against itself. So every tile is partly labelled (untraced pixel
 """
 
 import argparse
-import base64
-import gzip
 import json
 from pathlib import Path
 import re
 import shutil
-import subprocess
 import sys
-import time
-import urllib.request
 
 import cv2
 from flower_seg_ros.core import annotations, datasets
+from flower_seg_ros.core.network import default_model_path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / 'test'))
+
+from annotate_harness import AnnotateServer, traces_b64  # noqa: E402, I100
 LABELS = ROOT / 'data' / 'fruitcount_traces'
 CELL = re.compile(r'^([A-Z])(\d+)$')
 
@@ -92,42 +91,27 @@ def link_photos(folder, stems):
             link.symlink_to(Path(datasets.FRUITCOUNT) / f'{stem}.png')
 
 
-def post(url, payload):
-    request = urllib.request.Request(url, json.dumps(payload).encode(),
-                                     {'Content-Type': 'application/json'})
-    with urllib.request.urlopen(request, timeout=300) as reply:
-        return json.load(reply)
-
-
-def label(folder, stems, all_traces, port):
-    server = subprocess.Popen([shutil.which('flower-seg') or 'flower-seg', 'annotate',
-                               str(folder), '--port', str(port)],
-                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    base = f'http://127.0.0.1:{port}'
+def label(folder, stems, all_traces):
+    """Open, Refine and save (traces only) every tile through a real annotation server."""
+    server = AnnotateServer(folder, default_model_path())
     try:
-        for _ in range(600):
-            try:
-                urllib.request.urlopen(f'{base}/api/images', timeout=5).read()
-                break
-            except OSError:
-                if server.poll() is not None:
-                    sys.exit(f'annotate exited: {server.stdout.read()}')
-                time.sleep(0.5)
         for stem in stems:
-            with urllib.request.urlopen(f'{base}/api/images/{stem}', timeout=60) as reply:
-                info = json.load(reply)
+            status, info = server.get(f'/api/images/{stem}')
+            if status != 200:
+                sys.exit(f'{stem}: {info}')
             size = (info['display_width'], info['display_height'])
-            small = cv2.resize(all_traces[stem], size, interpolation=cv2.INTER_NEAREST)
-            traces = base64.b64encode(gzip.compress(small.tobytes())).decode()
-            refined = post(f'{base}/api/images/{stem}/refine', {'traces': traces})
-            saved = post(f'{base}/api/images/{stem}/save',
-                         {'traces': traces, 'version': info['version']})
+            traces = traces_b64(cv2.resize(all_traces[stem], size,
+                                           interpolation=cv2.INTER_NEAREST))
+            _, refined = server.post(f'/api/images/{stem}/refine', {'traces': traces})
+            status, saved = server.post(f'/api/images/{stem}/save',
+                                        {'traces': traces, 'version': info['version']})
+            if status != 200:
+                sys.exit(f'{stem}: save refused ({status}): {saved}')
             print(f'{stem}: Refine {refined["seconds"]:.2f} s (mask '
                   f'{100 * refined["flower_fraction"]:.1f} % of the tile); saved traces, '
                   f'status {saved["status"]}')
     finally:
-        server.terminate()
-        server.wait(timeout=30)
+        server.stop()
 
 
 def main():
@@ -137,7 +121,6 @@ def main():
                         help='only link the photographs and copy the committed traces')
     parser.add_argument('--margin', type=int, default=6,
                         help='drop background cells this close to a polygon (pixels)')
-    parser.add_argument('--port', type=int, default=8799)
     args = parser.parse_args()
 
     spec = json.loads((LABELS / 'background_cells.json').read_text())
@@ -166,7 +149,7 @@ def main():
               f'({dropped} dropped near a polygon); traced: flower '
               f'{100 * np.mean(traces == datasets.TRACE_FLOWER):.1f} %, background '
               f'{100 * np.mean(traces == datasets.TRACE_BACKGROUND):.1f} %')
-    label(args.folder, stems, all_traces, args.port)
+    label(args.folder, stems, all_traces)
     (LABELS / annotations.MASKS_DIR).mkdir(exist_ok=True)
     for stem in stems:
         name = f'{stem}{datasets.TRACES_SUFFIX}'
