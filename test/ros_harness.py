@@ -70,24 +70,15 @@ def flower_frame(height=240, width=320, n_flowers=9, radius=12, seed=3):
     return image
 
 
-def orchard_frame(sample=0, height=240, width=320):
-    """Return a ``height × width`` RGB crop of a shipped sample frame (a rendered AppleB scene).
+def orchard_frame(index=0):
+    """Return a 320×240 RGB crop of a shipped sample frame (a rendered AppleB scene) with blossoms.
 
-    The sample is shrunk to a quarter and cut where its labelled flowers are densest, so the
-    node at its default scale finds blossoms there as in a real frame (the drawn discs of
+    The crops of ``annotate_harness.real_crops``, at the samples' own resolution: the node at
+    its default scale finds blossoms there as in a real frame (the drawn discs of
     :func:`flower_frame` are no flowers to the network).
     """
-    import cv2
-    samples = ROOT / 'flower_seg_ros' / 'data' / 'samples'
-    image = cv2.imread(str(samples / f'appleb_sample_{sample}.jpg'))
-    truth = cv2.imread(str(samples / f'appleb_sample_{sample}_mask.png'), cv2.IMREAD_GRAYSCALE)
-    image = cv2.cvtColor(cv2.resize(image, None, fx=0.25, fy=0.25,
-                                    interpolation=cv2.INTER_AREA), cv2.COLOR_BGR2RGB)
-    truth = cv2.resize(truth, (image.shape[1], image.shape[0]), interpolation=cv2.INTER_AREA)
-    _, y, x = max((truth[y:y + height, x:x + width].mean(), y, x)
-                  for y in range(0, image.shape[0] - height + 1, 20)
-                  for x in range(0, image.shape[1] - width + 1, 20))
-    return np.ascontiguousarray(image[y:y + height, x:x + width])
+    from annotate_harness import real_crops
+    return real_crops(index + 1)[index][0]
 
 
 def image_msg(image, stamp_ns=0, frame_id='camera', encoding='rgb8'):
