@@ -53,6 +53,14 @@ def test_bench_runs_and_prints_every_stage(capsys):
     assert 'DenseCRF x0.5' in out and 'RGR+DenseCRF x1' in out   # IoU of each choice
 
 
+def test_bench_times_the_frozen_network_beside_the_eager_one(capsys):
+    rc = bench.run(parse(['--sizes', '400x240', '--repeat', '1', '--sets', '1', '--no-crf']))
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert '400x240    network ' in out and 'frozen (CPU default)' in out
+    assert '400x240    network (eager) ' in out
+
+
 def test_bench_crf_rows_follow_the_options(capsys):
     rc = bench.run(parse(['--sizes', '200x120', '--repeat', '1', '--sets', '1',
                           '--no-network', '--crf-work-scales', '0.25']))

@@ -260,7 +260,7 @@ def test_device_path_scores_as_the_host_path():
     net = build_flower_net(pretrained_encoder=False).eval()
     rng = np.random.default_rng(1)
     portraits = rng.integers(0, 256, (5, 33, 33, 3), dtype=np.uint8)
-    host = TorchPortraitScorer(net, batch_size=2)(portraits)
+    host = TorchPortraitScorer(net, batch_size=2, frozen=False)(portraits)
     device = TorchPortraitScorer(net, batch_size=2)._score_on_device(portraits)
     assert device.shape == (5, 2, 33, 33) and device.dtype == np.float32
     np.testing.assert_allclose(device, host, atol=1e-5)
@@ -268,6 +268,30 @@ def test_device_path_scores_as_the_host_path():
     np.testing.assert_allclose(whole, host, atol=1e-4)
     tensor = network.normalise_batch(torch.from_numpy(portraits))
     np.testing.assert_allclose(tensor.numpy(), network.normalise_batch(portraits).numpy())
+
+
+def test_frozen_cpu_network_scores_as_the_eager_one():
+    # The CPU default is the frozen, batch-norm-folded copy: it must give the eager model's
+    # scores (to float32 rounding) at every portrait size and batch split it meets.
+    model = load_flower_net()
+    rng = np.random.default_rng(2)
+    frozen = TorchPortraitScorer(model, batch_size=8)
+    eager = TorchPortraitScorer(model, batch_size=8, frozen=False)
+    assert frozen.frozen and not eager.frozen
+    for n, size in ((6, 65), (2, 97)):
+        portraits = rng.integers(0, 256, (n, size, size, 3), dtype=np.uint8)
+        expected = eager(portraits)
+        got = frozen(portraits)
+        assert got.shape == (n, 2, size, size) and got.dtype == np.float32
+        scale = np.abs(expected).max()
+        np.testing.assert_allclose(got, expected, atol=1e-4 * scale)
+    assert set(frozen._frozen_models) == {(65, 65), (97, 97)}
+
+
+def test_frozen_network_is_refused_off_the_cpu():
+    net = build_flower_net(pretrained_encoder=False).eval()
+    with pytest.raises(ValueError, match='^frozen.*CPU only'):
+        TorchPortraitScorer(net, device='cuda:0', frozen=True)
 
 
 def test_count_flops_on_known_layers():
@@ -299,3 +323,19 @@ def test_shipped_weights_load_and_score():
 def test_train_cli_offers_every_encoder():
     from flower_seg_ros.tools import train
     assert train.ENCODER_CHOICES == tuple(ENCODERS)
+
+
+def test_scorer_falls_back_to_the_eager_model_when_freezing_fails(monkeypatch):
+    net = build_flower_net(pretrained_encoder=False).eval()
+
+    def broken(model, shape):
+        raise RuntimeError('no TorchScript here')
+
+    monkeypatch.setattr(network, 'freeze_for_cpu', broken)
+    scorer = TorchPortraitScorer(net, batch_size=2)
+    portraits = np.random.default_rng(3).integers(0, 256, (3, 33, 33, 3), dtype=np.uint8)
+    with pytest.warns(RuntimeWarning, match='eager model: RuntimeError: no TorchScript here'):
+        out = scorer(portraits)
+    assert not scorer.frozen
+    eager = TorchPortraitScorer(net, batch_size=2, frozen=False)(portraits)
+    np.testing.assert_array_equal(out, eager)

@@ -23,6 +23,8 @@ import hashlib
 import importlib
 import os
 import pathlib
+import threading
+import warnings
 
 import numpy as np
 import torch
@@ -488,6 +490,37 @@ def normalise_batch(portraits, device='cpu'):
     return (x - mean) / std
 
 
+#: Portraits per network call on the CPU with the frozen network: smaller batches keep the
+#: activations in cache (``flower-seg bench`` times the batch sizes; 4 was fastest on 2 cores).
+CPU_FROZEN_BATCH = 4
+
+
+def freeze_for_cpu(model, portrait_shape):
+    """Return a frozen TorchScript copy of ``model`` optimised for CPU inference.
+
+    The copy is traced on one ImageNet-normalised portrait of ``portrait_shape`` (H, W),
+    frozen (weights become constants) and passed through
+    :func:`torch.jit.optimize_for_inference`, which folds every batch norm into its
+    convolution and runs the convolutions with oneDNN kernels and fused activations. The
+    scores differ from ``model``'s only by float32 rounding (the tests bound it). Later
+    changes to ``model``'s weights do not reach the copy: freeze a trained model, not one in
+    training. Any batch size works; other portrait sizes need their own copy.
+    """
+    height, width = (int(v) for v in portrait_shape)
+    example = torch.zeros((1, 3, height, width), dtype=torch.float32)
+    # TorchScript is deprecated in torch 2.13 (pinned) but works; its successor, torch.compile,
+    # took 83 s per process on a 2-core CPU and then ran slower than this, so the deprecation
+    # warnings are silenced here only.
+    with torch.inference_mode(), warnings.catch_warnings():
+        warnings.simplefilter('ignore', DeprecationWarning)
+        traced = torch.jit.trace(model.eval(), example, check_trace=False)
+        frozen = torch.jit.optimize_for_inference(torch.jit.freeze(traced))
+        # The first calls of a frozen graph profile and specialise it: make them here.
+        for _ in range(2):
+            frozen(example)
+    return frozen
+
+
 class TorchPortraitScorer:
     """Callable scoring portraits with a two-branch FlowerNet.
 
@@ -495,17 +528,31 @@ class TorchPortraitScorer:
     channel 0 = m_B (background), 1 = m_F (flower). Runs under ``torch.inference_mode`` in
     batches of ``batch_size``. On CPU, sets torch's intra-op threads to ``num_threads``
     (default: :func:`default_num_threads`) if torch uses more.
+
+    ``frozen`` (default: on the CPU) scores with :func:`freeze_for_cpu` copies of the model,
+    made on the first portraits of each size, in batches of at most
+    :data:`CPU_FROZEN_BATCH`: about twice as fast on CPU as the eager model, same scores to
+    float32 rounding. The copies hold the weights the model had then, so pass
+    ``frozen=False`` for a model that is still being trained. On other devices the eager
+    model runs (``frozen`` must be false there).
     """
 
-    def __init__(self, model, device='cpu', batch_size=8, num_threads=None):
+    def __init__(self, model, device='cpu', batch_size=8, num_threads=None, frozen=None):
         if not isinstance(batch_size, int) or isinstance(batch_size, bool) or batch_size < 1:
             raise ValueError(f'batch_size: must be a positive integer, got {batch_size!r}')
         num_classes = getattr(model, 'num_classes', None)
         if num_classes != 2:
             raise ValueError(f'model: expected a two-branch network, got {num_classes} classes')
         self.device = torch.device(device)
+        if frozen is None:
+            frozen = self.device.type == 'cpu'
+        if frozen and self.device.type != 'cpu':
+            raise ValueError(f'frozen: the frozen network runs on the CPU only, not {device}')
         self.model = model.to(self.device).eval()
         self.batch_size = batch_size
+        self.frozen = bool(frozen)
+        self._frozen_models = {}
+        self._freeze_lock = threading.Lock()
         if self.device.type == 'cuda':
             # Portraits are all the same size: let cuDNN pick its fastest kernels once.
             torch.backends.cudnn.benchmark = True
@@ -530,13 +577,35 @@ class TorchPortraitScorer:
             return self._score_on_host(portraits)
         return self._score_on_device(portraits)
 
+    def _frozen_model(self, portrait_shape):
+        """Return the frozen copy for ``portrait_shape``, or None to run the eager model."""
+        with self._freeze_lock:
+            if not self.frozen:
+                return None
+            model = self._frozen_models.get(portrait_shape)
+            if model is None:
+                try:
+                    model = freeze_for_cpu(self.model, portrait_shape)
+                except Exception as exc:  # noqa: B902 - TorchScript raises many types
+                    # A torch without a working TorchScript: score, slower, with the eager
+                    # model rather than fail, and say so once.
+                    self.frozen = False
+                    warnings.warn(f'frozen network unavailable, using the eager model: '
+                                  f'{type(exc).__name__}: {exc}', RuntimeWarning)
+                    return None
+                self._frozen_models[portrait_shape] = model
+            return model
+
     def _score_on_host(self, portraits):
         n, h, w = portraits.shape[:3]
         out = np.empty((n, 2, h, w), dtype=np.float32)
+        model, batch = self._frozen_model((h, w)), min(self.batch_size, CPU_FROZEN_BATCH)
+        if model is None:
+            model, batch = self.model, self.batch_size
         with torch.inference_mode():
-            for start in range(0, n, self.batch_size):
-                x = normalise_batch(portraits[start:start + self.batch_size], self.device)
-                out[start:start + len(x)] = self.model(x).float().numpy()
+            for start in range(0, n, batch):
+                x = normalise_batch(portraits[start:start + batch], self.device)
+                out[start:start + len(x)] = model(x).float().numpy()
         return out
 
     def _score_on_device(self, portraits):

@@ -381,8 +381,20 @@ def bench_size(shape, args, config, scorer=None, out=print):
         score_portraits(net_portraits[:1], scorer, config.batch_size)  # warm-up
         _, t_net = _time(lambda: score_portraits(net_portraits, scorer, config.batch_size),
                          max(1, args.network_repeat))
-        add('network', t_net, f'{net_portraits.shape[0]} portraits at scale {config.scale:g}; '
-            'MP/s of the input image')
+        frozen = getattr(scorer, 'frozen', False)
+        add('network', t_net, f'{net_portraits.shape[0]} portraits at scale {config.scale:g}'
+            f'{", frozen (CPU default)" if frozen else ""}; MP/s of the input image')
+        if frozen:
+            # The eager model beside it, so that the frozen copy's gain is measured in one run.
+            from flower_seg_ros.core.network import TorchPortraitScorer
+
+            eager = TorchPortraitScorer(scorer.model, device=scorer.device,
+                                        batch_size=config.batch_size, frozen=False)
+            score_portraits(net_portraits[:1], eager, config.batch_size)  # warm-up
+            _, t_eager = _time(lambda: score_portraits(net_portraits, eager, config.batch_size),
+                               max(1, args.network_repeat))
+            add('network (eager)', t_eager, f'the same model not frozen, batches of '
+                f'{config.batch_size}')
 
     thr_iou = segmentation_scores(confusion(fg > params.tau0, truth))['iou']
     rgr_text = ', '.join([f'RGR x{ws:g} {100 * iou:.1f} %' for ws, iou in rgr_ious]

@@ -16,8 +16,10 @@ import torch
 
 def network_segmenter(model, scale=1.0, size=PORTRAIT_SIZE, overlap=0.10, batch_size=8):
     """Return a :class:`FlowerSegmenter` around ``model`` (puts ``model`` in eval mode)."""
+    # Eager, not frozen: the model is still being trained, and freezing would cost a trace
+    # per evaluation.
     scorer = net_mod.TorchPortraitScorer(model, batch_size=batch_size,
-                                         num_threads=torch.get_num_threads())
+                                         num_threads=torch.get_num_threads(), frozen=False)
     return FlowerSegmenter(scorer, PipelineConfig(portrait_size=size, overlap=overlap,
                                                   scale=scale, batch_size=batch_size))
 
