@@ -90,3 +90,19 @@ def test_shape_mismatch_raises():
 def test_bad_arrays_raise(bad):
     with pytest.raises(ValueError, match='^m_b'):
         softmax_scores(bad, np.zeros((4, 5), np.float32))
+
+
+def test_large_and_strided_maps_match_the_definition():
+    # Maps past the one-thread size are split by rows across the CPUs; views work as well.
+    rng = np.random.default_rng(4)
+    fused = rng.normal(scale=8.0, size=(2, 1100, 700)).astype(np.float32)
+    m_b, m_f = fused[0], fused[1, :, ::-1]
+    bg, fg = softmax_scores(m_b, m_f)
+    ref_bg, ref_fg = reference_softmax(m_b, m_f)
+    np.testing.assert_allclose(fg, ref_fg, rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(bg, ref_bg, rtol=1e-5, atol=1e-7)
+    half = softmax_scores(m_b.astype(np.float16), m_f.astype(np.float16))
+    assert half[1].dtype == np.float32
+    np.testing.assert_allclose(half[1], reference_softmax(m_b.astype(np.float16),
+                                                          m_f.astype(np.float16))[1],
+                               rtol=1e-5, atol=1e-7)

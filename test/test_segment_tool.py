@@ -162,6 +162,7 @@ def test_segment_timings_name_every_stage(tmp_path, model_path, capsys):
         assert part in line, (part, line)
     medians = next(text for text in err.splitlines() if text.startswith('median seconds'))
     assert 'over 1 image(s)' in medians and 'refinement ' in medians
+    assert re.search(r'^wall time per image: [0-9.]+ s over 1 image\(s\)', err, re.M), err
     # The groups add up to the pipeline's total.
     values = {name: float(value) for name, value in
               re.findall(r'(network|fusion\+softmax|refinement|counting|pipeline) '

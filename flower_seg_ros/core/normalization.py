@@ -4,10 +4,16 @@ For two classes the softmax reduces to a logistic function of the score differen
 ``M~_F = 1 / (1 + exp(M_B - M_F))`` and ``M~_B = 1 / (1 + exp(M_F - M_B))``. This form never
 produces NaN or inf for finite scores: an overflowing ``exp`` only drives a probability to
 its correct limit 0. Both maps are computed from the difference directly, so a tiny
-probability is kept as such instead of being lost in ``1 - p``.
+probability is kept as such instead of being lost in ``1 - p``. The maps are computed by one
+compiled pass (numba, one ``exp`` per pixel) split across the CPUs: full-resolution maps of a
+5184×3456 photo are 18 megapixels.
 """
 
+from concurrent.futures import ThreadPoolExecutor
+import os
+
 from flower_seg_ros.core.validation import check_score_map
+import numba
 import numpy as np
 
 
@@ -30,23 +36,54 @@ def softmax_scores(m_b, m_f):
     check_score_map(m_f, shape=m_b.shape, name='m_f')
     # The difference is taken in the inputs' own precision (float32 for network output). Two
     # finite inputs can only overflow to a correctly signed infinity, whose logistic is 0 or 1.
-    dtype = np.result_type(m_b.dtype, m_f.dtype, np.float32)
-    with np.errstate(over='ignore'):
-        diff = np.subtract(m_f, m_b, dtype=dtype)
-        if dtype != np.float32:
-            diff = diff.astype(np.float32)
-    return _logistic(-diff), _logistic(diff)
+    if m_b.dtype not in (np.float32, np.float64) or m_f.dtype != m_b.dtype:
+        dtype = np.result_type(m_b.dtype, m_f.dtype, np.float32)
+        m_b, m_f = m_b.astype(dtype, copy=False), m_f.astype(dtype, copy=False)
+    bg = np.empty(m_b.shape, np.float32)
+    fg = np.empty(m_b.shape, np.float32)
+    height = m_b.shape[0]
+    chunks = min(_threads(), max(1, m_b.size // _PIXELS_PER_THREAD))
+    if chunks == 1:
+        _softmax_rows(m_b, m_f, bg, fg, 0, height)
+    else:
+        bounds = np.linspace(0, height, chunks + 1).astype(np.int64)
+        with ThreadPoolExecutor(chunks) as pool:
+            list(pool.map(lambda c: _softmax_rows(m_b, m_f, bg, fg, bounds[c], bounds[c + 1]),
+                          range(chunks)))
+    return bg, fg
 
 
-def _logistic(x):
-    """Return float32 ``1 / (1 + exp(-x))`` for a float32 array ``x``.
+#: Below this many pixels per thread the maps are normalised on the calling thread.
+_PIXELS_PER_THREAD = 1 << 18
 
-    ``exp(-x)`` overflows to inf for very negative ``x``; ``1 / (1 + inf)`` is then the
-    correct limit 0, so the overflow is harmless and silenced (as is underflow to 0).
-    Several times faster than ``scipy.special.expit`` on float32 maps.
+
+def _threads():
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:
+        return max(1, os.cpu_count() or 1)
+
+
+@numba.njit(cache=True, nogil=True, fastmath={'nsz', 'arcp', 'contract'})
+def _softmax_rows(m_b, m_f, bg, fg, start, stop):
+    """Write the two-class softmax of rows ``start:stop`` into ``bg`` and ``fg`` (float32).
+
+    With ``d = m_f - m_b``: for ``d >= 0``, ``e = exp(-d)`` (at most 1, never overflows),
+    ``fg = 1 / (1 + e)`` and ``bg = e * fg``; for ``d < 0`` the same with the roles swapped.
+    One ``exp`` per pixel, and the smaller probability is a product, not ``1 - p``, so a
+    tiny probability stays as it is.
     """
-    with np.errstate(over='ignore', under='ignore'):
-        e = np.exp(-x)
-    e += 1.0
-    np.reciprocal(e, out=e)
-    return e
+    one = np.float32(1.0)
+    for y in range(start, stop):
+        for x in range(m_b.shape[1]):
+            d = np.float32(m_f[y, x] - m_b[y, x])
+            if d >= 0:
+                e = np.exp(-d)
+                big = one / (one + e)
+                fg[y, x] = big
+                bg[y, x] = e * big
+            else:
+                e = np.exp(d)
+                big = one / (one + e)
+                bg[y, x] = big
+                fg[y, x] = e * big

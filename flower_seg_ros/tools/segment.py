@@ -13,6 +13,7 @@ frames are segmented instead, here or with ``--ray`` on a Ray cluster: see
 :mod:`flower_seg_ros.tools.segment_bags`.
 """
 
+from concurrent.futures import ThreadPoolExecutor
 import csv
 from pathlib import Path
 import statistics
@@ -299,14 +300,25 @@ def run(args):
         except ValueError as error:       # ModelFileError is a ValueError
             print(f'flower-seg segment: {error}', file=sys.stderr)
             return 2
-    bar = tqdm(list(zip(files, output_stems(files))), desc='segment', unit='image',
-               file=sys.stderr, disable=args.no_progress)
+    jobs = list(zip(files, output_stems(files)))
+    bar = tqdm(jobs, desc='segment', unit='image', file=sys.stderr, disable=args.no_progress)
     timed = []
-    for path, stem in bar:
+
+    def read(path):
+        start = time.perf_counter()
+        return load_image(path), time.perf_counter() - start
+
+    # The next photo is decoded on a thread while this one is segmented: decoding releases
+    # the GIL and fills the core the single-threaded stages (the CRF) leave idle.
+    reader = ThreadPoolExecutor(1)
+    reads = [reader.submit(read, jobs[0][0])] if jobs else []
+    loop_start = time.perf_counter()
+    for index, (path, stem) in enumerate(bar):
+        if index + 1 < len(jobs):
+            reads.append(reader.submit(read, jobs[index + 1][0]))
         try:
-            start = time.perf_counter()
-            image = load_image(path)
-            read_s = time.perf_counter() - start
+            image, read_s = reads[index].result()
+            reads[index] = None
             start = time.perf_counter()
             result = segmenter.segment(image)
             seconds = time.perf_counter() - start
@@ -335,10 +347,14 @@ def run(args):
             tqdm.write(f'flower-seg segment: skipping {path}: {message}', file=sys.stderr)
             rows.append({'file': str(path), 'status': 'error', 'error': message})
     bar.close()
+    reader.shutdown()
     if timed:
         medians = ', '.join(f'{group} {statistics.median(t[group] for t in timed):.2f} s'
                             for group in timed[0])
         print(f'median seconds over {len(timed)} image(s): {medians}', file=sys.stderr)
+        wall = (time.perf_counter() - loop_start) / len(jobs)
+        print(f'wall time per image: {wall:.2f} s over {len(jobs)} image(s) (reading the next '
+              'image overlaps segmenting this one)', file=sys.stderr)
     csv_path = out_dir / 'counts.csv'
     with open(csv_path, 'w', newline='') as stream:
         writer = csv.DictWriter(stream, fieldnames=CSV_FIELDS, restval='')
