@@ -176,27 +176,6 @@ def test_rgr_then_densecrf_runs_on_the_rgr_vote(scene):
         assert timings[stage] >= 0.0, stage
 
 
-def test_rgr_hands_its_vote_to_the_crf_at_its_working_resolution(scene):
-    # RGR at half resolution gives the CRF its half-resolution vote (no full-size copy in
-    # between): without kernels the CRF at the same scale returns that vote, resized to the
-    # image as refine_rgr resizes it; the spread is refine_rgr's.
-    image, truth = scene
-    score = coarse_score(truth, 'blurred')
-    bare = DenseCRFParams(gaussian_compat=0.0, bilateral_compat=0.0, work_scale=0.5)
-    params = RGRDenseCRFParams(rgr=RGRParams(n_sets=3, work_scale=0.5), densecrf=bare)
-    plain = refine_rgr_densecrf(image, score, params)
-    voted = refine_rgr(image, score, params.rgr)
-    assert plain.mean_vote.shape == plain.spread.shape == truth.shape
-    np.testing.assert_array_equal(plain.spread, voted.spread)
-    np.testing.assert_allclose(plain.mean_vote, np.clip(voted.mean_vote, 1e-5, 1 - 1e-5),
-                               atol=1e-4)
-    # With the CRF at a quarter, the vote is shrunk from RGR's half-size maps.
-    quarter = dataclasses.replace(params, densecrf=dataclasses.replace(bare, work_scale=0.25))
-    result = refine_rgr_densecrf(image, score, quarter)
-    assert result.mask.shape == truth.shape
-    assert iou(result.mask, voted.mask) > 0.8
-
-
 @pytest.mark.parametrize('method', METHODS)
 def test_every_method_gives_a_full_result(scene, method):
     image, truth = scene

@@ -127,27 +127,23 @@ def crf_marginal(image, fg_prob, bg_prob, params, timings=None):
     """Return the CRF's flower marginal ``Q_fg`` (float32, image size); no validation.
 
     ``fg_prob`` and ``bg_prob`` are the per-pixel label probabilities the unary is made
-    from (``-log(clip(p))``, pydensecrf's ``unary_from_softmax``), at the image's size or any
-    other (they are resized to the CRF's working size); ``timings`` (a dict)
+    from (``-log(clip(p))``, pydensecrf's ``unary_from_softmax``); ``timings`` (a dict)
     receives seconds for ``resize``, ``unary``, ``pairwise`` (building the lattices) and
     ``inference``.
     """
     densecrf, utils = _pydensecrf()
     start = time.perf_counter()
-    height, width = image.shape[:2]
+    height, width = fg_prob.shape
     scale = params.work_scale
-    size = (width, height)
     if scale != 1.0:
         size = (max(1, int(math.floor(width * scale + 0.5))),
                 max(1, int(math.floor(height * scale + 0.5))))
         image = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
-    resize_probs = fg_prob.shape != (size[1], size[0])
-    if resize_probs:
-        # INTER_AREA averages and INTER_LINEAR interpolates: the probabilities stay in [0, 1].
-        method = cv2.INTER_AREA if fg_prob.shape[1] > size[0] else cv2.INTER_LINEAR
-        fg_prob = cv2.resize(np.asarray(fg_prob, np.float32), size, interpolation=method)
-        bg_prob = cv2.resize(np.asarray(bg_prob, np.float32), size, interpolation=method)
-    if scale != 1.0 or resize_probs:
+        # INTER_AREA averages, so the probabilities stay in [0, 1].
+        fg_prob = cv2.resize(np.asarray(fg_prob, np.float32), size,
+                             interpolation=cv2.INTER_AREA)
+        bg_prob = cv2.resize(np.asarray(bg_prob, np.float32), size,
+                             interpolation=cv2.INTER_AREA)
         start = _lap(timings, 'resize', start)
     work_h, work_w = fg_prob.shape
     probs = np.stack([np.asarray(bg_prob, np.float32), np.asarray(fg_prob, np.float32)])

@@ -19,8 +19,7 @@ import time
 from flower_seg_ros.core.refinement.densecrf import (
     crf_marginal, DenseCRFParams, refine_densecrf)
 from flower_seg_ros.core.refinement.result import RefinementResult
-from flower_seg_ros.core.refinement.rgr import (
-    refine_rgr, refine_rgr_at_work_scale, resize_result, RGRParams)
+from flower_seg_ros.core.refinement.rgr import refine_rgr, RGRParams
 from flower_seg_ros.core.validation import (
     check_open_interval, check_rgb_image, check_score_map)
 import numpy as np
@@ -117,21 +116,16 @@ def refine_rgr_densecrf(image, fg_score, params=RGRDenseCRFParams(), timings=Non
     """
     if not isinstance(params, RGRDenseCRFParams):
         raise ValueError(f'params: expected RGRDenseCRFParams, got {type(params).__name__}')
-    # RGR's vote goes to the CRF at RGR's working resolution: the CRF resizes it to its own
-    # directly, instead of from a full-resolution copy (18 megapixels for a 5184x3456 photo).
-    voted = refine_rgr_at_work_scale(image, fg_score, params.rgr, timings=timings)
+    voted = refine_rgr(image, fg_score, params.rgr, timings=timings)
     vote = np.clip(voted.mean_vote, 0.0, 1.0)
     crf_timings = None if timings is None else {}
     q_fg = crf_marginal(np.ascontiguousarray(image), vote, 1.0 - vote, params.densecrf,
                         crf_timings)
-    spread = voted.spread
-    if spread.shape != q_fg.shape:
-        spread = resize_result(voted, q_fg.shape, timings).spread
     if timings is not None:
         for stage, seconds in crf_timings.items():
             timings['crf_' + stage] = timings.get('crf_' + stage, 0.0) + seconds
     return RefinementResult(mask=q_fg > params.densecrf.threshold, mean_vote=q_fg,
-                            spread=spread, method='rgr+densecrf')
+                            spread=voted.spread, method='rgr+densecrf')
 
 
 def refine(image, fg_score, method='rgr', params=None, bg_score=None, timings=None):

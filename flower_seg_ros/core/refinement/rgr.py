@@ -130,43 +130,6 @@ def refine_rgr(image, fg_score, params=RGRParams(), timings=None):
     check_rgb_image(image, 'image')
     check_score_map(fg_score, shape=image.shape, name='fg_score', unit_interval=True)
     _check_params(params)
-    result = _refine_at_work_scale(image, fg_score, params, timings)
-    if params.work_scale == 1.0:
-        return result
-    return resize_result(result, fg_score.shape, timings)
-
-
-def refine_rgr_at_work_scale(image, fg_score, params=RGRParams(), timings=None):
-    """Run :func:`refine_rgr` but return its result at the working resolution.
-
-    With ``params.work_scale < 1`` the ``mask``, ``mean_vote`` and ``spread`` are those of
-    the resized image, before :func:`refine_rgr` resizes them back (:func:`resize_result`
-    does that); at 1 this is :func:`refine_rgr`. For a next step that runs at a reduced
-    resolution too: it need not have full-resolution maps made and shrunk again. Same
-    arguments and errors as :func:`refine_rgr`.
-    """
-    check_rgb_image(image, 'image')
-    check_score_map(fg_score, shape=image.shape, name='fg_score', unit_interval=True)
-    _check_params(params)
-    return _refine_at_work_scale(image, fg_score, params, timings)
-
-
-def resize_result(result, shape, timings=None):
-    """Resize a working-resolution :class:`RGRResult` to ``shape`` (H, W), as refine_rgr.
-
-    ``mean_vote`` and ``spread`` are resized bilinearly and ``mask = mean_vote > 0.5``;
-    ``timings`` gets the seconds under ``resize``.
-    """
-    clock = _Clock(timings)
-    height, width = shape
-    mean_vote = cv2.resize(result.mean_vote, (width, height), interpolation=cv2.INTER_LINEAR)
-    spread = cv2.resize(result.spread, (width, height), interpolation=cv2.INTER_LINEAR)
-    clock('resize')
-    return RGRResult(mask=mean_vote > 0.5, mean_vote=mean_vote, spread=spread)
-
-
-def _refine_at_work_scale(image, fg_score, params, timings):
-    """RGR on the image resized by ``params.work_scale``; the result at that size."""
     warm_up()
     image = np.ascontiguousarray(image)
     fg_score = _as_score(fg_score)
@@ -180,8 +143,13 @@ def _refine_at_work_scale(image, fg_score, params, timings):
     # INTER_AREA averages, so the scores stay in [0, 1].
     small_score = _as_score(cv2.resize(fg_score, size, interpolation=cv2.INTER_AREA))
     clock('resize')
-    return _refine(small_image, small_score, params, timings,
-                   _Radii.scaled(params, params.work_scale))
+    small = _refine(small_image, small_score, params, timings,
+                    _Radii.scaled(params, params.work_scale))
+    clock = _Clock(timings)
+    mean_vote = cv2.resize(small.mean_vote, (width, height), interpolation=cv2.INTER_LINEAR)
+    spread = cv2.resize(small.spread, (width, height), interpolation=cv2.INTER_LINEAR)
+    clock('resize')
+    return RGRResult(mask=mean_vote > 0.5, mean_vote=mean_vote, spread=spread)
 
 
 class _Clock:
