@@ -515,9 +515,11 @@ def freeze_for_cpu(model, portrait_shape):
         warnings.simplefilter('ignore', DeprecationWarning)
         traced = torch.jit.trace(model.eval(), example, check_trace=False)
         frozen = torch.jit.optimize_for_inference(torch.jit.freeze(traced))
-        # The first calls of a frozen graph profile and specialise it: make them here.
-        for _ in range(2):
-            frozen(example)
+        # The first calls of a frozen graph profile and specialise it for their batch size,
+        # and oneDNN prepares its kernels per shape: make them here for every batch size the
+        # scorer sends (a frame's last batch is smaller), so that no frame pays for them.
+        for size in (CPU_FROZEN_BATCH,) + tuple(range(1, CPU_FROZEN_BATCH + 1)):
+            frozen(example.expand(size, -1, -1, -1).contiguous())
     return frozen
 
 
