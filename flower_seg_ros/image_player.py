@@ -178,6 +178,12 @@ def main(args=None, interrupts=None):
         if rclpy.ok():
             print(f'[image_player] error: {error}', file=sys.stderr)
             code = 1
+    except Exception:
+        # A stop while starting (launch stopping the player because the segmenter failed): the
+        # signal shuts the ROS context down, and creating the node on it then fails. That is
+        # part of stopping, not an error.
+        if rclpy.ok():
+            raise
     finally:
         interrupts.closing()
         if node is not None:

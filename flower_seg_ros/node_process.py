@@ -9,7 +9,8 @@
 * :func:`segmenter` and :func:`image_player`: the console scripts. They install
   :class:`InterruptOnce` before importing the node modules (rclpy, torch, OpenCV: seconds), so a
   Ctrl-C during those imports (launch stopping a player whose segmenter failed at once) ends
-  the process with status 0 instead of a ``KeyboardInterrupt`` traceback.
+  the process with status 0 instead of a ``KeyboardInterrupt`` traceback, as does a Ctrl-C
+  that arrives while the node is already stopping.
 
 This module imports nothing heavy at the top.
 """
@@ -84,7 +85,13 @@ def _run(module_name):
         module = importlib.import_module(module_name)
     except KeyboardInterrupt:
         return 0   # stopped before it started: nothing to clean up
-    return module.main(interrupts=interrupts)
+    try:
+        return module.main(interrupts=interrupts)
+    except KeyboardInterrupt:
+        # The first Ctrl-C can reach Python after the node already stopped for another reason
+        # (rclpy's own handler shut the context down first, and the start-up failed on it):
+        # it then lands in the clean-up. The process is stopping either way: no traceback.
+        return 0
 
 
 def segmenter():

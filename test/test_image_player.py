@@ -66,3 +66,37 @@ def test_player_refuses_a_missing_folder(tmp_path):
         env=rh.ros_env(DOMAIN_ID), capture_output=True, text=True, timeout=30)
     assert result.returncode == 1
     assert 'path' in result.stderr and 'Traceback' not in result.stderr
+
+
+def test_player_stopped_while_starting_exits_cleanly(tmp_path):
+    # What launch does when the segmenter fails at once: the SIGINT shuts the ROS context down
+    # (rclpy's handler) while the player is still creating its node, which then fails on the
+    # dead context. That is a stop, not an error: status 0 and no traceback.
+    script = (
+        'import sys, rclpy\n'
+        'from flower_seg_ros import image_player\n'
+        'class StoppedWhileStarting(image_player.ImagePlayer):\n'
+        '    def __init__(self):\n'
+        '        rclpy.try_shutdown()\n'
+        '        super().__init__()\n'
+        'image_player.ImagePlayer = StoppedWhileStarting\n'
+        f'sys.exit(image_player.main(["--ros-args", "-p", "path:={tmp_path}"]))\n')
+    result = subprocess.run([sys.executable, '-c', script], env=rh.ros_env(DOMAIN_ID),
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    assert 'Traceback' not in result.stderr and 'error' not in result.stderr, result.stderr
+
+
+def test_a_late_ctrl_c_during_clean_up_exits_cleanly():
+    # The first Ctrl-C may reach Python only once the node is already cleaning up: the
+    # console scripts end with status 0 and no traceback then too.
+    script = (
+        'import sys, types\n'
+        'from flower_seg_ros import node_process\n'
+        'def main(interrupts):\n'
+        '    raise KeyboardInterrupt\n'
+        'sys.modules["late_interrupt"] = types.SimpleNamespace(main=main)\n'
+        'sys.exit(node_process._run("late_interrupt"))\n')
+    result = subprocess.run([sys.executable, '-c', script], capture_output=True, text=True,
+                            timeout=60)
+    assert result.returncode == 0 and 'Traceback' not in result.stderr, result.stderr
