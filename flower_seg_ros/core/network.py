@@ -491,7 +491,8 @@ def normalise_batch(portraits, device='cpu'):
 
 
 #: Portraits per network call on the CPU with the frozen network: smaller batches keep the
-#: activations in cache (``flower-seg bench`` times the batch sizes; 4 was fastest on 2 cores).
+#: activations in cache (the 15 portraits of a 2704x1520 frame took 0.61, 0.62, 0.70 and 0.76 s
+#: in batches of 3, 4, 5 and 8 on 2 cores).
 CPU_FROZEN_BATCH = 4
 
 

@@ -64,6 +64,7 @@ def run(args):
     from flower_seg_ros.core import annotations
     from flower_seg_ros.core.refinement.rgr import warm_up
     from flower_seg_ros.core.refinement.seeded import REFINE_SETS, WORK_PIXELS
+    import numpy as np
 
     photos = annotations.list_photos(folder)
     if not photos:
@@ -82,8 +83,17 @@ def run(args):
     except ValueError as error:  # ModelFileError, bad --scale / --tau0
         server.server_close()
         return _fail(str(error))
-    # Load (or compile) RGR's kernels while the user opens the page.
-    threading.Thread(target=warm_up, name='rgr-warm-up', daemon=True).start()
+
+    def warm_up_all():
+        # Load (or compile) RGR's kernels, and freeze the CPU network for the portrait size,
+        # while the user opens the page, so that the first photo is scored at full speed.
+        warm_up()
+        try:
+            segmenter.score(np.zeros((64, 64, 3), np.uint8))
+        except Exception:  # noqa: B902 - the first real photo reports any error itself
+            pass
+
+    threading.Thread(target=warm_up_all, name='warm-up', daemon=True).start()
     server.workspace = Workspace(
         folder, segmenter, display_side=args.display_side or DISPLAY_SIDE,
         work_pixels=WORK_PIXELS if args.work_megapixels is None else args.work_megapixels * 1e6,
