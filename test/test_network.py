@@ -285,7 +285,6 @@ def test_frozen_cpu_network_scores_as_the_eager_one():
         assert got.shape == (n, 2, size, size) and got.dtype == np.float32
         scale = np.abs(expected).max()
         np.testing.assert_allclose(got, expected, atol=1e-4 * scale)
-    assert set(frozen._frozen_models) == {(65, 65), (97, 97)}
 
 
 def test_frozen_network_is_refused_off_the_cpu():

@@ -42,7 +42,7 @@ def softmax_scores(m_b, m_f):
     bg = np.empty(m_b.shape, np.float32)
     fg = np.empty(m_b.shape, np.float32)
     height = m_b.shape[0]
-    chunks = min(_threads(), max(1, m_b.size // _PIXELS_PER_THREAD))
+    chunks = min(os.cpu_count() or 1, max(1, m_b.size // _PIXELS_PER_THREAD))
     if chunks == 1:
         _softmax_rows(m_b, m_f, bg, fg, 0, height)
     else:
@@ -53,15 +53,9 @@ def softmax_scores(m_b, m_f):
     return bg, fg
 
 
-#: Below this many pixels per thread the maps are normalised on the calling thread.
+#: Below this many pixels per thread the maps are normalised on the calling thread. As
+#: RGR's sets, the rows are split over ``os.cpu_count()`` threads at most.
 _PIXELS_PER_THREAD = 1 << 18
-
-
-def _threads():
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:
-        return max(1, os.cpu_count() or 1)
 
 
 @numba.njit(cache=True, nogil=True, fastmath={'nsz', 'arcp', 'contract'})
