@@ -158,6 +158,59 @@ def test_pasted_blossoms_follow_the_light_of_the_tile():
     assert means[0] < 0.8 * means[1]                # a dim tile gets a dimmer blossom
 
 
+def _pasted_means(look, seeds=range(6)):
+    cut = training.Cutout(np.full((15, 15, 3), 230, np.uint8), np.ones((15, 15), np.float32))
+    tile = np.full((80, 80, 3), 120, np.uint8)
+    means, clipped = [], []
+    for seed in seeds:
+        canvas = tile.astype(np.float32) / 255.0
+        mask = np.zeros((80, 80), np.uint8)
+        assert compositing.paste(canvas, mask, cut, (40, 40), 15.0, 0.0,
+                                 compositing.tile_statistics(tile), np.random.default_rng(seed),
+                                 look=look)
+        means.append(canvas[mask > 0].mean())
+        clipped.append(np.mean(canvas[mask > 0] >= 0.999))
+    return float(np.mean(means)), float(np.mean(clipped))
+
+
+def test_sunlit_blossoms_are_brighter_and_clip_backlit_ones_are_dimmer():
+    diffuse, diffuse_clipped = _pasted_means('diffuse')
+    sunlit, sunlit_clipped = _pasted_means('sunlit')
+    backlit, _ = _pasted_means('backlit')
+    assert backlit < diffuse < sunlit
+    assert diffuse_clipped < 0.05 < sunlit_clipped        # the sun's highlights clip to white
+    with pytest.raises(ValueError, match='look'):
+        _pasted_means('noon')
+
+
+def test_sky_clusters_put_blossoms_in_front_of_the_sky():
+    tile = _canopy_and_sky()
+    cut = training.Cutout(np.full((21, 21, 3), 245, np.uint8), np.ones((21, 21), np.float32))
+    in_sky = total = 0
+    for seed in range(20):
+        _, mask = training.composite_blossoms(tile, [cut], np.random.default_rng(seed),
+                                              diameter=(8.0, 12.0), sky_clusters=1.0,
+                                              looks=(0.0, 1.0, 0.0))
+        in_sky += int(mask[:, 90:].sum())
+        total += int(mask.sum())
+    assert total > 0 and in_sky / total > 0.6
+    with pytest.raises(ValueError, match='looks'):
+        training.composite_blossoms(tile, [cut], np.random.default_rng(0), looks=(1.0, 0.0))
+    with pytest.raises(ValueError, match='sky_clusters'):
+        training.composite_blossoms(tile, [cut], np.random.default_rng(0), sky_clusters=2.0)
+
+
+def test_sunlit_flowers_brighten_only_the_flowers_and_never_overflow():
+    from flower_seg_ros.core.training.augmentation import sunlit_flowers
+    img = np.full((40, 40, 3), 0.7, np.float32)
+    mask = np.zeros((40, 40), bool)
+    mask[10:30, 10:30] = True
+    out = sunlit_flowers(img, mask, np.random.default_rng(0))
+    assert out.max() <= 1.0
+    assert out[15:25, 15:25, 0].min() > 0.79                 # the petals, brighter
+    np.testing.assert_array_equal(out[:5], img[:5])         # the rest untouched
+
+
 def test_replace_background_takes_the_region_from_the_real_tile():
     image = np.zeros((40, 40, 3), np.uint8)
     background = np.full((40, 40, 3), 200, np.uint8)
@@ -267,7 +320,7 @@ def test_mixed_batches_hold_rendered_negative_and_composite_portraits():
     assert all(y[k].sum() > 0 for k in (4, 5))        # blossoms pasted on real tiles
     for k in (6, 7):                                  # partly labelled: polygon or ignored
         assert set(torch.unique(y[k]).tolist()) == {1, training.IGNORE}
-        assert (y[k] == 1).sum() == 100
+        assert 0 < (y[k] == 1).sum() <= 100           # the crop holds its centre pixel
     x2, y2 = batch_fn(3)
     assert torch.equal(x, x2) and torch.equal(y, y2)  # replayable per step
     only = training.mixed_batches(bank, index, 4, 0, None, [], size=48)

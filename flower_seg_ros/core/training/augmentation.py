@@ -3,7 +3,8 @@
 Two parts, applied in this order by :func:`augment_photometric`:
 
 1. **Flower and sky looks** written here, because no library knows which pixels are flowers:
-   a pink/cream (often dimmer) tint inside the flower mask and an overcast look (colours
+   a pink/cream (often dimmer) tint inside the flower mask, sunlit flowers (brighter than
+   anything else, the highlights clipping to white, warmer) and an overcast look (colours
    washed out, blacks lifted). The AppleA training scenes hold bright white flowers in
    sunlight; the tint and the overcast look show the network pink and dimmer flowers under a
    grey sky (Table 3 puts the peach blossoms at V 50 %, S 21 %).
@@ -59,6 +60,18 @@ def tint_flowers(img, flower_mask, rng):
     return img * (1.0 - alpha + alpha * tint)
 
 
+def sunlit_flowers(img, flower_mask, rng):
+    """Light the flowers of a float RGB image by the sun: 15-60 % brighter, warmer, clipped.
+
+    The one real blossoming tree of the training data was photographed overcast; orchards in
+    the sun show petals whose highlights clip to flat white.
+    """
+    gain = rng.uniform(1.15, 1.6) * np.array(
+        [1.0, rng.uniform(0.96, 1.0), rng.uniform(0.85, 0.97)], np.float32)
+    alpha = cv2.GaussianBlur(flower_mask.astype(np.float32), (5, 5), 1.0)[..., None]
+    return np.minimum(img * (1.0 - alpha + alpha * gain), 1.0)
+
+
 def overcast(img, rng):
     """Wash out the colours of a float RGB image and lift its blacks (a grey sky's light)."""
     grey = img.mean(axis=2, keepdims=True)
@@ -67,17 +80,24 @@ def overcast(img, rng):
     return lift + (1.0 - lift) * img
 
 
-def augment_photometric(image, flower_mask, rng, flower_tint=0.5, overcast_p=0.3):
+def augment_photometric(image, flower_mask, rng, flower_tint=0.5, overcast_p=0.3,
+                        sunlit_p=0.0):
     """Return a photometrically augmented copy of a uint8 RGB portrait.
 
     ``flower_mask`` (bool, or None) marks the flower pixels the tint may change, with
-    probability ``flower_tint``; the overcast look applies with probability ``overcast_p``;
-    then :data:`CAMERA`. The labels of the portrait stay valid: nothing moves.
+    probability ``flower_tint``, and that the sun lights (:func:`sunlit_flowers`) with
+    probability ``sunlit_p``; the overcast look applies with probability ``overcast_p``
+    (never to a sunlit portrait); then :data:`CAMERA`. The labels of the portrait stay
+    valid: nothing moves.
     """
     img = image.astype(np.float32) * (1.0 / 255.0)
-    if flower_mask is not None and rng.random() < flower_tint and flower_mask.any():
+    has_flowers = flower_mask is not None and flower_mask.any()
+    if has_flowers and rng.random() < flower_tint:
         img = tint_flowers(img, flower_mask, rng)
-    if rng.random() < overcast_p:
+    sunlit = has_flowers and sunlit_p > 0.0 and rng.random() < sunlit_p
+    if sunlit:
+        img = sunlit_flowers(img, flower_mask, rng)
+    if not sunlit and rng.random() < overcast_p:
         img = overcast(img, rng)
     out = np.clip(img * 255.0 + 0.5, 0, 255).astype(np.uint8)
     CAMERA.set_random_seed(int(rng.integers(0, 2 ** 31 - 1)))

@@ -55,7 +55,8 @@ def mixed_batches(bank, index, batch_size, seed, negatives, cutout_sets, miner=N
                   mix=(0.5, 0.25, 0.25, 0.0), augment=True, scales=SCALES, size=PORTRAIT_SIZE,
                   phase_id=2, real_background=0.3, background_classes=(), crop_scales=(0.35, 1.6),
                   diameter=(8.0, 60.0), labelled=None, labelled_scales=(0.7, 1.4),
-                  labelled_anywhere=0.0, distractors=0.0):
+                  labelled_anywhere=0.0, distractors=0.0, looks=(1.0, 0.0, 0.0),
+                  sky_clusters=0.0, sunlit=0.0):
     """``batch_fn`` mixing rendered portraits, real negatives, composites and real blossoms.
 
     Each batch holds, in proportions ``mix`` (four shares, rounded, rendered portraits taking
@@ -74,6 +75,11 @@ def mixed_batches(bank, index, batch_size, seed, negatives, cutout_sets, miner=N
       scale in ``labelled_scales``; a ``labelled_anywhere`` share of them is centred on any
       labelled pixel instead (blossom or background), so a fully labelled photograph's soil,
       sky and posts are seen too.
+
+    The composites' clusters are lit as ``looks`` and put against the sky as ``sky_clusters``
+    say (:func:`composite_blossoms`); with probability ``sunlit`` the flowers of a crop are lit
+    by the sun in the photometric augmentation
+    (:func:`~flower_seg_ros.core.training.augmentation.sunlit_flowers`).
 
     With probability ``distractors`` a rendered portrait, negative or composite also gets
     flower look-alikes of real orchards painted onto its background
@@ -147,7 +153,8 @@ def mixed_batches(bank, index, batch_size, seed, negatives, cutout_sets, miner=N
         for _ in range(n_comp):
             tile, _ = tile_crop(rng, False)
             cutouts = cutout_sets[int(rng.integers(len(cutout_sets)))]
-            img, tgt = composite_blossoms(tile, cutouts, rng, diameter=diameter)
+            img, tgt = composite_blossoms(tile, cutouts, rng, diameter=diameter, looks=looks,
+                                          sky_clusters=sky_clusters)
             images.append(img)
             targets.append(tgt)
         for _ in range(n_lab):
@@ -169,7 +176,7 @@ def mixed_batches(bank, index, batch_size, seed, negatives, cutout_sets, miner=N
                     texture = tile_crop(rng, False)[0] if n_neg else None
                     images[b] = add_distractors(images[b], targets[b], rng, texture=texture)
         if augment:
-            images = [augment_photometric(img, tgt == 1, rng)
+            images = [augment_photometric(img, tgt == 1, rng, sunlit_p=sunlit)
                       for img, tgt in zip(images, targets)]
         return to_batch(images, targets)
     return batch_fn

@@ -12,7 +12,12 @@ are made to belong to the tile rather than to our renderer:
   vehicle cameras at 1-6 m), each blossom within ±20 % of it, at a random rotation;
 * **light**: the blossom's bright part is set to the tile's white point, dimmed by the shade
   around it and at random; its white balance follows the tile's channel means, weakly
-  (:func:`tile_statistics`);
+  (:func:`tile_statistics`). A share of the clusters is lit by the sun instead
+  (:data:`LOOKS`): brighter than the tile's white point so that the highlights clip, warmer,
+  often crossed by the hard edge of a leaf's shadow; another share is backlit: dim petals
+  with a bright rim, as blossoms look against a bright sky;
+* **against the sky**: a share of the clusters is centred on sky-like pixels
+  (``sky_clusters``), because real blossoms stand in front of sky gaps, nets and rows behind;
 * **camera**: blurred to the tile's sharpness, given the tile's noise level, soft alpha edges.
 
 :func:`replace_background` puts real pixels into the sky and ground of a rendered portrait
@@ -24,6 +29,8 @@ import numpy as np
 
 #: Fraction of the blossoms placed anywhere, sky included (the rest go onto canopy pixels).
 ANYWHERE_FRACTION = 0.15
+#: How a pasted blossom is lit: the tile's diffuse light, direct sun, or from behind.
+LOOKS = ('diffuse', 'sunlit', 'backlit')
 
 
 def tile_statistics(tile):
@@ -77,13 +84,18 @@ def _fit_cutout(cutout, diameter, angle):
     return rgb, np.clip(alpha, 0.0, 1.0)
 
 
-def paste(canvas, mask, cutout, center, diameter, angle, light, rng):
+def paste(canvas, mask, cutout, center, diameter, angle, light, rng, look='diffuse'):
     """Paste ``cutout`` into the float RGB ``canvas`` at ``center`` (y, x); mark ``mask``.
 
-    ``light`` is :func:`tile_statistics` of the background; the blossom's brightness follows
-    the background's mean luma around ``center``. Pixels where the pasted alpha exceeds 0.5
+    ``light`` is :func:`tile_statistics` of the background; with the ``'diffuse'`` look the
+    blossom's brightness follows the background's mean luma around ``center``; ``'sunlit'``
+    sets its bright part at or above full scale (the highlights clip), warms it
+    and, half the time, darkens one side of a straight shadow edge across it; ``'backlit'``
+    dims it to 35-60 % and brightens its rim. Pixels where the pasted alpha exceeds 0.5
     become flower in ``mask`` (uint8). Returns False when nothing landed inside the canvas.
     """
+    if look not in LOOKS:
+        raise ValueError(f'look: expected one of {LOOKS}, got {look!r}')
     rgb, alpha = _fit_cutout(cutout, diameter, angle)
     side = alpha.shape[0]
     H, W = mask.shape
@@ -107,10 +119,25 @@ def paste(canvas, mask, cutout, center, diameter, angle, light, rng):
     opaque = alpha > 0.5
     luma = rgb @ np.array([0.299, 0.587, 0.114], np.float32)
     bright = float(np.percentile(luma[opaque], 90)) if opaque.any() else 0.9
-    target = 0.92 * exposure * shade * rng.uniform(0.6, 1.05)
-    brightness = np.clip(target / max(bright, 1e-3), 0.5, 2.5)
+    if look == 'sunlit':
+        # in direct sun white petals are the brightest thing in view: they reach the
+        # sensor's ceiling whatever the exposure of the rest
+        target = rng.uniform(1.0, 1.35)
+    elif look == 'backlit':
+        target = 0.92 * exposure * rng.uniform(0.35, 0.6)
+    else:
+        target = 0.92 * exposure * shade * rng.uniform(0.6, 1.05)
+    brightness = np.clip(target / max(bright, 1e-3), 0.3, 3.0)
     gain = np.clip(light['channel_gain'] ** 0.15, 0.93, 1.07)
     rgb = rgb * (brightness * gain)
+    if look == 'sunlit':
+        # sunlight is warmer than the sky's light; a leaf's shadow has a hard edge
+        rgb = rgb * np.array([1.0, rng.uniform(0.95, 1.0), rng.uniform(0.82, 0.96)], np.float32)
+        if rng.random() < 0.5:
+            rgb = rgb * _shadow_edge(rgb.shape[:2], rng)[..., None]
+    elif look == 'backlit':
+        rim = np.clip(alpha - cv2.erode(alpha, np.ones((3, 3), np.uint8)), 0.0, 1.0)
+        rgb = rgb + rng.uniform(0.2, 0.5) * rim[..., None]
     # Camera: the tile's sharpness and noise.
     sigma = rng.uniform(0.3, 0.9) * (1.6 if light['sharpness'] < 60.0 else 1.0)
     rgb = cv2.GaussianBlur(rgb, (0, 0), sigma)
@@ -125,26 +152,51 @@ def paste(canvas, mask, cutout, center, diameter, angle, light, rng):
     return bool(landed.any())
 
 
+def _shadow_edge(shape, rng):
+    """Float map of ``shape``: 1 on one side of a random straight edge, 0.45-0.75 beyond."""
+    h, w = shape
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    theta = rng.uniform(0.0, 2.0 * np.pi)
+    offset = rng.uniform(-0.3, 0.3) * max(h, w)
+    d = (yy - h / 2.0) * np.sin(theta) + (xx - w / 2.0) * np.cos(theta) - offset
+    dark = rng.uniform(0.45, 0.75)
+    return dark + (1.0 - dark) * np.clip(d + 0.5, 0.0, 1.0)
+
+
 def composite_blossoms(tile, cutouts, rng, clusters=(1, 5), per_cluster=(2, 12),
-                       diameter=(8.0, 60.0)):
+                       diameter=(8.0, 60.0), looks=(1.0, 0.0, 0.0), sky_clusters=0.0):
     """Paste clusters of blossoms onto a uint8 RGB ``tile``; return ``(image, mask uint8)``.
 
     ``clusters`` and ``per_cluster`` are inclusive integer ranges, ``diameter`` the range of
     the cluster diameters in pixels (drawn log-uniformly, so small blossoms are as common as
-    large ones). ``cutouts`` is a non-empty sequence of :class:`Cutout`.
+    large ones). ``cutouts`` is a non-empty sequence of :class:`Cutout`. Each cluster is lit
+    one of the :data:`LOOKS` ways, drawn with the probabilities ``looks``; with probability
+    ``sky_clusters`` a cluster is centred on a sky-like pixel (when the tile has any).
     """
     if not len(cutouts):
         raise ValueError('cutouts: at least one blossom cut-out is needed')
+    looks = np.asarray(looks, np.float64)
+    if looks.shape != (len(LOOKS),) or looks.min() < 0 or not looks.sum() > 0:
+        raise ValueError(f'looks: expected {len(LOOKS)} non-negative probabilities, got '
+                         f'{tuple(looks)}')
+    if not 0.0 <= sky_clusters <= 1.0:
+        raise ValueError(f'sky_clusters: expected a probability in [0, 1], got {sky_clusters}')
+    looks = looks / looks.sum()
     tile = np.asarray(tile)
     H, W = tile.shape[:2]
     light = tile_statistics(tile)
     canopy = placement_map(tile)
     canopy_idx = np.flatnonzero(canopy)
+    sky_idx = np.flatnonzero(~canopy)
     canvas = tile.astype(np.float32) / 255.0
     mask = np.zeros((H, W), np.uint8)
     for _ in range(int(rng.integers(clusters[0], clusters[1] + 1))):
         d0 = float(np.exp(rng.uniform(np.log(diameter[0]), np.log(diameter[1]))))
-        if canopy_idx.size and rng.random() > ANYWHERE_FRACTION:
+        look = LOOKS[int(rng.choice(len(LOOKS), p=looks))]
+        against_sky = bool(sky_clusters) and sky_idx.size and rng.random() < sky_clusters
+        if against_sky:
+            cy, cx = divmod(int(sky_idx[rng.integers(sky_idx.size)]), W)
+        elif canopy_idx.size and rng.random() > ANYWHERE_FRACTION:
             cy, cx = divmod(int(canopy_idx[rng.integers(canopy_idx.size)]), W)
         else:
             cy, cx = int(rng.integers(H)), int(rng.integers(W))
@@ -153,7 +205,7 @@ def composite_blossoms(tile, cutouts, rng, clusters=(1, 5), per_cluster=(2, 12),
         normal = np.array([direction[1], -direction[0]])
         length = d0 * rng.uniform(1.5, 5.0)
         for _ in range(int(rng.integers(per_cluster[0], per_cluster[1] + 1))):
-            anywhere = rng.random() < ANYWHERE_FRACTION
+            anywhere = against_sky or rng.random() < ANYWHERE_FRACTION
             for _attempt in range(4):
                 t = rng.uniform(-1.0, 1.0) * length
                 y, x = np.array([cy, cx]) + t * direction + rng.normal(0, 0.3 * d0) * normal
@@ -164,7 +216,7 @@ def composite_blossoms(tile, cutouts, rng, clusters=(1, 5), per_cluster=(2, 12),
                 continue
             cut = cutouts[int(rng.integers(len(cutouts)))]
             paste(canvas, mask, cut, (y, x), d0 * rng.uniform(0.8, 1.2),
-                  rng.uniform(0.0, 360.0), light, rng)
+                  rng.uniform(0.0, 360.0), light, rng, look=look)
     image = np.clip(canvas * 255.0 + 0.5, 0, 255).astype(np.uint8)
     return image, mask
 

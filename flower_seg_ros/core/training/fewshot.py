@@ -152,7 +152,8 @@ def finetune_few_shot(samples, cfg, scale=None, minutes=0.0, check_runs=1, holdo
             size=cfg.portrait_size, real_background=cfg.real_background,
             background_classes=[SCENE_CLASSES.index('sky'), SCENE_CLASSES.index('ground')],
             labelled=labelled, labelled_anywhere=labelled_anywhere,
-            distractors=cfg.distractors)
+            distractors=cfg.distractors, looks=tuple(cfg.looks),
+            sky_clusters=cfg.sky_clusters, sunlit=cfg.sunlit)
 
     # fully labelled photographs are held out first: their F1 covers every pixel
     order = sorted(range(len(photos)), key=lambda i: photos[i].status != 'labelled')

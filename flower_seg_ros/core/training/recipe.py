@@ -102,6 +102,9 @@ class RecipeConfig:
     real_background: float = 0.3       # rendered portraits with real sky and ground pixels
     calibrate_fp: float = 0.004        # flowerless real pixels passing tau0 after calibration
     distractors: float = 0.35          # crops with real-orchard look-alikes painted in
+    looks: tuple = (0.55, 0.35, 0.10)  # composites' clusters lit diffuse, sunlit, backlit
+    sky_clusters: float = 0.2          # composites' clusters centred on sky-like pixels
+    sunlit: float = 0.2                # crops whose flowers the sun lights (augmentation)
     extra: dict = field(default_factory=dict)
 
 
@@ -236,6 +239,7 @@ def run_recipe(cfg, resume=True, final_path=None, logger=None):
             miner=miner, mix=tuple(cfg.mix), augment=cfg.augment, size=cfg.portrait_size,
             labelled=real['labelled'],
             real_background=cfg.real_background, distractors=cfg.distractors,
+            looks=tuple(cfg.looks), sky_clusters=cfg.sky_clusters, sunlit=cfg.sunlit,
             background_classes=[classes.index('sky'), classes.index('ground')])
     else:
         batch_fn = portrait_batches(fine_bank, index, cfg.batch_size, cfg.seed, cfg.augment,
