@@ -14,6 +14,7 @@ SUBCOMMANDS = {
     'segment': 'segment',
     'evaluate': 'evaluate',
     'train': 'train',
+    'adapt': 'adapt',
     'bench': 'bench',
     'bench-node': 'bench_node',
     'bench-stream': 'bench_stream',

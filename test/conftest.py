@@ -5,9 +5,12 @@ import shutil
 import subprocess
 import sys
 
+import cv2
 from flower_seg_ros.core.network import default_model_path
+import numpy as np
 import pytest
 import ros_harness as rh
+from training_harness import write
 
 
 @pytest.fixture(scope='session')
@@ -61,3 +64,38 @@ def ros2_daemon(request, ros2_install):
     rh.run_ros2(ros2_install, domain_id, ['daemon', 'start'])
     yield
     rh.run_ros2(ros2_install, domain_id, ['daemon', 'stop'])
+
+
+# The training tests' small world: layout masks, flowerless tiles, starting weights.
+
+@pytest.fixture()
+def usda_masks(tmp_path, monkeypatch):
+    """Point the rendered scenes at a few layout masks (the USDA AppleA masks stand-in)."""
+    folder = tmp_path / 'usda'
+    for i in range(2):
+        mask = np.zeros((64, 96), np.uint8)
+        cv2.circle(mask, (30 + 20 * i, 30), 10, 255, -1)
+        write(folder / f'{i}.png', mask)
+    monkeypatch.setenv('FLOWER_SEG_USDA_MASKS', str(folder))
+    return folder
+
+
+@pytest.fixture()
+def negatives(tmp_path):
+    """Three random flowerless tiles of one source, as ``real_negatives/train`` holds them."""
+    rng = np.random.default_rng(5)
+    for i in range(3):
+        write(tmp_path / 'neg' / 'orchard' / f't{i}.png',
+              rng.integers(0, 255, (80, 80, 3), dtype=np.uint8))
+    return tmp_path / 'neg'
+
+
+@pytest.fixture()
+def init_weights(tmp_path):
+    """Random two-branch weights saved as the package saves weights (the runs' start)."""
+    import torch
+
+    from flower_seg_ros.core import network
+    torch.manual_seed(0)
+    return network.save_flower_net(network.build_flower_net(pretrained_encoder=False),
+                                   tmp_path / 'init.pt', training={'recipe': 'test start'})

@@ -9,28 +9,9 @@ from flower_seg_ros.core.pipeline import FlowerSegmenter, PipelineConfig
 import numpy as np
 import pytest
 import torch
+from training_harness import photo as _photo, write as _write
 
 torch.set_num_threads(2)
-
-
-def _photo(seed, shape=(96, 128)):
-    """Return a green photograph with bright discs (blossoms) and its 0/1 mask."""
-    rng = np.random.default_rng(seed)
-    image = np.clip(np.full(shape + (3,), (40, 110, 40), np.float64)
-                    + rng.normal(0, 12, shape + (3,)), 0, 255).astype(np.uint8)
-    mask = np.zeros(shape, np.uint8)
-    for _ in range(3):
-        c = (int(rng.integers(12, shape[1] - 12)), int(rng.integers(12, shape[0] - 12)))
-        cv2.circle(image, c, 8, (245, 240, 235), -1)
-        cv2.circle(mask, c, 8, 1, -1)
-    return image, mask
-
-
-def _write(path, array):
-    path.parent.mkdir(parents=True, exist_ok=True)
-    data = array[..., ::-1] if array.ndim == 3 else array
-    assert cv2.imwrite(str(path), np.ascontiguousarray(data))
-    return path
 
 
 def _traces_from(mask):
@@ -52,34 +33,6 @@ def _annotated(root, n_full=3, n_partly=1, n_unlabelled=1):
         elif i < n_full + n_partly:
             _write(root / 'masks' / f'p{i}.traces.png', _traces_from(mask))
     return root
-
-
-@pytest.fixture()
-def usda_masks(tmp_path, monkeypatch):
-    """Point the rendered scenes at a few layout masks (the USDA AppleA masks stand-in)."""
-    folder = tmp_path / 'usda'
-    for i in range(2):
-        mask = np.zeros((64, 96), np.uint8)
-        cv2.circle(mask, (30 + 20 * i, 30), 10, 255, -1)
-        _write(folder / f'{i}.png', mask)
-    monkeypatch.setenv('FLOWER_SEG_USDA_MASKS', str(folder))
-    return folder
-
-
-@pytest.fixture()
-def negatives(tmp_path):
-    rng = np.random.default_rng(5)
-    for i in range(3):
-        _write(tmp_path / 'neg' / 'orchard' / f't{i}.png',
-               rng.integers(0, 255, (80, 80, 3), dtype=np.uint8))
-    return tmp_path / 'neg'
-
-
-@pytest.fixture()
-def init_weights(tmp_path):
-    torch.manual_seed(0)
-    return network.save_flower_net(network.build_flower_net(pretrained_encoder=False),
-                                   tmp_path / 'init.pt', training={'recipe': 'test start'})
 
 
 def _config(tmp_path, init, **changes):

@@ -14,9 +14,13 @@ Modules, in the order the data flows through them:
 * :mod:`.evaluation`, :mod:`.mining` -- measurements while training, hard-negative mining;
 * :mod:`.recipe` -- :func:`run_recipe` (pretrain, surgery, fine-tune);
 * :mod:`.fewshot` -- :func:`finetune_few_shot`: the recipe's fine-tuning continued on a
-  user's labelled photographs, with a held-out check and a model card.
+  user's labelled photographs, with a held-out check and a model card;
+* :mod:`.adaptation` -- :func:`adapt_to_orchard`: self-training on a user's unlabelled
+  photographs (pseudo-labels from the current weights), with a model card.
 """
 
+from flower_seg_ros.core.training.adaptation import (
+    ADAPT_MIX, adapt_to_orchard, AdaptConfig, PseudoLabelParams)
 from flower_seg_ros.core.training.augmentation import augment_photometric
 from flower_seg_ros.core.training.batches import (
     mixed_batches, portrait_batches, pretrain_batches)
@@ -43,7 +47,7 @@ from flower_seg_ros.core.training.sources import (
     synthetic_cutouts)
 
 __all__ = [
-    'APPLEA_NET_SHAPE', 'augment_photometric', 'calibrate_flower_bias', 'card_paths',
+    'ADAPT_MIX', 'adapt_to_orchard', 'AdaptConfig', 'PseudoLabelParams', 'APPLEA_NET_SHAPE', 'augment_photometric', 'calibrate_flower_bias', 'card_paths',
     'composite_blossoms', 'Cutout', 'default_scale_for', 'evaluate_sets', 'extract_portrait',
     'FEW_SHOT_MIX', 'few_shot_config', 'finetune_few_shot', 'FINETUNE_SEED_BASE',
     '_finetune_steps', 'fresh_head', 'fruitcount_cutouts', 'GOPRO_NET_SCALE',
