@@ -47,7 +47,8 @@ from flower_seg_ros.core.training.sources import (
     synthetic_cutouts)
 
 __all__ = [
-    'ADAPT_MIX', 'adapt_to_orchard', 'AdaptConfig', 'PseudoLabelParams', 'APPLEA_NET_SHAPE', 'augment_photometric', 'calibrate_flower_bias', 'card_paths',
+    'ADAPT_MIX', 'adapt_to_orchard', 'AdaptConfig', 'PseudoLabelParams', 'APPLEA_NET_SHAPE',
+    'augment_photometric', 'calibrate_flower_bias', 'card_paths',
     'composite_blossoms', 'Cutout', 'default_scale_for', 'evaluate_sets', 'extract_portrait',
     'FEW_SHOT_MIX', 'few_shot_config', 'finetune_few_shot', 'FINETUNE_SEED_BASE',
     '_finetune_steps', 'fresh_head', 'fruitcount_cutouts', 'GOPRO_NET_SCALE',
