@@ -6,7 +6,8 @@ from pathlib import Path
 
 import cv2
 from flower_seg_ros import image_codec
-from flower_seg_ros.tools import bag_io, segment
+from flower_seg_ros.tools import segment
+from flower_seg_ros.tools.lib import bag_io
 import numpy as np
 
 SAMPLES = Path(__file__).resolve().parents[1] / 'flower_seg_ros' / 'data' / 'samples'

@@ -6,8 +6,9 @@ import json
 
 import cv2
 from flower_seg_ros.core.datasets import parse_via, shape_mask
-from flower_seg_ros.tools import evaluate, evaluate_real, evaluate_sets
-from flower_seg_ros.tools.evaluate_real import labelled_recall, traced_confusion
+from flower_seg_ros.tools import evaluate
+from flower_seg_ros.tools.lib import evaluate_real, evaluate_sets
+from flower_seg_ros.tools.lib.evaluate_real import labelled_recall, traced_confusion
 import numpy as np
 import pytest
 
@@ -359,7 +360,7 @@ def test_evaluate_modules_import_one_way():
     import ast
     from pathlib import Path
 
-    tools = Path(evaluate.__file__).parent
+    tools = Path(evaluate.__file__).parent / 'lib'
     helpers = ('evaluate_sets', 'evaluate_report', 'evaluate_real')
     for name in helpers:
         imported = set()

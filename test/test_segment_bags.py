@@ -8,7 +8,8 @@ import argparse
 
 import bag_harness as bh
 from flower_seg_ros.core.pipeline import FlowerSegmenter
-from flower_seg_ros.tools import bag_io, segment
+from flower_seg_ros.tools import segment
+from flower_seg_ros.tools.lib import bag_io
 import numpy as np
 import pytest
 
@@ -220,7 +221,7 @@ def test_bag_options_need_topic_and_csv_of_another_run_is_kept(tmp_path, frames,
 
 @pytest.mark.parametrize('chunk_frames', [1, 2, 3, 50])
 def test_chunks_cover_every_frame_once(tmp_path, frames, chunk_frames):
-    from flower_seg_ros.tools import segment_bags
+    from flower_seg_ros.tools.lib import segment_bags
     bag = bh.record(tmp_path / 'bag', (frames * 3)[:7], storage='mcap')
     chunks = segment_bags.plan_chunks([bag_io.open_image_topic(bag, TOPIC)], chunk_frames)
     assert len(chunks) == -(-7 // chunk_frames)

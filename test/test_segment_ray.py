@@ -8,7 +8,7 @@ import threading
 import time
 
 import bag_harness as bh
-from flower_seg_ros.tools import ray_pool
+from flower_seg_ros.tools.lib import ray_pool
 import pytest
 
 ray = pytest.importorskip('ray')

@@ -65,7 +65,7 @@ def photos_from_files(inputs, max_photos, recursive=False):
     Unreadable photographs are reported on stderr and left out.
     """
     from flower_seg_ros.core.datasets import load_photo
-    from flower_seg_ros.tools.bag_io import is_bag
+    from flower_seg_ros.tools.lib.bag_io import is_bag
     from flower_seg_ros.tools.segment import collect_inputs
 
     bags = [item for item in inputs if is_bag(item)]
@@ -89,7 +89,7 @@ def photos_from_files(inputs, max_photos, recursive=False):
 
 def photos_from_bags(bags, topic, max_photos):
     """``(names, images)`` of up to ``max_photos`` frames of ``topic``, spread over the bags."""
-    from flower_seg_ros.tools.bag_io import format_stamp, open_image_topic, read_frames
+    from flower_seg_ros.tools.lib.bag_io import format_stamp, open_image_topic, read_frames
 
     infos = [open_image_topic(bag, topic) for bag in bags]   # a clear error for a bad bag
     total = sum(info.count for info in infos)
@@ -125,7 +125,7 @@ def _command():
 def run(args):
     from flower_seg_ros.core import network, training
     from flower_seg_ros.core.training.adaptation import adapt_to_orchard, AdaptConfig
-    from flower_seg_ros.tools.bag_io import BagInputError
+    from flower_seg_ros.tools.lib.bag_io import BagInputError
 
     try:
         if args.max_photos < 1:

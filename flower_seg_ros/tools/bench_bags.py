@@ -59,7 +59,7 @@ def _record(folder, args):
     from rosbags.rosbag2 import StoragePlugin, Writer
 
     from flower_seg_ros import image_codec
-    from flower_seg_ros.tools import bag_io
+    from flower_seg_ros.tools.lib import bag_io
     from flower_seg_ros.core.network import default_model_path
     import numpy as np
 
@@ -101,7 +101,8 @@ def run(args):
 
     from flower_seg_ros.core.network import default_model_path
     from flower_seg_ros.core.pipeline import FlowerSegmenter
-    from flower_seg_ros.tools import bag_io, ray_pool, segment, segment_bags
+    from flower_seg_ros.tools import segment
+    from flower_seg_ros.tools.lib import bag_io, ray_pool, segment_bags
 
     seg_args = _segment_args(args)
     config = segment.build_config(seg_args)

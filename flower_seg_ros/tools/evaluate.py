@@ -29,7 +29,7 @@ Outputs in OUT: ``report.md``, ``summary.csv``, ``per_image.csv``, ``tau0_sweep.
 ``--crf-sweep``, ``crf_sweep.csv``.
 
 ``--baseline W0`` (or ``--data`` on a folder labelled by ``flower-seg annotate``) makes the
-before/after table of a fine-tuning instead (:mod:`flower_seg_ros.tools.evaluate_photos`).
+before/after table of a fine-tuning instead (:mod:`flower_seg_ros.tools.lib.evaluate_photos`).
 """
 
 import dataclasses
@@ -42,12 +42,12 @@ import shlex
 import sys
 import time
 
-from flower_seg_ros.tools.evaluate_real import (
+from flower_seg_ros.tools.lib.evaluate_real import (
     DEFAULT_REAL_NEGATIVES, DEFAULT_REAL_PHOTOS, DEFAULT_REAL_TRACES, evaluate_negatives,
     evaluate_real_photos, refinement_keys, REFINEMENTS)
-from flower_seg_ros.tools.evaluate_report import (
+from flower_seg_ros.tools.lib.evaluate_report import (
     plot_sweep, render_negatives_table, render_table, write_outputs)
-from flower_seg_ros.tools.evaluate_sets import (
+from flower_seg_ros.tools.lib.evaluate_sets import (
     apply_hsv, data_sets, default_cache_dir, EvalCache, evaluate_sets, hsv_train_scale,
     HSV_TRAIN_SEED_BASE, SET_SIZES, synthetic_sets, tune_hsv, VAL_SEED_BASE)
 from flower_seg_ros.tools.segment import CRF_OPTIONS
@@ -252,7 +252,7 @@ def _model_training_info(path):
 
 
 def run(args):
-    from flower_seg_ros.tools import evaluate_photos
+    from flower_seg_ros.tools.lib import evaluate_photos
     try:
         if evaluate_photos.wanted(args):
             return evaluate_photos.run(args)

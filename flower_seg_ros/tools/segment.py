@@ -10,7 +10,7 @@ CSV row; the other files are still processed and the exit code is 1.
 
 With ``--topic`` the inputs are rosbag2 recordings (sqlite3 or MCAP) and the camera topic's
 frames are segmented instead, here or with ``--ray`` on a Ray cluster: see
-:mod:`flower_seg_ros.tools.segment_bags`.
+:mod:`flower_seg_ros.tools.lib.segment_bags`.
 """
 
 from concurrent.futures import ThreadPoolExecutor
@@ -246,7 +246,7 @@ def timing_groups(result, read_s, write_s):
 
 def _check_bag_options(args):
     """Refuse bag-only options without ``--topic`` and bags given without it."""
-    from flower_seg_ros.tools.bag_io import is_bag
+    from flower_seg_ros.tools.lib.bag_io import is_bag
     if args.topic is None:
         for name in ('write_bag', 'ray', 'workers', 'chunk_frames'):
             if getattr(args, name, None) is not None:
@@ -276,7 +276,7 @@ def run(args):
 
     from flower_seg_ros.core.datasets import load_image
     from flower_seg_ros.core.pipeline import FlowerSegmenter
-    from flower_seg_ros.tools.overlays import detection_overlay, write_rgb
+    from flower_seg_ros.tools.lib.overlays import detection_overlay, write_rgb
 
     try:
         config = build_config(args)
@@ -285,7 +285,7 @@ def run(args):
         print(f'flower-seg segment: {error}', file=sys.stderr)
         return 2
     if args.topic is not None:
-        from flower_seg_ros.tools import segment_bags
+        from flower_seg_ros.tools.lib import segment_bags
         return segment_bags.run(args, config)
     files, problems = collect_inputs(args.inputs, args.recursive)
     out_dir = Path(args.output)

@@ -24,7 +24,7 @@ from pathlib import Path
 import sys
 import time
 
-from flower_seg_ros.tools import bag_io
+from flower_seg_ros.tools.lib import bag_io
 
 CSV_FIELDS = ('bag', 'topic', 'log_time_ns', 'stamp', 'frame_id', 'flower_count',
               'flower_pixel_fraction', 'seconds', 'status', 'error')
@@ -365,7 +365,7 @@ def run(args, config):
     started = time.perf_counter()
     try:
         if args.ray is not None:
-            from flower_seg_ros.tools import ray_pool
+            from flower_seg_ros.tools.lib import ray_pool
             failed_chunks = ray_pool.run_chunks(
                 chunks, done, args, config,
                 on_result=lambda result: _take(result, counts, results, bar),

@@ -19,7 +19,7 @@ import collections
 import os
 import tempfile
 
-from flower_seg_ros.tools import segment_bags
+from flower_seg_ros.tools.lib import segment_bags
 
 #: Chunks kept queued on each actor, so it never waits for the driver between chunks.
 QUEUED_PER_WORKER = 2

@@ -7,7 +7,7 @@
   :func:`apply_hsv` runs it at the resolution of a set;
 * the loop: :func:`evaluate_sets` scores every image with every method, runs the τ0 and
   DenseCRF sweeps and writes the overlay strips; it returns the per-set results and the
-  per-image rows that :mod:`flower_seg_ros.tools.evaluate_report` writes out.
+  per-image rows that :mod:`flower_seg_ros.tools.lib.evaluate_report` writes out.
 """
 
 import dataclasses
@@ -18,7 +18,7 @@ from pathlib import Path
 import sys
 import time
 
-from flower_seg_ros.tools.evaluate_real import (
+from flower_seg_ros.tools.lib.evaluate_real import (
     method_keys, METHOD_NAMES, refinement_keys, REFINEMENT_LABELS)
 
 SET_SIZES = {'AppleA': 30, 'AppleB': 18, 'Peach': 24, 'Pear': 18}
@@ -472,8 +472,8 @@ def _write_overlay(out_dir, set_name, item_name, image, truth, masks, tau0, refi
     """Write the strip HSV-based | CNN fg > τ0 | the first of ``refinements`` (if any)."""
     import numpy as np
 
-    from flower_seg_ros.tools.overlays import add_caption, downscale, error_overlay
-    from flower_seg_ros.tools.overlays import TP_COLOUR, TP_COLOUR_ON_BLUE, write_small_png
+    from flower_seg_ros.tools.lib.overlays import add_caption, downscale, error_overlay
+    from flower_seg_ros.tools.lib.overlays import TP_COLOUR, TP_COLOUR_ON_BLUE, write_small_png
 
     # Cyan true positives on AppleB's blue background panel, as in the paper's Fig. 7.
     tp_colour = TP_COLOUR_ON_BLUE if set_name == 'AppleB' else TP_COLOUR

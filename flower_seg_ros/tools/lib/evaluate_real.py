@@ -146,8 +146,8 @@ def evaluate_real_photos(folder, segmenter, hsv_mask, tau0, overlay_count, out_d
     from flower_seg_ros.core.datasets import (
         label_files, load_image, load_traces, parse_via, shape_mask)
     from flower_seg_ros.core.metrics import Confusion, segmentation_scores
-    from flower_seg_ros.tools.overlays import add_caption, detection_overlay, outline
-    from flower_seg_ros.tools.overlays import write_small_png
+    from flower_seg_ros.tools.lib.overlays import add_caption, detection_overlay, outline
+    from flower_seg_ros.tools.lib.overlays import write_small_png
 
     refinements = refinement_keys(refinements)
     methods = method_keys(refinements)
@@ -268,7 +268,7 @@ def evaluate_negatives(folder, segmenter, hsv_mask, tau0, out_dir, timer, progre
 
     from flower_seg_ros.core.counting import count_flowers
     from flower_seg_ros.core.datasets import list_images, load_photo
-    from flower_seg_ros.tools.overlays import add_caption, error_overlay, write_small_png
+    from flower_seg_ros.tools.lib.overlays import add_caption, error_overlay, write_small_png
 
     refinements = refinement_keys(refinements)
     methods = method_keys(refinements)

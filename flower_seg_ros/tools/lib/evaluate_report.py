@@ -12,8 +12,8 @@ import json
 import math
 from pathlib import Path
 
-from flower_seg_ros.tools.evaluate_real import METHOD_NAMES, REFINEMENT_LABELS
-from flower_seg_ros.tools.evaluate_sets import SCORE_KEYS
+from flower_seg_ros.tools.lib.evaluate_real import METHOD_NAMES, REFINEMENT_LABELS
+from flower_seg_ros.tools.lib.evaluate_sets import SCORE_KEYS
 
 # Table 4 of the paper (%, IoU / F1 / recall / precision), real photographs.
 PAPER_TABLE4 = {

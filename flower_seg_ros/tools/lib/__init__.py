@@ -1,0 +1,13 @@
+"""What the ``flower-seg`` sub-commands share: bag and Ray runs, evaluation sets and reports.
+
+The modules of :mod:`flower_seg_ros.tools` are the sub-commands (``HELP``, ``add_arguments``,
+``run``); the modules here are their library and never import a sub-command module:
+
+* :mod:`.bag_io`: rosbag2 input (camera topics) and result bags;
+* :mod:`.segment_bags`: ``flower-seg segment BAG... --topic T``, here or on Ray;
+* :mod:`.ray_pool`: bag chunks on the actors of a Ray cluster, retried when they fail;
+* :mod:`.overlays`: the overlay images of ``segment`` and ``evaluate``;
+* :mod:`.evaluate_sets`, :mod:`.evaluate_real`, :mod:`.evaluate_report`,
+  :mod:`.evaluate_photos`: the sets, real-photo measurements, report and before/after table of
+  ``flower-seg evaluate``.
+"""
