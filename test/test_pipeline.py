@@ -3,7 +3,7 @@
 import cv2
 from flower_seg_ros.core.metrics import confusion, segmentation_scores
 from flower_seg_ros.core.pipeline import (
-    FlowerSegmenter, PipelineConfig, ScoreMaps, SegmentationResult)
+    FlowerSegmenter, PipelineConfig, refinement_work_scales, ScoreMaps, SegmentationResult)
 from flower_seg_ros.core.refinement import DenseCRFParams, METHODS, RGRParams
 import numpy as np
 import pytest
@@ -39,6 +39,11 @@ def scene(shape=(400, 600), discs=DISCS, seed=0):
 
 
 def small_config(**kw):
+    """Return a small, fast pipeline: 64 px portraits, 3 RGR sets at full resolution.
+
+    The refinement is the shipped default (``rgr+densecrf``) unless ``refinement`` says
+    otherwise.
+    """
     args = {'portrait_size': 64, 'overlap': 0.1, 'scale': 0.5, 'batch_size': 3,
             'rgr': RGRParams(n_sets=3, far_margin=20), 'min_flower_area': 30}
     args.update(kw)
@@ -47,9 +52,11 @@ def small_config(**kw):
 
 def test_pipeline_finds_white_discs():
     image, truth = scene()
-    seg = FlowerSegmenter(whiteness_scorer, small_config(rgr=RGRParams()))  # paper's 10 sets
+    # The paper's pipeline: plain RGR, 10 sets, full resolution.
+    seg = FlowerSegmenter(whiteness_scorer, PipelineConfig.paper(
+        portrait_size=64, batch_size=3, rgr=RGRParams()))
     result = seg.segment(image)
-    assert isinstance(result, SegmentationResult)
+    assert isinstance(result, SegmentationResult) and result.refinement == 'rgr'
     assert result.mask.shape == truth.shape and result.mask.dtype == bool
     assert result.count.count == len(DISCS)
     scores = segmentation_scores(confusion(result.mask, truth))
@@ -88,7 +95,7 @@ def test_fusion_at_scale_one_equals_whole_image_scoring():
 
 def test_refine_with_other_rgr_params_reuses_scores():
     image, truth = scene()
-    seg = FlowerSegmenter(whiteness_scorer, small_config())
+    seg = FlowerSegmenter(whiteness_scorer, small_config(refinement='rgr'))
     scores = seg.score(image)
     a = seg.refine(image, scores)
     b = seg.refine(image, scores, rgr=RGRParams(tau0=0.6, n_sets=2, far_margin=20))
@@ -186,13 +193,34 @@ def test_config_validation_names_the_field(field, value):
         PipelineConfig(**{field: value})
 
 
-def test_default_config():
+def test_default_config_is_the_shipped_pipeline():
     cfg = PipelineConfig()
     assert (cfg.portrait_size, cfg.overlap, cfg.scale, cfg.batch_size) == (321, 0.10, 0.5, 8)
-    assert cfg.rgr == RGRParams() and cfg.min_flower_area == 30 and not cfg.split_touching
-    assert cfg.refinement == 'rgr' and cfg.densecrf == DenseCRFParams()
+    assert cfg.min_flower_area == 30 and not cfg.split_touching and cfg.split_at_detections
+    # RGR then the CRF on its vote, RGR at the network's resolution, the CRF at half of it.
+    assert cfg.refinement == 'rgr+densecrf'
+    assert cfg.rgr == RGRParams(work_scale=0.5)
+    assert cfg.densecrf == DenseCRFParams(work_scale=0.25)
+    assert refinement_work_scales(cfg.scale) == (0.5, 0.25)
+    assert refinement_work_scales(0.25) == (0.25, 0.125)
+    assert refinement_work_scales(1.5) == (1.0, 0.75)
+    assert FlowerSegmenter(whiteness_scorer).config == cfg
+    assert SegmentationResult.__dataclass_fields__['refinement'].default == cfg.refinement
     with pytest.raises(ValueError, match='^config'):
         FlowerSegmenter(whiteness_scorer, config={'scale': 0.5})
+
+
+def test_paper_preset_is_plain_rgr_at_full_resolution():
+    paper = PipelineConfig.paper()
+    assert paper.refinement == 'rgr'
+    assert paper.rgr == RGRParams() and paper.rgr.work_scale == 1.0
+    assert paper.densecrf == DenseCRFParams() and paper.densecrf.work_scale == 1.0
+    shipped = PipelineConfig()
+    for name in ('portrait_size', 'overlap', 'scale', 'batch_size', 'min_flower_area'):
+        assert getattr(paper, name) == getattr(shipped, name), name
+    assert PipelineConfig.paper(scale=0.25, refinement='none').scale == 0.25
+    with pytest.raises(ValueError, match='^scale'):
+        PipelineConfig.paper(scale=0.0)
 
 
 def test_from_model_file_missing_path_raises(tmp_path):
@@ -243,7 +271,7 @@ def test_split_at_detections_with_every_refinement(method):
 
 def test_refine_overrides_the_refinement_and_crf_params():
     image, truth = scene()
-    seg = FlowerSegmenter(whiteness_scorer, small_config())
+    seg = FlowerSegmenter(whiteness_scorer, small_config(refinement='rgr'))
     scores = seg.score(image)
     plain = seg.refine(image, scores, refinement='none')
     assert plain.refinement == 'none'

@@ -5,8 +5,14 @@ Data flows one way::
     image -> resize by ``scale`` -> portraits -> scorer (CNN) -> fusion (Eq. 1)
           -> resize back to the image size -> softmax (Eq. 2) -> refinement -> counting
 
-The refinement is the paper's RGR by default; ``PipelineConfig.refinement`` selects
-``densecrf``, ``rgr+densecrf`` or ``none`` instead (see
+``PipelineConfig()`` holds the shipped defaults, the one home of the values the ``segmenter``
+node declares (and ``config/segmenter.yaml`` repeats), ``flower-seg segment`` and the benchmark
+tools start from: scale 0.5, ``rgr+densecrf`` refinement (the paper's RGR, then a DenseCRF on
+its mean vote, chosen on real photographs: ``docs/evaluation.md#choosing-the-refinement``) with
+RGR at half and the CRF at a quarter of the image's resolution (:func:`refinement_work_scales`
+of the scale). :meth:`PipelineConfig.paper` is the paper's pipeline, plain RGR at full
+resolution, what the Table 4 comparisons of ``flower-seg evaluate`` keep. ``refinement``
+selects ``rgr``, ``densecrf``, ``rgr+densecrf`` or ``none`` (see
 :func:`flower_seg_ros.core.refinement.refine`).
 
 :class:`FlowerSegmenter` runs it with any scorer that maps uint8 portraits n×r×r×3 to raw
@@ -29,6 +35,38 @@ from flower_seg_ros.core.refinement import (
 from flower_seg_ros.core.validation import check_int, check_rgb_image, check_score_map
 import numpy as np
 
+#: Image -> network pixels of the shipped pipeline (2704x1520 vehicle frames).
+DEFAULT_SCALE = 0.5
+#: The shipped refinement (one of :data:`~flower_seg_ros.core.refinement.METHODS`).
+DEFAULT_REFINEMENT = 'rgr+densecrf'
+#: RGR's and the CRF's working resolutions as factors of ``scale`` (capped at 1), see
+#: :func:`refinement_work_scales`: at the default scale 0.5, RGR at 0.5 (the network's level of
+#: detail) and the CRF at 0.25 (measured to refine the real photographs as well as at 0.5 in a
+#: third of the time: ``docs/evaluation.md``).
+RGR_WORK_SCALE_PER_SCALE = 1.0
+CRF_WORK_SCALE_PER_SCALE = 0.5
+
+
+def refinement_work_scales(scale):
+    """Return the ``(rgr, crf)`` work scales that follow a network ``scale``, each at most 1.
+
+    They keep the refinement at the network's level of detail: a 5184x3456 photograph at scale
+    0.25 is refined at as many pixels per flower as a 2704x1520 frame at 0.5. At
+    :data:`DEFAULT_SCALE` they are the shipped ``PipelineConfig()``'s.
+    """
+    return (min(1.0, RGR_WORK_SCALE_PER_SCALE * scale),
+            min(1.0, CRF_WORK_SCALE_PER_SCALE * scale))
+
+
+def default_rgr():
+    """Return the shipped RGR: the paper's parameters, at the default scale's work scale."""
+    return RGRParams(work_scale=refinement_work_scales(DEFAULT_SCALE)[0])
+
+
+def default_densecrf():
+    """Return the shipped DenseCRF: the usual weights, at the default scale's work scale."""
+    return DenseCRFParams(work_scale=refinement_work_scales(DEFAULT_SCALE)[1])
+
 
 @dataclass
 class PipelineConfig:
@@ -41,22 +79,37 @@ class PipelineConfig:
     :func:`~flower_seg_ros.core.counting.count_flowers` ``markers``); ignored when
     ``split_touching`` is set.
     ``refinement``: one of :data:`~flower_seg_ros.core.refinement.METHODS`, ``'rgr'`` (the
-    paper's, default, with ``rgr``), ``'densecrf'`` (with ``densecrf``), ``'rgr+densecrf'``
-    (RGR with ``rgr``, then the CRF with ``densecrf`` on its mean vote) or ``'none'``
+    paper's, with ``rgr``), ``'densecrf'`` (with ``densecrf``), ``'rgr+densecrf'`` (the
+    default: RGR with ``rgr``, then the CRF with ``densecrf`` on its mean vote) or ``'none'``
     (``S > rgr.tau0``). ``rgr.tau0`` is also the detection threshold of
     ``split_at_detections`` whatever the refinement.
+
+    The defaults are the shipped ones (the node's, ``flower-seg segment``'s): see the module
+    docstring; :meth:`paper` gives the paper's pipeline.
     """
 
     portrait_size: int = 321
     overlap: float = 0.10
-    scale: float = 0.5
+    scale: float = DEFAULT_SCALE
     batch_size: int = 8
-    rgr: RGRParams = field(default_factory=RGRParams)
+    rgr: RGRParams = field(default_factory=default_rgr)
     min_flower_area: int = 30
     split_touching: bool = False
     split_at_detections: bool = True
-    refinement: str = 'rgr'
-    densecrf: DenseCRFParams = field(default_factory=DenseCRFParams)
+    refinement: str = DEFAULT_REFINEMENT
+    densecrf: DenseCRFParams = field(default_factory=default_densecrf)
+
+    @classmethod
+    def paper(cls, **changes):
+        """Return the paper's pipeline: plain RGR (``refinement='rgr'``) at full resolution.
+
+        The RGR and DenseCRF parameters are their classes' defaults (``work_scale`` 1), what
+        the Table 4 comparisons of ``flower-seg evaluate`` and the benchmarks of the paper's
+        refinement use; ``changes`` (field=value) override any field.
+        """
+        fields = {'refinement': 'rgr', 'rgr': RGRParams(), 'densecrf': DenseCRFParams()}
+        fields.update(changes)
+        return cls(**fields)
 
     def __post_init__(self):
         check_portrait_size(self.portrait_size, 'portrait_size')
@@ -103,7 +156,7 @@ class SegmentationResult:
     mean_vote: np.ndarray  # float32 H×W, RGR mean cluster vote, CRF Q_fg or S (``none``)
     spread: np.ndarray  # float32 H×W, RGR vote spread (uncertainty); zeros: densecrf, none
     timings: dict  # stage name -> seconds, in pipeline order
-    refinement: str = 'rgr'  # the refinement method that made ``mask``
+    refinement: str = DEFAULT_REFINEMENT  # the refinement method that made ``mask``
     # seconds of the refinement's own stages (RGR: regions, lab, grow, combine, resize; the
     # CRF's as crf_*), part of ``timings['refine']``
     refine_timings: dict = field(default_factory=dict)

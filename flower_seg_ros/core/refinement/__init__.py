@@ -3,10 +3,12 @@
 :func:`refine` dispatches to the method chosen by name (:data:`METHODS`), each with its own
 frozen parameter object:
 
-- ``rgr`` (default, the paper's Monte Carlo region growing): :mod:`.rgr`, :class:`RGRParams`;
+- ``rgr`` (:func:`refine`'s default, the paper's Monte Carlo region growing): :mod:`.rgr`,
+  :class:`RGRParams`;
 - ``densecrf`` (a fully connected CRF, beyond the paper): :mod:`.densecrf`,
   :class:`DenseCRFParams`;
-- ``rgr+densecrf`` (the CRF with RGR's mean vote as the unary): :class:`RGRDenseCRFParams`;
+- ``rgr+densecrf`` (the CRF with RGR's mean vote as the unary; the shipped pipeline's, see
+  :class:`~flower_seg_ros.core.pipeline.PipelineConfig`): :class:`RGRDenseCRFParams`;
 - ``none`` (plain ``S > tau0``): :class:`ThresholdParams`.
 
 Every name of the former single module ``refinement`` (``refine_rgr``, ``RGRParams``,
@@ -22,4 +24,4 @@ from flower_seg_ros.core.refinement.methods import (  # noqa: F401
 from flower_seg_ros.core.refinement.result import RefinementResult  # noqa: F401
 from flower_seg_ros.core.refinement.rgr import (  # noqa: F401
     BG_DILATION_ITERATIONS, BG_SKELETON_BAND, FG_EROSION_ITERATIONS, refine_rgr, rgr_regions,
-    RGRParams, RGRRegions, RGRResult, thin, warm_up)
+    RGRParams, RGRRegions, RGRResult, TAU_F_FACTOR, thin, warm_up)

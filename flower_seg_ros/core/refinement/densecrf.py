@@ -64,9 +64,10 @@ class DenseCRFParams:
         Probabilities are clipped to ``[clip, 1]`` before the log of the unary, in
         (0, 0.5): a probability of 0 would make the unary infinite.
     work_scale : float
-        Resolution of the CRF, in (0, 1]: 1 (the default) is full resolution; below 1 the
-        CRF runs on the image and the probabilities resized by this linear factor, with
-        both spatial widths scaled by it, and ``Q_fg`` is resized back.
+        Resolution of the CRF, in (0, 1]: 1 (the default) is full resolution (the shipped
+        pipeline, ``PipelineConfig()``, runs it at a lower one); below 1 the CRF runs on the
+        image and the probabilities resized by this linear factor, with both spatial widths
+        scaled by it, and ``Q_fg`` is resized back.
 
     Raises
     ------

@@ -2,12 +2,12 @@
 
 Methods (:data:`METHODS`), each with its own frozen parameter object:
 
-- ``rgr`` (the default, the paper's): Monte Carlo region growing, :class:`RGRParams`
+- ``rgr`` (the paper's, :func:`refine`'s default): Monte Carlo region growing, :class:`RGRParams`
   (:func:`~flower_seg_ros.core.refinement.rgr.refine_rgr`);
 - ``densecrf``: a fully connected CRF on the softmax probabilities, :class:`DenseCRFParams`
   (:func:`~flower_seg_ros.core.refinement.densecrf.refine_densecrf`);
-- ``rgr+densecrf``: RGR first, then the CRF with RGR's mean vote as the unary (the
-  combination of issue 12, item 3), :class:`RGRDenseCRFParams`;
+- ``rgr+densecrf``: RGR first, then the CRF with RGR's mean vote as the unary (the shipped
+  pipeline's, :class:`~flower_seg_ros.core.pipeline.PipelineConfig`), :class:`RGRDenseCRFParams`;
 - ``none``: plain thresholding ``S > tau0``, :class:`ThresholdParams`.
 
 All return a :class:`RefinementResult` (``mask``, ``mean_vote``, ``spread``, ``method``).
@@ -24,7 +24,8 @@ from flower_seg_ros.core.validation import (
     check_open_interval, check_rgb_image, check_score_map)
 import numpy as np
 
-#: The refinement methods :func:`refine` offers; the first is the default.
+#: The refinement methods :func:`refine` offers; the first, the paper's, is :func:`refine`'s
+#: default (the shipped pipeline's is ``PipelineConfig.refinement``, ``rgr+densecrf``).
 METHODS = ('rgr', 'densecrf', 'rgr+densecrf', 'none')
 
 

@@ -45,7 +45,7 @@ from flower_seg_ros.core.refinement.rgr_growing import (  # noqa: F401
     _BUCKET_BASE, _CHUNK, _draw_seeds, _grow_set, _N_BUCKETS, grow_sets)
 from flower_seg_ros.core.refinement.rgr_params import (  # noqa: F401
     _as_score, _BLOCKED, _check_params, _FREE, _Radii, BG_DILATION_ITERATIONS,
-    BG_SKELETON_BAND, FG_EROSION_ITERATIONS, RGRParams, RGRRegions, RGRResult)
+    BG_SKELETON_BAND, FG_EROSION_ITERATIONS, RGRParams, RGRRegions, RGRResult, TAU_F_FACTOR)
 from flower_seg_ros.core.refinement.rgr_regions import (  # noqa: F401
     _far_background, _non_far_components, _thin, pack_crops, rgr_regions, thin)
 from flower_seg_ros.core.refinement.rgr_voting import combine_votes

@@ -15,6 +15,9 @@ BG_DILATION_ITERATIONS = 10
 #: ``BG_DILATION_ITERATIONS`` matters, the rest of ``R_B`` is background anyway.
 BG_SKELETON_BAND = 3 * BG_DILATION_ITERATIONS
 
+#: ``tau_f = TAU_F_FACTOR * tau0`` when ``RGRParams.tau_f`` is unset (the paper's choice).
+TAU_F_FACTOR = 1.25
+
 #: Growth template codes of a packed pixel: may not be grown into / free to grow into.
 _BLOCKED = -2
 _FREE = -1
@@ -32,8 +35,9 @@ class RGRParams:
         High-confidence background threshold, in (0, 1).
     tau_f : float or None
         High-confidence foreground threshold, positive and above ``tau_b``. ``None`` means
-        ``1.25 * tau0`` (the paper's choice). A value of 1 or more leaves ``R_F`` empty (no
-        score exceeds 1): the sets then seed from the near background only.
+        ``TAU_F_FACTOR * tau0`` = ``1.25 * tau0`` (the paper's choice). A value of 1 or more
+        leaves ``R_F`` empty (no score exceeds 1): the sets then seed from the near background
+        only.
     n_sets : int
         Number of Monte Carlo seed sets, at least 1.
     cell_size : int
@@ -51,7 +55,8 @@ class RGRParams:
         ``numpy.random.SeedSequence(seed)``.
     work_scale : float
         Resolution of the refinement, in (0, 1]. 1 (the default) is the paper's
-        full-resolution RGR. Below 1, :func:`refine_rgr` resizes the image and the score map
+        full-resolution RGR; the shipped pipeline (``PipelineConfig()``) refines at a lower
+        one. Below 1, :func:`refine_rgr` resizes the image and the score map
         by this linear factor (``cv2.INTER_AREA``), runs RGR there with ``far_margin`` and
         the 10 erosion / dilation iterations scaled by it (rounded, at least 1 iteration),
         and resizes ``mean_vote`` and ``spread`` back (``cv2.INTER_LINEAR``);
@@ -96,7 +101,7 @@ class RGRParams:
     @property
     def tau_f_value(self):
         """The effective high-confidence foreground threshold (``1.25 * tau0`` if unset)."""
-        return float(1.25 * self.tau0 if self.tau_f is None else self.tau_f)
+        return float(TAU_F_FACTOR * self.tau0 if self.tau_f is None else self.tau_f)
 
 
 @dataclass
