@@ -1,5 +1,6 @@
-# Parameters of the segmenter node (flower_seg_ros/segmenter_node.py); the defaults below are
-# the node's built-in defaults. Use:
+# Parameters of the segmenter node (flower_seg_ros/segmenter_node.py); the values below are the
+# node's built-in defaults, which are the core's: PipelineConfig() in flower_seg_ros/core/
+# pipeline.py (test/test_segmenter_config.py checks that this file agrees). Use:
 #   ros2 run flower_seg_ros segmenter --ros-args --params-file config/segmenter.yaml
 # '/**' applies the block to the node whatever its name or namespace.
 /**:
@@ -13,8 +14,8 @@
     min_flower_area: 30    # image pixels; smaller components are not counted
     split_touching: false  # split touching flowers when counting
     # Refinement method (dynamic, re-refines): rgr (the paper's), densecrf, rgr+densecrf (the
-    # default: chosen on real photographs, see the README), or none (score > tau0); the
-    # DenseCRF weights below (dynamic, re-refine)
+    # default: chosen on real photographs, see docs/evaluation.md#choosing-the-refinement), or
+    # none (score > tau0); the DenseCRF weights below (dynamic, re-refine)
     refinement: rgr+densecrf
     crf_gaussian_sxy: 3.0      # smoothness kernel width, image pixels
     crf_gaussian_compat: 3.0   # smoothness kernel weight, 0 = off
@@ -32,6 +33,10 @@
     model_path: ''         # empty = weights shipped with the package
     device: cpu            # torch device, e.g. cpu or cuda:0
     input_transport: raw   # raw: subscribe image; compressed: image/compressed (JPEG/PNG)
-    # Input QoS (sensor data: best effort, keep last 1) can be overridden, e.g.:
+    # Input QoS (sensor data: best effort, keep last 1) can be overridden at start-up. The key
+    # holds the fully qualified topic name, after namespace and remapping; in the root
+    # namespace:
     # qos_overrides./image.subscription.reliability: reliable
     # qos_overrides./image.subscription.depth: 1
+    # under -r __ns:=/cam0 (with input_transport compressed: /cam0/image/compressed):
+    # qos_overrides./cam0/image.subscription.reliability: reliable

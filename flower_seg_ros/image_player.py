@@ -15,7 +15,10 @@ Parameters:
 
 Images are decoded once at start-up and published with ``header.stamp`` = the time of
 publication. The topic (relative ``image``) uses sensor-data QoS (best effort, depth 1),
-overridable through ``qos_overrides./image.publisher.*``.
+overridable through the ``qos_overrides.<topic>.publisher.*`` parameters, where ``<topic>``
+is the fully qualified topic name after namespace and remapping:
+``qos_overrides./image.publisher.reliability`` in the root namespace,
+``qos_overrides./cam0/image.publisher.reliability`` under ``-r __ns:=/cam0``.
 """
 
 import array
@@ -24,11 +27,9 @@ import fnmatch
 import pathlib
 import sys
 
-from flower_seg_ros.node_process import init_ros, InterruptOnce
+from flower_seg_ros.node_process import run_node
 from rcl_interfaces.msg import IntegerRange, ParameterDescriptor
 import rclpy
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from rclpy.qos_overriding_options import QoSOverridingOptions
@@ -161,36 +162,15 @@ class ImagePlayer(Node):
         self.get_logger().info(f'done: {why}')
 
 
+def _spin_until_finished(node):
+    while rclpy.ok() and not node.finished:
+        rclpy.spin_once(node, timeout_sec=0.1)
+
+
 def main(args=None, interrupts=None):
-    """Entry point of ``ros2 run flower_seg_ros image_player``."""
-    interrupts = interrupts or InterruptOnce()
-    if not init_ros(args, 'image_player'):
-        return 1
-    node = None
-    code = 0
-    try:
-        node = ImagePlayer()
-        while rclpy.ok() and not node.finished:
-            rclpy.spin_once(node, timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (ValueError, ParameterException) as error:
-        if rclpy.ok():
-            print(f'[image_player] error: {error}', file=sys.stderr)
-            code = 1
-    except Exception:
-        # A stop while starting (launch stopping the player because the segmenter failed): the
-        # signal shuts the ROS context down, and creating the node on it then fails. That is
-        # part of stopping, not an error.
-        if rclpy.ok():
-            raise
-    finally:
-        interrupts.closing()
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-        interrupts.done()
-    return code
+    """Entry point of ``ros2 run flower_seg_ros image_player``; return the exit status."""
+    return run_node('image_player', ImagePlayer, args=args, interrupts=interrupts,
+                    spin=_spin_until_finished)
 
 
 if __name__ == '__main__':

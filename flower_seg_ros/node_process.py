@@ -6,6 +6,9 @@
   ``ros2 launch`` a Ctrl-C reaches every node twice (once from the terminal, to the whole
   process group, once from launch itself); a second ``KeyboardInterrupt`` raised inside
   ``destroy_node()`` used to end the node with a traceback and exit status -2.
+* :func:`run_node`: the ``main()`` of every node executable (``segmenter``, ``image_player``,
+  the demo's recorder): ``rclpy.init``, the node, spinning, one error line for bad start-up
+  input, and the clean-up in order, whatever stops it.
 * :func:`segmenter` and :func:`image_player`: the console scripts. They install
   :class:`InterruptOnce` before importing the node modules (rclpy, torch, OpenCV: seconds), so a
   Ctrl-C during those imports (launch stopping a player whose segmenter failed at once) ends
@@ -77,6 +80,55 @@ class InterruptOnce:
             return
         self.interrupted = True
         raise KeyboardInterrupt
+
+
+def run_node(name, make_node, args=None, interrupts=None, spin=None, before_destroy=None,
+             interrupted_status=0):
+    """Run one node from ``rclpy.init`` to ``rclpy.try_shutdown``; return the exit status.
+
+    ``make_node()`` builds the node once ROS is initialised; ``spin(node)`` runs it (default
+    ``rclpy.spin``) and may return an exit status (None: 0). Ctrl-C and an external shutdown end
+    it with ``interrupted_status``. Bad start-up input (ROS arguments, a parameters file, a
+    parameter value or type: ``ValueError``, ``ParameterException``) prints one line
+    ``[name] error: ...`` on stderr and gives 1. Then, whatever ended it: every later SIGINT
+    is ignored, ``before_destroy(node)`` runs (e.g. stopping a worker thread), the node is
+    destroyed and ROS shut down. ``interrupts`` is the process's :class:`InterruptOnce`
+    (default: a new one).
+    """
+    import rclpy
+    from rclpy.exceptions import ParameterException
+    from rclpy.executors import ExternalShutdownException
+
+    interrupts = interrupts or InterruptOnce()
+    if not init_ros(args, name):
+        return 1
+    node = None
+    code = 0
+    try:
+        node = make_node()
+        code = (spin or rclpy.spin)(node) or 0
+    except (KeyboardInterrupt, ExternalShutdownException):
+        code = interrupted_status
+    except (ValueError, ParameterException) as error:
+        # Invalid start-up parameter or model file: one clear line, no traceback.
+        if rclpy.ok():
+            print(f'[{name}] error: {error}', file=sys.stderr)
+            code = 1
+    except Exception:
+        # A stop while starting (launch stopping a node whose partner failed): the signal
+        # shuts the ROS context down, and creating the node on it then fails. That is part of
+        # stopping, not an error.
+        if rclpy.ok():
+            raise
+    finally:
+        interrupts.closing()
+        if node is not None:
+            if before_destroy is not None:
+                before_destroy(node)
+            node.destroy_node()
+        rclpy.try_shutdown()
+        interrupts.done()
+    return code
 
 
 def _run(module_name):

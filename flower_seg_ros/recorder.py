@@ -2,12 +2,13 @@
 
 Usage: python -m flower_seg_ros.recorder [--out demo_out] [--frames N] [--timeout S]
 
-Subscribes (relative names) ``mask``, ``overlay``, ``flowers`` and ``diagnostics``. For each
-processed frame it prints the bloom count, the end-to-end latency (mask receipt here minus
-``header.stamp``, i.e. including transport) and the node's own receipt-to-mask-published
-latency from its diagnostics, split into the time the frame waited in the node's one-slot
-mailbox (a frame that arrives while the previous one is processed waits for it) and the
-processing time (the figure ``flower-seg bench-node`` reports), and writes
+Subscribes (relative names) ``mask``, ``overlay`` and ``flowers``, and ``/diagnostics`` for the
+status of the segmenter in its own namespace. For each processed frame it prints the bloom
+count, the end-to-end latency (mask receipt here minus ``header.stamp``, i.e. including
+transport) and the node's own receipt-to-mask-published latency from its diagnostics, split
+into the time the frame waited in the node's one-slot mailbox (a frame that arrives while the
+previous one is processed waits for it) and the processing time (the figure
+``flower-seg bench-node`` reports), and writes
 ``<out>/mask_NNNN.png`` and ``<out>/overlay_NNNN.png``.
 Exits 0 after ``--frames`` frames, 1 on timeout. Subscribing to ``overlay`` is what makes the
 node publish overlays.
@@ -19,10 +20,10 @@ import sys
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
-from flower_seg_ros import image_codec
+from flower_seg_ros import diagnostics, image_codec
+from flower_seg_ros.node_process import run_node
 from geometry_msgs.msg import PoseArray
 import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image
@@ -52,7 +53,7 @@ class Recorder(Node):
         self.create_subscription(Image, 'mask', self._on_mask, qos)
         self.create_subscription(Image, 'overlay', self._on_overlay, qos)
         self.create_subscription(PoseArray, 'flowers', self._on_flowers, 10)
-        self.create_subscription(DiagnosticArray, 'diagnostics', self._on_diagnostics, 10)
+        self.create_subscription(DiagnosticArray, diagnostics.TOPIC, self._on_diagnostics, 10)
 
     def _record(self, header):
         key = _stamp_key(header)
@@ -82,8 +83,7 @@ class Recorder(Node):
         self._maybe_print(record)
 
     def _on_diagnostics(self, msg):
-        for status in msg.status:
-            values = {kv.key: kv.value for kv in status.values}
+        for values in diagnostics.segmenter_values(msg, namespace=self.get_namespace()):
             self.diagnostics = values
             stamp = values.get('last_stamp')
             if stamp and 'last_latency_s' in values:
@@ -138,39 +138,36 @@ def build_parser():
     return parser
 
 
-def main(argv=None):
-    """Record ``--frames`` processed frames, then print a summary."""
-    args, ros_args = build_parser().parse_known_args(argv)
-    rclpy.init(args=[sys.argv[0]] + ros_args)
-    node = None
+def _record(node, args):
+    """Spin until ``--frames`` frames are recorded or ``--timeout``; print the summary."""
     code = 0
-    try:
-        node = Recorder(args.out, max_frames=args.frames)
-        deadline = time.monotonic() + args.timeout
-        while rclpy.ok() and len(node.done) < args.frames:
-            if time.monotonic() > deadline:
-                print(f'[recorder] timeout: {len(node.done)} of {args.frames} frames after '
-                      f'{args.timeout:.0f} s', file=sys.stderr)
-                code = 1
-                break
-            rclpy.spin_once(node, timeout_sec=0.1)
-        grace = time.monotonic() + 1.0   # let the last overlay arrive
-        while rclpy.ok() and time.monotonic() < grace:
-            rclpy.spin_once(node, timeout_sec=0.1)
-        values = node.diagnostics
-        if values:
-            print('segmenter diagnostics: ' + ', '.join(
-                f'{key}={values[key]}' for key in (
-                    'frames_received', 'frames_processed', 'frames_dropped', 'frames_bad',
-                    'latency_mean_s', 'latency_max_s') if key in values))
-        print(f'saved {len(node.done)} masks and overlays in {node.out_dir}')
-    except (KeyboardInterrupt, ExternalShutdownException):
-        code = 130
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    deadline = time.monotonic() + args.timeout
+    while rclpy.ok() and len(node.done) < args.frames:
+        if time.monotonic() > deadline:
+            print(f'[recorder] timeout: {len(node.done)} of {args.frames} frames after '
+                  f'{args.timeout:.0f} s', file=sys.stderr)
+            code = 1
+            break
+        rclpy.spin_once(node, timeout_sec=0.1)
+    grace = time.monotonic() + 1.0   # let the last overlay arrive
+    while rclpy.ok() and time.monotonic() < grace:
+        rclpy.spin_once(node, timeout_sec=0.1)
+    values = node.diagnostics
+    if values:
+        print('segmenter diagnostics: ' + ', '.join(
+            f'{key}={values[key]}' for key in (
+                'frames_received', 'frames_processed', 'frames_dropped', 'frames_bad',
+                'latency_mean_s', 'latency_max_s') if key in values))
+    print(f'saved {len(node.done)} masks and overlays in {node.out_dir}')
     return code
+
+
+def main(argv=None):
+    """Record ``--frames`` processed frames, then print a summary; return the exit status."""
+    args, ros_args = build_parser().parse_known_args(argv)
+    return run_node('recorder', lambda: Recorder(args.out, max_frames=args.frames),
+                    args=[sys.argv[0]] + ros_args, spin=lambda node: _record(node, args),
+                    interrupted_status=130)
 
 
 if __name__ == '__main__':

@@ -1,16 +1,26 @@
 """The ``segmenter`` node: a thin ROS 2 layer over :class:`FlowerSegmenter`.
 
-Topics (relative names, so namespaces and ``-r`` remapping work):
+Topics (relative names but ``/diagnostics``, so namespaces and ``-r`` remapping work):
 
-- subscribes ``image`` (sensor_msgs/Image), sensor-data QoS with depth 1, overridable with the
-  ``qos_overrides./image.subscription.*`` parameters; with the read-only parameter
-  ``input_transport:=compressed`` it subscribes ``image/compressed``
+- subscribes ``image`` (sensor_msgs/Image), sensor-data QoS with depth 1; with the read-only
+  parameter ``input_transport:=compressed`` it subscribes ``image/compressed``
   (sensor_msgs/CompressedImage, JPEG or PNG, image_transport's naming) instead;
 - publishes ``mask`` (mono8, 0/255, input size and header), ``bloom_count``
   (std_msgs/UInt32), ``flowers`` (geometry_msgs/PoseArray, input header, one pose per counted
-  flower at its centroid in pixel coordinates: the stamped count is ``len(poses)``),
-  ``diagnostics`` (diagnostic_msgs/DiagnosticArray), and, only while subscribed, ``overlay``
-  (rgb8) and ``uncertainty`` (32FC1, the spread of the Monte Carlo votes, in [0, 0.5]).
+  flower at its centroid in pixel coordinates: the stamped count is ``len(poses)``), and, only
+  while subscribed, ``overlay`` (rgb8) and ``uncertainty`` (32FC1, the spread of the Monte
+  Carlo votes, in [0, 0.5]);
+- publishes its diagnostics on the absolute ``/diagnostics`` (diagnostic_msgs/DiagnosticArray,
+  one status named ``<fully qualified node name>: flower segmentation``, as diagnostic_updater
+  does: :mod:`flower_seg_ros.diagnostics`).
+
+The input subscription and the ``mask``, ``overlay`` and ``uncertainty`` publishers take the
+standard QoS override parameters, keyed by the fully qualified topic name after namespace and
+remapping: ``qos_overrides./image.subscription.reliability`` in the root namespace,
+``qos_overrides./cam0/image.subscription.reliability`` under ``-r __ns:=/cam0``.
+
+The parameters' defaults are the core's: :class:`~flower_seg_ros.core.pipeline.PipelineConfig`
+(``config/segmenter.yaml`` repeats them, and a test checks it does).
 
 Topics, parameters and services exist as soon as the process has loaded the network. The
 worker thread first warms the pipeline up (one pass over a small synthetic frame: numba
@@ -32,21 +42,21 @@ receipt, parameter services) wait for it meanwhile.
 import array
 import collections
 import copy
+import dataclasses
 import os
 import sys
 import threading
 import time
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from flower_seg_ros import image_codec
-from flower_seg_ros.node_process import init_ros, InterruptOnce
+from diagnostic_msgs.msg import DiagnosticArray
+from flower_seg_ros import diagnostics, image_codec
+from flower_seg_ros.core.pipeline import FlowerSegmenter, PipelineConfig
+from flower_seg_ros.core.refinement import METHODS, TAU_F_FACTOR
+from flower_seg_ros.node_process import run_node
 from geometry_msgs.msg import Pose, PoseArray
 import numpy as np
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
-import rclpy
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import (HistoryPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy)
 from rclpy.qos_overriding_options import QoSOverridingOptions
@@ -74,90 +84,136 @@ def _int_range(low, high):
     return [IntegerRange(from_value=int(low), to_value=int(high), step=1)]
 
 
-# name -> (default, descriptor keyword arguments). Defaults equal config/segmenter.yaml.
-PARAMETERS = {
-    'tau0': (0.3, {
+#: Parameter -> the PipelineConfig field it sets, as (part, field) with part '' for the config
+#: itself: its default is that field of ``PipelineConfig()``, the shipped pipeline, and its
+#: value goes back there (``_make_config``). ``tau_f_factor`` is ``RGRParams.tau_f / tau0``.
+CONFIG_FIELDS = {
+    'tau0': ('rgr', 'tau0'), 'tau_b': ('rgr', 'tau_b'), 'mc_sets': ('rgr', 'n_sets'),
+    'rgr_work_scale': ('rgr', 'work_scale'), 'refinement': ('', 'refinement'),
+    'crf_gaussian_sxy': ('densecrf', 'gaussian_sxy'),
+    'crf_gaussian_compat': ('densecrf', 'gaussian_compat'),
+    'crf_bilateral_sxy': ('densecrf', 'bilateral_sxy'),
+    'crf_bilateral_srgb': ('densecrf', 'bilateral_srgb'),
+    'crf_bilateral_compat': ('densecrf', 'bilateral_compat'),
+    'crf_iterations': ('densecrf', 'iterations'), 'crf_work_scale': ('densecrf', 'work_scale'),
+    'portrait_size': ('', 'portrait_size'), 'overlap': ('', 'overlap'), 'scale': ('', 'scale'),
+    'min_flower_area': ('', 'min_flower_area'), 'split_touching': ('', 'split_touching'),
+}
+
+#: Defaults of the parameters that are the node's own, not the pipeline's.
+NODE_DEFAULTS = {'model_path': '', 'device': 'cpu', 'input_transport': 'raw',
+                 'max_input_pixels': 20_000_000}
+
+# name -> descriptor keyword arguments.
+DESCRIPTORS = {
+    'tau0': {
         'description': 'RGR seed threshold tau0 on the normalised flower score, in the open '
                        'interval (0, 1). Dynamic: a change applies to the next frame and '
                        're-refines and republishes the last frame at once.',
-        'floating_point_range': _float_range(0.0, 1.0)}),
-    'tau_b': (0.1, {
+        'floating_point_range': _float_range(0.0, 1.0)},
+    'tau_b': {
         'description': 'RGR background threshold tau_B: pixels with flower score below it are '
                        'background seeds.',
-        'floating_point_range': _float_range(0.0, 1.0)}),
-    'tau_f_factor': (1.25, {
+        'floating_point_range': _float_range(0.0, 1.0)},
+    'tau_f_factor': {
         'description': 'RGR sure-foreground threshold tau_F as a multiple of tau0 '
                        '(tau_F = factor * tau0; the paper uses 1.25).',
-        'floating_point_range': _float_range(1.0, 4.0)}),
-    'mc_sets': (10, {
+        'floating_point_range': _float_range(1.0, 4.0)},
+    'mc_sets': {
         'description': 'Number of Monte Carlo seed sets of RGR.',
-        'integer_range': _int_range(1, 100)}),
-    'rgr_work_scale': (0.5, {
+        'integer_range': _int_range(1, 100)},
+    'rgr_work_scale': {
         'description': 'Resolution RGR refines at, as a fraction of the image (1.0 = full '
                        'resolution as in the paper; 0.5 = the network resolution at scale 0.5, '
                        'about 4x faster). Votes are resized back to the image.',
-        'floating_point_range': _float_range(0.05, 1.0)}),
-    'refinement': ('rgr+densecrf', {
+        'floating_point_range': _float_range(0.05, 1.0)},
+    'refinement': {
         'description': 'Refinement of the flower scores: rgr (the paper, Monte Carlo region '
                        'growing), densecrf (fully connected CRF on the softmax), rgr+densecrf '
                        '(the CRF on the RGR mean vote) or none (score > tau0). Dynamic: '
                        're-refines and republishes the last frame.',
-        'additional_constraints': 'one of rgr, densecrf, rgr+densecrf, none'}),
-    'crf_gaussian_sxy': (3.0, {
+        'additional_constraints': 'one of ' + ', '.join(METHODS)},
+    'crf_gaussian_sxy': {
         'description': 'DenseCRF smoothness kernel: spatial standard deviation in image pixels.',
-        'floating_point_range': _float_range(0.1, 50.0)}),
-    'crf_gaussian_compat': (3.0, {
+        'floating_point_range': _float_range(0.1, 50.0)},
+    'crf_gaussian_compat': {
         'description': 'DenseCRF smoothness kernel weight (Potts compatibility); 0 = off.',
-        'floating_point_range': _float_range(0.0, 100.0)}),
-    'crf_bilateral_sxy': (80.0, {
+        'floating_point_range': _float_range(0.0, 100.0)},
+    'crf_bilateral_sxy': {
         'description': 'DenseCRF appearance kernel: spatial standard deviation in image '
                        'pixels.',
-        'floating_point_range': _float_range(1.0, 500.0)}),
-    'crf_bilateral_srgb': (13.0, {
+        'floating_point_range': _float_range(1.0, 500.0)},
+    'crf_bilateral_srgb': {
         'description': 'DenseCRF appearance kernel: colour standard deviation in 8-bit RGB '
                        'units.',
-        'floating_point_range': _float_range(0.5, 255.0)}),
-    'crf_bilateral_compat': (10.0, {
+        'floating_point_range': _float_range(0.5, 255.0)},
+    'crf_bilateral_compat': {
         'description': 'DenseCRF appearance kernel weight (Potts compatibility); 0 = off.',
-        'floating_point_range': _float_range(0.0, 100.0)}),
-    'crf_iterations': (5, {
+        'floating_point_range': _float_range(0.0, 100.0)},
+    'crf_iterations': {
         'description': 'DenseCRF mean-field iterations.',
-        'integer_range': _int_range(1, 50)}),
-    'crf_work_scale': (0.25, {
+        'integer_range': _int_range(1, 50)},
+    'crf_work_scale': {
         'description': 'Resolution the DenseCRF runs at, as a fraction of the image (1.0 = '
                        'full resolution; 0.5 about 4x faster); the kernel widths scale with it '
                        'and the marginal is resized back.',
-        'floating_point_range': _float_range(0.05, 1.0)}),
-    'portrait_size': (321, {
+        'floating_point_range': _float_range(0.05, 1.0)},
+    'portrait_size': {
         'description': 'Portrait side r in network pixels (after scaling).',
-        'integer_range': _int_range(16, 2048)}),
-    'overlap': (0.10, {
+        'integer_range': _int_range(16, 2048)},
+    'overlap': {
         'description': 'Portrait overlap s, the fraction of each neighbour covered, in [0, 0.5).',
-        'floating_point_range': _float_range(0.0, 0.5)}),
-    'scale': (0.5, {
+        'floating_point_range': _float_range(0.0, 0.5)},
+    'scale': {
         'description': 'Linear factor from image pixels to network pixels (0.5 for 2704x1520 '
                        'vehicle frames, 0.25 for 5184x3456).',
-        'floating_point_range': _float_range(0.01, 4.0)}),
-    'min_flower_area': (30, {
+        'floating_point_range': _float_range(0.01, 4.0)},
+    'min_flower_area': {
         'description': 'Minimum connected-component area (image pixels) counted as a flower.',
-        'integer_range': _int_range(1, 10_000_000)}),
-    'split_touching': (False, {
-        'description': 'Split touching flowers (distance-transform peaks) when counting.'}),
-    'model_path': ('', {
+        'integer_range': _int_range(1, 10_000_000)},
+    'split_touching': {
+        'description': 'Split touching flowers (distance-transform peaks) when counting.'},
+    'model_path': {
         'description': 'Network weights file; empty = the weights shipped with the package.',
-        'read_only': True}),
-    'device': ('cpu', {
+        'read_only': True},
+    'device': {
         'description': 'Torch device for the network, e.g. cpu or cuda:0.',
-        'read_only': True}),
-    'input_transport': ('raw', {
+        'read_only': True},
+    'input_transport': {
         'description': 'raw: subscribe image (sensor_msgs/Image); compressed: subscribe '
                        'image/compressed (sensor_msgs/CompressedImage, JPEG or PNG).',
         'additional_constraints': 'one of raw, compressed',
-        'read_only': True}),
-    'max_input_pixels': (20_000_000, {
+        'read_only': True},
+    'max_input_pixels': {
         'description': 'Frames with more pixels (height x width) are skipped and counted as bad.',
-        'integer_range': _int_range(1, 1_000_000_000)}),
+        'integer_range': _int_range(1, 1_000_000_000)},
 }
+
+
+def parameter_defaults(config=None):
+    """Return the parameters' defaults: ``config``'s fields (default ``PipelineConfig()``).
+
+    Typed as ROS declares them: a float for a parameter with a floating-point range, an int
+    for one with an integer range.
+    """
+    config = PipelineConfig() if config is None else config
+    values = {}
+    for name, (part, field) in CONFIG_FIELDS.items():
+        values[name] = getattr(getattr(config, part) if part else config, field)
+    rgr = config.rgr
+    values['tau_f_factor'] = TAU_F_FACTOR if rgr.tau_f is None else rgr.tau_f / rgr.tau0
+    values.update(NODE_DEFAULTS)
+    for name, descriptor in DESCRIPTORS.items():
+        if 'floating_point_range' in descriptor:
+            values[name] = float(values[name])
+        elif 'integer_range' in descriptor:
+            values[name] = int(values[name])
+    return {name: values[name] for name in DESCRIPTORS}
+
+
+# name -> (default, descriptor keyword arguments); config/segmenter.yaml repeats the defaults.
+PARAMETERS = {name: (default, DESCRIPTORS[name])
+              for name, default in parameter_defaults().items()}
 
 
 class _Frame:
@@ -181,7 +237,6 @@ class SegmenterNode(Node):
         self._config = self._make_config(self._values)
 
         if scorer is None:
-            from flower_seg_ros.core.pipeline import FlowerSegmenter
             self._segmenter = FlowerSegmenter.from_model_file(
                 self._values['model_path'] or None, device=self._values['device'],
                 config=self._config)
@@ -217,7 +272,7 @@ class SegmenterNode(Node):
                                                   qos_overriding_options=overridable())
         self._uncertainty_pub = self.create_publisher(Image, 'uncertainty', out_qos,
                                                       qos_overriding_options=overridable())
-        self._diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
+        self._diag_pub = self.create_publisher(DiagnosticArray, diagnostics.TOPIC, 10)
         self._sub = self._subscribe_input(image_qos, overridable())
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
@@ -234,26 +289,20 @@ class SegmenterNode(Node):
     # ----------------------------------------------------------------- configuration
     @staticmethod
     def _make_config(values):
-        from flower_seg_ros.core.pipeline import PipelineConfig
-        from flower_seg_ros.core.refinement import DenseCRFParams, RGRParams
-        tau0 = float(values['tau0'])
-        rgr = RGRParams(tau0=tau0, tau_b=float(values['tau_b']),
-                        tau_f=float(values['tau_f_factor']) * tau0,
-                        n_sets=int(values['mc_sets']),
-                        work_scale=float(values['rgr_work_scale']))
-        densecrf = DenseCRFParams(
-            gaussian_sxy=float(values['crf_gaussian_sxy']),
-            gaussian_compat=float(values['crf_gaussian_compat']),
-            bilateral_sxy=float(values['crf_bilateral_sxy']),
-            bilateral_srgb=float(values['crf_bilateral_srgb']),
-            bilateral_compat=float(values['crf_bilateral_compat']),
-            iterations=int(values['crf_iterations']),
-            work_scale=float(values['crf_work_scale']))
-        return PipelineConfig(portrait_size=int(values['portrait_size']),
-                              overlap=float(values['overlap']), scale=float(values['scale']),
-                              rgr=rgr, min_flower_area=int(values['min_flower_area']),
-                              split_touching=bool(values['split_touching']),
-                              refinement=values['refinement'], densecrf=densecrf)
+        """Return the PipelineConfig of the parameter ``values``: ``PipelineConfig()`` changed.
+
+        ValueError (the message starts with the field's name) for an invalid value.
+        """
+        defaults = PipelineConfig()
+        changes = {'': {}, 'rgr': {}, 'densecrf': {}}
+        for name, (part, field) in CONFIG_FIELDS.items():
+            kind = type(PARAMETERS[name][0])
+            changes[part][field] = kind(values[name])
+        changes['rgr']['tau_f'] = float(values['tau_f_factor']) * changes['rgr']['tau0']
+        return dataclasses.replace(
+            defaults, rgr=dataclasses.replace(defaults.rgr, **changes['rgr']),
+            densecrf=dataclasses.replace(defaults.densecrf, **changes['densecrf']),
+            **changes[''])
 
     def _warm_up(self):
         """Run the pipeline once on a small synthetic frame (on the worker thread).
@@ -282,7 +331,6 @@ class SegmenterNode(Node):
             self.get_logger().info(f'pipeline warmed up in {seconds:.2f} s')
 
     def _make_segmenter(self, config):
-        from flower_seg_ros.core.pipeline import FlowerSegmenter
         return FlowerSegmenter(self._scorer, config)
 
     def _check_parameters(self, parameters):
@@ -486,24 +534,19 @@ class SegmenterNode(Node):
         if self._stop:
             return
         values = self.diagnostics_values()
-        status = DiagnosticStatus()
-        status.name = f'{self.get_fully_qualified_name()}: flower segmentation'
-        status.hardware_id = self.get_fully_qualified_name()
         if self._warm_up_error is not None:
-            status.level = DiagnosticStatus.ERROR
-            status.message = f'warm-up failed: {self._warm_up_error}'
+            level, message = diagnostics.ERROR, f'warm-up failed: {self._warm_up_error}'
         elif values['pipeline_errors']:
-            status.level, status.message = DiagnosticStatus.ERROR, 'pipeline errors'
+            level, message = diagnostics.ERROR, 'pipeline errors'
         elif values['frames_bad']:
-            status.level, status.message = DiagnosticStatus.WARN, 'bad frames skipped'
+            level, message = diagnostics.WARN, 'bad frames skipped'
         elif values['state'] == 'warming up':
-            status.level, status.message = DiagnosticStatus.OK, 'warming up'
+            level, message = diagnostics.OK, 'warming up'
         else:
-            status.level, status.message = DiagnosticStatus.OK, 'ok'
-        status.values = [KeyValue(key=key, value=_format(value))
-                         for key, value in values.items()]
-        array_msg = DiagnosticArray(status=[status])
-        array_msg.header.stamp = self.get_clock().now().to_msg()
+            level, message = diagnostics.OK, 'ok'
+        array_msg = diagnostics.make_array(self.get_clock().now().to_msg(),
+                                           self.get_fully_qualified_name(), level, message,
+                                           values)
         try:
             self._diag_pub.publish(array_msg)
         except Exception:  # noqa: B902 - the context may be shutting down
@@ -536,51 +579,27 @@ def _image_msg(header, fields):
     return msg
 
 
-def _format(value):
-    if isinstance(value, float):
-        return f'{value:.6g}'
-    return str(value)
+def _stop_worker(node):
+    # Half a second lets a frame that is nearly done publish; longer, and a stop under
+    # ros2 launch on a busy machine passes 2 s (the CRF holds the GIL).
+    if not node.stop(timeout=0.5):
+        # The ROS context may be gone already (signal), so not through rosout.
+        print('[segmenter] worker still busy with a frame at shutdown; exiting anyway',
+              file=sys.stderr)
 
 
 def main(args=None, fast_exit=True, interrupts=None):
     """Entry point of ``ros2 run flower_seg_ros segmenter``.
 
-    After a clean shutdown (worker joined, node destroyed, ROS context shut down) the process
-    leaves with ``os._exit`` when ``fast_exit`` is true: tearing down torch and the other
-    extension modules in the interpreter's finalisation takes seconds on a busy machine, and
-    there is nothing left to release. Bad start-up input (ROS arguments, a parameters file,
-    a parameter value or type, the model file) gives one error line and exit status 1.
+    :func:`~flower_seg_ros.node_process.run_node` runs the node: bad start-up input (ROS
+    arguments, a parameters file, a parameter value or type, the model file) gives one error
+    line and exit status 1. After a clean shutdown (worker stopped, node destroyed, ROS context
+    shut down) the process leaves with ``os._exit`` when ``fast_exit`` is true: tearing down
+    torch and the other extension modules in the interpreter's finalisation takes seconds on a
+    busy machine, and there is nothing left to release.
     """
-    interrupts = interrupts or InterruptOnce()
-    if not init_ros(args, NODE_NAME):
-        return 1
-    node = None
-    code = 0
-    try:
-        node = SegmenterNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (ValueError, ParameterException) as error:
-        # Invalid start-up parameter or model file: one clear line, no traceback.
-        if rclpy.ok():
-            print(f'[segmenter] error: {error}', file=sys.stderr)
-            code = 1
-    except Exception:
-        if rclpy.ok():
-            raise
-    finally:
-        interrupts.closing()
-        if node is not None:
-            # Half a second lets a frame that is nearly done publish; longer, and a stop
-            # under ros2 launch on a busy machine passes 2 s (the CRF holds the GIL).
-            if not node.stop(timeout=0.5):
-                # The ROS context may be gone already (signal), so not through rosout.
-                print('[segmenter] worker still busy with a frame at shutdown; exiting anyway',
-                      file=sys.stderr)
-            node.destroy_node()
-        rclpy.try_shutdown()
-        interrupts.done()
+    code = run_node(NODE_NAME, SegmenterNode, args=args, interrupts=interrupts,
+                    before_destroy=_stop_worker)
     if fast_exit:
         sys.stdout.flush()
         sys.stderr.flush()

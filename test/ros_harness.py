@@ -213,14 +213,17 @@ class Client:
 class Outputs:
     """Subscriptions to the segmenter outputs, collecting every message."""
 
-    def __init__(self, client, prefix='', overlay=False, uncertainty=False):
+    def __init__(self, client, prefix='', overlay=False, uncertainty=False,
+                 node_name='/segmenter'):
         from diagnostic_msgs.msg import DiagnosticArray
+        from flower_seg_ros import diagnostics
         from geometry_msgs.msg import PoseArray
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import Image
         from std_msgs.msg import UInt32
         node = client.node
         reliable = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
+        self.node_name = node_name
         self.masks, self.counts, self.flowers, self.diagnostics = [], [], [], []
         self.overlays, self.uncertainty = [], []
         self.subs = [
@@ -229,7 +232,8 @@ class Outputs:
                                      reliable),
             node.create_subscription(PoseArray, prefix + 'flowers', self.flowers.append,
                                      reliable),
-            node.create_subscription(DiagnosticArray, prefix + 'diagnostics',
+            # /diagnostics is absolute and shared: only the statuses of node_name count.
+            node.create_subscription(DiagnosticArray, diagnostics.TOPIC,
                                      self._on_diagnostics, reliable),
         ]
         if overlay:
@@ -240,8 +244,8 @@ class Outputs:
                                                       self.uncertainty.append, reliable))
 
     def _on_diagnostics(self, msg):
-        for status in msg.status:
-            self.diagnostics.append({kv.key: kv.value for kv in status.values})
+        from flower_seg_ros import diagnostics
+        self.diagnostics.extend(diagnostics.segmenter_values(msg, node_name=self.node_name))
 
     def last_diagnostics(self):
         return self.diagnostics[-1] if self.diagnostics else {}

@@ -60,8 +60,9 @@ def cam0(ros2_install, ros2_daemon, tmp_path_factory):
 
 def test_topic_list_shows_the_namespaced_and_remapped_topics(ros2_install, cam0):
     segmenter, _ = cam0
+    # Diagnostics go to the absolute /diagnostics, where an aggregator listens.
     expected = {'/cam0/image', '/cam0/flower_mask', '/cam0/bloom_count', '/cam0/flowers',
-                '/cam0/diagnostics', '/cam0/overlay', '/cam0/uncertainty'}
+                '/diagnostics', '/cam0/overlay', '/cam0/uncertainty'}
     deadline = time.monotonic() + 30.0
     while True:
         result = rh.run_ros2(ros2_install, DOMAIN_ID, ['topic', 'list', '--no-daemon'])
@@ -70,6 +71,16 @@ def test_topic_list_shows_the_namespaced_and_remapped_topics(ros2_install, cam0)
             break
     assert expected <= topics, (result.stdout, result.stderr, segmenter.output())
     assert '/mask' not in topics and '/cam0/mask' not in topics
+    assert '/cam0/diagnostics' not in topics
+
+
+def test_diagnostics_reach_the_absolute_topic_named_by_the_node(ros2_install, cam0):
+    result = rh.run_ros2(ros2_install, DOMAIN_ID,
+                         ['topic', 'echo', '--once', '/diagnostics',
+                          'diagnostic_msgs/msg/DiagnosticArray'], timeout=60.0)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert '/cam0/segmenter: flower segmentation' in result.stdout, result.stdout
+    assert 'hardware_id: none' in result.stdout, result.stdout
 
 
 def test_param_get_reads_the_params_file(ros2_install, cam0):

@@ -186,6 +186,7 @@ class _Bench:
     def _setup_ros(self):
         import copy
         from diagnostic_msgs.msg import DiagnosticArray
+        from flower_seg_ros import diagnostics
         from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import Image
         qos = copy.copy(qos_profile_sensor_data)
@@ -193,15 +194,15 @@ class _Bench:
         self.publisher = self.node.create_publisher(Image, 'image', qos)
         reliable = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE)
         self.node.create_subscription(Image, 'mask', self._on_mask, reliable)
-        self.node.create_subscription(DiagnosticArray, 'diagnostics', self._on_diag, 50)
+        self.node.create_subscription(DiagnosticArray, diagnostics.TOPIC, self._on_diag, 50)
 
     def _on_mask(self, msg):
         stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
         self.mask_times.setdefault(stamp, time.monotonic())
 
     def _on_diag(self, msg):
-        for status in msg.status:
-            values = {kv.key: kv.value for kv in status.values}
+        from flower_seg_ros import diagnostics
+        for values in diagnostics.segmenter_values(msg, node_name='/segmenter'):
             self.diagnostics = values
             if 'last_stamp' in values and 'last_latency_s' in values:
                 sec, nanosec = values['last_stamp'].split('.')
