@@ -35,8 +35,6 @@ from rclpy.qos import qos_profile_sensor_data
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import Image
 
-IMAGE_SUFFIXES = ('.png', '.jpg', '.jpeg', '.bmp', '.tif', '.tiff', '.ppm')
-
 
 def samples_dir():
     """Return the folder of the sample frames bundled with the package."""
@@ -48,29 +46,35 @@ def list_images(path, exclude='*_mask.*'):
 
     In a folder, names matching the glob ``exclude`` (default: ground-truth masks stored
     next to the frames, ``*_mask.*``) are left out; an empty pattern keeps every image.
+    Images are the files :mod:`flower_seg_ros.core.label_files` takes for images.
     """
+    from flower_seg_ros.core.label_files import IMAGE_EXTENSIONS, list_images as images_in
+
     path = pathlib.Path(path)
     if path.is_file():
         return [path]
     if not path.is_dir():
         raise ValueError(f'path: {path} is neither an image file nor a folder')
-    files = sorted(p for p in path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES
-                   and not (exclude and fnmatch.fnmatch(p.name, exclude)))
+    files = [p for p in images_in(path) if not (exclude and fnmatch.fnmatch(p.name, exclude))]
     if not files:
-        raise ValueError(f'path: no image files ({", ".join(IMAGE_SUFFIXES)}) in {path}')
+        raise ValueError(f'path: no image files ({", ".join(IMAGE_EXTENSIONS)}) in {path}')
     return files
 
 
 def read_rgb(path, resize_width=0):
-    """Read an image file as an H×W×3 uint8 RGB array (optionally resized to a width)."""
+    """Read an image file as an H×W×3 uint8 RGB array (optionally resized to a width).
+
+    Read as every tool reads images (:func:`flower_seg_ros.core.label_files.load_image`).
+    """
     import cv2
-    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise ValueError(f'path: cannot read image file {path}')
-    if resize_width and resize_width != bgr.shape[1]:
-        height = max(1, round(bgr.shape[0] * resize_width / bgr.shape[1]))
-        bgr = cv2.resize(bgr, (resize_width, height), interpolation=cv2.INTER_AREA)
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+    from flower_seg_ros.core.label_files import load_image
+
+    rgb = load_image(path)
+    if resize_width and resize_width != rgb.shape[1]:
+        height = max(1, round(rgb.shape[0] * resize_width / rgb.shape[1]))
+        rgb = cv2.resize(rgb, (resize_width, height), interpolation=cv2.INTER_AREA)
+    return rgb
 
 
 def rgb_message(image, frame_id=''):

@@ -27,7 +27,7 @@ import shutil
 import sys
 
 import cv2
-from flower_seg_ros.core import annotations, datasets
+from flower_seg_ros.core import datasets, label_files
 from flower_seg_ros.core.network import default_model_path
 import numpy as np
 
@@ -66,7 +66,7 @@ def traces_for(shape, polygons, cells, grid, margin, rects=()):
     for polygon in polygons:
         flower |= datasets.shape_mask(polygon, shape).astype(bool)
     near = cv2.dilate(flower.astype(np.uint8), np.ones((2 * margin + 1,) * 2, np.uint8)) > 0
-    traces = np.full(shape, datasets.TRACE_NONE, np.uint8)
+    traces = np.full(shape, label_files.TRACE_NONE, np.uint8)
     dropped = 0
     for column, row in cells:
         x0, x1 = round(column * width / grid[0]), round((column + 1) * width / grid[0])
@@ -74,12 +74,12 @@ def traces_for(shape, polygons, cells, grid, margin, rects=()):
         if near[y0:y1, x0:x1].any():
             dropped += 1
             continue
-        traces[y0:y1, x0:x1] = datasets.TRACE_BACKGROUND
+        traces[y0:y1, x0:x1] = label_files.TRACE_BACKGROUND
     for x0, y0, x1, y1 in rects:
         box = np.zeros(shape, bool)
         box[y0:y1, x0:x1] = True
-        traces[box & ~near] = datasets.TRACE_BACKGROUND
-    traces[flower] = datasets.TRACE_FLOWER
+        traces[box & ~near] = label_files.TRACE_BACKGROUND
+    traces[flower] = label_files.TRACE_FLOWER
     return traces, dropped
 
 
@@ -127,11 +127,11 @@ def main():
     stems = sorted(spec['cells'])
     link_photos(args.folder, stems)
     if args.assemble:
-        (args.folder / annotations.MASKS_DIR).mkdir(exist_ok=True)
+        (args.folder / label_files.MASKS_DIR).mkdir(exist_ok=True)
         for stem in stems:
-            name = f'{stem}{datasets.TRACES_SUFFIX}'
-            shutil.copyfile(LABELS / annotations.MASKS_DIR / name,
-                            args.folder / annotations.MASKS_DIR / name)
+            name = f'{stem}{label_files.TRACES_SUFFIX}'
+            shutil.copyfile(LABELS / label_files.MASKS_DIR / name,
+                            args.folder / label_files.MASKS_DIR / name)
         print(f'{args.folder}: {len(stems)} photographs with their traces')
         return
 
@@ -140,21 +140,21 @@ def main():
     grid = tuple(spec['grid'])
     all_traces = {}
     for stem in stems:
-        image = datasets.load_photo(fruitcount / f'{stem}.png')
+        image = label_files.load_photo(fruitcount / f'{stem}.png')
         cells = [cell for item in spec['cells'][stem] for cell in parse_cells(item, grid)]
         traces, dropped = traces_for(image.shape[:2], polygons.get(f'{stem}.png', []), cells,
                                      grid, args.margin, spec.get('rects', {}).get(stem, ()))
         all_traces[stem] = traces
         print(f'{stem}: {len(polygons.get(f"{stem}.png", []))} polygons, {len(cells)} cells '
               f'({dropped} dropped near a polygon); traced: flower '
-              f'{100 * np.mean(traces == datasets.TRACE_FLOWER):.1f} %, background '
-              f'{100 * np.mean(traces == datasets.TRACE_BACKGROUND):.1f} %')
+              f'{100 * np.mean(traces == label_files.TRACE_FLOWER):.1f} %, background '
+              f'{100 * np.mean(traces == label_files.TRACE_BACKGROUND):.1f} %')
     label(args.folder, stems, all_traces)
-    (LABELS / annotations.MASKS_DIR).mkdir(exist_ok=True)
+    (LABELS / label_files.MASKS_DIR).mkdir(exist_ok=True)
     for stem in stems:
-        name = f'{stem}{datasets.TRACES_SUFFIX}'
-        shutil.copyfile(args.folder / annotations.MASKS_DIR / name,
-                        LABELS / annotations.MASKS_DIR / name)
+        name = f'{stem}{label_files.TRACES_SUFFIX}'
+        shutil.copyfile(args.folder / label_files.MASKS_DIR / name,
+                        LABELS / label_files.MASKS_DIR / name)
 
 
 if __name__ == '__main__':

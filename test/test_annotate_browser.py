@@ -12,7 +12,7 @@ import subprocess
 
 from annotate_harness import AnnotateServer, make_folder, PHOTO_SIZE
 import cv2
-from flower_seg_ros.core import annotations
+from flower_seg_ros.core import label_files
 import numpy as np
 import pytest
 
@@ -40,8 +40,8 @@ def folder(tmp_path_factory):
     folder = tmp_path_factory.mktemp('photos')
     make_folder(folder, STEMS)
     (folder / 'broken.jpg').write_bytes(b'not a jpeg at all')
-    (folder / annotations.MASKS_DIR).mkdir()
-    cv2.imwrite(str(annotations.mask_path(folder, 'd_wrong_size')),
+    (folder / label_files.MASKS_DIR).mkdir()
+    cv2.imwrite(str(label_files.mask_path(folder, 'd_wrong_size')),
                 np.full((10, 10), 255, np.uint8))
     return folder
 
@@ -186,18 +186,18 @@ def test_draw_refine_save_writes_the_label_files_and_the_page_resumes(driver, se
     wait_idle(driver)
     assert 'Saved the mask and traces' in message(driver), message(driver)
 
-    mask = cv2.imread(str(annotations.mask_path(folder, 'a_draw')), cv2.IMREAD_UNCHANGED)
-    traces = cv2.imread(str(annotations.traces_path(folder, 'a_draw')), cv2.IMREAD_UNCHANGED)
+    mask = cv2.imread(str(label_files.mask_path(folder, 'a_draw')), cv2.IMREAD_UNCHANGED)
+    traces = cv2.imread(str(label_files.traces_path(folder, 'a_draw')), cv2.IMREAD_UNCHANGED)
     assert mask.shape == PHOTO_SIZE and mask.dtype == np.uint8
     assert set(np.unique(mask)) <= {0, 255}
     assert traces.shape == PHOTO_SIZE and set(np.unique(traces)) <= {0, 1, 2}
     for x, y in flower_line[1:-1]:
         px, py = to_photo(x, y)
-        assert traces[py, px] == annotations.TRACE_FLOWER
+        assert traces[py, px] == label_files.TRACE_FLOWER
         assert mask[py, px] == 255  # a traced flower pixel is flower, whatever the model said
     for x, y in background_line[1:-1]:
         px, py = to_photo(x, y)
-        assert traces[py, px] == annotations.TRACE_BACKGROUND
+        assert traces[py, px] == label_files.TRACE_BACKGROUND
         assert mask[py, px] == 0
     assert (traces == 0).mean() > 0.8  # only the strokes were traced
     item = driver.find_element('css selector', '#image-list li[data-stem="a_draw"]')
@@ -289,17 +289,17 @@ def test_a_save_from_a_stale_tab_is_refused_and_keeps_the_other_save(driver, ser
     version = driver.execute_script('return window.annotator.state.version')
     labels = np.zeros((int(DISPLAY_SIDE * PHOTO_SIZE[0] / PHOTO_SIZE[1]), DISPLAY_SIDE),
                       np.uint8)
-    labels[5:10, 5:50] = annotations.TRACE_BACKGROUND
+    labels[5:10, 5:50] = label_files.TRACE_BACKGROUND
     from annotate_harness import png_b64, traces_b64
     status, payload = server.post('/api/images/c_conflict/save', {
         'mask': png_b64(np.zeros(PHOTO_SIZE, bool)), 'traces': traces_b64(labels),
         'version': version})
     assert status == 200, payload
-    other = annotations.mask_path(folder, 'c_conflict').read_bytes()
+    other = label_files.mask_path(folder, 'c_conflict').read_bytes()
     press(driver, 's')
     wait_idle(driver)
     assert 'another tab' in message(driver)
-    assert annotations.mask_path(folder, 'c_conflict').read_bytes() == other
+    assert label_files.mask_path(folder, 'c_conflict').read_bytes() == other
 
 
 def test_a_wrong_size_mask_is_reported_and_kept_aside_on_save(driver, server, folder):
@@ -310,7 +310,7 @@ def test_a_wrong_size_mask_is_reported_and_kept_aside_on_save(driver, server, fo
     assert 'd_wrong_size.png.bak' in message(driver), message(driver)
     kept = cv2.imread(str(folder / 'masks' / 'd_wrong_size.png.bak'), cv2.IMREAD_UNCHANGED)
     assert kept.shape == (10, 10)
-    saved = cv2.imread(str(annotations.mask_path(folder, 'd_wrong_size')), cv2.IMREAD_UNCHANGED)
+    saved = cv2.imread(str(label_files.mask_path(folder, 'd_wrong_size')), cv2.IMREAD_UNCHANGED)
     assert saved.shape == PHOTO_SIZE
 
 

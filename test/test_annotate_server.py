@@ -14,7 +14,7 @@ from annotate_harness import (
     AnnotateServer, decode_png_b64, make_folder, PHOTO_SIZE, png_b64, traces_b64)
 import cv2
 from flower_seg_ros.annotation.server import STATIC_DIR
-from flower_seg_ros.core import annotations
+from flower_seg_ros.core import annotations, label_files
 import numpy as np
 import pytest
 
@@ -29,12 +29,12 @@ def folder(tmp_path_factory):
     (folder / 'notes.txt').write_text('not a photo')
     whole = (folder / 'p1.jpg').read_bytes()
     (folder / 'trunc.jpg').write_bytes(whole[:len(whole) // 3])  # a header, a third of the data
-    masks = folder / annotations.MASKS_DIR
+    masks = folder / label_files.MASKS_DIR
     masks.mkdir()
-    cv2.imwrite(str(annotations.mask_path(folder, 'p4')), np.zeros((7, 9), np.uint8))
+    cv2.imwrite(str(label_files.mask_path(folder, 'p4')), np.zeros((7, 9), np.uint8))
     traces = np.zeros(PHOTO_SIZE, np.uint8)
-    traces[10:20, 10:50] = annotations.TRACE_FLOWER
-    cv2.imwrite(str(annotations.traces_path(folder, 'p5')), traces)
+    traces[10:20, 10:50] = label_files.TRACE_FLOWER
+    cv2.imwrite(str(label_files.traces_path(folder, 'p5')), traces)
     return folder
 
 
@@ -85,14 +85,14 @@ def test_refine_forces_the_traces_and_returns_a_full_size_mask(server):
     status, info = server.get('/api/images/p1')
     assert status == 200 and (info['display_width'], info['display_height']) == (320, 240)
     labels = _labels()
-    labels[100:110, 20:120] = annotations.TRACE_FLOWER
-    labels[200:210, 20:300] = annotations.TRACE_BACKGROUND
+    labels[100:110, 20:120] = label_files.TRACE_FLOWER
+    labels[200:210, 20:300] = label_files.TRACE_BACKGROUND
     status, payload = server.post('/api/images/p1/refine', {'traces': traces_b64(labels)})
     assert status == 200, payload
     mask = decode_png_b64(payload['mask'])
     assert mask.shape == PHOTO_SIZE and set(np.unique(mask)) <= {0, 255}
-    assert (mask[labels == annotations.TRACE_FLOWER] == 255).all()
-    assert (mask[labels == annotations.TRACE_BACKGROUND] == 0).all()
+    assert (mask[labels == label_files.TRACE_FLOWER] == 255).all()
+    assert (mask[labels == label_files.TRACE_BACKGROUND] == 0).all()
     assert payload['seconds'] >= 0 and payload['work_scale'] == 1.0
 
 
@@ -124,21 +124,21 @@ def test_save_then_a_stale_save_is_refused(server, folder):
     mask = np.zeros(PHOTO_SIZE, bool)
     mask[30:80, 40:90] = True
     labels = _labels()
-    labels[40:50, 50:80] = annotations.TRACE_FLOWER
+    labels[40:50, 50:80] = label_files.TRACE_FLOWER
     status, payload = server.post('/api/images/p2/save', {
         'mask': png_b64(mask), 'traces': traces_b64(labels), 'version': info['version']})
     assert status == 200, payload
     assert payload['status'] == annotations.LABELLED and payload['version'] != info['version']
-    saved = cv2.imread(str(annotations.mask_path(folder, 'p2')), cv2.IMREAD_UNCHANGED)
-    traces = cv2.imread(str(annotations.traces_path(folder, 'p2')), cv2.IMREAD_UNCHANGED)
+    saved = cv2.imread(str(label_files.mask_path(folder, 'p2')), cv2.IMREAD_UNCHANGED)
+    traces = cv2.imread(str(label_files.traces_path(folder, 'p2')), cv2.IMREAD_UNCHANGED)
     assert saved.dtype == np.uint8 and saved.shape == PHOTO_SIZE
     assert ((saved == 255) == mask).all() and set(np.unique(saved)) == {0, 255}
     assert (traces == labels).all()
-    before = annotations.mask_path(folder, 'p2').read_bytes()
+    before = label_files.mask_path(folder, 'p2').read_bytes()
     status, stale = server.post('/api/images/p2/save', {
         'mask': png_b64(~mask), 'traces': traces_b64(labels), 'version': info['version']})
     assert status == 409 and 'another tab' in stale['error']
-    assert annotations.mask_path(folder, 'p2').read_bytes() == before
+    assert label_files.mask_path(folder, 'p2').read_bytes() == before
     _, reopened = server.get('/api/images/p2')
     assert reopened['version'] == payload['version'] and reopened['has_mask']
     status, png = server.get('/api/images/p2/mask.png')
@@ -154,13 +154,13 @@ def test_traces_only_save_makes_a_partly_labelled_photo_and_keeps_the_old_mask(s
         'mask': png_b64(first), 'traces': traces_b64(_labels()), 'version': info['version']})
     assert status == 200
     labels = _labels()
-    labels[0:5, 0:5] = annotations.TRACE_BACKGROUND
+    labels[0:5, 0:5] = label_files.TRACE_BACKGROUND
     status, payload = server.post('/api/images/p3/save', {
         'mask': None, 'traces': traces_b64(labels), 'version': payload['version']})
     assert status == 200, payload
     assert payload['status'] == annotations.PARTLY_LABELLED
     assert payload['set_aside'] == ['p3.png.bak']
-    assert not annotations.mask_path(folder, 'p3').exists()
+    assert not label_files.mask_path(folder, 'p3').exists()
     kept = cv2.imread(str(folder / 'masks' / 'p3.png.bak'), cv2.IMREAD_UNCHANGED)
     assert ((kept == 255) == first).all()
 
@@ -182,7 +182,7 @@ def test_a_wrong_size_mask_is_not_served_and_is_kept_aside_by_a_save(server, fol
 def test_a_failed_write_keeps_the_saved_files_and_says_why(server, folder):
     _, info = server.get('/api/images/p5')
     labels = _labels()
-    labels[0:50, 0:50] = annotations.TRACE_FLOWER
+    labels[0:50, 0:50] = label_files.TRACE_FLOWER
     mask = np.zeros(PHOTO_SIZE, bool)
     mask[0:50, 0:50] = True
     status, payload = server.post('/api/images/p5/save', {

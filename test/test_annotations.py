@@ -3,7 +3,7 @@
 import resource
 
 import cv2
-from flower_seg_ros.core import annotations
+from flower_seg_ros.core import annotations, label_files
 from flower_seg_ros.core.refinement.rgr import RGRParams
 from flower_seg_ros.core.refinement.seeded import refine_seeded, toggle_blob, work_scale_for
 import numpy as np
@@ -27,14 +27,14 @@ def _scene():
 def test_seeded_rgr_keeps_the_model_and_forces_every_trace():
     image, score = _scene()
     traces = np.zeros(score.shape, np.uint8)
-    cv2.line(traces, (100, 40), (120, 40), annotations.TRACE_FLOWER, 5)  # across missed B
-    cv2.circle(traces, (80, 95), 13, annotations.TRACE_BACKGROUND, -1)  # over false alarm C
+    cv2.line(traces, (100, 40), (120, 40), label_files.TRACE_FLOWER, 5)  # across missed B
+    cv2.circle(traces, (80, 95), 13, label_files.TRACE_BACKGROUND, -1)  # over false alarm C
     result = refine_seeded(image, score, traces, RGRParams(n_sets=4, far_margin=10))
     disc_a = np.zeros(score.shape, np.uint8)
     cv2.circle(disc_a, (40, 40), 14, 1, -1)
     assert result.mask[disc_a > 0].mean() > 0.9  # the model's own detection stays
-    assert result.mask[traces == annotations.TRACE_FLOWER].all()
-    assert not result.mask[traces == annotations.TRACE_BACKGROUND].any()
+    assert result.mask[traces == label_files.TRACE_FLOWER].all()
+    assert not result.mask[traces == label_files.TRACE_BACKGROUND].any()
     plain = refine_seeded(image, score, np.zeros_like(traces),
                           RGRParams(n_sets=4, far_margin=10))
     assert plain.mask[95, 80] and not plain.mask[40, 110]  # without traces: the model's view
@@ -78,10 +78,10 @@ def test_photo_status_of_each_kind_of_photo(tmp_path):
     for stem in ('labelled', 'partly', 'fresh', 'wrong'):
         _write(tmp_path / f'{stem}.png', photo)
     (tmp_path / 'broken.jpg').write_bytes(b'no image')
-    _write(annotations.mask_path(tmp_path, 'labelled'), np.zeros((30, 40), np.uint8))
-    _write(annotations.traces_path(tmp_path, 'partly'), np.zeros((30, 40), np.uint8))
-    _write(annotations.mask_path(tmp_path, 'wrong'), np.zeros((3, 4), np.uint8))
-    photos = annotations.list_photos(tmp_path)
+    _write(label_files.mask_path(tmp_path, 'labelled'), np.zeros((30, 40), np.uint8))
+    _write(label_files.traces_path(tmp_path, 'partly'), np.zeros((30, 40), np.uint8))
+    _write(label_files.mask_path(tmp_path, 'wrong'), np.zeros((3, 4), np.uint8))
+    photos = label_files.images_by_stem(tmp_path)
     assert list(photos) == ['broken', 'fresh', 'labelled', 'partly', 'wrong']
     status = {stem: annotations.photo_status(tmp_path, stem, path)
               for stem, path in photos.items()}
@@ -94,17 +94,18 @@ def test_photo_status_of_each_kind_of_photo(tmp_path):
     assert 'wrong.png is 4x3 but the photo is 40x30' in status['wrong'].message
 
 
-def test_read_mask_and_traces_check_size_and_values(tmp_path):
+def test_mask_and_traces_files_are_checked_for_size_and_values(tmp_path):
     path = tmp_path / 'masks' / 'x.png'
     _write(path, np.zeros((3, 4), np.uint8))
-    with pytest.raises(annotations.LabelFileError, match='is 4x3 but the photo is 5x6'):
-        annotations.read_mask(path, (6, 5))
+    with pytest.raises(label_files.LabelFileError,
+                       match='is 4x3 .*but the photo is 5x6: this mask belongs to another'):
+        label_files.load_mask(path, (6, 5))
     _write(path, np.full((6, 5), 7, np.uint8))
-    with pytest.raises(annotations.LabelFileError, match='values up to 7'):
-        annotations.read_traces(path, (6, 5))
+    with pytest.raises(label_files.LabelFileError, match=r'holds values \[7\]'):
+        label_files.load_traces(path, (6, 5))
     path.write_bytes(b'garbage')
-    with pytest.raises(annotations.LabelFileError, match='not a readable PNG'):
-        annotations.read_mask(path, (6, 5))
+    with pytest.raises(label_files.LabelFileError, match='x.png is not a readable image'):
+        label_files.load_mask(path, (6, 5))
 
 
 def test_a_failed_write_leaves_the_old_files_and_no_temporary_file(tmp_path):

@@ -3,7 +3,8 @@
 from pathlib import Path
 
 import cv2
-from flower_seg_ros.core.datasets import find_dataset, load_image, load_mask, load_sample
+from flower_seg_ros.core.datasets import find_dataset, load_sample
+from flower_seg_ros.core.label_files import load_image, load_mask
 import numpy as np
 import pytest
 

@@ -4,7 +4,7 @@ import json
 
 import cv2
 from flower_seg_ros.cli import main
-from flower_seg_ros.core import datasets, network, training
+from flower_seg_ros.core import datasets, label_files, network, training
 from flower_seg_ros.core.pipeline import FlowerSegmenter, PipelineConfig
 import numpy as np
 import pytest
@@ -17,9 +17,9 @@ torch.set_num_threads(2)
 def _traces_from(mask):
     """Traces of a careful annotator: strokes inside two blossoms and on some background."""
     traces = np.zeros(mask.shape, np.uint8)
-    traces[:, :20][mask[:, :20] == 0] = datasets.TRACE_BACKGROUND
+    traces[:, :20][mask[:, :20] == 0] = label_files.TRACE_BACKGROUND
     eroded = cv2.erode(mask, np.ones((5, 5), np.uint8))
-    traces[eroded > 0] = datasets.TRACE_FLOWER
+    traces[eroded > 0] = label_files.TRACE_FLOWER
     return traces
 
 
@@ -78,9 +78,9 @@ def test_targets_from_masks_and_traces_and_bad_label_files(tmp_path):
     _, mask1 = _photo(1)
     target = training.load_target(partly, mask1.shape)
     traces = _traces_from(mask1)
-    assert np.array_equal(target == 1, traces == datasets.TRACE_FLOWER)
-    assert np.array_equal(target == 0, traces == datasets.TRACE_BACKGROUND)
-    assert np.array_equal(target == training.IGNORE, traces == datasets.TRACE_NONE)
+    assert np.array_equal(target == 1, traces == label_files.TRACE_FLOWER)
+    assert np.array_equal(target == 0, traces == label_files.TRACE_BACKGROUND)
+    assert np.array_equal(target == training.IGNORE, traces == label_files.TRACE_NONE)
     with pytest.raises(ValueError, match='neither a mask nor traces'):
         training.load_target(unlabelled, image.shape)
     # a traces file of another size or with other values names the file (and the photo)

@@ -4,7 +4,7 @@ import importlib.util
 import json
 from pathlib import Path
 
-from flower_seg_ros.core import datasets
+from flower_seg_ros.core import datasets, label_files
 import numpy as np
 import pytest
 
@@ -30,15 +30,15 @@ def test_background_cells_near_a_polygon_are_dropped():
     traces, dropped = label_fruitcount.traces_for(
         (40, 40), [square], [(0, 0), (1, 0), (3, 3)], (4, 4), margin=6)
     assert dropped == 2                               # (0, 0) holds it, (1, 0) is 5 px away
-    assert np.all(traces[30:40, 30:40] == datasets.TRACE_BACKGROUND)
-    assert np.count_nonzero(traces == datasets.TRACE_BACKGROUND) == 100
-    assert np.count_nonzero(traces == datasets.TRACE_FLOWER) == 16
+    assert np.all(traces[30:40, 30:40] == label_files.TRACE_BACKGROUND)
+    assert np.count_nonzero(traces == label_files.TRACE_BACKGROUND) == 100
+    assert np.count_nonzero(traces == label_files.TRACE_FLOWER) == 16
     # a rectangle loses only its pixels within the margin of the polygon
     traces, _ = label_fruitcount.traces_for((40, 40), [square], [], (4, 4), margin=6,
                                             rects=[[0, 0, 40, 20]])
-    assert traces[0, 30] == datasets.TRACE_BACKGROUND and traces[0, 0] == datasets.TRACE_NONE
-    assert traces[15, 12] == datasets.TRACE_BACKGROUND       # 7 px right of the square
-    assert traces[3, 3] == datasets.TRACE_FLOWER and traces[30, 30] == datasets.TRACE_NONE
+    assert traces[0, 30] == label_files.TRACE_BACKGROUND and traces[0, 0] == label_files.TRACE_NONE
+    assert traces[15, 12] == label_files.TRACE_BACKGROUND       # 7 px right of the square
+    assert traces[3, 3] == label_files.TRACE_FLOWER and traces[30, 30] == label_files.TRACE_NONE
 
 
 def test_committed_traces_fit_their_photographs():
@@ -49,7 +49,7 @@ def test_committed_traces_fit_their_photographs():
         photo = Path(datasets.FRUITCOUNT) / f'{stem}.png'
         shape = (1151, 858)
         if photo.is_file():
-            shape = datasets.load_photo(photo).shape[:2]
-        traces = datasets.load_traces(folder / 'masks' / f'{stem}{datasets.TRACES_SUFFIX}',
-                                      shape=shape)
-        assert np.any(traces == datasets.TRACE_BACKGROUND), stem
+            shape = label_files.load_photo(photo).shape[:2]
+        traces = label_files.load_traces(
+            folder / 'masks' / f'{stem}{label_files.TRACES_SUFFIX}', shape=shape)
+        assert np.any(traces == label_files.TRACE_BACKGROUND), stem

@@ -3,7 +3,7 @@
 import json
 
 import cv2
-from flower_seg_ros.core import datasets, network, training
+from flower_seg_ros.core import label_files, network, training
 from flower_seg_ros.core.training import compositing
 import numpy as np
 from PIL import Image
@@ -41,12 +41,12 @@ def _bad_files(folder):
 
 def test_load_photo_refuses_what_cannot_serve_with_the_reason(tmp_path):
     good = _bad_files(tmp_path)
-    assert datasets.load_photo(good).shape == (70, 90, 3)
+    assert label_files.load_photo(good).shape == (70, 90, 3)
     for name, reason in (('corrupt.jpg', 'not a readable image'), ('grey.png', 'grey-scale'),
                          ('cmyk.jpg', 'CMYK'), ('tiny.png', 'smaller than 64'),
                          ('truncated.png', 'not a readable image')):
         with pytest.raises(ValueError, match=reason) as info:
-            datasets.load_photo(tmp_path / name)
+            label_files.load_photo(tmp_path / name)
         assert name in str(info.value)
 
 

@@ -4,7 +4,8 @@
 flower score ``S`` is kept in a small least-recently-used cache, and the next photograph of
 the list is scored in the background, so that Refine only runs the seeded RGR), refines with
 the user's traces (:func:`~flower_seg_ros.core.refinement.seeded.refine_seeded`), toggles
-blobs and saves the label files of :mod:`flower_seg_ros.core.annotations`.
+blobs and saves the label files (:mod:`flower_seg_ros.core.annotations`, read through
+:mod:`flower_seg_ros.core.label_files`).
 
 The page draws at a display resolution (the photograph's longest side at most
 ``display_side`` pixels, so that a 5184x3456 photograph stays smooth to zoom and paint) and
@@ -22,8 +23,7 @@ import time
 import zlib
 
 import cv2
-from flower_seg_ros.core import annotations as files
-from flower_seg_ros.core.datasets import load_image
+from flower_seg_ros.core import annotations as files, label_files as labels
 from flower_seg_ros.core.refinement.rgr import RGRParams
 from flower_seg_ros.core.refinement.seeded import (
     refine_seeded, REFINE_SETS, toggle_blob, WORK_PIXELS, work_scale_for)
@@ -34,7 +34,7 @@ DISPLAY_SIDE = 2560
 #: Photographs whose scores stay in memory (each costs 7 bytes per pixel: RGB + float32 S).
 SCORE_CACHE_SIZE = 3
 #: Colours of the traces in the page (RGB): background cyan, flower magenta.
-TRACE_COLOURS = {files.TRACE_BACKGROUND: (0, 229, 255), files.TRACE_FLOWER: (255, 0, 255)}
+TRACE_COLOURS = {labels.TRACE_BACKGROUND: (0, 229, 255), labels.TRACE_FLOWER: (255, 0, 255)}
 
 
 class AnnotationError(Exception):
@@ -101,8 +101,11 @@ class Workspace:
     # -- the folder ------------------------------------------------------------------------
 
     def photos(self):
-        """Return ``{stem: path}`` of the folder now."""
-        return files.list_photos(self.folder)
+        """Return ``{stem: path}`` of the folder now (409 when two photos share a stem)."""
+        try:
+            return labels.images_by_stem(self.folder)
+        except labels.LabelFileError as error:
+            raise AnnotationError(409, str(error).removeprefix('root: ')) from None
 
     def _photo(self, stem):
         path = self.photos().get(stem)
@@ -133,8 +136,8 @@ class Workspace:
         if status.status == files.UNREADABLE:
             raise AnnotationError(422, status.message)
         display_h, display_w = display_shape((status.height, status.width), self.display_side)
-        mask_file = files.mask_path(self.folder, stem)
-        traces_file = files.traces_path(self.folder, stem)
+        mask_file = labels.mask_path(self.folder, stem)
+        traces_file = labels.traces_path(self.folder, stem)
         return {
             'stem': stem, 'file': path.name, 'status': status.status,
             'message': status.message, 'width': status.width, 'height': status.height,
@@ -147,14 +150,14 @@ class Workspace:
     @staticmethod
     def _usable(path, status):
         # photo_status names every unusable label file in its message.
-        return path.is_file() and f'{files.MASKS_DIR}/{path.name}' not in status.message
+        return path.is_file() and f'{labels.MASKS_DIR}/{path.name}' not in status.message
 
     # -- scores ----------------------------------------------------------------------------
 
     def _load(self, stem):
         path = self._photo(stem)
         try:
-            image = load_image(path)
+            image = labels.load_image(path)
         except ValueError as error:
             message = str(error).removeprefix('path: ').replace(str(path), path.name)
             self._unreadable[stem] = message
@@ -225,25 +228,25 @@ class Workspace:
     def saved_mask_png(self, stem):
         """Return the saved mask of ``stem`` as a 0/255 PNG (404 if none, 409 if unusable)."""
         shape = self._shape(stem)
-        path = files.mask_path(self.folder, stem)
+        path = labels.mask_path(self.folder, stem)
         if not path.is_file():
             raise AnnotationError(404, f'{stem} has no saved mask')
         try:
-            mask = files.read_mask(path, shape)
-        except files.LabelFileError as error:
-            raise AnnotationError(409, str(error)) from None
+            mask = labels.load_mask(path, shape)
+        except labels.LabelFileError as error:
+            raise AnnotationError(409, self._label_error(error, path)) from None
         return mask_png(mask)
 
     def saved_traces_png(self, stem):
         """Return the saved traces at display size as an RGBA PNG in the page's colours."""
         shape = self._shape(stem)
-        path = files.traces_path(self.folder, stem)
+        path = labels.traces_path(self.folder, stem)
         if not path.is_file():
             raise AnnotationError(404, f'{stem} has no saved traces')
         try:
-            traces = files.read_traces(path, shape)
-        except files.LabelFileError as error:
-            raise AnnotationError(409, str(error)) from None
+            traces = labels.load_traces(path, shape)
+        except labels.LabelFileError as error:
+            raise AnnotationError(409, self._label_error(error, path)) from None
         height, width = display_shape(shape, self.display_side)
         small = cv2.resize(traces, (width, height), interpolation=cv2.INTER_NEAREST)
         rgba = np.zeros((height, width, 4), np.uint8)
@@ -251,10 +254,16 @@ class Workspace:
             rgba[small == value] = (b, g, r, 255)  # OpenCV writes BGRA
         return files.encode_png(rgba)
 
+    @staticmethod
+    def _label_error(error, path):
+        """Return a label file's error for the page: the file named as ``masks/<name>``."""
+        text = str(error).removeprefix('path: ')
+        return text.replace(str(path), f'{labels.MASKS_DIR}/{path.name}')
+
     def _shape(self, stem):
         try:
-            return files.image_size(self._photo(stem))
-        except files.LabelFileError as error:
+            return labels.image_size(self._photo(stem))
+        except labels.LabelFileError as error:
             raise AnnotationError(422, str(error)) from None
 
     # -- decoding what the page sends ------------------------------------------------------
@@ -270,7 +279,7 @@ class Workspace:
             raise AnnotationError(
                 400, f'traces: expected {width}x{height} labels for {stem}, got {len(raw)} bytes')
         small = np.frombuffer(raw, np.uint8).reshape(height, width)
-        if small.max(initial=0) > files.TRACE_FLOWER:
+        if small.max(initial=0) > labels.TRACE_FLOWER:
             raise AnnotationError(400, 'traces: values must be 0, 1 or 2')
         if (height, width) == tuple(shape):
             return small.copy()
@@ -340,8 +349,8 @@ class Workspace:
         shape = self._shape(stem)
         mask = None if mask_data is None else self.decode_mask(mask_data, shape)
         traces = self.decode_traces(stem, traces_gz, shape)
-        mask_file = files.mask_path(self.folder, stem)
-        traces_file = files.traces_path(self.folder, stem)
+        mask_file = labels.mask_path(self.folder, stem)
+        traces_file = labels.traces_path(self.folder, stem)
         with self._lock(stem):
             current = files.label_version(self.folder, stem)
             if version != current:
@@ -362,7 +371,7 @@ class Workspace:
             except OSError as error:
                 reason = error.strerror or str(error)
                 raise AnnotationError(
-                    507, f'Could not save {stem}: {reason} ({files.MASKS_DIR}/ in '
+                    507, f'Could not save {stem}: {reason} ({labels.MASKS_DIR}/ in '
                          f'{self.folder}). The files already on disk are unchanged; free some '
                          'space and press Save again - your strokes are still in this page.'
                 ) from None

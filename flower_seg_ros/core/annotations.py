@@ -11,8 +11,9 @@ A photograph with a mask is *labelled*; one with traces but no mask is *partly l
 (training treats its untraced pixels as "ignore"). Both files are written atomically (a
 temporary file in ``masks/`` and :func:`os.replace`), so an interrupted save leaves either
 the old file or the new one, never a torn one. This module is free of ROS and of the web
-server; the training side reads the same files through :func:`read_mask` and
-:func:`read_traces`.
+server. What the files are, where they lie and how they are read (by the page and by
+training alike) is :mod:`flower_seg_ros.core.label_files`; this module writes them and tells
+each photograph's status.
 """
 
 from dataclasses import dataclass
@@ -22,116 +23,13 @@ from pathlib import Path
 import tempfile
 
 import cv2
-from flower_seg_ros.core.datasets import (  # noqa: F401 - the trace values are re-exported
-    IMAGE_EXTENSIONS, TRACE_BACKGROUND, TRACE_FLOWER, TRACE_NONE, TRACES_SUFFIX)
+from flower_seg_ros.core.label_files import (
+    image_size, LabelFileError, mask_path, MASKS_DIR, traces_path)
 import numpy as np
 
-#: Sub-folder of the photo folder that holds the label files.
-MASKS_DIR = 'masks'
-# TRACES_SUFFIX (the traces file beside ``<stem>.png``) and the trace values TRACE_NONE,
-# TRACE_BACKGROUND, TRACE_FLOWER are the datasets module's: the training side reads the same files.
 #: Status of a photograph in the folder.
 LABELLED, PARTLY_LABELLED, UNLABELLED, UNREADABLE = (
     'labelled', 'partly labelled', 'unlabelled', 'unreadable')
-
-
-class LabelFileError(ValueError):
-    """A label file on disk that cannot be used (wrong size, wrong values, undecodable)."""
-
-
-def mask_path(folder, stem):
-    """Return ``folder/masks/<stem>.png``."""
-    return Path(folder) / MASKS_DIR / f'{stem}.png'
-
-
-def traces_path(folder, stem):
-    """Return ``folder/masks/<stem>.traces.png``."""
-    return Path(folder) / MASKS_DIR / f'{stem}{TRACES_SUFFIX}'
-
-
-def list_photos(folder):
-    """Return the photographs of ``folder`` (not its sub-folders) as ``{stem: path}``, sorted.
-
-    Hidden files are skipped. Two files with the same stem (``a.jpg`` and ``a.png``) would
-    share one mask file, so the second one in name order is left out.
-    """
-    photos = {}
-    for path in sorted(Path(folder).iterdir()):
-        if (path.is_file() and path.suffix.lower() in IMAGE_EXTENSIONS
-                and not path.name.startswith('.')):
-            photos.setdefault(path.stem, path)
-    return photos
-
-
-def image_size(path):
-    """Return ``(height, width)`` of an image file from its header, without decoding it.
-
-    Raises
-    ------
-    LabelFileError
-        When the file is missing or is not an image PIL can identify.
-    """
-    from PIL import Image, UnidentifiedImageError
-
-    try:
-        with Image.open(path) as image:
-            width, height = image.size
-    except (OSError, UnidentifiedImageError, Image.DecompressionBombError) as error:
-        raise LabelFileError(f'{Path(path).name} is not a readable image ({error})') from None
-    return height, width
-
-
-def _read_grey(path, what):
-    data = np.fromfile(str(path), np.uint8)
-    array = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
-    if array is None:
-        raise LabelFileError(f'{MASKS_DIR}/{Path(path).name}: not a readable PNG {what}')
-    if array.ndim == 3:
-        # A mask saved by another tool in colour: all channels must agree.
-        if not (array[..., :3] == array[..., :1]).all():
-            raise LabelFileError(f'{MASKS_DIR}/{Path(path).name}: a colour image, expected a '
-                                 f'single-channel {what}')
-        array = array[..., 0]
-    if array.dtype != np.uint8:
-        raise LabelFileError(f'{MASKS_DIR}/{Path(path).name}: {array.dtype} pixels, expected '
-                             f'uint8')
-    return array
-
-
-def _check_size(array, shape, path, what):
-    if array.shape != tuple(shape):
-        raise LabelFileError(
-            f'{MASKS_DIR}/{Path(path).name} is {array.shape[1]}x{array.shape[0]} but the photo '
-            f'is {shape[1]}x{shape[0]}: this {what} belongs to another image size')
-
-
-def read_mask(path, shape):
-    """Read a mask file as a bool ``shape`` array (pixels above 127 are flower).
-
-    Raises
-    ------
-    LabelFileError
-        When the file cannot be decoded or its size is not ``shape`` (height, width).
-    """
-    mask = _read_grey(path, 'mask')
-    _check_size(mask, shape, path, 'mask')
-    return mask > 127
-
-
-def read_traces(path, shape):
-    """Read a traces file as a uint8 ``shape`` array of 0 / 1 / 2.
-
-    Raises
-    ------
-    LabelFileError
-        When the file cannot be decoded, its size is not ``shape`` or a value exceeds 2.
-    """
-    traces = _read_grey(path, 'traces file')
-    _check_size(traces, shape, path, 'traces file')
-    if traces.max(initial=0) > TRACE_FLOWER:
-        raise LabelFileError(f'{MASKS_DIR}/{Path(path).name}: values up to {traces.max()}, '
-                             'expected 0 (none), 1 (background) and 2 (flower)')
-    return traces
 
 
 def encode_png(array, compression=1):

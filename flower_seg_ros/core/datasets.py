@@ -32,7 +32,8 @@ Three layouts are understood by :func:`find_dataset`:
   label); one with neither is unlabelled (``mask_path`` and ``traces_path`` None).
   ``*.traces.png`` files are never taken for masks, in the plain layout either.
 
-Masks are binary images, 0/255 or 0/1 (one channel, or three equal channels).
+The files themselves (which are images, masks and traces, how they are read) are
+:mod:`flower_seg_ros.core.label_files`.
 """
 
 from dataclasses import dataclass
@@ -43,11 +44,12 @@ from pathlib import Path
 import re
 
 import cv2
+from flower_seg_ros.core.label_files import (
+    images_by_stem, labels_by_stem, list_images, load_image, load_mask, MASKS_DIR)
 import numpy as np
 
 USDA_SPECIES = ('AppleA', 'AppleB', 'Peach', 'Pear')
 SPLITS = ('train', 'val')
-IMAGE_EXTENSIONS = ('.png', '.jpg', '.jpeg', '.bmp', '.tif', '.tiff', '.webp')
 #: ``shared/data`` beside the repository: the real data the team may use (read-only).
 SHARED_DATA = Path(__file__).resolve().parents[2] / '..' / 'shared' / 'data'
 #: Flowerless real orchard tiles, ``train/`` and ``val/`` split by original photograph.
@@ -57,12 +59,6 @@ FRUITCOUNT = SHARED_DATA / 'real_photos' / 'fruitcount'
 #: Traces of the FruitCount tiles made with ``flower-seg annotate`` (scripts/label_fruitcount.py):
 #: the blossom polygons as flower, background cells picked by eye as background.
 FRUITCOUNT_TRACES = Path(__file__).resolve().parents[2] / 'data' / 'fruitcount_traces' / 'masks'
-#: Real photographs smaller than this on either side are refused as training or test images.
-MIN_PHOTO_SIDE = 64
-#: File-name ending of the freehand traces beside a mask (``masks/<stem>.traces.png``).
-TRACES_SUFFIX = '.traces.png'
-#: Values of a traces file.
-TRACE_NONE, TRACE_BACKGROUND, TRACE_FLOWER = 0, 1, 2
 
 # species -> list of (split, image folder, label folder) relative to the release root.
 _USDA_LAYOUT = {
@@ -91,14 +87,6 @@ class Sample:
         if self.mask_path is not None:
             return 'labelled'
         return 'partly labelled' if self.traces_path is not None else 'unlabelled'
-
-
-def list_images(folder):
-    """Return the image files (by extension, case-insensitive) directly inside ``folder``."""
-    folder = Path(folder)
-    return sorted(p for p in folder.iterdir()
-                  if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS
-                  and not p.name.startswith('.'))
 
 
 def is_usda_layout(root):
@@ -259,7 +247,7 @@ def _find_plain(root, split):
     stems = images_by_stem(image_dir)
     if not stems:
         raise ValueError(f'root: no images found in {image_dir}')
-    masks, traces = label_files(mask_dir)
+    masks, traces = labels_by_stem(mask_dir)
     if mask_dir.is_dir():
         no_image = sorted((set(masks) | set(traces)) - set(stems))
         no_mask = sorted(set(stems) - set(masks) - set(traces))
@@ -274,36 +262,9 @@ def _find_plain(root, split):
             for stem in sorted(stems, key=_natural_key)]
 
 
-def images_by_stem(folder):
-    """Images of ``folder`` by stem; ValueError when two share a stem."""
-    stems = {}
-    for path in list_images(folder):
-        if path.stem in stems:
-            raise ValueError(f'root: two images share the stem {path.stem!r}: '
-                             f'{stems[path.stem]} and {path}')
-        stems[path.stem] = path
-    return stems
-
-
-def label_files(mask_dir):
-    """Masks and traces of ``mask_dir`` by stem: ``({stem: mask}, {stem: traces})``."""
-    masks, traces = {}, {}
-    if not Path(mask_dir).is_dir():
-        return masks, traces
-    for path in list_images(mask_dir):
-        if path.name.lower().endswith(TRACES_SUFFIX):
-            traces[path.name[:-len(TRACES_SUFFIX)]] = path
-            continue
-        if path.stem in masks:
-            raise ValueError(f'root: two masks share the stem {path.stem!r}: '
-                             f'{masks[path.stem]} and {path}')
-        masks[path.stem] = path
-    return masks, traces
-
-
 def _find_annotate(root):
     stems = images_by_stem(root)
-    masks, traces = label_files(root / 'masks')
+    masks, traces = labels_by_stem(root / MASKS_DIR)
     orphans = sorted(set(masks) - set(stems)) + sorted(set(traces) - set(stems))
     if orphans:
         paths = [str(masks.get(s) or traces[s]) for s in orphans[:5]]
@@ -312,142 +273,6 @@ def _find_annotate(root):
     return [Sample(name=stem, image_path=stems[stem], mask_path=masks.get(stem),
                    traces_path=traces.get(stem))
             for stem in sorted(stems, key=_natural_key)]
-
-
-def _read(path, what):
-    path = Path(path)
-    if not path.is_file():
-        raise ValueError(f'path: {what} file {path} does not exist')
-    data = np.fromfile(str(path), dtype=np.uint8)
-    array = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
-    if array is None or array.size == 0:
-        raise ValueError(f'path: {path} is not a readable image')
-    return path, array
-
-
-def load_image(path):
-    """Read an image file as ``uint8`` H×W×3 RGB.
-
-    Alpha is dropped, grey images are expanded to three channels and 16-bit images are
-    scaled to 8 bits. EXIF orientation is ignored (pixels as stored, like the masks).
-
-    Raises:
-        ValueError naming the file if it is missing or cannot be decoded.
-    """
-    path, image = _read(path, 'image')
-    if image.dtype == np.uint16:
-        image = ((image.astype(np.uint32) + 128) // 257).astype(np.uint8)
-    elif image.dtype != np.uint8:
-        raise ValueError(f'path: {path} has unsupported pixel type {image.dtype} '
-                         f'(expected 8- or 16-bit)')
-    if image.ndim == 2:
-        image = cv2.cvtColor(image, cv2.COLOR_GRAY2RGB)
-    elif image.ndim == 3 and image.shape[2] == 1:
-        image = cv2.cvtColor(image[:, :, 0], cv2.COLOR_GRAY2RGB)
-    elif image.ndim == 3 and image.shape[2] == 3:
-        image = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
-    elif image.ndim == 3 and image.shape[2] == 4:
-        image = cv2.cvtColor(image, cv2.COLOR_BGRA2RGB)
-    else:
-        raise ValueError(f'path: {path} has unsupported shape {image.shape}')
-    return np.ascontiguousarray(image)
-
-
-def load_photo(path, min_side=MIN_PHOTO_SIDE):
-    """Read a colour photograph for training or testing as ``uint8`` H×W×3 RGB.
-
-    Stricter than :func:`load_image`: a photograph that carries no colour (grey-scale), is
-    stored in CMYK (print separations, whose colours OpenCV and PIL convert differently) or
-    is smaller than ``min_side`` pixels on a side is refused rather than converted.
-
-    Raises:
-        ValueError naming the file and the reason.
-    """
-    from PIL import Image, UnidentifiedImageError
-
-    path = Path(path)
-    try:
-        with Image.open(path) as photo:
-            mode, (width, height) = photo.mode, photo.size
-            if mode == 'CMYK':
-                raise ValueError(f'path: {path} is a CMYK image; expected an RGB photograph')
-            if mode in ('1', 'L', 'LA', 'I', 'I;16', 'F'):
-                raise ValueError(f'path: {path} is a grey-scale image (mode {mode}); expected '
-                                 'an RGB photograph')
-            if min(width, height) < min_side:
-                raise ValueError(f'path: {path} is {width}x{height}, smaller than {min_side} '
-                                 'px on a side')
-            photo.load()  # decodes everything: a truncated file raises here
-            image = np.array(photo.convert('RGB'))  # a writable copy
-    except (OSError, UnidentifiedImageError, Image.DecompressionBombError) as error:
-        raise ValueError(f'path: {path} is not a readable image ({error})') from None
-    return np.ascontiguousarray(image)
-
-
-def load_mask(path, shape=None, image_path=None):
-    """Read a binary mask file (0/255 or 0/1) as a bool H×W array.
-
-    Args:
-        path: the mask file.
-        shape: optional (H, W[, C]) the mask must match (the image's shape).
-        image_path: optional image file named in the size-mismatch message.
-
-    Raises:
-        ValueError naming the file if it is unreadable, not binary (values other than 0/255 or
-        0/1, or differing colour channels), or of a different size than ``shape`` (naming the
-        image too when ``image_path`` is given).
-    """
-    path, mask = _read(path, 'mask')
-    if mask.ndim == 3:
-        channels = mask[:, :, :3] if mask.shape[2] >= 3 else mask
-        if mask.shape[2] == 4 and np.any(mask[:, :, 3] != mask[:, :, 3].flat[0]):
-            raise ValueError(f'path: mask {path} has a varying alpha channel; expected a '
-                             f'single-channel binary mask')
-        first = channels[:, :, 0]
-        if any(np.any(channels[:, :, c] != first) for c in range(1, channels.shape[2])):
-            raise ValueError(f'path: mask {path} is a colour image (its channels differ); '
-                             f'expected a binary mask (0/255 or 0/1)')
-        mask = first
-    values = np.unique(mask)
-    value_set = set(values.tolist())
-    if not (value_set <= {0, 1} or value_set <= {0, 255}):
-        shown = values[:8].tolist()
-        raise ValueError(f'path: mask {path} is not binary: holds values {shown}'
-                         + (' ...' if values.size > 8 else '') + ' (expected 0/255 or 0/1)')
-    if shape is not None and tuple(mask.shape) != tuple(shape[:2]):
-        image_text = f'image {image_path}' if image_path is not None else 'the image'
-        raise ValueError(
-            f'path: mask {path} is {mask.shape[1]}x{mask.shape[0]} (WxH) but {image_text} is '
-            f'{shape[1]}x{shape[0]}')
-    return mask > 0
-
-
-def load_traces(path, shape=None, image_path=None):
-    """Read a traces file (0 not traced, 1 background, 2 flower) as a uint8 H×W array.
-
-    Raises:
-        ValueError naming the file if it is unreadable, holds other values or channels that
-        differ, or is of a different size than ``shape`` (naming the image too).
-    """
-    path, traces = _read(path, 'traces')
-    if traces.ndim == 3:
-        first = traces[:, :, 0]
-        if any(np.any(traces[:, :, c] != first) for c in range(1, min(3, traces.shape[2]))):
-            raise ValueError(f'path: traces {path} is a colour image (its channels differ); '
-                             'expected one channel of 0/1/2')
-        traces = first
-    if traces.dtype != np.uint8:
-        raise ValueError(f'path: traces {path} has pixel type {traces.dtype}; expected uint8')
-    values = np.unique(traces)
-    if not set(values.tolist()) <= {TRACE_NONE, TRACE_BACKGROUND, TRACE_FLOWER}:
-        raise ValueError(f'path: traces {path} holds values {values[:8].tolist()} (expected 0 '
-                         'not traced, 1 background, 2 flower)')
-    if shape is not None and tuple(traces.shape) != tuple(shape[:2]):
-        image_text = f'image {image_path}' if image_path is not None else 'the image'
-        raise ValueError(
-            f'path: traces {path} is {traces.shape[1]}x{traces.shape[0]} (WxH) but '
-            f'{image_text} is {shape[1]}x{shape[0]}')
-    return np.ascontiguousarray(traces)
 
 
 def load_sample(sample):

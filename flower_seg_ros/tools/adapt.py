@@ -64,7 +64,7 @@ def photos_from_files(inputs, max_photos, recursive=False):
 
     Unreadable photographs are reported on stderr and left out.
     """
-    from flower_seg_ros.core.datasets import load_photo
+    from flower_seg_ros.core.label_files import load_photo
     from flower_seg_ros.tools.lib.bag_io import is_bag
     from flower_seg_ros.tools.segment import collect_inputs
 

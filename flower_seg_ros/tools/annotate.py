@@ -61,15 +61,18 @@ def run(args):
 
     from flower_seg_ros.annotation.server import AnnotationServer
     from flower_seg_ros.annotation.workspace import DISPLAY_SIDE, Workspace
-    from flower_seg_ros.core import annotations
+    from flower_seg_ros.core import label_files
     from flower_seg_ros.core.refinement.rgr import warm_up
     from flower_seg_ros.core.refinement.seeded import REFINE_SETS, WORK_PIXELS
     import numpy as np
 
-    photos = annotations.list_photos(folder)
+    try:
+        photos = label_files.images_by_stem(folder)
+    except ValueError as error:
+        return _fail(str(error).removeprefix('root: '))
     if not photos:
         return _fail(f'{folder} holds no photographs (looked for '
-                     f'{", ".join(annotations.IMAGE_EXTENSIONS)})')
+                     f'{", ".join(label_files.IMAGE_EXTENSIONS)})')
     try:
         # Bind before loading the model so that a taken port is reported at once.
         server = AnnotationServer(None, args.port, verbose=args.verbose)
@@ -99,7 +102,7 @@ def run(args):
         work_pixels=WORK_PIXELS if args.work_megapixels is None else args.work_megapixels * 1e6,
         n_sets=args.sets or REFINE_SETS)
     print(f'flower-seg annotate: {len(photos)} photos in {folder.resolve()}; labels go to '
-          f'{folder.resolve() / annotations.MASKS_DIR}', flush=True)
+          f'{folder.resolve() / label_files.MASKS_DIR}', flush=True)
     print(f'flower-seg annotate: open {server.url} (Ctrl+C stops)', flush=True)
     try:
         server.serve_forever()

@@ -39,7 +39,7 @@ def _traces(shape, truth, display, strokes, rng):
     import cv2
     import numpy as np
 
-    from flower_seg_ros.core.annotations import TRACE_BACKGROUND, TRACE_FLOWER
+    from flower_seg_ros.core.label_files import TRACE_BACKGROUND, TRACE_FLOWER
 
     labels = np.zeros(display, np.uint8)
     fy, fx = display[0] / shape[0], display[1] / shape[1]
@@ -71,7 +71,7 @@ def run(args):
 
     from flower_seg_ros.annotation.server import AnnotationServer
     from flower_seg_ros.annotation.workspace import display_shape, Workspace
-    from flower_seg_ros.core.datasets import load_image
+    from flower_seg_ros.core.label_files import load_image
     from flower_seg_ros.core.normalization import softmax_scores
     from flower_seg_ros.core.pipeline import FlowerSegmenter, PipelineConfig
     from flower_seg_ros.core.refinement.rgr import warm_up

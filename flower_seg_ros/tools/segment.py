@@ -142,7 +142,7 @@ def collect_inputs(inputs, recursive=False):
     Explicit files are kept whatever their extension (a bad one is reported later); a missing
     path or a folder without images is returned as ``(path, reason)`` in the second list.
     """
-    from flower_seg_ros.core.datasets import IMAGE_EXTENSIONS
+    from flower_seg_ros.core.label_files import IMAGE_EXTENSIONS
 
     files, problems = [], []
     for item in inputs:
@@ -274,7 +274,7 @@ def run(args):
     import numpy as np
     from tqdm import tqdm
 
-    from flower_seg_ros.core.datasets import load_image
+    from flower_seg_ros.core.label_files import load_image
     from flower_seg_ros.core.pipeline import FlowerSegmenter
     from flower_seg_ros.tools.lib.overlays import detection_overlay, write_rgb
 

@@ -14,7 +14,7 @@ import math
 
 import cv2
 # The trace values of the label files (0 not traced, 1 background, 2 flower).
-from flower_seg_ros.core.datasets import TRACE_BACKGROUND, TRACE_FLOWER
+from flower_seg_ros.core.label_files import TRACE_BACKGROUND, TRACE_FLOWER
 from flower_seg_ros.core.refinement.rgr import refine_rgr, RGRParams, RGRResult
 from flower_seg_ros.core.validation import check_rgb_image, check_score_map
 import numpy as np

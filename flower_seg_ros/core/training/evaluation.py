@@ -119,7 +119,7 @@ def labelled_photo_scores(model, samples, scale, taus=(0.3,), refine=True, progr
 
     from tqdm import tqdm
 
-    from flower_seg_ros.core import datasets
+    from flower_seg_ros.core.label_files import load_photo
     from flower_seg_ros.core.refinement import RGRParams
     from flower_seg_ros.core.training.loop import IGNORE
     from flower_seg_ros.core.training.sources import load_target
@@ -135,7 +135,7 @@ def labelled_photo_scores(model, samples, scale, taus=(0.3,), refine=True, progr
     photos, skipped = [], []
     for sample in tqdm(samples, desc='score photos', disable=not progress, dynamic_ncols=True):
         try:
-            image = datasets.load_photo(sample.image_path)
+            image = load_photo(sample.image_path)
             target = load_target(sample, image.shape)
         except ValueError as error:
             skipped.append((str(sample.image_path), str(error)))

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import pathlib
 
 import cv2
-from flower_seg_ros.core import datasets
+from flower_seg_ros.core import datasets, label_files
 from flower_seg_ros.core.training.loop import IGNORE
 from flower_seg_ros.core.training.scenes import default_scale_for, SceneBank
 import numpy as np
@@ -55,14 +55,14 @@ class NegativeBank:
         files = []
         for folder in folders:
             source = folder.name if folder != root else root.name
-            found = datasets.list_images(folder)[:limit]
+            found = label_files.list_images(folder)[:limit]
             files += [(source, path) for path in found]
         if not files:
             raise ValueError(f'negatives: no images in {root} or its sub-folders')
         for source, path in tqdm(files, desc='negatives', disable=not progress,
                                  dynamic_ncols=True):
             try:
-                image = datasets.load_photo(path)
+                image = label_files.load_photo(path)
             except ValueError as error:
                 bank.skipped.append((str(path), str(error)))
                 continue
@@ -120,7 +120,7 @@ def _via_photos(folder, via_names, skipped):
         if not regions:
             continue
         try:
-            image = datasets.load_photo(folder / name)
+            image = label_files.load_photo(folder / name)
         except ValueError as error:
             skipped.append((str(folder / name), str(error)))
             continue
@@ -194,8 +194,8 @@ def _add_traces(folder, traces_dir, scale, images, targets, names, full_shapes, 
     with_polygons = {n for n, r in datasets.parse_via(sorted(folder.glob('via_*.json'))).items()
                      if r}
     loaded = {name: i for i, name in enumerate(names)}
-    photos = datasets.images_by_stem(folder)
-    for stem, path in sorted(datasets.label_files(traces_dir)[1].items()):
+    photos = label_files.images_by_stem(folder)
+    for stem, path in sorted(label_files.labels_by_stem(traces_dir)[1].items()):
         if stem not in photos:
             continue
         photo = photos[stem]
@@ -205,11 +205,11 @@ def _add_traces(folder, traces_dir, scale, images, targets, names, full_shapes, 
         try:
             if name in loaded:
                 shape = images[loaded[name]].shape[:2]
-                full = datasets.load_traces(path, shape=full_shapes[loaded[name]],
-                                            image_path=photo)
+                full = label_files.load_traces(path, shape=full_shapes[loaded[name]],
+                                               image_path=photo)
             else:
-                image = datasets.load_photo(photo)
-                full = datasets.load_traces(path, shape=image.shape[:2], image_path=photo)
+                image = label_files.load_photo(photo)
+                full = label_files.load_traces(path, shape=image.shape[:2], image_path=photo)
                 small = resize_image(image, scale)
                 shape = small.shape[:2]
         except ValueError as error:
@@ -224,8 +224,8 @@ def _add_traces(folder, traces_dir, scale, images, targets, names, full_shapes, 
             targets.append(target)
             names.append(name)
             full_shapes.append(image.shape[:2])
-        target[(traces == datasets.TRACE_BACKGROUND) & (target != 1)] = 0
-        target[traces == datasets.TRACE_FLOWER] = 1
+        target[(traces == label_files.TRACE_BACKGROUND) & (target != 1)] = 0
+        target[traces == label_files.TRACE_FLOWER] = 1
 
 
 def synthetic_cutouts(images, flower_masks, rng, limit=400, min_area=25):
@@ -258,14 +258,14 @@ def load_target(sample, shape):
     unreadable one or a sample without labels raises ValueError naming the file.
     """
     if sample.mask_path is not None:
-        mask = datasets.load_mask(sample.mask_path, shape=shape, image_path=sample.image_path)
+        mask = label_files.load_mask(sample.mask_path, shape=shape, image_path=sample.image_path)
         return mask.astype(np.uint8)
     if sample.traces_path is None:
         raise ValueError(f'sample: {sample.image_path} has neither a mask nor traces')
-    traces = datasets.load_traces(sample.traces_path, shape=shape, image_path=sample.image_path)
+    traces = label_files.load_traces(sample.traces_path, shape=shape, image_path=sample.image_path)
     target = np.full(traces.shape, IGNORE, np.uint8)
-    target[traces == datasets.TRACE_BACKGROUND] = 0
-    target[traces == datasets.TRACE_FLOWER] = 1
+    target[traces == label_files.TRACE_BACKGROUND] = 0
+    target[traces == label_files.TRACE_FLOWER] = 1
     return target
 
 
@@ -286,7 +286,7 @@ def load_labelled_bank(samples, scale=None, progress=True):
             skipped.append((str(sample.image_path), 'unlabelled (no mask, no traces)'))
             continue
         try:
-            image = datasets.load_photo(sample.image_path)
+            image = label_files.load_photo(sample.image_path)
             target = load_target(sample, image.shape)
         except ValueError as error:
             skipped.append((str(sample.image_path), str(error)))

@@ -109,7 +109,7 @@ def labelled_recall(pred, label_masks, min_cover=REAL_MIN_COVER):
 
 def traced_confusion(pred, traces):
     """Confusion of ``pred`` on the traced pixels only (2 flower, 1 background, 0 untraced)."""
-    from flower_seg_ros.core.datasets import TRACE_FLOWER, TRACE_NONE
+    from flower_seg_ros.core.label_files import TRACE_FLOWER, TRACE_NONE
     from flower_seg_ros.core.metrics import Confusion, confusion
 
     traced = traces != TRACE_NONE
@@ -143,8 +143,8 @@ def evaluate_real_photos(folder, segmenter, hsv_mask, tau0, overlay_count, out_d
     from tqdm import tqdm
 
     from flower_seg_ros.core.counting import count_flowers
-    from flower_seg_ros.core.datasets import (
-        label_files, load_image, load_traces, parse_via, shape_mask)
+    from flower_seg_ros.core.datasets import parse_via, shape_mask
+    from flower_seg_ros.core.label_files import labels_by_stem, load_image, load_traces
     from flower_seg_ros.core.metrics import Confusion, segmentation_scores
     from flower_seg_ros.tools.lib.overlays import add_caption, detection_overlay, outline
     from flower_seg_ros.tools.lib.overlays import write_small_png
@@ -171,7 +171,7 @@ def evaluate_real_photos(folder, segmenter, hsv_mask, tau0, overlay_count, out_d
         traces_dir = Path(traces_dir)
         if not traces_dir.is_dir():
             raise ValueError(f'real_traces: no such folder {traces_dir}')
-        by_stem = label_files(traces_dir)[1]
+        by_stem = labels_by_stem(traces_dir)[1]
         traced = {name: by_stem[Path(name).stem] for name in names if Path(name).stem in by_stem}
     for name in tqdm(names, desc='real photos', disable=not progress, file=sys.stderr):
         path = folder / name
@@ -267,7 +267,7 @@ def evaluate_negatives(folder, segmenter, hsv_mask, tau0, out_dir, timer, progre
     from tqdm import tqdm
 
     from flower_seg_ros.core.counting import count_flowers
-    from flower_seg_ros.core.datasets import list_images, load_photo
+    from flower_seg_ros.core.label_files import list_images, load_photo
     from flower_seg_ros.tools.lib.overlays import add_caption, error_overlay, write_small_png
 
     refinements = refinement_keys(refinements)
