@@ -208,8 +208,10 @@ def test_bag_options_need_topic_and_csv_of_another_run_is_kept(tmp_path, frames,
     bag = bh.record(tmp_path / 'bag', frames[:1])
     assert main([str(bag), '-o', str(tmp_path / 'o')]) == 2
     assert 'name its camera topic with --topic' in capsys.readouterr().err
-    assert main([str(tmp_path), '-o', str(tmp_path / 'o'), '--ray']) == 2
-    assert '--ray needs --topic' in capsys.readouterr().err
+    assert main([str(tmp_path), '-o', str(tmp_path / 'o'), '--write-bag', 'x']) == 2
+    assert '--write-bag needs --topic' in capsys.readouterr().err
+    assert main([str(tmp_path), '-o', str(tmp_path / 'o'), '--workers', '2']) == 2
+    assert '--workers needs --ray' in capsys.readouterr().err
     out = tmp_path / 'images_out'
     out.mkdir()
     (out / 'counts.csv').write_text('file,flower_count\na.png,3\n')

@@ -1,7 +1,8 @@
-"""`flower-seg segment BAG --topic --ray` on a real local Ray (``ray.init(num_cpus=2)``).
+"""`flower-seg segment ... --ray` on a real local Ray (``ray.init(num_cpus=2)``).
 
-Same CSV as the single-process run, result bags in order, a killed worker's chunks retried,
-and chunks that keep failing reported (and done by a rerun).
+Bags (``--topic``): the same CSV as the single-process run, result bags in order, a killed
+worker's chunks retried, and chunks that keep failing reported (and done by a rerun). Image
+folders: the same CSV, masks and overlays as the single-process run.
 """
 
 import threading
@@ -9,6 +10,7 @@ import time
 
 import bag_harness as bh
 from flower_seg_ros.tools.lib import ray_pool
+import numpy as np
 import pytest
 
 ray = pytest.importorskip('ray')
@@ -53,6 +55,31 @@ def test_ray_two_workers_give_the_single_process_csv_and_ordered_result_bags(
     masks = bh.read_topic(tmp_path / 'res' / 'row1', '/cam/mask')
     assert [t for t, _ in masks] == [bh.log_time_of(i) for i in range(6)]
     assert len(bh.read_topic(tmp_path / 'res' / 'row2', '/cam/flowers')) == 3
+
+
+def test_ray_on_an_image_folder_gives_the_single_process_csv_and_files(tmp_path, local_ray,
+                                                                       model_path, capsys):
+    import cv2
+
+    folder = tmp_path / 'photos'
+    folder.mkdir()
+    for i, frame in enumerate(bh.sample_frames(96)):
+        assert cv2.imwrite(str(folder / f'f{i}.png'), cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
+    (folder / 'broken.jpg').write_bytes(b'not a jpeg')
+    common = ['--model', str(model_path), '--overlay'] + FAST
+    assert main([str(folder), '-o', str(tmp_path / 'here')] + common) == 1
+    assert main([str(folder), '-o', str(tmp_path / 'ray'), '--ray', '--workers', '2']
+                + common) == 1
+    assert 'Ray with 2 CPU(s): 2 worker(s), 4 image(s)' in capsys.readouterr().err
+    here, on_ray = (rows_of(tmp_path / name / 'counts.csv') for name in ('here', 'ray'))
+
+    def same(row):
+        return {k: v.replace('/ray/', '/here/') for k, v in row.items() if k != 'seconds'}
+    assert [same(r) for r in on_ray] == [same(r) for r in here]
+    assert [r['status'] for r in here] == ['error', 'ok', 'ok', 'ok']   # broken.jpg first
+    for name in ('f0_mask.png', 'f2_overlay.jpg'):
+        assert np.array_equal(cv2.imread(str(tmp_path / 'ray' / name)),
+                              cv2.imread(str(tmp_path / 'here' / name))), name
 
 
 def _kill_first_worker_when_busy(stop, csv_path):

@@ -66,7 +66,7 @@ def photos_from_files(inputs, max_photos, recursive=False):
     """
     from flower_seg_ros.core.label_files import load_photo
     from flower_seg_ros.tools.lib.bag_io import is_bag
-    from flower_seg_ros.tools.segment import collect_inputs
+    from flower_seg_ros.tools.lib.segment_images import collect_inputs
 
     bags = [item for item in inputs if is_bag(item)]
     if bags:

@@ -3,7 +3,7 @@
 A bag of ``--frames`` frames (the bundled sample photographs, ``--width`` pixels wide, cycled)
 is recorded in a temporary folder with ``rosbags``; then the same chunks are segmented
 
-1. in this process (:func:`.segment_bags.process_chunk`, as ``flower-seg segment BAG``),
+1. in this process (:func:`.bag_chunks.process_chunk`, as ``flower-seg segment BAG``),
 2. on a new local Ray with 1 worker and with ``--workers`` workers (as ``--ray``).
 
 Ray rows give the wall time with the actors already started (and, apart, the time to start
@@ -102,22 +102,23 @@ def run(args):
     from flower_seg_ros.core.network import default_model_path
     from flower_seg_ros.core.pipeline import FlowerSegmenter
     from flower_seg_ros.tools import segment
-    from flower_seg_ros.tools.lib import bag_io, ray_pool, segment_bags
+    from flower_seg_ros.tools.lib import bag_io, ray_pool
+    from flower_seg_ros.tools.lib.bag_chunks import ChunkResult, plan_chunks, process_chunk
 
     seg_args = _segment_args(args)
     config = segment.build_config(seg_args)
     with tempfile.TemporaryDirectory() as folder:
         import pathlib
         bag, shape = _record(pathlib.Path(folder), args)
-        chunks = segment_bags.plan_chunks([bag_io.open_image_topic(bag, '/cam/image_raw')],
-                                          args.chunk_frames)
+        chunks = plan_chunks([bag_io.open_image_topic(bag, '/cam/image_raw')],
+                             args.chunk_frames)
         print(f'bag: {args.frames} frames {shape[1]}x{shape[0]} '
               f'{"JPEG" if args.compressed else "rgb8"}, {len(chunks)} chunks of '
               f'{args.chunk_frames}; refinement {args.refinement}, scale {config.scale}')
         segmenter = FlowerSegmenter.from_model_file(args.model, config=config)
-        segment_bags.process_chunk(segmenter, chunks[0])       # warm-up (numba, torch)
+        process_chunk(segmenter, chunks[0])       # warm-up (numba, torch)
         tic = time.perf_counter()
-        frames = sum(len(segment_bags.process_chunk(segmenter, c).rows) for c in chunks)
+        frames = sum(len(process_chunk(segmenter, c).rows) for c in chunks)
         local = time.perf_counter() - tic
         rows = [('one process', 1, local, frames, '')]
         print(f'one process: {frames} frames in {local:.1f} s', flush=True)
@@ -131,12 +132,16 @@ def run(args):
                 actors, _ = ray_pool.start_workers(ray, seg_args, config, model_bytes,
                                                    workers)
                 ray.get([actor.where.remote() for actor in actors])
-                ray.get([actor.process.remote(chunks[0], (), False) for actor in actors])
+                ray.get([actor.process.remote(process_chunk, chunks[0], (), False)
+                         for actor in actors])
                 startup = time.perf_counter() - tic
                 results = []
                 tic = time.perf_counter()
-                failed = ray_pool.dispatch(ray, actors, chunks, set(), seg_args,
-                                           on_result=results.append, log=lambda _: None)
+                failed = ray_pool.dispatch(
+                    ray, actors, chunks, process_chunk, results.append,
+                    failed_result=lambda chunk, reason: ChunkResult(chunk, error=reason),
+                    task_args=lambda chunk: ((), False, True), retries=seg_args.retries,
+                    log=lambda _: None)
                 wall = time.perf_counter() - tic
                 done = sum(len(r.rows) for r in results)
                 rows.append((f'Ray, {workers} worker(s)', workers, wall, done,

@@ -5,20 +5,17 @@ refinement (``--refinement``: RGR by default, DenseCRF, both, or none) -> counti
 writes ``OUT/<stem>_mask.png`` (0/255, the input's size), with
 ``--overlay`` also ``OUT/<stem>_overlay.jpg`` (flowers tinted, instance centroids marked), and
 ``OUT/counts.csv`` with one row per input (file, flower_count, flower_pixel_fraction, seconds,
-status, error, mask). An unreadable or otherwise failing file is reported on stderr and in its
-CSV row; the other files are still processed and the exit code is 1.
+status, error, mask), here or with ``--ray`` on a Ray cluster, with the same CSV: see
+:mod:`flower_seg_ros.tools.lib.segment_images`. An unreadable or otherwise failing file is
+reported on stderr and in its CSV row; the other files are still processed and the exit code
+is 1.
 
 With ``--topic`` the inputs are rosbag2 recordings (sqlite3 or MCAP) and the camera topic's
 frames are segmented instead, here or with ``--ray`` on a Ray cluster: see
 :mod:`flower_seg_ros.tools.lib.segment_bags`.
 """
 
-from concurrent.futures import ThreadPoolExecutor
-import csv
-from pathlib import Path
-import statistics
 import sys
-import time
 
 HELP = ('Segment and count flowers in image files or folders, or in a camera topic of rosbag2 '
         'bags (--topic; --ray for a Ray cluster); writes masks or a result bag + CSV.')
@@ -47,18 +44,6 @@ CRF_OPTIONS = {
 #: refined at the same number of pixels per flower as a 2704x1520 frame at 0.5.
 RGR_WORK_SCALE_PER_SCALE = 1.0
 CRF_WORK_SCALE_PER_SCALE = 0.5
-
-#: ``--timings`` groups: printed name -> the pipeline stages (``SegmentationResult.timings``)
-#: it adds up.
-TIMING_GROUPS = (
-    ('network', ('resize', 'split', 'network')),
-    ('fusion+softmax', ('fuse', 'resize_back', 'softmax')),
-    ('refinement', ('refine',)),
-    ('counting', ('count',)),
-)
-
-CSV_FIELDS = ('file', 'flower_count', 'flower_pixel_fraction', 'seconds', 'status', 'error',
-              'mask')
 
 
 def add_arguments(parser):
@@ -123,56 +108,18 @@ def add_arguments(parser):
                       help='storage format of the result bags (default mcap)')
     bags.add_argument('--chunk-frames', type=int, default=None,
                       help='frames per unit of work, by recording time (default 50)')
-    bags.add_argument('--ray', nargs='?', const='', default=None, metavar='ADDRESS',
-                      help='run the chunks on Ray: a new local Ray without ADDRESS, else the '
-                           'cluster at ADDRESS (e.g. 10.0.0.5:6379 or auto)')
-    bags.add_argument('--workers', type=int, default=None,
-                      help='Ray actors, one network each (default: cluster CPUs / '
-                           '--cpus-per-worker)')
-    bags.add_argument('--cpus-per-worker', type=float, default=1.0,
-                      help='CPUs Ray reserves per actor (default 1)')
-    bags.add_argument('--retries', type=int, default=2,
-                      help='times a failed Ray chunk is sent out again, and a dead actor '
-                           'restarted (default 2)')
-
-
-def collect_inputs(inputs, recursive=False):
-    """Expand files and folders into a list of paths (folders: image files by extension).
-
-    Explicit files are kept whatever their extension (a bad one is reported later); a missing
-    path or a folder without images is returned as ``(path, reason)`` in the second list.
-    """
-    from flower_seg_ros.core.label_files import IMAGE_EXTENSIONS
-
-    files, problems = [], []
-    for item in inputs:
-        path = Path(item)
-        if path.is_dir():
-            pattern = '**/*' if recursive else '*'
-            found = sorted(p for p in path.glob(pattern)
-                           if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS
-                           and not p.name.startswith('.'))
-            if not found:
-                problems.append((path, 'folder holds no image files'))
-            files.extend(found)
-        elif path.is_file():
-            files.append(path)
-        else:
-            problems.append((path, 'no such file or folder'))
-    return files, problems
-
-
-def output_stems(files):
-    """Return a unique output stem per input file (``x``, ``x_2``, ... for repeated stems)."""
-    used, stems = set(), []
-    for path in files:
-        stem, n = path.stem, 1
-        while stem in used:
-            n += 1
-            stem = f'{path.stem}_{n}'
-        used.add(stem)
-        stems.append(stem)
-    return stems
+    ray = parser.add_argument_group('Ray (image files, or bags with --topic)')
+    ray.add_argument('--ray', nargs='?', const='', default=None, metavar='ADDRESS',
+                     help='run the images (or the bag chunks) on Ray: a new local Ray without '
+                          'ADDRESS, else the cluster at ADDRESS (e.g. 10.0.0.5:6379 or auto)')
+    ray.add_argument('--workers', type=int, default=None,
+                     help='Ray actors, one network each (default: cluster CPUs / '
+                          '--cpus-per-worker)')
+    ray.add_argument('--cpus-per-worker', type=float, default=1.0,
+                     help='CPUs Ray reserves per actor (default 1)')
+    ray.add_argument('--retries', type=int, default=2,
+                     help='times a failed Ray task (an image or a chunk) is sent out again, '
+                          'and a dead actor restarted (default 2)')
 
 
 def build_config(args):
@@ -216,153 +163,44 @@ def build_config(args):
                                densecrf=densecrf, **changes)
 
 
-def timing_line(name, result, read_s, write_s):
-    """Return the ``--timings`` line of one image: seconds per stage group and sub-stage."""
-    parts = []
-    for group, stages in TIMING_GROUPS:
-        seconds = sum(result.timings.get(stage, 0.0) for stage in stages)
-        if group == 'network':
-            detail = ', '.join(f'{stage} {result.timings.get(stage, 0.0):.2f}'
-                               for stage in stages)
-        elif group == 'refinement':
-            detail = ', '.join(f'{stage} {value:.2f}'
-                               for stage, value in result.refine_timings.items()
-                               if stage != 'total')
-        else:
-            detail = ''
-        parts.append(f'{group} {seconds:.2f} s' + (f' ({detail})' if detail else ''))
-    return (f'timings {name}: ' + ' | '.join(parts)
-            + f' | pipeline {result.total_time:.2f} s; read {read_s:.2f} s, '
-            f'write {write_s:.2f} s')
-
-
-def timing_groups(result, read_s, write_s):
-    """Return ``{group: seconds}`` of one image for the ``--timings`` medians."""
-    groups = {group: sum(result.timings.get(stage, 0.0) for stage in stages)
-              for group, stages in TIMING_GROUPS}
-    groups.update({'pipeline': result.total_time, 'read': read_s, 'write': write_s})
-    return groups
-
-
-def _check_bag_options(args):
-    """Refuse bag-only options without ``--topic`` and bags given without it."""
+def _check_options(args):
+    """Refuse options that do not fit the input (bag-only ones without ``--topic``, ...)."""
     from flower_seg_ros.tools.lib.bag_io import is_bag
-    if args.topic is None:
-        for name in ('write_bag', 'ray', 'workers', 'chunk_frames'):
-            if getattr(args, name, None) is not None:
-                raise ValueError(f'--{name.replace("_", "-")} needs --topic (bag input)')
-        bags = [item for item in args.inputs if is_bag(item)]
-        if bags:
-            raise ValueError(f'{bags[0]} is a rosbag2 bag: name its camera topic with --topic')
-        return
-    if args.chunk_frames is None:
-        args.chunk_frames = 50
-    if args.chunk_frames < 1:
-        raise ValueError(f'--chunk-frames: must be >= 1, got {args.chunk_frames}')
     if args.workers is not None and args.workers < 1:
         raise ValueError(f'--workers: must be >= 1, got {args.workers}')
     if args.retries < 0:
         raise ValueError(f'--retries: must be >= 0, got {args.retries}')
     if not args.cpus_per_worker > 0:
         raise ValueError(f'--cpus-per-worker: must be > 0, got {args.cpus_per_worker}')
+    if args.workers is not None and args.ray is None:
+        raise ValueError('--workers needs --ray')
+    if args.topic is None:
+        for name in ('write_bag', 'chunk_frames'):
+            if getattr(args, name, None) is not None:
+                raise ValueError(f'--{name.replace("_", "-")} needs --topic (bag input)')
+        bags = [item for item in args.inputs if is_bag(item)]
+        if bags:
+            raise ValueError(f'{bags[0]} is a rosbag2 bag: name its camera topic with --topic')
+        if args.timings and args.ray is not None:
+            raise ValueError('--timings times the stages in this process: not with --ray')
+        return
+    if args.chunk_frames is None:
+        args.chunk_frames = 50
+    if args.chunk_frames < 1:
+        raise ValueError(f'--chunk-frames: must be >= 1, got {args.chunk_frames}')
     if args.overlay:
         raise ValueError('--overlay is for image files; with --topic use --write-bag')
 
 
 def run(args):
-    import cv2
-    import numpy as np
-    from tqdm import tqdm
-
-    from flower_seg_ros.core.label_files import load_image
-    from flower_seg_ros.core.pipeline import FlowerSegmenter
-    from flower_seg_ros.tools.lib.overlays import detection_overlay, write_rgb
-
     try:
         config = build_config(args)
-        _check_bag_options(args)
+        _check_options(args)
     except ValueError as error:
         print(f'flower-seg segment: {error}', file=sys.stderr)
         return 2
     if args.topic is not None:
         from flower_seg_ros.tools.lib import segment_bags
         return segment_bags.run(args, config)
-    files, problems = collect_inputs(args.inputs, args.recursive)
-    out_dir = Path(args.output)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    rows = [{'file': str(path), 'status': 'error', 'error': reason} for path, reason in problems]
-    for path, reason in problems:
-        print(f'flower-seg segment: skipping {path}: {reason}', file=sys.stderr)
-    if files:
-        try:
-            segmenter = FlowerSegmenter.from_model_file(args.model, device=args.device,
-                                                        config=config)
-        except ValueError as error:       # ModelFileError is a ValueError
-            print(f'flower-seg segment: {error}', file=sys.stderr)
-            return 2
-    jobs = list(zip(files, output_stems(files)))
-    bar = tqdm(jobs, desc='segment', unit='image', file=sys.stderr, disable=args.no_progress)
-    timed = []
-
-    def read(path):
-        start = time.perf_counter()
-        return load_image(path), time.perf_counter() - start
-
-    # The next photo is decoded on a thread while this one is segmented: decoding releases
-    # the GIL and fills the core the single-threaded stages (the CRF) leave idle.
-    reader = ThreadPoolExecutor(1)
-    reads = [reader.submit(read, jobs[0][0])] if jobs else []
-    loop_start = time.perf_counter()
-    for index, (path, stem) in enumerate(bar):
-        if index + 1 < len(jobs):
-            reads.append(reader.submit(read, jobs[index + 1][0]))
-        try:
-            image, read_s = reads[index].result()
-            reads[index] = None
-            start = time.perf_counter()
-            result = segmenter.segment(image)
-            seconds = time.perf_counter() - start
-            start = time.perf_counter()
-            mask = np.asarray(result.mask, dtype=bool)
-            if mask.shape != image.shape[:2]:
-                raise RuntimeError(f'pipeline returned a {mask.shape} mask for a '
-                                   f'{image.shape[:2]} image')
-            mask_path = out_dir / f'{stem}_mask.png'
-            if not cv2.imwrite(str(mask_path), mask.astype(np.uint8) * 255):
-                raise ValueError(f'path: could not write {mask_path}')
-            if args.overlay:
-                centroids = [inst.centroid for inst in result.count.instances]
-                write_rgb(out_dir / f'{stem}_overlay.jpg',
-                          detection_overlay(image, mask, centroids, count=result.count.count))
-            if args.timings:
-                write_s = time.perf_counter() - start
-                tqdm.write(timing_line(path.name, result, read_s, write_s), file=sys.stderr)
-                timed.append(timing_groups(result, read_s, write_s))
-            rows.append({'file': str(path), 'flower_count': result.count.count,
-                         'flower_pixel_fraction': f'{mask.mean():.6f}',
-                         'seconds': f'{seconds:.3f}', 'status': 'ok', 'error': '',
-                         'mask': str(mask_path)})
-        except Exception as error:          # report the file, finish the others
-            message = str(error) or type(error).__name__
-            tqdm.write(f'flower-seg segment: skipping {path}: {message}', file=sys.stderr)
-            rows.append({'file': str(path), 'status': 'error', 'error': message})
-    bar.close()
-    reader.shutdown()
-    if timed:
-        medians = ', '.join(f'{group} {statistics.median(t[group] for t in timed):.2f} s'
-                            for group in timed[0])
-        print(f'median seconds over {len(timed)} image(s): {medians}', file=sys.stderr)
-        wall = (time.perf_counter() - loop_start) / len(jobs)
-        print(f'wall time per image: {wall:.2f} s over {len(jobs)} image(s) (reading the next '
-              'image overlaps segmenting this one)', file=sys.stderr)
-    csv_path = out_dir / 'counts.csv'
-    with open(csv_path, 'w', newline='') as stream:
-        writer = csv.DictWriter(stream, fieldnames=CSV_FIELDS, restval='')
-        writer.writeheader()
-        writer.writerows(rows)
-    failed = [row for row in rows if row['status'] != 'ok']
-    done = len(rows) - len(failed)
-    print(f'{done} image(s) segmented, {len(failed)} failed; wrote {csv_path}', file=sys.stderr)
-    for row in failed:
-        print(f'  failed: {row["file"]}: {row["error"]}', file=sys.stderr)
-    return 1 if failed else 0
+    from flower_seg_ros.tools.lib import segment_images
+    return segment_images.run(args, config)

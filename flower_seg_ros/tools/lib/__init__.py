@@ -3,9 +3,12 @@
 The modules of :mod:`flower_seg_ros.tools` are the sub-commands (``HELP``, ``add_arguments``,
 ``run``); the modules here are their library and never import a sub-command module:
 
-* :mod:`.bag_io`: rosbag2 input (camera topics) and result bags;
+* :mod:`.segment_images`: ``flower-seg segment IMAGE...``, here or on Ray;
 * :mod:`.segment_bags`: ``flower-seg segment BAG... --topic T``, here or on Ray;
-* :mod:`.ray_pool`: bag chunks on the actors of a Ray cluster, retried when they fail;
+* :mod:`.bag_chunks`: a camera topic cut into chunks of frames, and one chunk segmented;
+* :mod:`.bag_io`: rosbag2 input (camera topics) and result bags;
+* :mod:`.ray_pool`: units of work (images, chunks) on the actors of a Ray cluster, retried
+  when they fail;
 * :mod:`.overlays`: the overlay images of ``segment`` and ``evaluate``;
 * :mod:`.evaluate_sets`, :mod:`.evaluate_real`, :mod:`.evaluate_report`,
   :mod:`.evaluate_photos`: the sets, real-photo measurements, report and before/after table of

@@ -1,27 +1,31 @@
-"""Bag chunks on Ray: one actor per worker loads the network once and segments chunk after chunk.
+"""Units of work on Ray: one actor per worker loads the network once and runs unit after unit.
 
-``flower-seg segment BAG... --topic T --ray [ADDRESS]`` calls :func:`run_chunks`. Without an
-address it starts a new local Ray for the run (``ray.init(address='local')``, so a stale or
-foreign cluster on the machine is not joined by accident); with one it joins that cluster
-(``ray start --head`` prints it; ``auto`` finds a cluster started on this machine).
-The driver reads the weights file and puts its bytes in Ray's object store, so the model is
-needed on the driver's machine only; the bags must be readable at the same path on every node
-(a shared or copied folder), and the package installed in the Python that Ray runs there.
+``flower-seg segment ... --ray [ADDRESS]`` calls :func:`run_units` with its units of work: the
+chunks of a bag run (:func:`.bag_chunks.process_chunk`) or the files of an image run
+(:func:`.segment_images.segment_file`). Without an address it starts a new local Ray for the
+run (``ray.init(address='local')``, so a stale or foreign cluster on the machine is not joined
+by accident); with one it joins that cluster (``ray start --head`` prints it; ``auto`` finds a
+cluster started on this machine). The driver reads the weights file and puts its bytes in Ray's
+object store, so the model is needed on the driver's machine only; the inputs must be readable
+at the same path on every node (a shared or copied folder), and the package installed in the
+Python that Ray runs there.
 
-Each actor (``num_cpus=--cpus-per-worker``) runs :func:`.segment_bags.process_chunk` with
-the masks packed as PNG. The driver keeps two chunks queued per actor and takes results as
-they finish. A chunk whose task fails (its worker died, or it raised) is sent out again up to
-``--retries`` times, each retry reported on stderr; an actor that dies is restarted by Ray up
-to ``--retries`` times; a chunk still failing after that is returned as failed, never dropped.
+Each actor (``num_cpus=--cpus-per-worker``) runs the task function on a unit with its
+segmenter. The driver keeps two units queued per actor and takes results as they finish. A
+unit whose task fails (its worker died, or it raised) is sent out again up to ``--retries``
+times, each retry reported on stderr; an actor that dies is restarted by Ray up to
+``--retries`` times; a unit still failing after that is returned as failed, never dropped.
+
+This module knows nothing of bags or images: a unit has an ``index`` and a ``describe()``,
+a task ``task(segmenter, unit, *task_args)`` returns a result with a ``worker`` attribute
+(and an ``error`` one, set when the unit failed part-way).
 """
 
 import collections
 import os
 import tempfile
 
-from flower_seg_ros.tools.lib import segment_bags
-
-#: Chunks kept queued on each actor, so it never waits for the driver between chunks.
+#: Units kept queued on each actor, so it never waits for the driver between units.
 QUEUED_PER_WORKER = 2
 #: Actors of a run are named ``<ACTOR_PREFIX>-<run id>-<i>`` in the Ray namespace.
 ACTOR_PREFIX = 'flower-seg-worker'
@@ -48,9 +52,9 @@ class SegmentWorker:
         import socket
         self.name = f'{socket.gethostname()}:{os.getpid()}'
 
-    def process(self, chunk, done, write_masks):
-        result = segment_bags.process_chunk(self.segmenter, chunk, done,
-                                            write_masks=write_masks, pack_masks=True)
+    def process(self, task, unit, *task_args):
+        """Return ``task(segmenter, unit, *task_args)``, its ``worker`` set to this actor."""
+        result = task(self.segmenter, unit, *task_args)
         result.worker = self.name
         return result
 
@@ -75,12 +79,17 @@ def connect(address):
     return True
 
 
-def run_chunks(chunks, done, args, config, on_result, log=print):
-    """Run ``chunks`` on Ray actors; call ``on_result`` with each :class:`ChunkResult`.
+def run_units(units, task, args, config, on_result, failed_result, task_args=lambda unit: (),
+              log=print, noun='chunk'):
+    """Run ``task`` on every unit on Ray actors; call ``on_result`` with each result.
 
-    ``done`` holds the :func:`.segment_bags.frame_key` keys to skip. Failed chunks are
-    handed to ``on_result`` as an empty result with ``error`` set, and returned as a list of
-    (chunk, reason).
+    ``args`` carries the run's options (``model``, ``ray``, ``workers``, ``cpus_per_worker``,
+    ``retries``, ``device``); ``task_args(unit)`` the task's further arguments for a unit. A
+    unit that fails every retry is handed to ``on_result`` as ``failed_result(unit, reason)``.
+    Returns the failed units as a list of (unit, reason).
+
+    Raises:
+        ValueError: a bad weights file, or no cluster answers at ``args.ray``.
     """
     import ray
 
@@ -96,10 +105,11 @@ def run_chunks(chunks, done, args, config, on_result, log=print):
         per_worker = float(args.cpus_per_worker)
         workers = args.workers or max(1, int(cpus // per_worker))
         log(f'flower-seg segment: Ray with {cpus} CPU(s): {workers} worker(s), '
-            f'{len(chunks)} chunk(s)')
+            f'{len(units)} {noun}(s)')
         actors, model_ref = start_workers(ray, args, config, model_bytes, workers)
         try:
-            return dispatch(ray, actors, chunks, done, args, on_result, log)
+            return dispatch(ray, actors, units, task, on_result, failed_result, task_args,
+                            args.retries, log, noun)
         finally:
             for actor in actors:
                 ray.kill(actor)
@@ -114,7 +124,7 @@ def start_workers(ray, args, config, model_bytes, workers):
 
     Returns (actor handles, the weights' object reference): keep the reference while the
     actors run, since a restarted actor fetches the weights again. The actors load the network
-    in the background; the first chunks wait for that on the actor.
+    in the background; the first units wait for that on the actor.
     """
     remote = ray.remote(SegmentWorker)
     model_ref = ray.put(model_bytes)
@@ -125,35 +135,34 @@ def start_workers(ray, args, config, model_bytes, workers):
     return actors, model_ref
 
 
-def dispatch(ray, actors, chunks, done, args, on_result, log=print):
-    """Send ``chunks`` to ``actors``, retrying failed ones; return the failed (chunk, reason)."""
+def dispatch(ray, actors, units, task, on_result, failed_result, task_args=lambda unit: (),
+             retries=2, log=print, noun='chunk'):
+    """Send ``units`` to ``actors``, retrying failed ones; return the failed (unit, reason)."""
     workers = len(actors)
     deaths = collections.Counter()
-    queue = collections.deque((chunk, 0) for chunk in chunks)
-    in_flight = {}                     # object ref -> (actor index, chunk, attempt)
+    queue = collections.deque((unit, 0) for unit in units)
+    in_flight = {}                     # object ref -> (actor index, unit, attempt)
     load = collections.Counter()
     failed = []
-    write_masks = bool(args.write_bag)
-    done_of = _split_done(chunks, done)
 
-    def fail(chunk, reason):
-        failed.append((chunk, reason))
-        on_result(segment_bags.ChunkResult(chunk, error=reason))
+    def fail(unit, reason):
+        failed.append((unit, reason))
+        on_result(failed_result(unit, reason))
 
     while queue or in_flight:
-        alive = [i for i in range(workers) if deaths[i] <= args.retries]
+        alive = [i for i in range(workers) if deaths[i] <= retries]
         if not alive and not in_flight:
-            for chunk, _ in queue:
-                fail(chunk, 'no Ray worker left (all died more often than --retries)')
+            for unit, _ in queue:
+                fail(unit, 'no Ray worker left (all died more often than --retries)')
             break
         for i in alive:
             while queue and load[i] < QUEUED_PER_WORKER:
-                chunk, attempt = queue.popleft()
-                ref = actors[i].process.remote(chunk, done_of[chunk.index], write_masks)
-                in_flight[ref] = (i, chunk, attempt)
+                unit, attempt = queue.popleft()
+                ref = actors[i].process.remote(task, unit, *task_args(unit))
+                in_flight[ref] = (i, unit, attempt)
                 load[i] += 1
         ready, _ = ray.wait(list(in_flight), num_returns=1)
-        i, chunk, attempt = in_flight.pop(ready[0])
+        i, unit, attempt = in_flight.pop(ready[0])
         load[i] -= 1
         try:
             result = ray.get(ready[0])
@@ -161,34 +170,20 @@ def dispatch(ray, actors, chunks, done, args, on_result, log=print):
             if isinstance(error, ray.exceptions.RayActorError):
                 deaths[i] += 1
             reason = _reason(error)
-            if attempt < args.retries:
-                log(f'flower-seg segment: chunk {chunk.index} ({chunk.describe()}) failed '
-                    f'on worker {i}: {reason}; retrying ({attempt + 1}/{args.retries})')
-                queue.appendleft((chunk, attempt + 1))
+            if attempt < retries:
+                log(f'flower-seg segment: {noun} {unit.index} ({unit.describe()}) failed '
+                    f'on worker {i}: {reason}; retrying ({attempt + 1}/{retries})')
+                queue.appendleft((unit, attempt + 1))
             else:
-                log(f'flower-seg segment: chunk {chunk.index} ({chunk.describe()}) failed '
+                log(f'flower-seg segment: {noun} {unit.index} ({unit.describe()}) failed '
                     f'{attempt + 1} time(s): {reason}')
-                fail(chunk, f'failed {attempt + 1} time(s) on Ray: {reason}')
+                fail(unit, f'failed {attempt + 1} time(s) on Ray: {reason}')
             continue
-        if result.error:
+        if getattr(result, 'error', ''):
             log(f'flower-seg segment: {result.error}')
-            failed.append((chunk, result.error))
+            failed.append((unit, result.error))
         on_result(result)
     return failed
-
-
-def _split_done(chunks, done):
-    """Return chunk index -> the done keys inside that chunk (sent with its task)."""
-    by_chunk = collections.defaultdict(set)
-    spans = collections.defaultdict(list)
-    for chunk in chunks:
-        spans[(chunk.bag, chunk.topic)].append(chunk)
-    for key in done:
-        for chunk in spans.get((key[0], key[1]), ()):
-            if chunk.start <= int(key[2]) < chunk.stop:
-                by_chunk[chunk.index].add(key)
-                break
-    return {chunk.index: frozenset(by_chunk[chunk.index]) for chunk in chunks}
 
 
 def _reason(error):

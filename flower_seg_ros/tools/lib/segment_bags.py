@@ -4,10 +4,11 @@ The frames of ``TOPIC`` (sensor_msgs/Image in any encoding the node accepts, or
 sensor_msgs/CompressedImage with JPEG/PNG data) are cut into chunks of about
 ``--chunk-frames`` frames by recording time; each chunk is one unit of work, run here in this
 process or, with ``--ray``, on the actors of a Ray cluster (:mod:`.ray_pool`): both run
-:func:`process_chunk`. ``OUT/counts.csv`` gets one row per frame (:data:`CSV_FIELDS`), appended
-and flushed as the chunks finish and sorted by bag and recording time at the end; a rerun skips
-the frames it already holds (``ok`` and ``skipped`` rows; ``error`` rows are done again).
-``--write-bag DIR`` writes a result bag per input bag (:class:`.bag_io.ResultBagWriter`).
+:func:`.bag_chunks.process_chunk`. ``OUT/counts.csv`` gets one row per frame
+(:data:`CSV_FIELDS`), appended and flushed as the chunks finish and sorted by bag and recording
+time at the end; a rerun skips the frames it already holds (``ok`` and ``skipped`` rows;
+``error`` rows are done again). ``--write-bag DIR`` writes a result bag per input bag
+(:class:`.bag_io.ResultBagWriter`).
 
 A bag that cannot be opened or lacks the topic is reported (naming bag and topic) and the
 others still run; an undecodable frame becomes a ``skipped`` row with its reason; a bag that
@@ -17,163 +18,19 @@ stops reading part-way keeps the frames read before; a chunk that fails is retri
 
 import collections
 import csv
-from dataclasses import dataclass, field
-import math
 import os
 from pathlib import Path
 import sys
 import time
 
-from flower_seg_ros.tools.lib import bag_io
+from flower_seg_ros.tools.lib import bag_io, ray_pool
+from flower_seg_ros.tools.lib.bag_chunks import (
+    ChunkResult, plan_chunks, process_chunk, split_done, unpack_mask)
 
 CSV_FIELDS = ('bag', 'topic', 'log_time_ns', 'stamp', 'frame_id', 'flower_count',
               'flower_pixel_fraction', 'seconds', 'status', 'error')
 #: Rows with these statuses count as done on a rerun.
 DONE_STATUSES = ('ok', 'skipped')
-DEFAULT_CHUNK_FRAMES = 50
-
-
-@dataclass(frozen=True)
-class Chunk:
-    """The frames of ``topic`` in ``bag`` with ``start <= log time < stop`` (ns)."""
-
-    index: int
-    bag: str
-    topic: str
-    start: int
-    stop: int
-
-    def describe(self):
-        return f'bag {self.bag}, topic {self.topic}, log times [{self.start}, {self.stop}) ns'
-
-
-@dataclass
-class FrameOutput:
-    """What the result bag needs of one segmented frame."""
-
-    log_time: int
-    stamp: tuple
-    frame_id: str
-    mask: object                  # H×W bool array, or PNG bytes when packed for transport
-    centroids: list               # (row, col) per counted flower
-
-
-@dataclass
-class ChunkResult:
-    """Rows and result-bag outputs of one chunk; ``error`` set when reading stopped early."""
-
-    chunk: Chunk
-    rows: list = field(default_factory=list)
-    outputs: list = field(default_factory=list)
-    error: str = ''
-    seconds: float = 0.0          # wall time of the chunk on its worker
-    worker: str = ''
-
-
-def plan_chunks(infos, chunk_frames=DEFAULT_CHUNK_FRAMES):
-    """Split each bag's time range into chunks of about ``chunk_frames`` frames of its topic.
-
-    ``infos`` are :class:`.bag_io.TopicInfo`; a topic's frames are assumed spread evenly over
-    the bag's time range (true of a camera at a steady rate). Chunks are numbered in order.
-    """
-    if chunk_frames < 1:
-        raise ValueError(f'--chunk-frames: must be >= 1, got {chunk_frames}')
-    chunks = []
-    for info in infos:
-        if info.count == 0:
-            continue
-        pieces = max(1, math.ceil(info.count / chunk_frames))
-        span = info.end + 1 - info.start
-        edges = [info.start + (span * k) // pieces for k in range(pieces)] + [info.end + 1]
-        for start, stop in zip(edges[:-1], edges[1:]):
-            if stop > start:
-                chunks.append(Chunk(len(chunks), info.bag, info.topic, start, stop))
-    return chunks
-
-
-def frame_key(bag, topic, log_time, stamp):
-    """Return the key a frame has in the CSV (bag, topic, log time, 'sec.nanosec')."""
-    return (str(bag), str(topic), str(int(log_time)), bag_io.format_stamp(stamp))
-
-
-def process_chunk(segmenter, chunk, done=(), write_masks=False, pack_masks=False,
-                  on_frame=None):
-    """Segment the frames of ``chunk`` not in ``done``; return its :class:`ChunkResult`.
-
-    Args:
-        segmenter: a :class:`flower_seg_ros.core.pipeline.FlowerSegmenter`.
-        chunk: the :class:`Chunk`.
-        done: a collection of :func:`frame_key` keys to skip (frames in the CSV already).
-        write_masks: also return a :class:`FrameOutput` per segmented frame.
-        pack_masks: store those masks as PNG bytes (small, for sending between processes).
-        on_frame: called with (row, output or None) after each frame, as it happens.
-
-    A frame that does not decode becomes a ``skipped`` row, a pipeline failure an ``error``
-    row; a bag that stops reading part-way ends the chunk with ``error`` set and the frames
-    before it kept.
-    """
-    import numpy as np
-
-    result = ChunkResult(chunk)
-    started = time.perf_counter()
-    done = set(done)
-
-    def skip(log_time, stamp):
-        return frame_key(chunk.bag, chunk.topic, log_time, stamp) in done
-
-    frames = bag_io.read_frames(chunk.bag, chunk.topic, chunk.start, chunk.stop, skip=skip)
-    try:
-        for frame in frames:
-            row = {'bag': chunk.bag, 'topic': chunk.topic, 'log_time_ns': str(frame.log_time),
-                   'stamp': bag_io.format_stamp(frame.stamp), 'frame_id': frame.frame_id}
-            output = None
-            if frame.image is None:
-                row.update(status='skipped', error=frame.error)
-            else:
-                try:
-                    tic = time.perf_counter()
-                    segmented = segmenter.segment(frame.image)
-                    seconds = time.perf_counter() - tic
-                    mask = np.asarray(segmented.mask, dtype=bool)
-                    row.update(flower_count=str(segmented.count.count),
-                               flower_pixel_fraction=f'{mask.mean():.6f}',
-                               seconds=f'{seconds:.3f}', status='ok', error='')
-                    if write_masks:
-                        centroids = [(float(i.centroid[0]), float(i.centroid[1]))
-                                     for i in segmented.count.instances]
-                        output = FrameOutput(frame.log_time, frame.stamp, frame.frame_id,
-                                             pack_mask(mask) if pack_masks else mask,
-                                             centroids)
-                except Exception as error:  # noqa: B902 - report the frame, go on
-                    row.update(status='error', error=str(error) or type(error).__name__)
-            result.rows.append(row)
-            if output is not None:
-                result.outputs.append(output)
-            if on_frame is not None:
-                on_frame(row, output)
-    except bag_io.BagInputError as error:
-        result.error = str(error)
-    result.seconds = time.perf_counter() - started
-    return result
-
-
-def pack_mask(mask):
-    """Return a bool mask as PNG bytes (a few kB instead of H×W bytes)."""
-    import cv2
-    import numpy as np
-    ok, encoded = cv2.imencode('.png', mask.astype(np.uint8) * 255)
-    if not ok:
-        raise RuntimeError('mask: PNG encoding failed')
-    return encoded.tobytes()
-
-
-def unpack_mask(mask):
-    """Return the bool mask of :func:`pack_mask` bytes (arrays pass through)."""
-    if not isinstance(mask, (bytes, bytearray)):
-        return mask
-    import cv2
-    import numpy as np
-    return cv2.imdecode(np.frombuffer(mask, np.uint8), cv2.IMREAD_GRAYSCALE) > 0
 
 
 class CountsCsv:
@@ -214,7 +71,7 @@ class CountsCsv:
         os.replace(temporary, self.path)
 
     def done(self):
-        """Return the set of :func:`frame_key` keys of the frames already done."""
+        """Return the set of :func:`.bag_chunks.frame_key` keys of the frames already done."""
         return {(r['bag'], r['topic'], r['log_time_ns'], r['stamp']) for r in self.rows
                 if r['status'] in DONE_STATUSES}
 
@@ -365,10 +222,13 @@ def run(args, config):
     started = time.perf_counter()
     try:
         if args.ray is not None:
-            from flower_seg_ros.tools.lib import ray_pool
-            failed_chunks = ray_pool.run_chunks(
-                chunks, done, args, config,
+            done_of = split_done(chunks, done)
+            write_masks = results is not None
+            failed_chunks = ray_pool.run_units(
+                chunks, process_chunk, args, config,
                 on_result=lambda result: _take(result, counts, results, bar),
+                failed_result=lambda chunk, reason: ChunkResult(chunk, error=reason),
+                task_args=lambda chunk: (done_of[chunk.index], write_masks, True),
                 log=lambda text: tqdm.write(text, file=sys.stderr))
         else:
             failed_chunks = _run_here(chunks, done, args, config, counts, results, bar)
