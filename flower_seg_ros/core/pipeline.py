@@ -5,9 +5,10 @@ Data flows one way::
     image -> resize by ``scale`` -> portraits -> scorer (CNN) -> fusion (Eq. 1)
           -> resize back to the image size -> softmax (Eq. 2) -> refinement -> counting
 
-``PipelineConfig()`` holds the shipped defaults, the one home of the values the ``segmenter``
-node declares (and ``config/segmenter.yaml`` repeats), ``flower-seg segment`` and the benchmark
-tools start from: scale 0.5, ``rgr+densecrf`` refinement (the paper's RGR, then a DenseCRF on
+``PipelineConfig()`` holds the shipped defaults (its numbers and names in
+:mod:`flower_seg_ros.core.defaults`), the one home of the values the ``segmenter`` node declares
+(and ``config/segmenter.yaml`` repeats), ``flower-seg segment`` and the benchmark tools start
+from: scale 0.5, ``rgr+densecrf`` refinement (the paper's RGR, then a DenseCRF on
 its mean vote, chosen on real photographs: ``docs/evaluation.md#choosing-the-refinement``) with
 RGR at half and the CRF at a quarter of the image's resolution (:func:`refinement_work_scales`
 of the scale). :meth:`PipelineConfig.paper` is the paper's pipeline, plain RGR at full
@@ -26,6 +27,9 @@ import threading
 import time
 
 from flower_seg_ros.core.counting import count_flowers, FlowerCount
+from flower_seg_ros.core.defaults import (  # noqa: F401 - the shipped defaults, from here too
+    CRF_WORK_SCALE_PER_SCALE, DEFAULT_REFINEMENT, DEFAULT_SCALE, refinement_work_scales,
+    RGR_WORK_SCALE_PER_SCALE)
 from flower_seg_ros.core.normalization import softmax_scores
 from flower_seg_ros.core.portraits import (
     check_overlap, check_portrait_size, check_scale, fuse_portraits, make_layout,
@@ -34,28 +38,6 @@ from flower_seg_ros.core.refinement import (
     check_method, DenseCRFParams, refine, RGRDenseCRFParams, RGRParams, ThresholdParams)
 from flower_seg_ros.core.validation import check_int, check_rgb_image, check_score_map
 import numpy as np
-
-#: Image -> network pixels of the shipped pipeline (2704x1520 vehicle frames).
-DEFAULT_SCALE = 0.5
-#: The shipped refinement (one of :data:`~flower_seg_ros.core.refinement.METHODS`).
-DEFAULT_REFINEMENT = 'rgr+densecrf'
-#: RGR's and the CRF's working resolutions as factors of ``scale`` (capped at 1), see
-#: :func:`refinement_work_scales`: at the default scale 0.5, RGR at 0.5 (the network's level of
-#: detail) and the CRF at 0.25 (measured to refine the real photographs as well as at 0.5 in a
-#: third of the time: ``docs/evaluation.md``).
-RGR_WORK_SCALE_PER_SCALE = 1.0
-CRF_WORK_SCALE_PER_SCALE = 0.5
-
-
-def refinement_work_scales(scale):
-    """Return the ``(rgr, crf)`` work scales that follow a network ``scale``, each at most 1.
-
-    They keep the refinement at the network's level of detail: a 5184x3456 photograph at scale
-    0.25 is refined at as many pixels per flower as a 2704x1520 frame at 0.5. At
-    :data:`DEFAULT_SCALE` they are the shipped ``PipelineConfig()``'s.
-    """
-    return (min(1.0, RGR_WORK_SCALE_PER_SCALE * scale),
-            min(1.0, CRF_WORK_SCALE_PER_SCALE * scale))
 
 
 def default_rgr():

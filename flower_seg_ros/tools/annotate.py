@@ -13,6 +13,8 @@ from pathlib import Path
 import sys
 import threading
 
+from flower_seg_ros.tools.options import add_model_option, add_scale_option
+
 HELP = 'Label photos in the browser: traces + RGR into masks for fine-tuning (127.0.0.1 only).'
 DEFAULT_PORT = 8765
 
@@ -21,12 +23,8 @@ def add_arguments(parser):
     parser.add_argument('folder', metavar='DIR', help='folder of photographs to label')
     parser.add_argument('--port', type=int, default=DEFAULT_PORT,
                         help=f'port on 127.0.0.1 (default {DEFAULT_PORT}; 0 = any free port)')
-    parser.add_argument('--model', default=None, metavar='WEIGHTS',
-                        help='network weights whose mask is the starting point (default: the '
-                             'weights shipped in the package)')
-    parser.add_argument('--scale', type=float, default=None,
-                        help='image-to-network scale factor (default 0.5, for 2704x1520 frames; '
-                             '0.75 for phone photos, 0.25 for 5184x3456 DSLR photos)')
+    add_model_option(parser, 'network weights whose mask is the starting point')
+    add_scale_option(parser)
     parser.add_argument('--tau0', type=float, default=None,
                         help='RGR vote threshold tau0 in (0, 1) (default 0.3)')
     parser.add_argument('--display-side', type=int, default=None,

@@ -34,10 +34,17 @@ import statistics
 import sys
 import time
 
+from flower_seg_ros.core.defaults import DEFAULT_SCALE, refinement_work_scales
+from flower_seg_ros.tools.options import add_model_option, add_scale_option
+
 HELP = ('Time each core stage (split, fuse, softmax, RGR / DenseCRF / none, counting, network) '
         'on synthetic inputs.')
 
 DEFAULT_SIZES = '2704x1520,5184x3456'
+#: Work scales timed by default: full resolution (the paper's) and the shipped RGR's; the CRF
+#: at full and half resolution (the shipped CRF runs at a quarter: --crf-work-scales 0.25).
+DEFAULT_RGR_WORK_SCALES = f'1.0,{refinement_work_scales(DEFAULT_SCALE)[0]:g}'
+DEFAULT_CRF_WORK_SCALES = '1.0,0.5'
 COVERAGE = 0.025
 
 
@@ -48,24 +55,24 @@ def add_arguments(parser):
                         help='timed runs per stage; the median is reported (default 3)')
     parser.add_argument('--sets', type=int, default=10,
                         help='RGR Monte Carlo sets (default 10)')
-    parser.add_argument('--rgr-work-scales', default='1.0,0.5', metavar='LIST',
-                        help='comma-separated RGR work_scale values to time (default 1.0,0.5: '
-                             'the paper full-resolution refinement and the node default)')
-    parser.add_argument('--crf-work-scales', default='1.0,0.5', metavar='LIST',
+    parser.add_argument('--rgr-work-scales', default=DEFAULT_RGR_WORK_SCALES, metavar='LIST',
+                        help='comma-separated RGR work_scale values to time (default '
+                             f'{DEFAULT_RGR_WORK_SCALES}: the paper full-resolution refinement '
+                             'and the node default)')
+    parser.add_argument('--crf-work-scales', default=DEFAULT_CRF_WORK_SCALES, metavar='LIST',
                         help='comma-separated DenseCRF work_scale values to time (default '
-                             '1.0,0.5: full resolution and the node default); rgr+densecrf '
-                             'is timed at each with RGR at the same scale')
+                             f'{DEFAULT_CRF_WORK_SCALES}: full and half resolution; the node '
+                             f'runs it at {refinement_work_scales(DEFAULT_SCALE)[1]:g}); '
+                             'rgr+densecrf is timed at each with RGR at the same scale')
     parser.add_argument('--no-crf', action='store_true',
                         help='do not time densecrf and rgr+densecrf')
-    parser.add_argument('--model', default=None, metavar='PATH',
-                        help='network weights to time (default: the shipped weights if present)')
+    add_model_option(parser, 'network weights to time (if present)')
     parser.add_argument('--no-network', action='store_true', help='do not time the network')
     parser.add_argument('--untrained-network', action='store_true',
                         help='if no weights file is available, time a freshly built network of '
                              'the same architecture (random weights: same speed, no scores)')
-    parser.add_argument('--scale', type=float, default=None,
-                        help='image-to-network scale for resize and the network '
-                             '(default: the pipeline default, 0.5)')
+    add_scale_option(parser, text='image-to-network scale for resize and the network '
+                                  f'(default: the pipeline default, {DEFAULT_SCALE:g})')
     parser.add_argument('--network-repeat', type=int, default=1,
                         help='timed network runs per size (default 1; it is slow on CPU)')
     parser.add_argument('--device', default='cpu', help='torch device for the network')

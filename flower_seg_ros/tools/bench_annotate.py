@@ -18,6 +18,8 @@ import statistics
 import sys
 import time
 
+from flower_seg_ros.tools.options import add_model_option, add_scale_option
+
 HELP = "Time the annotation page's Refine (seeded RGR) on a full-size photograph."
 
 
@@ -25,10 +27,9 @@ def add_arguments(parser):
     parser.add_argument('--size', default='5184x3456', help='WxH of the synthetic frame')
     parser.add_argument('--photo', default=None, metavar='FILE',
                         help='time a real photograph instead (scored once by the network)')
-    parser.add_argument('--model', default=None, metavar='WEIGHTS',
-                        help='network weights for --photo (default: the shipped ones)')
-    parser.add_argument('--scale', type=float, default=0.25,
-                        help='image-to-network scale for --photo (default 0.25, 5184x3456)')
+    add_model_option(parser, 'network weights for --photo')
+    add_scale_option(parser, default=0.25,
+                     text='image-to-network scale for --photo (default 0.25, 5184x3456)')
     parser.add_argument('--strokes', type=int, default=20,
                         help='flower strokes and background strokes each (default 20)')
     parser.add_argument('--repeat', type=int, default=3, help='timed runs (default 3)')

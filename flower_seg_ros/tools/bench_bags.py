@@ -17,6 +17,9 @@ import sys
 import tempfile
 import time
 
+from flower_seg_ros.tools.options import (
+    add_model_option, add_refinement_options, add_scale_option)
+
 HELP = 'Time a bag run in one process vs on a local Ray (1 and N workers); season on paper.'
 
 
@@ -31,13 +34,11 @@ def add_arguments(parser):
                         help='record JPEG CompressedImage frames (default raw rgb8)')
     parser.add_argument('--season-frames', type=int, default=144_000,
                         help='frames of a season: 10 vehicles x 2 h x 2 Hz (default 144000)')
-    parser.add_argument('--model', default=None, metavar='PATH',
-                        help='weights file (default: the shipped weights)')
-    parser.add_argument('--scale', type=float, default=None,
-                        help='image-to-network scale (default 0.5, as segment)')
-    parser.add_argument('--refinement', default='rgr+densecrf',
-                        choices=('rgr', 'densecrf', 'rgr+densecrf', 'none'),
-                        help='refinement, as segment (default rgr+densecrf)')
+    # As segment's, which this run is made of.
+    add_model_option(parser)
+    add_scale_option(parser)
+    add_refinement_options(parser, rgr_work_scale=False, crf_weights=False,
+                           crf_work_scale=False)
 
 
 def _segment_args(args):

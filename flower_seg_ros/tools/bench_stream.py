@@ -18,9 +18,14 @@ torch build, never a silent fall-back to the CPU. ``scripts/gpu_bench.sh`` runs 
 ``flower-seg bench-node`` on a CUDA machine.
 """
 
+import dataclasses
 import statistics
 import sys
 import time
+
+from flower_seg_ros.core.defaults import DEFAULT_SCALE
+from flower_seg_ros.tools.options import (
+    add_model_option, add_refinement_options, add_scale_option)
 
 HELP = 'Frames per second of the pipeline on a stream of 2704x1520 frames (CPU or CUDA).'
 
@@ -36,21 +41,15 @@ def add_arguments(parser):
                         help='frame size (default 2704x1520)')
     parser.add_argument('--scenes', type=int, default=2,
                         help='distinct synthetic scenes the stream cycles through (default 2)')
-    parser.add_argument('--model', default=None, metavar='PATH',
-                        help='network weights (default: the shipped weights)')
-    parser.add_argument('--scale', type=float, default=0.5,
-                        help='image-to-network scale (default 0.5, the node default)')
-    parser.add_argument('--batch-size', type=int, default=8,
+    add_model_option(parser, 'network weights')
+    add_scale_option(parser, default=DEFAULT_SCALE,
+                     text=f'image-to-network scale (default {DEFAULT_SCALE:g}, the node default)')
+    parser.add_argument('--batch-size', type=int, default=None,
                         help='portraits per network batch (default 8; a GPU likes all of a '
                              "frame's portraits at once, e.g. 16)")
-    parser.add_argument('--refinement', default='rgr+densecrf',
-                        choices=('rgr', 'densecrf', 'rgr+densecrf', 'none'),
-                        help='refinement (default rgr+densecrf, the node default)')
-    parser.add_argument('--rgr-work-scale', type=float, default=0.5,
-                        help='RGR resolution (default 0.5, the node default)')
-    parser.add_argument('--crf-work-scale', type=float, default=0.25,
-                        help='CRF resolution (default 0.25, the node default)')
-    parser.add_argument('--sets', type=int, default=10, help='RGR Monte Carlo sets (default 10)')
+    add_refinement_options(parser, crf_weights=False, work_scales='shipped')
+    parser.add_argument('--sets', type=int, default=None,
+                        help='RGR Monte Carlo sets (default 10)')
 
 
 def check_device(device):
@@ -111,14 +110,19 @@ def run(args):
     from flower_seg_ros.core.network import TorchPortraitScorer
     from flower_seg_ros.core.pipeline import FlowerSegmenter, PipelineConfig
     from flower_seg_ros.core.portraits import make_layout, resize_image, split_portraits
-    from flower_seg_ros.core.refinement import DenseCRFParams, RGRParams, warm_up
+    from flower_seg_ros.core.refinement import warm_up
     from flower_seg_ros.tools.bench import make_bench_input
 
     try:
-        config = PipelineConfig(scale=args.scale, batch_size=args.batch_size,
-                                refinement=args.refinement,
-                                rgr=RGRParams(n_sets=args.sets, work_scale=args.rgr_work_scale),
-                                densecrf=DenseCRFParams(work_scale=args.crf_work_scale))
+        # The shipped pipeline, with what the options change.
+        shipped = PipelineConfig()
+        config = dataclasses.replace(
+            shipped, scale=args.scale, refinement=args.refinement,
+            batch_size=shipped.batch_size if args.batch_size is None else args.batch_size,
+            rgr=dataclasses.replace(
+                shipped.rgr, work_scale=args.rgr_work_scale,
+                n_sets=shipped.rgr.n_sets if args.sets is None else args.sets),
+            densecrf=dataclasses.replace(shipped.densecrf, work_scale=args.crf_work_scale))
         segmenter = FlowerSegmenter.from_model_file(args.model, device=str(device),
                                                     config=config)
     except ValueError as exc:

@@ -50,7 +50,8 @@ from flower_seg_ros.tools.lib.evaluate_report import (
 from flower_seg_ros.tools.lib.evaluate_sets import (
     apply_hsv, data_sets, default_cache_dir, EvalCache, evaluate_sets, hsv_train_scale,
     HSV_TRAIN_SEED_BASE, SET_SIZES, synthetic_sets, tune_hsv, VAL_SEED_BASE)
-from flower_seg_ros.tools.segment import CRF_OPTIONS
+from flower_seg_ros.tools.options import (
+    add_model_option, add_refinement_options, add_scale_option, crf_params, option_error)
 
 HELP = ('Evaluate on the synthetic AppleA/AppleB/Peach/Pear validation sets (or --data ROOT): '
         'Table 4, count error, τ0 sweep plot, overlays, real-photo recall.')
@@ -64,8 +65,7 @@ DEFAULT_CRF_SWEEP_COMPAT = (5.0, 10.0)
 def add_arguments(parser):
     parser.add_argument('-o', '--output', default='flower_seg_evaluation', metavar='OUT',
                         help='output folder for the report, CSV/JSON, plot and overlays')
-    parser.add_argument('--model', default=None, metavar='PATH',
-                        help='network weights (default: the weights shipped in the package)')
+    add_model_option(parser, 'network weights')
     parser.add_argument('--data', default=None, metavar='ROOT',
                         help='evaluate a real dataset (USDA release layout or images/+masks/) '
                              'instead of the synthetic sets; a folder of photographs labelled '
@@ -85,10 +85,9 @@ def add_arguments(parser):
                         help='render synthetic scenes at F times native resolution (the '
                              'network scale is divided by F so the network sees the same '
                              'pixels); stated in the report (default 1.0)')
-    parser.add_argument('--scale', type=float, default=None,
-                        help='image-to-network scale for every set, overriding the default '
-                             '(AppleA 0.25, the 2704×1520 sets 0.5, divided by the resolution '
-                             'scale; a plain images/+masks/ --data set 0.5)')
+    add_scale_option(parser, text='image-to-network scale for every set, overriding the default '
+                                  '(AppleA 0.25, the 2704×1520 sets 0.5, divided by the '
+                                  'resolution scale; a plain images/+masks/ --data set 0.5)')
     parser.add_argument('--portrait-size', type=int, default=None,
                         help='portrait side in network pixels (default 321)')
     parser.add_argument('--tau0', type=float, default=0.3, help='τ0 of the main table (0.3)')
@@ -99,14 +98,14 @@ def add_arguments(parser):
                         help='run the sweep on the first N images of each set (default all)')
     parser.add_argument('--sets', type=int, default=None,
                         help='RGR Monte Carlo sets (default 10)')
+    # The default row is the paper's pipeline (PipelineConfig.paper()): plain RGR.
     parser.add_argument('--refinements', nargs='+', default=['rgr'], choices=REFINEMENTS,
                         metavar='NAME',
                         help='refinements to compare, one row each: rgr (CNN + RGR, the '
                              'default), densecrf (CNN + DenseCRF), rgr+densecrf (CNN + RGR + '
                              'DenseCRF); none is the CNN (fg > τ0) row reported anyway')
-    for suffix, (_, kind, text) in CRF_OPTIONS.items():
-        parser.add_argument(f'--crf-{suffix}', type=kind, default=None,
-                            help=f'DenseCRF {text}')
+    # The CRF's weights and resolution; RGR refines at full resolution, as the paper.
+    add_refinement_options(parser, refinement=False, rgr_work_scale=False, work_scales='paper')
     parser.add_argument('--crf-sweep', action='store_true',
                         help='also sweep the DenseCRF bilateral colour width × weight on the '
                              'first --sweep-images images of each set (crf_sweep.csv)')
@@ -162,27 +161,6 @@ def add_arguments(parser):
     parser.add_argument('--no-progress', action='store_true', help='no progress bars')
 
 
-def crf_params(args):
-    """Return the DenseCRFParams of the ``--crf-*`` options (unset: the class's defaults).
-
-    Raises ValueError naming the option (``--crf-work-scale: ...``) for an out-of-range value.
-    """
-    from flower_seg_ros.core.refinement import DenseCRFParams
-
-    changes = {}
-    for suffix, (field, _, _) in CRF_OPTIONS.items():
-        value = getattr(args, 'crf_' + suffix.replace('-', '_'), None)
-        if value is not None:
-            changes[field] = value
-    try:
-        return DenseCRFParams(**changes)
-    except ValueError as error:
-        name, _, reason = str(error).partition(':')
-        option = next((f'--crf-{suffix}' for suffix, (field, _, _) in CRF_OPTIONS.items()
-                       if field == name), name)
-        raise ValueError(f'{option}:{reason}') from None
-
-
 def crf_sweep_grid(args, base):
     """Return the ``(bilateral_srgb, bilateral_compat)`` pairs of ``--crf-sweep`` (or ``()``).
 
@@ -197,10 +175,8 @@ def crf_sweep_grid(args, base):
             try:
                 dataclasses.replace(base, bilateral_srgb=srgb, bilateral_compat=compat)
             except ValueError as error:
-                name, _, reason = str(error).partition(':')
-                option = {'bilateral_srgb': '--crf-sweep-srgb',
-                          'bilateral_compat': '--crf-sweep-compat'}.get(name, name)
-                raise ValueError(f'{option}:{reason}') from None
+                raise option_error(error, {'bilateral_srgb': '--crf-sweep-srgb',
+                                           'bilateral_compat': '--crf-sweep-compat'}) from None
             if (srgb, compat) not in grid:
                 grid.append((srgb, compat))
     return tuple(grid)
@@ -270,7 +246,6 @@ def _run_tables(args):
                                              model_file_sha256)
     from flower_seg_ros.core.network import TorchPortraitScorer
     from flower_seg_ros.core.pipeline import FlowerSegmenter, PipelineConfig
-    from flower_seg_ros.core.refinement import RGRParams
     from flower_seg_ros.core.validation import check_open_interval, check_range
 
     total_start = time.perf_counter()
@@ -285,14 +260,16 @@ def _run_tables(args):
         if args.hsv_train_images < 1:
             raise ValueError(f'hsv_train_images: must be at least 1, got '
                              f'{args.hsv_train_images}')
+        # Table 4 compares the paper's pipeline: plain RGR, RGR and the CRF at full resolution.
+        paper = PipelineConfig.paper()
         rgr_changes = {} if args.sets is None else {'n_sets': args.sets}
-        rgr_base = dataclasses.replace(RGRParams(), tau0=args.tau0, **rgr_changes)
+        rgr_base = dataclasses.replace(paper.rgr, tau0=args.tau0, **rgr_changes)
         refinements = list(refinement_keys(args.refinements))
-        densecrf = crf_params(args)
+        densecrf = crf_params(args, paper.densecrf)
         crf_grid = crf_sweep_grid(args, densecrf)
         if crf_grid or any('densecrf' in r for r in refinements):
             _check_pydensecrf()
-        base_config = PipelineConfig(densecrf=densecrf)
+        base_config = dataclasses.replace(paper, densecrf=densecrf)
         if args.batch_size is not None:
             base_config = dataclasses.replace(base_config, batch_size=args.batch_size)
         if args.portrait_size is not None:

@@ -1,7 +1,8 @@
 """``flower-seg segment INPUT... -o OUT``: segment and count flowers in image files or folders.
 
 For every image the full pipeline runs (portraits -> network -> fusion -> softmax ->
-refinement (``--refinement``: RGR by default, DenseCRF, both, or none) -> counting) and the tool
+refinement (``--refinement``: RGR then a DenseCRF by default, RGR, DenseCRF or none) ->
+counting) with the shipped defaults (``PipelineConfig()``) and the tool
 writes ``OUT/<stem>_mask.png`` (0/255, the input's size), with
 ``--overlay`` also ``OUT/<stem>_overlay.jpg`` (flowers tinted, instance centroids marked), and
 ``OUT/counts.csv`` with one row per input (file, flower_count, flower_pixel_fraction, seconds,
@@ -17,33 +18,11 @@ frames are segmented instead, here or with ``--ray`` on a Ray cluster: see
 
 import sys
 
+from flower_seg_ros.tools.options import (
+    add_model_option, add_refinement_options, add_scale_option, crf_params, option_error)
+
 HELP = ('Segment and count flowers in image files or folders, or in a camera topic of rosbag2 '
         'bags (--topic; --ray for a Ray cluster); writes masks or a result bag + CSV.')
-
-#: ``--crf-*`` options: option suffix -> DenseCRFParams field.
-CRF_OPTIONS = {
-    'gaussian-sxy': ('gaussian_sxy', float, 'smoothness kernel width, image pixels (default 3)'),
-    'gaussian-compat': ('gaussian_compat', float, 'smoothness kernel weight, 0 = off (default 3)'),
-    'bilateral-sxy': ('bilateral_sxy', float,
-                      'appearance kernel width, image pixels (default 80)'),
-    'bilateral-srgb': ('bilateral_srgb', float,
-                       'appearance kernel colour width, 8-bit RGB units (default 13)'),
-    'bilateral-compat': ('bilateral_compat', float,
-                         'appearance kernel weight, 0 = off (default 10)'),
-    'iterations': ('iterations', int, 'mean-field iterations (default 5)'),
-    'work-scale': ('work_scale', float, 'resolution the CRF runs at, as a fraction of the image '
-                   'in (0, 1] (default: half of --scale, at most 1: 0.25 at the default scale '
-                   '0.5, as the node; 1.0 = full resolution, ~10x slower)'),
-}
-
-#: Refinement resolutions unless ``--rgr-work-scale`` / ``--crf-work-scale`` say otherwise,
-#: as factors of ``--scale`` (capped at 1): at the default scale 0.5 they are the node's
-#: defaults (RGR 0.5, CRF 0.25; the CRF's measured to refine FruitCount and the real
-#: negatives as well as 0.5 at a third of the time, README). Following the scale keeps the
-#: refinement at the network's level of detail, so a 5184x3456 photo at scale 0.25 is
-#: refined at the same number of pixels per flower as a 2704x1520 frame at 0.5.
-RGR_WORK_SCALE_PER_SCALE = 1.0
-CRF_WORK_SCALE_PER_SCALE = 0.5
 
 
 def add_arguments(parser):
@@ -52,14 +31,11 @@ def add_arguments(parser):
                              'bags (folders with metadata.yaml, or .db3 / .mcap files)')
     parser.add_argument('-o', '--output', required=True, metavar='OUT',
                         help='output folder (created if needed)')
-    parser.add_argument('--model', default=None, metavar='PATH',
-                        help='network weights file (default: the weights shipped in the package)')
+    add_model_option(parser)
     parser.add_argument('--tau0', type=float, default=None,
                         help='RGR vote threshold tau0 in (0, 1) (default 0.3, as in the paper); '
                              'tau_F = 1.25 tau0')
-    parser.add_argument('--scale', type=float, default=None,
-                        help='image-to-network scale factor (default 0.5, for 2704x1520 '
-                             'GoPro-like frames; use 0.25 for 5184x3456 AppleA-like photos)')
+    add_scale_option(parser)
     parser.add_argument('--portrait-size', type=int, default=None,
                         help='portrait side r in network pixels (default 321)')
     parser.add_argument('--overlap', type=float, default=None,
@@ -67,19 +43,8 @@ def add_arguments(parser):
     parser.add_argument('--sets', type=int, default=None,
                         help='number of RGR Monte Carlo sets (default 10)')
     parser.add_argument('--seed', type=int, default=None, help='RGR random seed (default 0)')
-    parser.add_argument('--rgr-work-scale', type=float, default=None,
-                        help='resolution RGR runs at, as a fraction of the image in (0, 1] '
-                             '(default: --scale, at most 1; 1.0 = full resolution as the '
-                             'paper)')
-    parser.add_argument('--refinement', default='rgr+densecrf',
-                        choices=('rgr', 'densecrf', 'rgr+densecrf', 'none'),
-                        help='refinement of the scores: rgr (the paper), densecrf (fully '
-                             'connected CRF on the softmax), rgr+densecrf (the CRF on the RGR '
-                             'mean vote; the default, chosen on real photographs) or none '
-                             '(score > tau0)')
-    for suffix, (_, kind, text) in CRF_OPTIONS.items():
-        parser.add_argument(f'--crf-{suffix}', type=kind, default=None,
-                            help=f'DenseCRF {text}')
+    # The refinement's resolutions follow --scale (core.defaults.refinement_work_scales).
+    add_refinement_options(parser, work_scales='follow-scale')
     parser.add_argument('--min-area', type=int, default=None,
                         help='smallest flower counted, in image pixels (default 30)')
     parser.add_argument('--split-touching', action='store_true',
@@ -123,44 +88,40 @@ def add_arguments(parser):
 
 
 def build_config(args):
-    """Return the PipelineConfig for the parsed arguments (None = the pipeline's defaults)."""
+    """Return the PipelineConfig of the parsed arguments: ``PipelineConfig()`` changed by them.
+
+    Unless ``--rgr-work-scale`` / ``--crf-work-scale`` say otherwise, the refinement's
+    resolutions follow ``--scale``
+    (:func:`~flower_seg_ros.core.defaults.refinement_work_scales`): at the default scale they
+    are the shipped ones. Raises ValueError naming the option for a value out of range.
+    """
     import dataclasses
 
-    from flower_seg_ros.core.pipeline import PipelineConfig
+    from flower_seg_ros.core.pipeline import PipelineConfig, refinement_work_scales
     from flower_seg_ros.core.portraits import check_scale
-    from flower_seg_ros.core.refinement import DenseCRFParams, RGRParams
 
-    scale = check_scale(PipelineConfig().scale if args.scale is None else args.scale)
-    rgr_work_scale = (min(1.0, RGR_WORK_SCALE_PER_SCALE * scale)
-                      if args.rgr_work_scale is None else args.rgr_work_scale)
+    shipped = PipelineConfig()
+    scale = check_scale(shipped.scale if args.scale is None else args.scale)
+    rgr_work_scale, crf_work_scale = refinement_work_scales(scale)
+    if args.rgr_work_scale is not None:
+        rgr_work_scale = args.rgr_work_scale
     rgr_changes = {name: value for name, value in (
         ('tau0', args.tau0), ('n_sets', args.sets), ('seed', args.seed)) if value is not None}
     try:
-        rgr = dataclasses.replace(RGRParams(), work_scale=rgr_work_scale, **rgr_changes)
+        rgr = dataclasses.replace(shipped.rgr, work_scale=rgr_work_scale, **rgr_changes)
     except ValueError as error:
-        name, _, reason = str(error).partition(':')
-        option = {'work_scale': '--rgr-work-scale', 'n_sets': '--sets'}.get(name, f'--{name}')
-        raise ValueError(f'{option}:{reason}') from None
+        # tau_F is 1.25 tau0: a tau0 that puts it below tau_B is the option at fault.
+        options = {'work_scale': '--rgr-work-scale', 'n_sets': '--sets', 'tau0': '--tau0',
+                   'tau_f': '--tau0', 'seed': '--seed'}
+        raise option_error(error, options) from None
     changes = {name: value for name, value in (
         ('portrait_size', args.portrait_size), ('overlap', args.overlap), ('scale', args.scale),
         ('batch_size', args.batch_size), ('min_flower_area', args.min_area)) if value is not None}
     if args.split_touching:
         changes['split_touching'] = True
-    crf_changes = {'work_scale': min(1.0, CRF_WORK_SCALE_PER_SCALE * scale)}
-    for suffix, (name, _, _) in CRF_OPTIONS.items():
-        value = getattr(args, 'crf_' + suffix.replace('-', '_'), None)
-        if value is not None:
-            crf_changes[name] = value
-    try:
-        densecrf = DenseCRFParams(**crf_changes)
-    except ValueError as error:
-        # Name the option rather than the field: '--crf-work-scale: must lie in ...'.
-        name, _, reason = str(error).partition(':')
-        option = next((f'--crf-{suffix}' for suffix, (field, _, _) in CRF_OPTIONS.items()
-                       if field == name), name)
-        raise ValueError(f'{option}:{reason}') from None
-    return dataclasses.replace(PipelineConfig(), rgr=rgr, refinement=args.refinement,
-                               densecrf=densecrf, **changes)
+    densecrf = crf_params(args, dataclasses.replace(shipped.densecrf, work_scale=crf_work_scale))
+    return dataclasses.replace(shipped, rgr=rgr, refinement=args.refinement, densecrf=densecrf,
+                               **changes)
 
 
 def _check_options(args):

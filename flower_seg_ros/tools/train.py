@@ -15,6 +15,8 @@ import json
 import pathlib
 import sys
 
+from flower_seg_ros.tools.options import add_scale_option
+
 HELP = 'train the flower network (synthetic recipe, or fine-tune on labelled photos)'
 # core.network.ENCODERS, spelled out so that building the parser does not import torch
 ENCODER_CHOICES = ('efficientnet-lite0', 'efficientnet-lite2')
@@ -40,9 +42,8 @@ def add_arguments(parser):
                         help='synthetic recipe: the encoder to pretrain from ImageNet '
                              '(default: efficientnet-lite0); --data and --init take the '
                              "weights' own encoder")
-    parser.add_argument('--scale', type=float, default=None,
-                        help='with --data: image-to-network scale (default 0.25 for '
-                             '≥4000 px wide photos, else 0.5)')
+    add_scale_option(parser, text='with --data: image-to-network scale (default 0.25 for '
+                                  '≥4000 px wide photos, else 0.5)')
     parser.add_argument('--steps', type=int, default=None,
                         help='fine-tuning steps (default: 1700 synthetic, 500 with --data; '
                              'with --minutes at most this many)')

@@ -16,6 +16,10 @@ All return a :class:`RefinementResult` (``mask``, ``mean_vote``, ``spread``, ``m
 from dataclasses import dataclass, field
 import time
 
+# METHODS: the methods refine() offers; the first, the paper's, is its default (the shipped
+# pipeline's is PipelineConfig.refinement, rgr+densecrf). Defined with the shipped defaults,
+# which the command line reads without importing numpy.
+from flower_seg_ros.core.defaults import METHODS
 from flower_seg_ros.core.refinement.densecrf import (
     crf_marginal, DenseCRFParams, refine_densecrf)
 from flower_seg_ros.core.refinement.result import RefinementResult
@@ -23,10 +27,6 @@ from flower_seg_ros.core.refinement.rgr import refine_rgr, RGRParams
 from flower_seg_ros.core.validation import (
     check_open_interval, check_rgb_image, check_score_map)
 import numpy as np
-
-#: The refinement methods :func:`refine` offers; the first, the paper's, is :func:`refine`'s
-#: default (the shipped pipeline's is ``PipelineConfig.refinement``, ``rgr+densecrf``).
-METHODS = ('rgr', 'densecrf', 'rgr+densecrf', 'none')
 
 
 @dataclass(frozen=True)

@@ -16,14 +16,15 @@ import sys
 import time
 
 from flower_seg_ros.core.datasets import FRUITCOUNT, FRUITCOUNT_TRACES, REAL_NEGATIVES
+from flower_seg_ros.core.defaults import METHODS as REFINEMENT_METHODS
 
 DEFAULT_REAL_PHOTOS = FRUITCOUNT
 DEFAULT_REAL_NEGATIVES = REAL_NEGATIVES / 'val'
 DEFAULT_REAL_TRACES = FRUITCOUNT_TRACES
 REAL_MIN_COVER = 0.3
-#: The refinements ``flower-seg evaluate --refinements`` accepts (core.refinement.METHODS,
-#: spelled out so that building the command line does not import the refinement code).
-REFINEMENTS = ('rgr', 'densecrf', 'rgr+densecrf', 'none')
+#: The refinements ``flower-seg evaluate --refinements`` accepts: core.refinement.METHODS, from
+#: core.defaults, so that building the command line does not import the refinement code.
+REFINEMENTS = REFINEMENT_METHODS
 #: Short name of each refinement (``none`` is the thresholded CNN row, ``cnn``).
 REFINEMENT_LABELS = {'rgr': 'RGR', 'densecrf': 'DenseCRF', 'rgr+densecrf': 'RGR + DenseCRF'}
 #: The methods of the default report: HSV baseline, thresholded CNN, CNN + RGR.

@@ -1,0 +1,37 @@
+"""The numbers and names of the shipped pipeline, importable without numpy.
+
+:class:`~flower_seg_ros.core.pipeline.PipelineConfig` is built from them (``PipelineConfig()``
+is the shipped pipeline, what the ``segmenter`` node runs by default); the command line builds
+its options from them (``flower_seg_ros/tools/options.py``) without importing the pipeline, so
+``flower-seg --help`` stays fast.
+"""
+
+#: The refinement methods (:func:`flower_seg_ros.core.refinement.refine`): the paper's RGR, a
+#: fully connected CRF on the softmax, the CRF on RGR's mean vote, plain ``S > tau0``.
+METHODS = ('rgr', 'densecrf', 'rgr+densecrf', 'none')
+
+#: Image -> network pixels (2704x1520 vehicle frames; 0.75 for phone photos, 0.25 for
+#: 5184x3456 photographs).
+DEFAULT_SCALE = 0.5
+
+#: The shipped refinement: RGR, then the CRF on its mean vote (chosen on real photographs:
+#: ``docs/evaluation.md#choosing-the-refinement``).
+DEFAULT_REFINEMENT = 'rgr+densecrf'
+
+#: RGR's and the CRF's working resolutions as factors of ``scale`` (capped at 1), see
+#: :func:`refinement_work_scales`: at the default scale 0.5, RGR at 0.5 (the network's level of
+#: detail) and the CRF at 0.25 (measured to refine the real photographs as well as at 0.5 in a
+#: third of the time: ``docs/evaluation.md``).
+RGR_WORK_SCALE_PER_SCALE = 1.0
+CRF_WORK_SCALE_PER_SCALE = 0.5
+
+
+def refinement_work_scales(scale):
+    """Return the ``(rgr, crf)`` work scales that follow a network ``scale``, each at most 1.
+
+    They keep the refinement at the network's level of detail: a 5184x3456 photograph at scale
+    0.25 is refined at as many pixels per flower as a 2704x1520 frame at 0.5. At
+    :data:`DEFAULT_SCALE` they are the shipped ones (``PipelineConfig()``'s).
+    """
+    return (min(1.0, RGR_WORK_SCALE_PER_SCALE * scale),
+            min(1.0, CRF_WORK_SCALE_PER_SCALE * scale))

@@ -1,0 +1,128 @@
+"""The command-line options several ``flower-seg`` sub-commands share, defined once.
+
+* :func:`add_model_option`: ``--model PATH``, the network weights (default: the shipped ones);
+* :func:`add_scale_option`: ``--scale``, image -> network pixels;
+* :func:`add_refinement_options`: ``--refinement`` (one of
+  :data:`~flower_seg_ros.core.defaults.METHODS`), ``--rgr-work-scale`` and the DenseCRF
+  options ``--crf-*`` (:data:`CRF_OPTIONS`, ``--crf-work-scale``);
+* :func:`crf_params`: the ``DenseCRFParams`` those options give; :func:`option_error`: a
+  parameter's ValueError worded with the option's name.
+
+Their defaults are the shipped pipeline's (:mod:`flower_seg_ros.core.defaults`, what
+``PipelineConfig()`` is built from); this module imports nothing heavy, as ``flower-seg`` builds
+every sub-command's parser at each call.
+"""
+
+from flower_seg_ros.core.defaults import (
+    CRF_WORK_SCALE_PER_SCALE, DEFAULT_REFINEMENT, DEFAULT_SCALE, METHODS,
+    refinement_work_scales, RGR_WORK_SCALE_PER_SCALE)
+
+#: ``--crf-*`` weight options: option suffix -> (DenseCRFParams field, type, help). The defaults
+#: the helps name are DenseCRFParams's (test/test_tool_options.py checks them).
+CRF_OPTIONS = {
+    'gaussian-sxy': ('gaussian_sxy', float, 'smoothness kernel width, image pixels (default 3)'),
+    'gaussian-compat': ('gaussian_compat', float, 'smoothness kernel weight, 0 = off (default 3)'),
+    'bilateral-sxy': ('bilateral_sxy', float,
+                      'appearance kernel width, image pixels (default 80)'),
+    'bilateral-srgb': ('bilateral_srgb', float,
+                       'appearance kernel colour width, 8-bit RGB units (default 13)'),
+    'bilateral-compat': ('bilateral_compat', float,
+                         'appearance kernel weight, 0 = off (default 10)'),
+    'iterations': ('iterations', int, 'mean-field iterations (default 5)'),
+}
+
+#: How ``--rgr-work-scale`` and ``--crf-work-scale`` default (see :func:`add_refinement_options`).
+WORK_SCALE_DEFAULTS = ('follow-scale', 'shipped', 'paper')
+
+REFINEMENT_HELP = ('refinement of the scores: rgr (the paper), densecrf (fully connected CRF on '
+                   'the softmax), rgr+densecrf (the CRF on the RGR mean vote; the default, '
+                   'chosen on real photographs) or none (score > tau0)')
+
+
+def add_model_option(parser, purpose='network weights file'):
+    """Add ``--model PATH`` (default None: the weights shipped in the package)."""
+    parser.add_argument('--model', default=None, metavar='PATH',
+                        help=f'{purpose} (default: the weights shipped in the package)')
+
+
+def add_scale_option(parser, default=None, text=None):
+    """Add ``--scale`` (image -> network pixels; None: the pipeline's); ``text``: its help."""
+    if text is None:
+        text = (f'image-to-network scale factor (default {DEFAULT_SCALE:g}, for 2704x1520 '
+                'vehicle frames; 0.75 for phone photos, 0.25 for 5184x3456 photographs)')
+    parser.add_argument('--scale', type=float, default=default, help=text)
+
+
+def add_refinement_options(parser, refinement=True, rgr_work_scale=True, crf_weights=True,
+                           crf_work_scale=True, work_scales='follow-scale'):
+    """Add ``--refinement``, ``--rgr-work-scale``, the ``--crf-*`` weights, ``--crf-work-scale``.
+
+    ``refinement`` ... ``crf_work_scale`` choose which. ``work_scales`` (one of
+    :data:`WORK_SCALE_DEFAULTS`) says how the two work scales default: ``follow-scale``: None,
+    the tool follows ``--scale`` (:func:`~flower_seg_ros.core.defaults.refinement_work_scales`,
+    what ``segment`` does); ``shipped``: the shipped pipeline's numbers; ``paper``: None, the
+    parameter classes' full resolution (the Table 4 comparisons of ``evaluate``).
+    """
+    if work_scales not in WORK_SCALE_DEFAULTS:
+        raise ValueError(f'work_scales: expected one of {WORK_SCALE_DEFAULTS}, '
+                         f'got {work_scales!r}')
+    rgr_default, crf_default = refinement_work_scales(DEFAULT_SCALE)
+    if refinement:
+        parser.add_argument('--refinement', default=DEFAULT_REFINEMENT, choices=METHODS,
+                            help=REFINEMENT_HELP)
+    if rgr_work_scale:
+        text = 'resolution RGR runs at, as a fraction of the image in (0, 1] (default: '
+        text += {'follow-scale': f'{RGR_WORK_SCALE_PER_SCALE:g} x --scale, at most 1; 1.0 = '
+                                 'full resolution as the paper)',
+                 'shipped': f'{rgr_default:g}, the node default)',
+                 'paper': '1, full resolution as the paper)'}[work_scales]
+        parser.add_argument('--rgr-work-scale', type=float,
+                            default=rgr_default if work_scales == 'shipped' else None,
+                            help=text)
+    if crf_weights:
+        for suffix, (_, kind, text) in CRF_OPTIONS.items():
+            parser.add_argument(f'--crf-{suffix}', type=kind, default=None,
+                                help=f'DenseCRF {text}')
+    if crf_work_scale:
+        text = 'DenseCRF resolution, as a fraction of the image in (0, 1] (default: '
+        text += {'follow-scale': f'{CRF_WORK_SCALE_PER_SCALE:g} x --scale, at most 1: '
+                                 f'{crf_default:g} at the default scale {DEFAULT_SCALE:g}, as '
+                                 'the node; 1.0 = full resolution, ~10x slower)',
+                 'shipped': f'{crf_default:g}, the node default)',
+                 'paper': '1, full resolution)'}[work_scales]
+        parser.add_argument('--crf-work-scale', type=float,
+                            default=crf_default if work_scales == 'shipped' else None,
+                            help=text)
+
+
+def option_error(error, options):
+    """Return ``error`` (``'field: reason'``) as ``ValueError('--option: reason')``.
+
+    ``options`` maps a parameter field to its option; a field it lacks is kept as it is.
+    """
+    name, _, reason = str(error).partition(':')
+    return ValueError(f'{options.get(name, name)}:{reason}')
+
+
+def crf_params(args, base=None):
+    """Return ``base`` (a DenseCRFParams, default the class's) with the ``--crf-*`` values given.
+
+    ``--crf-work-scale`` too when the parser has it. Raises ValueError naming the option
+    (``--crf-work-scale: must lie in ...``) for a value out of range.
+    """
+    import dataclasses
+
+    from flower_seg_ros.core.refinement import DenseCRFParams
+
+    base = DenseCRFParams() if base is None else base
+    options = {field: f'--crf-{suffix}' for suffix, (field, _, _) in CRF_OPTIONS.items()}
+    options['work_scale'] = '--crf-work-scale'
+    changes = {}
+    for field, option in options.items():
+        value = getattr(args, option[2:].replace('-', '_'), None)
+        if value is not None:
+            changes[field] = value
+    try:
+        return dataclasses.replace(base, **changes)
+    except ValueError as error:
+        raise option_error(error, options) from None
