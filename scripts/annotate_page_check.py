@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Drive the annotation page in headless chromium: README screenshot and drawing smoothness.
+"""Drive the annotation page in headless chromium: docs/annotate.md screenshot, drawing smoothness.
 
     python scripts/annotate_page_check.py --screenshot docs/annotate_page.png
     python scripts/annotate_page_check.py --drawing 5184x3456
@@ -92,7 +92,7 @@ def screenshot(target, fruitcount):
     """Label a real photo (FruitCount, when shared/data has it) and save the page as PNG."""
     real = sorted(Path(fruitcount).glob('Tree_9_East_*.png'))[:4]
     photos = real or [SAMPLES / f'appleb_sample_{index}.jpg' for index in range(3)]
-    scale = ['--scale', '0.75'] if real else []  # FruitCount: phone photos (README)
+    scale = ['--scale', '0.75'] if real else []  # FruitCount: phone photos (docs/evaluation.md)
     with tempfile.TemporaryDirectory() as folder:
         for photo in photos:
             shutil.copy(photo, folder)
@@ -182,7 +182,8 @@ def drawing(size):
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--screenshot', type=Path, help='write the README screenshot here')
+    parser.add_argument('--screenshot', type=Path,
+                        help='write the docs/annotate.md screenshot here')
     parser.add_argument('--fruitcount', type=Path, default=None,
                         help='folder of the FruitCount photographs (default: shared/data)')
     parser.add_argument('--drawing', metavar='WxH', help='measure frames while drawing')
