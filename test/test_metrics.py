@@ -3,7 +3,7 @@
 import math
 
 from flower_seg_ros.core.metrics import (
-    Confusion, confusion, count_errors, DATASET_METHOD, segmentation_scores,
+    Confusion, confusion, count_errors, DATASET_METHOD, f1_score, segmentation_scores,
     SegmentationAccumulator)
 import numpy as np
 import pytest
@@ -50,6 +50,16 @@ def test_zero_denominators():
     assert missed == {'iou': 0.0, 'f1': 0.0, 'recall': 0.0, 'precision': 0.0}
     false_alarm = segmentation_scores(Confusion(fp=5, tn=45))  # no flowers, some predicted
     assert false_alarm == {'iou': 0.0, 'f1': 0.0, 'recall': 0.0, 'precision': 0.0}
+
+
+
+def test_one_f1_for_numbers_and_arrays_with_the_same_zero_denominator():
+    cases = [(2, 2, 2), (6, 2, 4), (0, 0, 0), (0, 5, 0), (0, 0, 5), (3, 0, 0)]
+    for tp, fp, fn in cases:
+        assert f1_score(tp, fp, fn) == segmentation_scores(Confusion(tp, fp, fn))['f1']
+    tp, fp, fn = (np.array([[c[k] for c in cases]]) for k in range(3))
+    assert f1_score(tp, fp, fn).tolist() == [[f1_score(*c) for c in cases]]
+    assert f1_score(0, 0, 0) == 1.0                          # nothing to find, nothing found
 
 
 def test_confusion_addition():

@@ -16,6 +16,7 @@ of those is returned.
 from dataclasses import dataclass
 
 import cv2
+from flower_seg_ros.core.metrics import f1_score
 from flower_seg_ros.core.validation import (
     check_binary_mask, check_int, check_range, check_rgb_image)
 import numpy as np
@@ -110,11 +111,6 @@ def segment_hsv(image, thresholds):
     return size_filter(mask, thresholds.min_area, thresholds.max_area)
 
 
-def _f1(tp, fp, fn):
-    den = 2 * tp + fp + fn
-    return 2 * tp / den if den > 0 else 1.0
-
-
 def grid_search_hsv(images, masks, hue_bins=36, sat_bins=20, val_bins=20,
                     min_areas=(0, 10, 30, 100, 300), max_areas=(None,), top_k=5,
                     search_sat_min=False, search_val_max=False):
@@ -194,7 +190,7 @@ def grid_search_hsv(images, masks, hue_bins=36, sat_bins=20, val_bins=20,
                     pred = keep[labels]
                     t = np.count_nonzero(pred & truth)
                     totals += (t, np.count_nonzero(pred) - t, np.count_nonzero(truth) - t)
-                score = _f1(*totals.tolist())
+                score = f1_score(*totals.tolist())
                 if score > best[0]:
                     best = (score, HSVThresholds(
                         colour.hue_low, colour.hue_high, colour.sat_min, colour.sat_max,
@@ -248,8 +244,7 @@ def _best_boxes(hist_f, hist_b, n_flower, top_k, search_sat_min, search_val_max,
         np.cumsum(np.concatenate([box, box], axis=1), axis=1, out=ch[:, 1:])
         sums = ch[:, lo + length] - ch[:, lo]  # 2×R×B
         tp, fp = sums[0], sums[1]
-        den = 2 * tp + fp + (n_flower - tp)
-        f1 = np.where(den > 0, 2 * tp / np.maximum(den, 1), 0.0)
+        f1 = f1_score(tp, fp, n_flower - tp)
         flat = f1.ravel()
         k = min(top_k, flat.size)
         for idx in np.argpartition(-flat, k - 1)[:k]:

@@ -75,6 +75,18 @@ def _ratio(num, den, perfect):
     return 1.0 if perfect else 0.0
 
 
+def f1_score(tp, fp, fn):
+    """Return ``F1 = 2TP / (2TP + FP + FN)`` of pixel counts (numbers or arrays of them).
+
+    Where all three are 0 (nothing to find, nothing found) F1 is 1.0, as in
+    :func:`segmentation_scores`. Arrays give an array of F1s, numbers a float.
+    """
+    tp, fp, fn = (np.asarray(value, np.float64) for value in (tp, fp, fn))
+    den = 2 * tp + fp + fn
+    f1 = np.where(den > 0, 2 * tp / np.maximum(den, 1), 1.0)
+    return float(f1) if f1.ndim == 0 else f1
+
+
 def segmentation_scores(conf):
     """Return ``dict(iou=, f1=, recall=, precision=)`` as fractions in [0, 1].
 
@@ -87,7 +99,7 @@ def segmentation_scores(conf):
     perfect = conf.fp == 0 and conf.fn == 0
     return {
         'iou': _ratio(conf.tp, conf.tp + conf.fp + conf.fn, perfect),
-        'f1': _ratio(2 * conf.tp, 2 * conf.tp + conf.fp + conf.fn, perfect),
+        'f1': f1_score(conf.tp, conf.fp, conf.fn),
         'recall': _ratio(conf.tp, conf.tp + conf.fn, perfect),
         'precision': _ratio(conf.tp, conf.tp + conf.fp, perfect),
     }
