@@ -29,8 +29,8 @@ from flower_seg_ros.core.training.compositing import (
 from flower_seg_ros.core.training.crops import (
     extract_portrait, MIN_FLOWER_PIXELS, portrait_index, PORTRAIT_SIZE, random_crop, SCALES)
 from flower_seg_ros.core.training.evaluation import (
-    calibrate_flower_bias, evaluate_sets, labelled_photo_scores, negative_scores,
-    network_segmenter)
+    calibrate_flower_bias, labelled_photo_scores, negative_scores, network_segmenter,
+    thresholded_f1)
 from flower_seg_ros.core.training.fewshot import (
     card_paths, few_shot_config, FEW_SHOT_MIX, finetune_few_shot, holdout_folds, write_card)
 from flower_seg_ros.core.training.loop import (
@@ -49,7 +49,7 @@ from flower_seg_ros.core.training.sources import (
 __all__ = [
     'ADAPT_MIX', 'adapt_to_orchard', 'AdaptConfig', 'PseudoLabelParams', 'APPLEA_NET_SHAPE',
     'augment_photometric', 'calibrate_flower_bias', 'card_paths',
-    'composite_blossoms', 'Cutout', 'default_scale_for', 'evaluate_sets', 'extract_portrait',
+    'composite_blossoms', 'Cutout', 'default_scale_for', 'extract_portrait',
     'FEW_SHOT_MIX', 'few_shot_config', 'finetune_few_shot', 'FINETUNE_SEED_BASE',
     '_finetune_steps', 'fresh_head', 'fruitcount_cutouts', 'GOPRO_NET_SCALE',
     'HardNegativeMiner', 'holdout_folds', 'IGNORE', 'labelled_photo_scores',
@@ -59,6 +59,6 @@ __all__ = [
     'portrait_index', 'PORTRAIT_SIZE', 'pretrain_batches', 'PRETRAIN_SEED_BASE', 'random_crop',
     'read_scene', 'RecipeConfig', 'render_cache', 'replace_background', 'run_phase',
     'run_recipe', 'SCALES', 'scene_net_shape', 'SceneBank', 'set_trainable',
-    'SURGERY_KEEP', 'synthetic_cutouts', 'tile_statistics', 'to_batch', 'train_mode',
-    'VAL_SEED_BASE', 'write_card',
+    'SURGERY_KEEP', 'synthetic_cutouts', 'thresholded_f1', 'tile_statistics', 'to_batch',
+    'train_mode', 'VAL_SEED_BASE', 'write_card',
 ]

@@ -50,8 +50,8 @@ from flower_seg_ros.core.training.crops import portrait_index
 from flower_seg_ros.core.training.evaluation import calibrate_flower_bias
 from flower_seg_ros.core.training.fewshot import few_shot_config
 from flower_seg_ros.core.training.loop import IGNORE, Logger, make_optimizer, run_phase
-from flower_seg_ros.core.training.recipe import (
-    _finetune_steps, _freeze_blocks, _real_sources, _scene_jobs)
+from flower_seg_ros.core.training.real_data import real_sources as _real_sources
+from flower_seg_ros.core.training.recipe import _finetune_steps, _freeze_blocks, _scene_jobs
 from flower_seg_ros.core.training.scenes import render_cache, SceneBank
 from flower_seg_ros.core.validation import check_int
 import numpy as np

@@ -24,7 +24,7 @@ def network_segmenter(model, scale=1.0, size=PORTRAIT_SIZE, overlap=0.10, batch_
                                                   scale=scale, batch_size=batch_size))
 
 
-def evaluate_sets(model, val_sets, thresholds=(0.3, 0.5)):
+def thresholded_f1(model, val_sets, thresholds=(0.3, 0.5)):
     """Pixel F1 of thresholded flower scores, from TP/FP/FN summed over each set's scenes.
 
     ``val_sets`` maps a name to a list of scene folders. Returns

@@ -36,8 +36,9 @@ from flower_seg_ros.core.training.batches import mixed_batches
 from flower_seg_ros.core.training.crops import portrait_index
 from flower_seg_ros.core.training.evaluation import calibrate_flower_bias, labelled_photo_scores
 from flower_seg_ros.core.training.loop import Logger, make_optimizer, run_phase
+from flower_seg_ros.core.training.real_data import real_sources
 from flower_seg_ros.core.training.recipe import (
-    _finetune_steps, _freeze_blocks, _real_sources, _scene_jobs, RecipeConfig)
+    _finetune_steps, _freeze_blocks, _scene_jobs, RecipeConfig)
 from flower_seg_ros.core.training.scenes import render_cache, SceneBank
 from flower_seg_ros.core.training.sources import load_labelled_bank
 from flower_seg_ros.core.validation import check_int
@@ -140,7 +141,7 @@ def finetune_few_shot(samples, cfg, scale=None, minutes=0.0, check_runs=1, holdo
     render_cache(jobs, workers=cfg.render_workers, progress=cfg.progress)
     scenes = SceneBank([j[4] for j in jobs])
     index = portrait_index(scenes.flowers, size=cfg.portrait_size)
-    real = _real_sources(cfg, scenes, logger, labelled_photos=False)
+    real = real_sources(cfg, scenes, logger, labelled_photos=False)
     from flower_seg_ros.core.synthetic import SCENE_CLASSES
 
     def batches(train):

@@ -39,14 +39,12 @@ from flower_seg_ros.core.training.batches import (
     mixed_batches, portrait_batches, pretrain_batches)
 from flower_seg_ros.core.training.crops import portrait_index, PORTRAIT_SIZE
 from flower_seg_ros.core.training.evaluation import (
-    calibrate_flower_bias, evaluate_sets, negative_scores, network_segmenter)
+    calibrate_flower_bias, negative_scores, thresholded_f1)
 from flower_seg_ros.core.training.loop import (
     IGNORE, Logger, make_optimizer, run_phase, train_mode)
-from flower_seg_ros.core.training.mining import HardNegativeMiner
+from flower_seg_ros.core.training.real_data import real_sources
 from flower_seg_ros.core.training.scenes import (
     APPLEA_NET_SHAPE, read_scene, render_cache, scene_net_shape, SceneBank)
-from flower_seg_ros.core.training.sources import (
-    fruitcount_cutouts, NegativeBank, partial_label_bank, synthetic_cutouts)
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -158,227 +156,278 @@ def run_recipe(cfg, resume=True, final_path=None, logger=None):
     ``report.json`` with losses, timings and sanity F1s. Returns the report dict.
     """
     net_mod.encoder_spec(cfg.encoder)  # an unknown encoder fails before any rendering
-    out = pathlib.Path(cfg.out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    logger = logger or Logger(out, echo=not cfg.progress)
-    threads = cfg.threads or net_mod.default_num_threads()
-    torch.set_num_threads(threads)
-    cv2.setNumThreads(1)
-    torch.manual_seed(cfg.seed)
-    from flower_seg_ros.core.synthetic import SCENE_CLASSES
-    report_path = out / 'report.json'
-    report = json.loads(report_path.read_text()) if resume and report_path.is_file() else {}
-    report['config'] = {k: (list(v) if isinstance(v, tuple) else v)
-                        for k, v in asdict(cfg).items()}
-    report.setdefault('timings', {})
+    run = _Run(cfg, resume, logger)
+    pre_jobs, fine_jobs, val_sets = _render_scenes(cfg, run)
+    init_model, pre_model = _pretrain(cfg, run, pre_jobs, val_sets)
+    fine_bank, real, batch_fn = _finetune_data(cfg, run, fine_jobs)
+    final_run = run.out / 'flower_net.pt'
+    if not (final_run.is_file() and resume):
+        model = init_model if init_model is not None else net_mod.surgery(pre_model, SURGERY_KEEP)
+        _finetune(cfg, run, model, batch_fn, val_sets, real, init_model, final_run)
+    model = _calibrate(cfg, run, net_mod.load_flower_net(final_run), real['miner'], final_run)
+    _final_eval(run, model, val_sets, real['negatives_val'])
+    _compare_fresh_head(cfg, run, pre_model, batch_fn, val_sets)
+    run.report['timings']['total_s'] = (run.report['timings'].get('total_s', 0.0)
+                                        + time.time() - run.t0)
+    run.save()
+    if final_path is not None:
+        final_path = pathlib.Path(final_path)
+        final_path.parent.mkdir(parents=True, exist_ok=True)
+        final_path.write_bytes(final_run.read_bytes())
+        run.logger.line(f'installed {final_path} ({final_path.stat().st_size / 1e6:.1f} MB)')
+    return run.report
 
-    def save_report():
-        report_path.write_text(json.dumps(report, indent=1))
 
-    t0 = time.time()
-    pre_jobs, fine_jobs, val_jobs = _scene_jobs(cfg, out / 'cache')
+class _Run:
+    """What the steps of :func:`run_recipe` share: the folder, the logger and the report."""
+
+    def __init__(self, cfg, resume, logger):
+        self.out = pathlib.Path(cfg.out_dir)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.logger = logger or Logger(self.out, echo=not cfg.progress)
+        self.resume = resume
+        self.deadline = cfg.deadline or None
+        torch.set_num_threads(cfg.threads or net_mod.default_num_threads())
+        cv2.setNumThreads(1)
+        torch.manual_seed(cfg.seed)
+        self.report_path = self.out / 'report.json'
+        self.report = (json.loads(self.report_path.read_text())
+                       if resume and self.report_path.is_file() else {})
+        self.report['config'] = {k: (list(v) if isinstance(v, tuple) else v)
+                                 for k, v in asdict(cfg).items()}
+        self.report.setdefault('timings', {})
+        self.compare = self.report.setdefault('compare', {})
+        self.t0 = time.time()
+
+    def save(self):
+        self.report_path.write_text(json.dumps(self.report, indent=1))
+
+
+def _render_scenes(cfg, run):
+    """Render (or find cached) the scenes; return the pretraining, fine-tuning and val sets."""
+    pre_jobs, fine_jobs, val_jobs = _scene_jobs(cfg, run.out / 'cache')
     if cfg.init:
         pre_jobs = []
     all_jobs = pre_jobs + fine_jobs + [j for v in val_jobs.values() for j in v]
-    logger.line(f'rendering {len(all_jobs)} scenes (cached ones are skipped)')
+    run.logger.line(f'rendering {len(all_jobs)} scenes (cached ones are skipped)')
     render_cache(all_jobs, workers=cfg.render_workers, progress=cfg.progress)
-    report['timings'].setdefault('render_s', time.time() - t0)
+    run.report['timings'].setdefault('render_s', time.time() - run.t0)
     val_sets = {k: [pathlib.Path(j[4]) for j in v] for k, v in val_jobs.items()}
-    save_report()
+    run.save()
+    return pre_jobs, fine_jobs, val_sets
 
-    # (a) pretraining on multi-class synthetic scenes (skipped when continuing from cfg.init)
-    init_model = None
+
+def _pretrain(cfg, run, pre_jobs, val_sets):
+    """Pretrain on multi-class scenes (a), or load ``cfg.init``; return ``(init, pretrained)``."""
+    from flower_seg_ros.core.synthetic import SCENE_CLASSES
+
     if cfg.init:
         init_model = net_mod.load_flower_net(cfg.init)
         if init_model.num_classes != 2:
             raise ValueError(f'init: {cfg.init} has {init_model.num_classes} classes; '
                              'continuing the fine-tuning needs a two-branch network')
-        pre_model = None
+        return init_model, None
+    pre_path = run.out / 'pretrain.pt'
+    if pre_path.is_file() and run.resume:
+        pre_model = net_mod.load_flower_net(pre_path)
     else:
-        pre_path = out / 'pretrain.pt'
-        if pre_path.is_file() and resume:
-            pre_model = net_mod.load_flower_net(pre_path)
-        else:
-            bank = SceneBank([j[4] for j in pre_jobs])
-            pre_model = net_mod.build_flower_net(num_classes=len(SCENE_CLASSES),
-                                                 class_names=SCENE_CLASSES, encoder=cfg.encoder)
-            opt = make_optimizer(pre_model, cfg.pretrain_lr, cfg.weight_decay,
-                                 cfg.encoder_lr_factor,
-                                 _freeze_blocks(cfg.freeze_blocks, pre_model))
-            t = time.time()
-            losses = run_phase('pretrain', pre_model, opt,
-                               pretrain_batches(bank, cfg.batch_size, cfg.pretrain_crop, cfg.seed,
-                                                cfg.augment, SCENE_CLASSES.index('flower')),
-                               cfg.pretrain_steps, cfg.pretrain_lr, out / 'pretrain.ckpt', logger,
-                               cfg.power, cfg.checkpoint_every, resume, progress=cfg.progress)
-            report['pretrain'] = {'losses_every_10': _every(losses, 10),
+        bank = SceneBank([j[4] for j in pre_jobs])
+        pre_model = net_mod.build_flower_net(num_classes=len(SCENE_CLASSES),
+                                             class_names=SCENE_CLASSES, encoder=cfg.encoder)
+        opt = make_optimizer(pre_model, cfg.pretrain_lr, cfg.weight_decay,
+                             cfg.encoder_lr_factor, _freeze_blocks(cfg.freeze_blocks, pre_model))
+        t = time.time()
+        losses = run_phase('pretrain', pre_model, opt,
+                           pretrain_batches(bank, cfg.batch_size, cfg.pretrain_crop, cfg.seed,
+                                            cfg.augment, SCENE_CLASSES.index('flower')),
+                           cfg.pretrain_steps, cfg.pretrain_lr, run.out / 'pretrain.ckpt',
+                           run.logger, cfg.power, cfg.checkpoint_every, run.resume,
+                           progress=cfg.progress)
+        run.report['pretrain'] = {'losses_every_10': _every(losses, 10),
                                   'first50': float(np.mean(losses[:50])),
                                   'last50': float(np.mean(losses[-50:])),
                                   'elapsed_s': pre_model.phase_elapsed, 'wall_s': time.time() - t}
-            net_mod.save_flower_net(pre_model, pre_path, half=False,
-                                    training={'phase': 'pretrain', 'steps': cfg.pretrain_steps})
-            del bank
-            save_report()
-        pre_model.eval()
-        with torch.no_grad():
-            report['pretrain_flower_leaf_activation'] = _mean_activations(pre_model, val_sets)
+        net_mod.save_flower_net(pre_model, pre_path, half=False,
+                                training={'phase': 'pretrain', 'steps': cfg.pretrain_steps})
+        del bank
+        run.save()
+    pre_model.eval()
+    with torch.no_grad():
+        run.report['pretrain_flower_leaf_activation'] = _mean_activations(pre_model, val_sets)
+    return None, pre_model
 
-    # (b) surgery, (c) fine-tuning
+
+def _finetune_data(cfg, run, fine_jobs):
+    """Load the fine-tuning scenes and the real data; return ``(bank, real, batch_fn)``."""
+    from flower_seg_ros.core.synthetic import SCENE_CLASSES
+
     fine_bank = SceneBank([j[4] for j in fine_jobs])
     index = portrait_index(fine_bank.flowers, size=cfg.portrait_size)
-    report['finetune_portraits'] = {'total': int(len(index)),
-                                    'with_flowers': int(index[:, 5].sum()),
-                                    'mirrored': int((index[:, 4] > 0).sum())}
-    real = _real_sources(cfg, fine_bank, logger)
-    report['real_data'] = real['summary']
-    miner = real['miner']
-    if miner is not None:
-        from flower_seg_ros.core.synthetic import SCENE_CLASSES as classes
-        batch_fn = mixed_batches(
-            fine_bank, index, cfg.batch_size, cfg.seed, real['negatives'], real['cutout_sets'],
-            miner=miner, mix=tuple(cfg.mix), augment=cfg.augment, size=cfg.portrait_size,
-            labelled=real['labelled'],
-            real_background=cfg.real_background, distractors=cfg.distractors,
-            looks=tuple(cfg.looks), sky_clusters=cfg.sky_clusters, sunlit=cfg.sunlit,
-            background_classes=[classes.index('sky'), classes.index('ground')])
-    else:
-        batch_fn = portrait_batches(fine_bank, index, cfg.batch_size, cfg.seed, cfg.augment,
-                                    size=cfg.portrait_size)
-    final_run = out / 'flower_net.pt'
-    compare = report.setdefault('compare', {})
-    deadline = cfg.deadline or None
-    if not (final_run.is_file() and resume):
-        if init_model is not None:
-            model = init_model
-        else:
-            model = net_mod.surgery(pre_model, SURGERY_KEEP)
-        opt = make_optimizer(model, cfg.finetune_lr, cfg.weight_decay, 1.0,
-                             _freeze_blocks(cfg.freeze_blocks, model), cfg.classifier_lr_factor)
-        evals = report.setdefault('finetune_evals', {})
-        steps = _finetune_steps(cfg, out / 'finetune.ckpt', model, batch_fn, val_sets,
-                                deadline, logger, resume,
-                                n_negatives=len(miner.bank) if miner is not None else 0)
-        report['finetune_steps'] = steps
+    run.report['finetune_portraits'] = {'total': int(len(index)),
+                                        'with_flowers': int(index[:, 5].sum()),
+                                        'mirrored': int((index[:, 4] > 0).sum())}
+    real = real_sources(cfg, fine_bank, run.logger)
+    run.report['real_data'] = real['summary']
+    if real['miner'] is None:
+        return fine_bank, real, portrait_batches(fine_bank, index, cfg.batch_size, cfg.seed,
+                                                 cfg.augment, size=cfg.portrait_size)
+    batch_fn = mixed_batches(
+        fine_bank, index, cfg.batch_size, cfg.seed, real['negatives'], real['cutout_sets'],
+        miner=real['miner'], mix=tuple(cfg.mix), augment=cfg.augment, size=cfg.portrait_size,
+        labelled=real['labelled'],
+        real_background=cfg.real_background, distractors=cfg.distractors,
+        looks=tuple(cfg.looks), sky_clusters=cfg.sky_clusters, sunlit=cfg.sunlit,
+        background_classes=[SCENE_CLASSES.index('sky'), SCENE_CLASSES.index('ground')])
+    return fine_bank, real, batch_fn
 
-        mining = report.setdefault('mining', [])
-        miner_path = out / 'miner.json'
-        if miner is not None and resume and miner_path.is_file():
-            miner.load_state(json.loads(miner_path.read_text()))
-            mining[:] = miner.history
 
-        def mine(step, m):
-            record = miner.mine(m, step)
-            if real['negatives_val'] is not None:
-                val = negative_scores(m, real['negatives_val'], miner.scale, miner.threshold)
-                record['val_fp_fraction'] = float(val['fp_fraction'].mean())
-                record['val_by_source'] = val['by_source']
-            mining.append(record)
-            miner_path.write_text(json.dumps(miner.state()))
-            logger.line(f'mining at step {step}: false-positive fraction train '
-                        f'{record["fp_fraction"]:.4f}, val {record.get("val_fp_fraction", -1):.4f}'
-                        f', {record["tiles_with_fp"]} of {len(miner.bank)} tiles marked')
-            save_report()
+def _finetune(cfg, run, model, batch_fn, val_sets, real, init_model, final_run):
+    """Fine-tune the two-branch ``model`` (b, c), mining and evaluating; save ``final_run``."""
+    report, miner = run.report, real['miner']
+    opt = make_optimizer(model, cfg.finetune_lr, cfg.weight_decay, 1.0,
+                         _freeze_blocks(cfg.freeze_blocks, model), cfg.classifier_lr_factor)
+    evals = report.setdefault('finetune_evals', {})
+    steps = _finetune_steps(cfg, run.out / 'finetune.ckpt', model, batch_fn, val_sets,
+                            run.deadline, run.logger, run.resume,
+                            n_negatives=len(miner.bank) if miner is not None else 0)
+    report['finetune_steps'] = steps
+    mine = _miner_rounds(run, miner, real['negatives_val'])
 
-        if miner is not None and not mining:
-            mine(0, model)
+    def on_step(step, m):
+        if miner is not None and step % cfg.mine_every == 0 and step < steps:
+            mine(step, m)
+        if step == cfg.compare_steps and 'surgery' not in run.compare:
+            run.compare['surgery'] = {'eval': thresholded_f1(m, val_sets)}
+            run.save()
+        if step % cfg.eval_every == 0 and str(step) not in evals:
+            evals[str(step)] = thresholded_f1(m, val_sets)
+            run.logger.line(f'finetune eval step {step}: {_f1_summary(evals[str(step)])}')
+            run.save()
 
-        def on_step(step, m):
-            if miner is not None and step % cfg.mine_every == 0 and step < steps:
-                mine(step, m)
-            if step == cfg.compare_steps and 'surgery' not in compare:
-                compare['surgery'] = {'eval': evaluate_sets(m, val_sets)}
-                save_report()
-            if step % cfg.eval_every == 0 and str(step) not in evals:
-                evals[str(step)] = evaluate_sets(m, val_sets)
-                logger.line(f'finetune eval step {step}: {_f1_summary(evals[str(step)])}')
-                save_report()
-        t = time.time()
-        losses = run_phase('finetune', model, opt, batch_fn, steps,
-                           cfg.finetune_lr, out / 'finetune.ckpt', logger, cfg.power,
-                           cfg.checkpoint_every, resume, on_step=on_step,
-                           progress=cfg.progress, deadline=deadline)
-        m_steps = min(cfg.compare_steps, len(losses))
-        if m_steps and 'surgery' in compare:
-            compare['surgery']['losses_every_10'] = _every(losses[:m_steps], 10)
-            compare['surgery']['first10'] = float(np.mean(losses[:10]))
-            compare['surgery']['last20'] = float(np.mean(losses[max(0, m_steps - 20):m_steps]))
-        report['finetune'] = {'losses_every_10': _every(losses, 10),
-                              'first50': float(np.mean(losses[:50])),
-                              'last50': float(np.mean(losses[-50:])),
-                              'steps_done': len(losses), 'stopped_early': model.stopped_early,
-                              'elapsed_s': model.phase_elapsed, 'wall_s': time.time() - t}
-        training = {'recipe': 'synthetic pretrain (7 classes) -> surgery (leaf, flower) -> '
-                              'fine-tune on synthetic AppleA portraits',
-                    'pretrain_steps': cfg.pretrain_steps, 'finetune_steps': steps,
-                    'finetune_steps_done': len(losses),
-                    'batch_size': cfg.batch_size, 'seed': cfg.seed,
-                    'finetune_portraits': report['finetune_portraits'],
-                    'optimizer': 'AdamW', 'lr': f'{cfg.finetune_lr}*(1-i/N)^{cfg.power}',
-                    'date': time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}
-        if miner is not None:
-            training['recipe'] += ' mixed with real flowerless tiles and real-tile composites'
-            training['real_data'] = real['summary']
-        if init_model is not None:
-            training['recipe'] = training['recipe'].replace(
-                'synthetic pretrain (7 classes) -> surgery (leaf, flower) -> fine-tune',
-                'continued fine-tuning')
-            training['continued_from'] = {'path': str(cfg.init),
-                                          'training': init_model.training_info}
-            training.pop('pretrain_steps')
-        net_mod.save_flower_net(model, final_run, training=training)
-        save_report()
-    model = net_mod.load_flower_net(final_run)
-    if miner is not None and cfg.calibrate_fp > 0 and 'calibration' not in model.training_info:
-        # after fine-tuning (and in a resumed run whose fine-tuning had ended without it)
-        calibration = calibrate_flower_bias(model, miner.bank, cfg.calibrate_fp)
-        info = dict(model.training_info)
-        info['calibration'] = calibration
-        net_mod.save_flower_net(model, final_run, training=info)
-        model = net_mod.load_flower_net(final_run)
-        report['calibration'] = calibration
-        logger.line(f'calibration: flower bias {calibration["bias"]:+.3f}, false positives on '
+    if miner is not None and not report['mining']:
+        mine(0, model)
+    t = time.time()
+    losses = run_phase('finetune', model, opt, batch_fn, steps,
+                       cfg.finetune_lr, run.out / 'finetune.ckpt', run.logger, cfg.power,
+                       cfg.checkpoint_every, run.resume, on_step=on_step,
+                       progress=cfg.progress, deadline=run.deadline)
+    m_steps = min(cfg.compare_steps, len(losses))
+    if m_steps and 'surgery' in run.compare:
+        run.compare['surgery']['losses_every_10'] = _every(losses[:m_steps], 10)
+        run.compare['surgery']['first10'] = float(np.mean(losses[:10]))
+        run.compare['surgery']['last20'] = float(np.mean(losses[max(0, m_steps - 20):m_steps]))
+    report['finetune'] = {'losses_every_10': _every(losses, 10),
+                          'first50': float(np.mean(losses[:50])),
+                          'last50': float(np.mean(losses[-50:])),
+                          'steps_done': len(losses), 'stopped_early': model.stopped_early,
+                          'elapsed_s': model.phase_elapsed, 'wall_s': time.time() - t}
+    net_mod.save_flower_net(model, final_run, training=_training_info(
+        cfg, report, steps, len(losses), miner is not None, init_model))
+    run.save()
+
+
+def _miner_rounds(run, miner, negatives_val):
+    """Return ``mine(step, model)``: a hard-negative mining round, recorded and saved."""
+    mining = run.report.setdefault('mining', [])
+    miner_path = run.out / 'miner.json'
+    if miner is not None and run.resume and miner_path.is_file():
+        miner.load_state(json.loads(miner_path.read_text()))
+        mining[:] = miner.history
+
+    def mine(step, m):
+        record = miner.mine(m, step)
+        if negatives_val is not None:
+            val = negative_scores(m, negatives_val, miner.scale, miner.threshold)
+            record['val_fp_fraction'] = float(val['fp_fraction'].mean())
+            record['val_by_source'] = val['by_source']
+        mining.append(record)
+        miner_path.write_text(json.dumps(miner.state()))
+        run.logger.line(f'mining at step {step}: false-positive fraction train '
+                        f'{record["fp_fraction"]:.4f}, val '
+                        f'{record.get("val_fp_fraction", -1):.4f}, {record["tiles_with_fp"]} '
+                        f'of {len(miner.bank)} tiles marked')
+        run.save()
+    return mine
+
+
+def _training_info(cfg, report, steps, steps_done, with_real, init_model):
+    """Return the ``training`` entry of the fine-tuned weights file."""
+    training = {'recipe': 'synthetic pretrain (7 classes) -> surgery (leaf, flower) -> '
+                          'fine-tune on synthetic AppleA portraits',
+                'pretrain_steps': cfg.pretrain_steps, 'finetune_steps': steps,
+                'finetune_steps_done': steps_done,
+                'batch_size': cfg.batch_size, 'seed': cfg.seed,
+                'finetune_portraits': report['finetune_portraits'],
+                'optimizer': 'AdamW', 'lr': f'{cfg.finetune_lr}*(1-i/N)^{cfg.power}',
+                'date': time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}
+    if with_real:
+        training['recipe'] += ' mixed with real flowerless tiles and real-tile composites'
+        training['real_data'] = report['real_data']
+    if init_model is not None:
+        training['recipe'] = training['recipe'].replace(
+            'synthetic pretrain (7 classes) -> surgery (leaf, flower) -> fine-tune',
+            'continued fine-tuning')
+        training['continued_from'] = {'path': str(cfg.init),
+                                      'training': init_model.training_info}
+        training.pop('pretrain_steps')
+    return training
+
+
+def _calibrate(cfg, run, model, miner, final_run):
+    """Calibrate the flower bias on the real tiles (d), once; return the model to evaluate."""
+    # After fine-tuning (and in a resumed run whose fine-tuning had ended without it).
+    if miner is None or cfg.calibrate_fp <= 0 or 'calibration' in model.training_info:
+        return model
+    calibration = calibrate_flower_bias(model, miner.bank, cfg.calibrate_fp)
+    info = dict(model.training_info)
+    info['calibration'] = calibration
+    net_mod.save_flower_net(model, final_run, training=info)
+    run.report['calibration'] = calibration
+    run.logger.line(f'calibration: flower bias {calibration["bias"]:+.3f}, false positives on '
                     f'the training tiles {calibration["fp_before"]:.4f} -> '
                     f'{calibration["fp_after"]:.4f} (target {cfg.calibrate_fp})')
-        save_report()
-    report['final_eval'] = evaluate_sets(model, val_sets)
-    logger.line(f'final eval: {_f1_summary(report["final_eval"])}')
-    if real['negatives_val'] is not None and 'final_negatives_val' not in report:
-        val = negative_scores(model, real['negatives_val'])
+    run.save()
+    return net_mod.load_flower_net(final_run)
+
+
+def _final_eval(run, model, val_sets, negatives_val):
+    """Measure the final F1 on the synthetic sets and false positives on the real val tiles."""
+    report = run.report
+    report['final_eval'] = thresholded_f1(model, val_sets)
+    run.logger.line(f'final eval: {_f1_summary(report["final_eval"])}')
+    if negatives_val is not None and 'final_negatives_val' not in report:
+        val = negative_scores(model, negatives_val)
         report['final_negatives_val'] = {'fp_fraction': float(val['fp_fraction'].mean()),
                                          'by_source': val['by_source']}
-        logger.line(f'final real-negative false-positive fraction (val, scale 0.5): '
-                    f'{report["final_negatives_val"]["fp_fraction"]:.4f}')
-    save_report()
+        run.logger.line(f'final real-negative false-positive fraction (val, scale 0.5): '
+                        f'{report["final_negatives_val"]["fp_fraction"]:.4f}')
+    run.save()
 
-    # surgery vs fresh two-class head, same data and schedule, compare_steps steps
-    steps = int(report.get('finetune_steps', cfg.finetune_steps))
-    late = deadline is not None and time.time() > deadline
+
+def _compare_fresh_head(cfg, run, pre_model, batch_fn, val_sets):
+    """Compare surgery with a fresh two-class head: same data, ``cfg.compare_steps`` steps."""
+    compare = run.compare
+    steps = int(run.report.get('finetune_steps', cfg.finetune_steps))
+    late = run.deadline is not None and time.time() > run.deadline
     if late and 'fresh' not in compare:
         compare['skipped'] = 'deadline reached before the fresh-head comparison'
-        logger.line('fresh-head comparison skipped: deadline reached')
-    if pre_model is not None and cfg.compare_steps > 0 and 'fresh' not in compare \
-            and not late and 'surgery' in compare:
-        fresh = fresh_head(net_mod.surgery(pre_model, SURGERY_KEEP), cfg.seed)
-        opt = make_optimizer(fresh, cfg.finetune_lr, cfg.weight_decay, 1.0,
-                             _freeze_blocks(cfg.freeze_blocks, fresh), cfg.classifier_lr_factor)
-        losses = run_phase('fresh-head', fresh, opt, batch_fn, steps,
-                           cfg.finetune_lr, out / 'fresh.ckpt', logger, cfg.power,
-                           cfg.checkpoint_every, resume, stop_at=cfg.compare_steps,
-                           progress=cfg.progress)
-        compare['fresh'] = {'losses_every_10': _every(losses, 10),
-                            'first10': float(np.mean(losses[:10])),
-                            'last20': float(np.mean(losses[-20:])),
-                            'eval': evaluate_sets(fresh, val_sets)}
-        compare['steps'] = cfg.compare_steps
-        save_report()
-    report['timings']['total_s'] = report['timings'].get('total_s', 0.0) + time.time() - t0
-    save_report()
-    if final_path is not None:
-        final_path = pathlib.Path(final_path)
-        final_path.parent.mkdir(parents=True, exist_ok=True)
-        final_path.write_bytes(final_run.read_bytes())
-        logger.line(f'installed {final_path} ({final_path.stat().st_size / 1e6:.1f} MB)')
-    return report
+        run.logger.line('fresh-head comparison skipped: deadline reached')
+    if pre_model is None or cfg.compare_steps <= 0 or 'fresh' in compare or late \
+            or 'surgery' not in compare:
+        return
+    fresh = fresh_head(net_mod.surgery(pre_model, SURGERY_KEEP), cfg.seed)
+    opt = make_optimizer(fresh, cfg.finetune_lr, cfg.weight_decay, 1.0,
+                         _freeze_blocks(cfg.freeze_blocks, fresh), cfg.classifier_lr_factor)
+    losses = run_phase('fresh-head', fresh, opt, batch_fn, steps,
+                       cfg.finetune_lr, run.out / 'fresh.ckpt', run.logger, cfg.power,
+                       cfg.checkpoint_every, run.resume, stop_at=cfg.compare_steps,
+                       progress=cfg.progress)
+    compare['fresh'] = {'losses_every_10': _every(losses, 10),
+                        'first10': float(np.mean(losses[:10])),
+                        'last20': float(np.mean(losses[-20:])),
+                        'eval': thresholded_f1(fresh, val_sets)}
+    compare['steps'] = cfg.compare_steps
+    run.save()
 
 
 def _finetune_steps(cfg, ckpt_path, model, batch_fn, val_sets, deadline, logger, resume,
@@ -424,92 +473,6 @@ def _finetune_steps(cfg, ckpt_path, model, batch_fn, val_sets, deadline, logger,
     logger.line(f'finetune: {t_step:.2f} s/step measured, {left / 60:.1f} min left for '
                 f'fine-tuning -> N = {steps} steps')
     return steps
-
-
-def _resolve(setting, default):
-    """'' -> ``default`` if it exists (else None); 'none' -> None; else the path."""
-    if setting == 'none':
-        return None
-    if setting:
-        return pathlib.Path(setting)
-    return default if default.exists() else None
-
-
-def _flower_probability(segmenter):
-    """Return a function giving ``segmenter``'s flower probability map of an image."""
-    def flower_probability(image):
-        return segmenter.score(image).fg
-    return flower_probability
-
-
-def _real_sources(cfg, fine_bank, logger, labelled_photos=True):
-    """Load the real tiles, the validation tiles and the blossom cut-outs of ``cfg``.
-
-    ``labelled_photos`` also loads the ``cfg.cutouts`` photographs as a partly labelled bank
-    (the recipe's fourth share); few-shot fine-tuning fills that share with the user's own.
-    """
-    from flower_seg_ros.core import datasets
-    negatives_root = _resolve(cfg.negatives, datasets.REAL_NEGATIVES / 'train')
-    result = {'negatives': None, 'negatives_val': None, 'cutout_sets': [], 'miner': None,
-              'labelled': None, 'summary': {'negatives': None}}
-    if negatives_root is None:
-        logger.line('no real negatives: fine-tuning on rendered portraits only')
-        return result
-    negatives = NegativeBank.load(negatives_root, limit=cfg.negatives_per_source or None,
-                                  progress=cfg.progress)
-    for path, reason in negatives.skipped:
-        logger.line(f'negatives: skipped {path}: {reason}')
-    val_root = _resolve(cfg.negatives_val, datasets.REAL_NEGATIVES / 'val')
-    if val_root is not None and val_root.resolve() == negatives_root.resolve():
-        raise ValueError(f'negatives_val: {val_root} is the training folder itself')
-    negatives_val = NegativeBank.load(val_root) if val_root is not None else None
-    rng = np.random.default_rng([int(cfg.seed), 11])
-    cutout_sets, summary = [], {}
-    cutout_root = _resolve(cfg.cutouts, datasets.FRUITCOUNT)
-    if cutout_root is not None:
-        real_cuts, skipped = fruitcount_cutouts(cutout_root)
-        for path, reason in skipped:
-            logger.line(f'cutouts: skipped {path}: {reason}')
-        cutout_sets.append(real_cuts)
-        summary['real_cutouts'] = {'folder': str(cutout_root), 'count': len(real_cuts),
-                                   'via_files': ['via_train.json']}
-    if cutout_root is not None and labelled_photos:
-        teacher_path = cfg.init or (net_mod.default_model_path()
-                                    if net_mod.default_model_path().is_file() else None)
-        teacher = _flower_probability(
-            network_segmenter(net_mod.load_flower_net(teacher_path))) if teacher_path else None
-        traces_root = _resolve(cfg.real_traces, datasets.FRUITCOUNT_TRACES)
-        labelled = partial_label_bank(cutout_root, teacher=teacher, traces_dir=traces_root)
-        for path, reason in labelled.skipped:
-            logger.line(f'labelled photos: skipped {path}: {reason}')
-        fractions = [float(np.mean(t == 0)) for t in labelled.flowers]
-        result['labelled'] = labelled
-        summary['labelled_photos'] = {'folder': str(cutout_root), 'photos': len(labelled),
-                                      'names': list(labelled.names),
-                                      'via_files': ['via_train.json'],
-                                      'labels': 'blossom polygons = flower; dark pixels and '
-                                                'pixels the teacher scores < 0.05, > 8 px from '
-                                                'a polygon = background; background traces = '
-                                                'background; the rest ignored',
-                                      'traces': str(traces_root) if traces_root else None,
-                                      'teacher': str(teacher_path),
-                                      'background_fraction': fractions}
-    synth_cuts = synthetic_cutouts(fine_bank.images, fine_bank.flowers, rng)
-    cutout_sets.append(synth_cuts)
-    summary['synthetic_cutouts'] = len(synth_cuts)
-    summary['negatives'] = {'folder': str(negatives_root), 'tiles': len(negatives),
-                            'sources': {s: negatives.sources.count(s)
-                                        for s in negatives.source_names()},
-                            'skipped': negatives.skipped}
-    if negatives_val is not None:
-        summary['negatives_val'] = {'folder': str(val_root), 'tiles': len(negatives_val),
-                                    'use': 'measured at each mining round, never trained on'}
-    summary['mix'] = list(cfg.mix)
-    logger.line(f'real data: {len(negatives)} negative tiles, '
-                f'{sum(len(c) for c in cutout_sets)} blossom cut-outs, mix {cfg.mix}')
-    result.update(negatives=negatives, negatives_val=negatives_val, cutout_sets=cutout_sets,
-                  miner=HardNegativeMiner(negatives), summary=summary)
-    return result
 
 
 def _every(values, k):
