@@ -330,7 +330,7 @@ def test_scorer_falls_back_to_the_eager_model_when_freezing_fails(monkeypatch):
     def broken(model, shape):
         raise RuntimeError('no TorchScript here')
 
-    monkeypatch.setattr(network, 'freeze_for_cpu', broken)
+    monkeypatch.setattr(network.scorer, 'freeze_for_cpu', broken)
     scorer = TorchPortraitScorer(net, batch_size=2)
     portraits = np.random.default_rng(3).integers(0, 256, (3, 33, 33, 3), dtype=np.uint8)
     with pytest.warns(RuntimeWarning, match='eager model: RuntimeError: no TorchScript here'):
