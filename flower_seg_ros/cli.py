@@ -15,6 +15,7 @@ SUBCOMMANDS = {
     'evaluate': 'evaluate',
     'train': 'train',
     'adapt': 'adapt',
+    'calibrate': 'calibrate',
     'bench': 'bench',
     'bench-node': 'bench_node',
     'bench-stream': 'bench_stream',

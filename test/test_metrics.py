@@ -52,7 +52,6 @@ def test_zero_denominators():
     assert false_alarm == {'iou': 0.0, 'f1': 0.0, 'recall': 0.0, 'precision': 0.0}
 
 
-
 def test_one_f1_for_numbers_and_arrays_with_the_same_zero_denominator():
     cases = [(2, 2, 2), (6, 2, 4), (0, 0, 0), (0, 5, 0), (0, 0, 5), (3, 0, 0)]
     for tp, fp, fn in cases:

@@ -16,6 +16,9 @@ import json
 from pathlib import Path
 import sys
 
+from flower_seg_ros.core.defaults import DEFAULT_SCALE
+from flower_seg_ros.tools import options
+
 HELP = ('Adapt the flower network to an orchard from its unlabelled photographs or bags '
         '(self-training, no labels); writes OUT/flower_net.pt and its model card.')
 
@@ -25,9 +28,9 @@ def add_arguments(parser):
                         help='photographs and/or folders of them; with --topic, rosbag2 bags')
     parser.add_argument('--out', required=True, metavar='DIR',
                         help='run folder: labels, checkpoints, flower_net.pt and its card')
-    parser.add_argument('--scale', type=float, default=0.5,
-                        help='image-to-network scale of the photographs; use the one you '
-                             'segment them at (default: %(default)s)')
+    options.add_scale_option(
+        parser, text='image-to-network scale of the photographs; use the one you segment '
+                     f"them at (default {DEFAULT_SCALE:g}, the pipeline's)")
     parser.add_argument('--minutes', type=float, default=20.0, metavar='M',
                         help='budget of the whole run; steps are chosen to fit '
                              '(0: no budget, --steps per round; default: %(default)s)')
@@ -35,8 +38,7 @@ def add_arguments(parser):
                         help='teacher -> student rounds (default: %(default)s)')
     parser.add_argument('--steps', type=int, default=400,
                         help='at most this many optimiser steps per round (default: %(default)s)')
-    parser.add_argument('--model', default=None, metavar='PATH',
-                        help='weights to adapt (default: the weights shipped in the package)')
+    options.add_model_option(parser, 'weights to adapt')
     parser.add_argument('--topic', default=None,
                         help='camera topic (sensor_msgs/Image or CompressedImage): INPUTs are '
                              'rosbag2 bags')
@@ -130,6 +132,8 @@ def run(args):
     try:
         if args.max_photos < 1:
             raise ValueError(f'--max-photos: must be at least 1, got {args.max_photos}')
+        if args.scale is None:
+            args.scale = DEFAULT_SCALE
         if not 0.0 < args.scale <= 4.0:
             raise ValueError(f'--scale: must lie in (0, 4], got {args.scale}')
         if args.model is not None and not Path(args.model).is_file():

@@ -43,6 +43,7 @@ import time
 
 import cv2
 from flower_seg_ros.core import network as net_mod
+from flower_seg_ros.core.defaults import DEFAULT_SCALE
 from flower_seg_ros.core.pipeline import FlowerSegmenter, PipelineConfig
 from flower_seg_ros.core.portraits import resize_image
 from flower_seg_ros.core.training.batches import mixed_batches
@@ -177,7 +178,7 @@ def pseudo_labels(image, scores, params, threshold):
 class AdaptConfig:
     """Settings of :func:`adapt_to_orchard` beyond the recipe's (``recipe``)."""
 
-    scale: float = 0.5               # image-to-network scale of the photographs
+    scale: float = DEFAULT_SCALE     # image-to-network scale of the photographs
     minutes: float = 20.0            # budget of the whole call (0: none, ``steps`` per round)
     rounds: int = 2                  # teacher -> student rounds
     steps: int = 400                 # at most this many optimiser steps per round

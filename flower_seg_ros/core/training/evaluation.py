@@ -156,7 +156,8 @@ def labelled_photo_scores(model, samples, scale, taus=(0.3,), refine=True, progr
             masks = {'cnn': scores.fg > t}
             if refine:
                 rgr = dataclasses.replace(RGRParams(), tau0=t, tau_f=None)
-                masks['rgr'] = np.asarray(segmenter.refine(image, scores, rgr=rgr).mask, bool)
+                masks['rgr'] = np.asarray(
+                    segmenter.refine(image, scores, rgr=rgr, refinement='rgr').mask, bool)
             for m in methods:
                 pred = masks[m]
                 conf = (confusion(pred, truth) if valid.all() else
