@@ -154,7 +154,24 @@ def render_negatives_table(negatives):
 
 
 def render_report(info, results, real, tau0, sweep, negatives=None):
-    """Return the Markdown report."""
+    """Return the Markdown report: its sections in order, each from its own helper."""
+    refinements = info.get('refinements', ['rgr'])
+    lines = _run_section(info, tau0, refinements)
+    lines += _segmentation_section(info, results)
+    lines += _targets_section(results, refinements)
+    lines += _counting_section(info, results)
+    lines += _sweep_section(results, sweep, refinements)
+    lines += _crf_sweep_section(info, results, tau0)
+    lines += _overlays_section(results, refinements)
+    lines += _real_photos_section(real)
+    lines += _negatives_section(negatives)
+    lines += _time_section(info)
+    lines += _notes_section(info)
+    return '\n'.join(lines)
+
+
+def _run_section(info, tau0, refinements):
+    """Return the title and the bullets that describe the run (command, model, data, methods)."""
     lines = [f'# Flower segmentation evaluation ({info["mode"]})', '']
     lines += [f'- Command: `{info["command"]}`',
               f'- Date (UTC): {info["date"]}; machine: {info["machine"]}; torch threads: '
@@ -166,7 +183,6 @@ def render_report(info, results, real, tau0, sweep, negatives=None):
               f'- τ0 = {tau0:g} (τB = {info["tau_b"]:g}, τF = 1.25·τ0), RGR Monte Carlo sets: '
               f'{info["n_sets"]}, RGR seed {info["rgr_seed"]}',
               f'- HSV-based baseline: {info["hsv_description"]}']
-    refinements = info.get('refinements', ['rgr'])
     if refinements != ['rgr']:
         lines.append('- Refinements compared (`--refinements`): ' + ', '.join(
             METHOD_NAMES[r] for r in refinements) + ('' if refinements else 'none') +
@@ -185,9 +201,14 @@ def render_report(info, results, real, tau0, sweep, negatives=None):
     lines += ['- **Dataset figures are computed from TP/FP/FN summed over all pixels of all '
               'images of a set** (not means of per-image scores); per-image scores are in '
               '`per_image.csv`.', '']
-    lines += ["## Segmentation (the paper's Table 4 layout)", '',
-              '| Dataset | Method | IoU | F1 | Recall | Precision |',
-              '|---|---|---:|---:|---:|---:|']
+    return lines
+
+
+def _segmentation_section(info, results):
+    """Return the Table 4 of each set, with the paper's rows for the paper's four sets."""
+    lines = ["## Segmentation (the paper's Table 4 layout)", '',
+             '| Dataset | Method | IoU | F1 | Recall | Precision |',
+             '|---|---|---:|---:|---:|---:|']
     for name, res in results.items():
         first = True
         for method, m in res['methods'].items():
@@ -202,40 +223,51 @@ def render_report(info, results, real, tau0, sweep, negatives=None):
                 lines.append(f'| | paper {pname}{where} | ' + ' | '.join(
                     f'{v:.1f}%' for v in paper[pname]) + ' |')
     lines.append('')
-    if any(name in PAPER_TABLE4 for name in results) and refinements:
-        several = len(refinements) > 1
-        if several:
-            lines += ['### Targets (issue 3)', '',
-                      '| Dataset | Method | F1 | paper DeepLab+RGR F1 | ≥ paper | > HSV F1 | '
-                      '≥ fg>τ0 F1 |', '|---|---|---:|---:|:-:|:-:|:-:|']
-        else:
-            label = REFINEMENT_LABELS[refinements[0]]
-            lines += ['### Targets (issue 3)', '',
-                      f'| Dataset | CNN+{label.replace(" + ", "+")} F1 | paper DeepLab+RGR F1 '
-                      f'| ≥ paper | > HSV F1 | {label} ≥ fg>τ0 F1 |',
-                      '|---|---:|---:|:-:|:-:|:-:|']
-        for name, res in results.items():
-            m = res['methods']
-            paper_f1 = PAPER_TABLE4.get(name, {}).get('DeepLab+RGR', (None, None))[1]
-            for refinement in refinements:
-                f1 = m[METHOD_NAMES[refinement]]['f1']
-                ok_paper = '–' if paper_f1 is None else (
-                    'yes' if 100 * f1 >= paper_f1 else 'no')
-                ok_hsv = 'yes' if f1 > m['HSV-based']['f1'] else 'no'
-                ok_thr = 'yes' if f1 >= m[METHOD_NAMES['cnn']]['f1'] else 'no'
-                method = f' {METHOD_NAMES[refinement]} |' if several else ''
-                lines.append(f'| {name} |{method} {_pct(f1)} | '
-                             f'{"–" if paper_f1 is None else f"{paper_f1:.1f}%"} | {ok_paper} | '
-                             f'{ok_hsv} (HSV {_pct(m["HSV-based"]["f1"])}) | {ok_thr} '
-                             f'(fg>τ0 {_pct(m[METHOD_NAMES["cnn"]]["f1"])}) |')
-        lines.append('')
-    lines += ['## Counting (connected components, min area in pixels as stated)', '',
-              'True count = connected components of the ground-truth mask with the same '
-              'minimum area (touching flowers merge in the truth as in the prediction' +
-              (', split by the distance-transform option' if info['split_touching'] else '') +
-              '). MAPE is over images with at least one true flower.', '',
-              '| Dataset | true flowers | Method | predicted | MAE (per image) | MAPE |',
-              '|---|---:|---|---:|---:|---:|']
+    return lines
+
+
+def _targets_section(results, refinements):
+    """Return each refinement's F1 against the paper, the HSV baseline and fg > τ0 (or [])."""
+    if not (any(name in PAPER_TABLE4 for name in results) and refinements):
+        return []
+    several = len(refinements) > 1
+    if several:
+        lines = ['### Targets (issue 3)', '',
+                 '| Dataset | Method | F1 | paper DeepLab+RGR F1 | ≥ paper | > HSV F1 | '
+                 '≥ fg>τ0 F1 |', '|---|---|---:|---:|:-:|:-:|:-:|']
+    else:
+        label = REFINEMENT_LABELS[refinements[0]]
+        lines = ['### Targets (issue 3)', '',
+                 f'| Dataset | CNN+{label.replace(" + ", "+")} F1 | paper DeepLab+RGR F1 '
+                 f'| ≥ paper | > HSV F1 | {label} ≥ fg>τ0 F1 |',
+                 '|---|---:|---:|:-:|:-:|:-:|']
+    for name, res in results.items():
+        m = res['methods']
+        paper_f1 = PAPER_TABLE4.get(name, {}).get('DeepLab+RGR', (None, None))[1]
+        for refinement in refinements:
+            f1 = m[METHOD_NAMES[refinement]]['f1']
+            ok_paper = '–' if paper_f1 is None else (
+                'yes' if 100 * f1 >= paper_f1 else 'no')
+            ok_hsv = 'yes' if f1 > m['HSV-based']['f1'] else 'no'
+            ok_thr = 'yes' if f1 >= m[METHOD_NAMES['cnn']]['f1'] else 'no'
+            method = f' {METHOD_NAMES[refinement]} |' if several else ''
+            lines.append(f'| {name} |{method} {_pct(f1)} | '
+                         f'{"–" if paper_f1 is None else f"{paper_f1:.1f}%"} | {ok_paper} | '
+                         f'{ok_hsv} (HSV {_pct(m["HSV-based"]["f1"])}) | {ok_thr} '
+                         f'(fg>τ0 {_pct(m[METHOD_NAMES["cnn"]]["f1"])}) |')
+    lines.append('')
+    return lines
+
+
+def _counting_section(info, results):
+    """Return the count error table: true and predicted flowers, MAE and MAPE per method."""
+    lines = ['## Counting (connected components, min area in pixels as stated)', '',
+             'True count = connected components of the ground-truth mask with the same '
+             'minimum area (touching flowers merge in the truth as in the prediction' +
+             (', split by the distance-transform option' if info['split_touching'] else '') +
+             '). MAPE is over images with at least one true flower.', '',
+             '| Dataset | true flowers | Method | predicted | MAE (per image) | MAPE |',
+             '|---|---:|---|---:|---:|---:|']
     for name, res in results.items():
         first = True
         for method, m in res['methods'].items():
@@ -245,142 +277,188 @@ def render_report(info, results, real, tau0, sweep, negatives=None):
                          f'{_percent(c["mape_percent"])} |')
             first = False
     lines.append('')
-    if sweep:
-        any_res = next(iter(results.values()))
-        sweep_text = ', '.join(f'{t:g}' for t in sorted(sweep))
-        subset_text = ', '.join(f'{r["sweep_images"]} {n}' for n, r in results.items())
-        refined_names = [METHOD_NAMES[r] for r in refinements]
-        independent = any_res.get('sweep_tau0_independent', [])
-        rerun = ', '.join(['thresholding'] + [
-            REFINEMENT_LABELS[r] for r in refinements if METHOD_NAMES[r] not in independent])
-        rerun = ' and '.join(rerun.rsplit(', ', 1))
-        lines += ['## τ0 sweep (Fig. 10)', '',
-                  f'F1 of {", ".join(refined_names) or "no refinement"} (and of plain '
-                  f'thresholding fg > τ0) for τ0 in '
-                  f'{sweep_text}, on the first {subset_text} '
-                  f'images (network scores computed once per image, only {rerun} '
-                  f're-run; τF = 1.25·τ0 throughout).']
-        if independent:
-            lines[-1] += (f' {", ".join(independent)} does not depend on τ0: its mask is '
-                          'Q_fg > `DenseCRFParams.threshold`, so its row repeats one value '
-                          '(marked τ0-independent).')
-        columns = sorted(any_res['sweep'][METHOD_NAMES['cnn']], key=float)
-        lines += ['', '![τ0 sweep](tau0_sweep.png)', '',
-                  '| Dataset | Method | ' + ' | '.join(f'τ0={t}' for t in columns) + ' |',
-                  '|---|---|' + '---:|' * len(columns)]
-        for name, res in results.items():
-            for method, curve in res['sweep'].items():
-                shown = method + (' (τ0-independent)'
-                                  if method in res.get('sweep_tau0_independent', []) else '')
-                lines.append(f'| {name} | {shown} | ' + ' | '.join(
-                    _pct(curve[t]['f1']) for t in sorted(curve, key=float)) + ' |')
-        lines.append('')
-    if any(res.get('crf_sweep') for res in results.values()):
-        crf = info.get('densecrf') or {}
-        subset_text = ', '.join(f'{r["sweep_images"]} {n}' for n, r in results.items())
-        lines += ['## DenseCRF bilateral kernel sweep', '',
-                  'F1 (from summed TP/FP/FN, as above) for each bilateral colour width srgb × '
-                  f'bilateral weight compat, on the first {subset_text} images; the other CRF '
-                  f'weights as in the main table (bilateral sxy {crf.get("bilateral_sxy", 0):g}, '
-                  f'Gaussian sxy {crf.get("gaussian_sxy", 0):g} / compat '
-                  f'{crf.get("gaussian_compat", 0):g}, {crf.get("iterations", 0)} iterations), '
-                  f'τ0 = {tau0:g} for RGR where it is part of the method. All figures in '
-                  '`crf_sweep.csv`.', '']
-        for name, res in results.items():
-            for method, points in res.get('crf_sweep', {}).items():
-                compats = sorted({p['bilateral_compat'] for p in points})
-                srgbs = sorted({p['bilateral_srgb'] for p in points})
-                f1 = {(p['bilateral_srgb'], p['bilateral_compat']): p['f1'] for p in points}
-                lines += [f'{name}, {method} (F1):', '',
-                          '| srgb | ' + ' | '.join(f'compat={c:g}' for c in compats) + ' |',
-                          '|---:|' + '---:|' * len(compats)]
-                for srgb in srgbs:
-                    lines.append(f'| {srgb:g} | ' + ' | '.join(
-                        _pct(f1.get((srgb, c))) for c in compats) + ' |')
-                lines.append('')
+    return lines
+
+
+def _sweep_section(results, sweep, refinements):
+    """Return the τ0 sweep (Fig. 10): its plot and the F1 of each method per τ0 (or [])."""
+    if not sweep:
+        return []
+    any_res = next(iter(results.values()))
+    sweep_text = ', '.join(f'{t:g}' for t in sorted(sweep))
+    subset_text = ', '.join(f'{r["sweep_images"]} {n}' for n, r in results.items())
+    refined_names = [METHOD_NAMES[r] for r in refinements]
+    independent = any_res.get('sweep_tau0_independent', [])
+    rerun = ', '.join(['thresholding'] + [
+        REFINEMENT_LABELS[r] for r in refinements if METHOD_NAMES[r] not in independent])
+    rerun = ' and '.join(rerun.rsplit(', ', 1))
+    lines = ['## τ0 sweep (Fig. 10)', '',
+             f'F1 of {", ".join(refined_names) or "no refinement"} (and of plain '
+             f'thresholding fg > τ0) for τ0 in '
+             f'{sweep_text}, on the first {subset_text} '
+             f'images (network scores computed once per image, only {rerun} '
+             f're-run; τF = 1.25·τ0 throughout).']
+    if independent:
+        lines[-1] += (f' {", ".join(independent)} does not depend on τ0: its mask is '
+                      'Q_fg > `DenseCRFParams.threshold`, so its row repeats one value '
+                      '(marked τ0-independent).')
+    columns = sorted(any_res['sweep'][METHOD_NAMES['cnn']], key=float)
+    lines += ['', '![τ0 sweep](tau0_sweep.png)', '',
+              '| Dataset | Method | ' + ' | '.join(f'τ0={t}' for t in columns) + ' |',
+              '|---|---|' + '---:|' * len(columns)]
+    for name, res in results.items():
+        for method, curve in res['sweep'].items():
+            shown = method + (' (τ0-independent)'
+                              if method in res.get('sweep_tau0_independent', []) else '')
+            lines.append(f'| {name} | {shown} | ' + ' | '.join(
+                _pct(curve[t]['f1']) for t in sorted(curve, key=float)) + ' |')
+    lines.append('')
+    return lines
+
+
+def _crf_sweep_section(info, results, tau0):
+    """Return the F1 grids of the DenseCRF bilateral kernel sweep, one per set and method."""
+    if not any(res.get('crf_sweep') for res in results.values()):
+        return []
+    crf = info.get('densecrf') or {}
+    subset_text = ', '.join(f'{r["sweep_images"]} {n}' for n, r in results.items())
+    lines = ['## DenseCRF bilateral kernel sweep', '',
+             'F1 (from summed TP/FP/FN, as above) for each bilateral colour width srgb × '
+             f'bilateral weight compat, on the first {subset_text} images; the other CRF '
+             f'weights as in the main table (bilateral sxy {crf.get("bilateral_sxy", 0):g}, '
+             f'Gaussian sxy {crf.get("gaussian_sxy", 0):g} / compat '
+             f'{crf.get("gaussian_compat", 0):g}, {crf.get("iterations", 0)} iterations), '
+             f'τ0 = {tau0:g} for RGR where it is part of the method. All figures in '
+             '`crf_sweep.csv`.', '']
+    for name, res in results.items():
+        for method, points in res.get('crf_sweep', {}).items():
+            compats = sorted({p['bilateral_compat'] for p in points})
+            srgbs = sorted({p['bilateral_srgb'] for p in points})
+            f1 = {(p['bilateral_srgb'], p['bilateral_compat']): p['f1'] for p in points}
+            lines += [f'{name}, {method} (F1):', '',
+                      '| srgb | ' + ' | '.join(f'compat={c:g}' for c in compats) + ' |',
+                      '|---:|' + '---:|' * len(compats)]
+            for srgb in srgbs:
+                lines.append(f'| {srgb:g} | ' + ' | '.join(
+                    _pct(f1.get((srgb, c))) for c in compats) + ' |')
+            lines.append('')
+    return lines
+
+
+def _overlays_section(results, refinements):
+    """Return the overlay strips of every set, with their colour key."""
     strip_text = ' | '.join(['HSV-based', 'CNN fg > τ0'] +
                             [METHOD_NAMES[r] for r in refinements[:1]])
-    lines += ['## Overlays', '', f'Each strip: {strip_text}. Colours as '
-              "in the paper's figures: **blue = true positive (cyan on AppleB, whose background "
-              "panel is blue, as in the paper's Fig. 7), red = false negative, magenta = false "
-              'positive** (downscaled).', '']
+    lines = ['## Overlays', '', f'Each strip: {strip_text}. Colours as '
+             "in the paper's figures: **blue = true positive (cyan on AppleB, whose background "
+             "panel is blue, as in the paper's Fig. 7), red = false negative, magenta = false "
+             'positive** (downscaled).', '']
     for name, res in results.items():
         for overlay in res['overlays']:
             lines += [f'![{name} {overlay}]({overlay})', '']
-    if real is not None:
-        lines += ['## Real photographs (recall on labelled blossoms only)', '',
-                  f'{len(real["images"])} photographs from `{real["folder"]}` '
-                  f'({", ".join(real["via_files"])}, class "Blossom"), network scale '
-                  f'{real["scale"]:g}. The labels are sparse (many visible blossoms carry no '
-                  'polygon), so **precision, IoU and counts cannot be measured and are not '
-                  'reported**. A blossom counts as detected when at least '
-                  f'{100 * real["min_cover"]:.0f} % of its polygon is predicted. The predicted '
-                  'flower fraction of the image is shown so that a method marking everything '
-                  'cannot hide behind its recall.', '',
+    return lines
+
+
+def _real_photos_section(real):
+    """Return the recall on the labelled real blossoms (all, held out, traced) or []."""
+    if real is None:
+        return []
+    lines = ['## Real photographs (recall on labelled blossoms only)', '',
+             f'{len(real["images"])} photographs from `{real["folder"]}` '
+             f'({", ".join(real["via_files"])}, class "Blossom"), network scale '
+             f'{real["scale"]:g}. The labels are sparse (many visible blossoms carry no '
+             'polygon), so **precision, IoU and counts cannot be measured and are not '
+             'reported**. A blossom counts as detected when at least '
+             f'{100 * real["min_cover"]:.0f} % of its polygon is predicted. The predicted '
+             'flower fraction of the image is shown so that a method marking everything '
+             'cannot hide behind its recall.', '',
+             '| Method | pixel recall in polygons | blossoms detected | predicted flower '
+             'fraction of image |', '|---|---:|---:|---:|']
+    lines += _recall_rows(real['summary'])
+    lines.append('')
+    if real.get('held_out'):
+        lines += [f'Held out from training (`{real["held_out_via"]}`: '
+                  f'{", ".join(real["held_out"])}; the training recipe cuts real blossoms '
+                  'out of the other annotation files only):', '',
                   '| Method | pixel recall in polygons | blossoms detected | predicted flower '
                   'fraction of image |', '|---|---:|---:|---:|']
-        for method, s in real['summary'].items():
-            lines.append(f'| {method} | {_pct(s["pixel_recall"])} | {s["detected"]}/'
-                         f'{s["labelled"]} ({_pct(s["detected_fraction"])}) | '
-                         f'{_pct(s["mean_predicted_flower_fraction"])} |')
+        lines += _recall_rows(real['summary_held_out'])
         lines.append('')
-        if real.get('held_out'):
-            lines += [f'Held out from training (`{real["held_out_via"]}`: '
-                      f'{", ".join(real["held_out"])}; the training recipe cuts real blossoms '
-                      'out of the other annotation files only):', '',
-                      '| Method | pixel recall in polygons | blossoms detected | predicted flower '
-                      'fraction of image |', '|---|---:|---:|---:|']
-            for method, s in real['summary_held_out'].items():
-                lines.append(f'| {method} | {_pct(s["pixel_recall"])} | {s["detected"]}/'
-                             f'{s["labelled"]} ({_pct(s["detected_fraction"])}) | '
-                             f'{_pct(s["mean_predicted_flower_fraction"])} |')
-            lines.append('')
-        if real.get('traced_images'):
-            lines += [f'On the traced pixels of {len(real["traced_images"])} photographs '
-                      f'(`{real["traces_dir"]}`: the polygons as flower, background cells picked '
-                      'by eye: sky, soil, trunks, posts, leaves; everything else untraced), '
-                      'precision can be measured. Most background traces are open sky and '
-                      "soil, so this precision is an upper bound of the whole image's:", '',
-                      '| Method | photographs | F1 on traced pixels | precision | recall | '
-                      'background traces marked |', '|---|---:|---:|---:|---:|---:|']
-            for group, label in (('summary', 'all'), ('summary_held_out', 'held out')):
-                for method, s in real[group].items():
-                    if 'traced' in s:
-                        t = s['traced']
-                        lines.append(f'| {method} ({label}) | {t["images"]} | {_pct(t["f1"])} '
-                                     f'| {_pct(t["precision"])} | {_pct(t["recall"])} | '
-                                     f'{100 * t["background_marked"]:.2f} % |')
-            lines.append('')
-        for overlay in real['overlays']:
-            lines += [f'![{overlay}]({overlay})', '']
-    if negatives is not None:
-        lines += ['## Flowerless real photographs (false positives)', '',
-                  f'Every image in `{negatives["folder"]}` holds no flower, so every marked pixel '
-                  'and every counted flower is false. Network scale '
-                  f'{negatives["scale"]:g}; flowers counted as in the pipeline (components of at '
-                  f'least {negatives["min_flower_area"]} px).', '',
-                  '| Source | Method | images | marked pixels | false flowers per image |',
-                  '|---|---|---:|---:|---:|']
-        for source, methods in negatives['sources'].items():
-            for method, s in methods.items():
-                lines.append(f'| {source} | {method} | {s["images"]} | '
-                             f'{100 * s["marked_fraction"]:.2f} % | '
-                             f'{s["false_flowers_per_image"]:.2f} |')
-        lines.append('')
-        if negatives['skipped']:
-            lines += [f'Skipped {len(negatives["skipped"])} unreadable files: ' + '; '.join(
-                f'`{e["path"]}` ({e["reason"]})' for e in negatives['skipped']), '']
-        for overlay in negatives['overlays']:
-            lines += [f'![{overlay}]({overlay})', '']
-    lines += ['## Time', '', f'Total wall time {info["seconds_total"]:.0f} s '
-              f'({info["seconds_total"] / 60:.1f} min). Per stage (s):', '',
-              '| Stage | seconds |', '|---|---:|']
+    if real.get('traced_images'):
+        lines += _traced_table(real)
+    for overlay in real['overlays']:
+        lines += [f'![{overlay}]({overlay})', '']
+    return lines
+
+
+def _recall_rows(summary):
+    """Return the rows of a real-photo recall table, one per method of ``summary``."""
+    return [f'| {method} | {_pct(s["pixel_recall"])} | {s["detected"]}/'
+            f'{s["labelled"]} ({_pct(s["detected_fraction"])}) | '
+            f'{_pct(s["mean_predicted_flower_fraction"])} |' for method, s in summary.items()]
+
+
+def _traced_table(real):
+    """Return the F1, precision and recall on the traced pixels of the real photographs."""
+    lines = [f'On the traced pixels of {len(real["traced_images"])} photographs '
+             f'(`{real["traces_dir"]}`: the polygons as flower, background cells picked '
+             'by eye: sky, soil, trunks, posts, leaves; everything else untraced), '
+             'precision can be measured. Most background traces are open sky and '
+             "soil, so this precision is an upper bound of the whole image's:", '',
+             '| Method | photographs | F1 on traced pixels | precision | recall | '
+             'background traces marked |', '|---|---:|---:|---:|---:|---:|']
+    for group, label in (('summary', 'all'), ('summary_held_out', 'held out')):
+        for method, s in real[group].items():
+            if 'traced' in s:
+                t = s['traced']
+                lines.append(f'| {method} ({label}) | {t["images"]} | {_pct(t["f1"])} '
+                             f'| {_pct(t["precision"])} | {_pct(t["recall"])} | '
+                             f'{100 * t["background_marked"]:.2f} % |')
+    lines.append('')
+    return lines
+
+
+def _negatives_section(negatives):
+    """Return the false positives on the flowerless real photographs, per source (or [])."""
+    if negatives is None:
+        return []
+    lines = ['## Flowerless real photographs (false positives)', '',
+             f'Every image in `{negatives["folder"]}` holds no flower, so every marked pixel '
+             'and every counted flower is false. Network scale '
+             f'{negatives["scale"]:g}; flowers counted as in the pipeline (components of at '
+             f'least {negatives["min_flower_area"]} px).', '',
+             '| Source | Method | images | marked pixels | false flowers per image |',
+             '|---|---|---:|---:|---:|']
+    for source, methods in negatives['sources'].items():
+        for method, s in methods.items():
+            lines.append(f'| {source} | {method} | {s["images"]} | '
+                         f'{100 * s["marked_fraction"]:.2f} % | '
+                         f'{s["false_flowers_per_image"]:.2f} |')
+    lines.append('')
+    if negatives['skipped']:
+        lines += [f'Skipped {len(negatives["skipped"])} unreadable files: ' + '; '.join(
+            f'`{e["path"]}` ({e["reason"]})' for e in negatives['skipped']), '']
+    for overlay in negatives['overlays']:
+        lines += [f'![{overlay}]({overlay})', '']
+    return lines
+
+
+def _time_section(info):
+    """Return the total wall time and the seconds of each stage."""
+    lines = ['## Time', '', f'Total wall time {info["seconds_total"]:.0f} s '
+             f'({info["seconds_total"] / 60:.1f} min). Per stage (s):', '',
+             '| Stage | seconds |', '|---|---:|']
     for stage, seconds in info['timings'].items():
         lines.append(f'| {stage} | {seconds:.1f} |')
     lines.append('')
-    if info.get('notes'):
-        lines += ['## Notes', ''] + [f'- {note}' for note in info['notes']] + ['']
-    return '\n'.join(lines)
+    return lines
+
+
+def _notes_section(info):
+    """Return the run's notes (or [])."""
+    if not info.get('notes'):
+        return []
+    return ['## Notes', ''] + [f'- {note}' for note in info['notes']] + ['']
 
 
 def render_table(results):
