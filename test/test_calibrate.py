@@ -104,8 +104,10 @@ def test_f1_choice_writes_the_chosen_bias_and_its_table(tmp_path, model_path, ca
                  '--max-flowerless', '0.9']) == 0
     printed = capsys.readouterr().out
     assert 'chosen: bias' in printed and 'flowerless' in printed
+    assert 'diameter (scored image px)' in printed          # where the chosen point misses
     record = network.load_flower_net(out).training_info['calibration']
     assert [r['bias'] for r in record['table']] == [-1.0, 0.0, 1.0]
+    assert all(r['blossoms']['blossoms'] >= 4 for r in record['table'])   # one or more a mix
     best = max((r for r in record['table'] if r['flowerless'] <= 0.9),
                key=lambda r: (r['f1'], -r['flowerless']))
     assert record['added'] == best['bias'] and record['chosen_by'].startswith('pipeline F1')

@@ -104,6 +104,10 @@ def _by_f1(args, model, info):
               f'{100 * r["f1"]:5.1f} %  {100 * r["flowerless"]:6.3f} %   '
               f'{r["flowers_per_flowerless"]:.2f}')
     best = op.choose_operating_point(rows, max_flowerless)
+    print(f'blossoms of the mix at the chosen bias {best["bias"]:+.2f}:')
+    print(best['blossoms'].format_tables())
+    for row in rows:
+        row['blossoms'] = row['blossoms'].summary()
     with torch.no_grad():
         model.classifier.bias[1] += best['bias']
     print(f'chosen: bias {best["bias"]:+.2f} (F1 {100 * best["f1"]:.1f} %, flowerless '

@@ -143,12 +143,15 @@ def pipeline_operating_points(segmenter, mix_images, mix_masks, flowerless_image
     ``segmenter`` is a :class:`~flower_seg_ros.core.pipeline.FlowerSegmenter` (its scale,
     refinement and τ0); every image is scored once, its scores shifted by each bias
     (:func:`shifted_scores`) and refined. Rows also hold ``flowers_per_flowerless``: the
-    flowers counted per flowerless image.
+    flowers counted per flowerless image, and ``blossoms``: the
+    :class:`~flower_seg_ros.core.blossom_recall.BlossomRecall` of the mix's blossoms.
     """
+    from flower_seg_ros.core.blossom_recall import BlossomRecall
     from flower_seg_ros.core.metrics import confusion, segmentation_scores
 
     biases = [float(b) for b in biases]
     conf = {b: [] for b in biases}
+    blossoms = {b: BlossomRecall() for b in biases}
     marked = dict.fromkeys(biases, 0)
     flowers = dict.fromkeys(biases, 0)
     for image, mask in zip(mix_images, mix_masks):
@@ -156,6 +159,7 @@ def pipeline_operating_points(segmenter, mix_images, mix_masks, flowerless_image
         for b in biases:
             pred = segmenter.refine(image, shifted_scores(scores, b)).mask
             conf[b].append(confusion(np.asarray(pred, bool), mask))
+            blossoms[b].add(mask, pred, image)
     pixels = 0
     for image in flowerless_images:
         scores = segmenter.score(image)
@@ -170,7 +174,8 @@ def pipeline_operating_points(segmenter, mix_images, mix_masks, flowerless_image
         rows.append({'bias': b, 'precision': float(scores['precision']),
                      'recall': float(scores['recall']), 'f1': float(scores['f1']),
                      'flowerless': marked[b] / max(pixels, 1),
-                     'flowers_per_flowerless': flowers[b] / max(len(flowerless_images), 1)})
+                     'flowers_per_flowerless': flowers[b] / max(len(flowerless_images), 1),
+                     'blossoms': blossoms[b]})
     return rows
 
 

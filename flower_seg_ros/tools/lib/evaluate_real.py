@@ -143,6 +143,7 @@ def evaluate_real_photos(folder, segmenter, hsv_mask, tau0, overlay_count, out_d
     import numpy as np
     from tqdm import tqdm
 
+    from flower_seg_ros.core.blossom_recall import BlossomRecall
     from flower_seg_ros.core.counting import count_flowers
     from flower_seg_ros.core.datasets import parse_via, shape_mask
     from flower_seg_ros.core.label_files import labels_by_stem, load_image, load_traces
@@ -166,6 +167,7 @@ def evaluate_real_photos(folder, segmenter, hsv_mask, tau0, overlay_count, out_d
     totals = {(g, m): {'label_pixels': 0, 'hit_pixels': 0, 'labelled': 0, 'detected': 0,
                        'flower_fraction': [], 'traced': Confusion(), 'traced_images': 0}
               for g in groups for m in methods}
+    blossoms = {group: BlossomRecall(min_cover=REAL_MIN_COVER) for group in groups}
     names = sorted(name for name, s in shapes.items() if s)
     traced = {}
     if traces_dir is not None:
@@ -182,6 +184,8 @@ def evaluate_real_photos(folder, segmenter, hsv_mask, tau0, overlay_count, out_d
                   if name in traced else None)
         masks, refined = _method_masks(segmenter, image, hsv_mask, tau0, refinements, timer,
                                        'real photos')
+        for group in groups if name in held_out else groups[:1]:
+            blossoms[group].add(labels, masks[primary], image)
         for method in methods:
             stats = labelled_recall(masks[method], labels)
             fraction = float(masks[method].mean())
@@ -242,7 +246,9 @@ def evaluate_real_photos(folder, segmenter, hsv_mask, tau0, overlay_count, out_d
             'traced_images': sorted(traced),
             'via_files': [p.name for p in via_files], 'min_cover': REAL_MIN_COVER,
             'scale': segmenter.config.scale, 'summary': summary['all'],
-            'summary_held_out': summary['held_out'], 'overlays': overlays}, rows
+            'summary_held_out': summary['held_out'], 'overlays': overlays,
+            'blossom_recall': {'method': METHOD_NAMES[primary],
+                               **{group: blossoms[group].summary() for group in groups}}}, rows
 
 
 def evaluate_negatives(folder, segmenter, hsv_mask, tau0, out_dir, timer, progress=True,

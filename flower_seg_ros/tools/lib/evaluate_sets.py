@@ -335,6 +335,7 @@ def evaluate_sets(sets, segmenter_for, hsv_thresholds, tau0, sweep, sweep_images
     import numpy as np
     from tqdm import tqdm
 
+    from flower_seg_ros.core.blossom_recall import BlossomRecall
     from flower_seg_ros.core.counting import count_flowers
     from flower_seg_ros.core.metrics import Confusion, confusion
 
@@ -359,6 +360,8 @@ def evaluate_sets(sets, segmenter_for, hsv_thresholds, tau0, sweep, sweep_images
         if sweep_images is not None:
             n_sweep = min(sweep_images, n_sweep)
         overlays = []
+        primary = refinements[0] if refinements else 'cnn'
+        blossoms = BlossomRecall()
         bar = tqdm(eval_set.items, desc=f'evaluate {eval_set.name}', unit='image',
                    disable=not progress, file=sys.stderr)
         for index, item in enumerate(bar):
@@ -428,6 +431,7 @@ def evaluate_sets(sets, segmenter_for, hsv_thresholds, tau0, sweep, sweep_images
                                                       split_touching=split_touching).count
             timer.add('counting', time.perf_counter() - start)
             true_counts.append(true_count)
+            blossoms.add(truth, masks[primary], image)
             for method in methods:
                 conf = confusion(masks[method], truth)
                 totals[method] += conf
@@ -453,7 +457,8 @@ def evaluate_sets(sets, segmenter_for, hsv_thresholds, tau0, sweep, sweep_images
                         for m in methods},
             'sweep': {METHOD_NAMES[m]: {f'{t:g}': _scores(sweep_totals[(m, t)]) for t in sweep}
                       for m in sweep_methods},
-            'true_counts': true_counts, 'overlays': overlays}
+            'true_counts': true_counts, 'overlays': overlays,
+            'blossom_recall': {'method': METHOD_NAMES[primary], **blossoms.summary()}}
         if any(m in TAU0_INDEPENDENT for m in refinements):
             results[eval_set.name]['sweep_tau0_independent'] = [
                 METHOD_NAMES[m] for m in refinements if m in TAU0_INDEPENDENT]

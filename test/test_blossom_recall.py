@@ -1,0 +1,74 @@
+"""Recall per blossom size and brightness, on known shapes."""
+
+import math
+
+import cv2
+from flower_seg_ros.core.blossom_recall import BlossomRecall, describe_blossoms
+import numpy as np
+import pytest
+
+
+def _scene():
+    """Three discs on a dark image: small and dim, middle and bright, large and sunlit."""
+    image = np.full((120, 200, 3), 40, np.uint8)
+    truth = np.zeros((120, 200), np.uint8)
+    for (x, y), r, v in (((20, 20), 3, 140), ((70, 60), 8, 210), ((150, 60), 20, 250)):
+        cv2.circle(truth, (x, y), r, 1, -1)
+        cv2.circle(image, (x, y), r, (v, v, v - 20), -1)
+    return image, truth.astype(bool)
+
+
+def test_each_disc_is_one_blossom_with_its_diameter_and_brightness():
+    image, truth = _scene()
+    blossoms = sorted(describe_blossoms(truth, np.zeros_like(truth), image),
+                      key=lambda b: b['pixels'])
+    assert [round(b['brightness']) for b in blossoms] == [140, 210, 250]
+    for b, radius in zip(blossoms, (3, 8, 20)):
+        assert b['diameter'] == pytest.approx(2 * radius, rel=0.12)
+        assert b['marked'] == 0
+
+
+def test_a_half_marked_blossom_is_found_and_a_missed_one_is_not():
+    image, truth = _scene()
+    pred = truth.copy()
+    pred[:, :70] = False          # the small disc missed, the middle one half marked
+    recall = BlossomRecall()
+    assert recall.add(truth, pred, image) == 3
+    rows = {row['bin']: row for row in recall.table('diameter')}
+    assert rows['0-10 px']['blossoms'] == 1 and rows['0-10 px']['found'] == 0
+    assert rows['10-20 px']['found'] == 1                  # half of it: >= min_cover 0.5
+    assert rows['10-20 px']['pixel_recall'] == pytest.approx(0.5, abs=0.07)
+    assert rows['30-50 px']['object_recall'] == 1.0
+    assert math.isnan(rows['20-30 px']['object_recall'])   # empty bin
+    by_light = {row['bin']: row for row in recall.table('brightness')}
+    assert by_light['0-150']['found'] == 0 and by_light['230-256']['found'] == 1
+    text = recall.format_tables()
+    assert '0-10 px' in text and 'found: at least 50 %' in text
+
+
+def test_unlabelled_pixels_are_left_out():
+    image, truth = _scene()
+    valid = np.ones_like(truth)
+    valid[:, 100:] = False        # the large disc is unlabelled
+    blossoms = describe_blossoms(truth, truth, image, valid)
+    assert len(blossoms) == 2 and max(b['diameter'] for b in blossoms) < 20
+
+
+def test_bad_input_is_refused_with_the_name():
+    image, truth = _scene()
+    with pytest.raises(ValueError, match='pred'):
+        describe_blossoms(truth, truth[:10], image)
+    with pytest.raises(ValueError, match='image'):
+        describe_blossoms(truth, truth, image[..., 0])
+    with pytest.raises(ValueError, match='by'):
+        BlossomRecall().table('colour')
+
+
+def test_labelled_polygons_that_touch_stay_separate_blossoms():
+    image, truth = _scene()
+    left, right = np.zeros_like(truth), np.zeros_like(truth)
+    left[50:70, 130:150] = True
+    right[50:70, 150:170] = True          # touching squares: one component, two labels
+    blossoms = describe_blossoms([left, right], left, image)
+    assert [b['marked'] for b in blossoms] == [400, 0]
+    assert describe_blossoms([], left, image) == []
