@@ -10,7 +10,7 @@ The modules of :mod:`flower_seg_ros.tools` are the sub-commands (``HELP``, ``add
 * :mod:`.ray_pool`: units of work (images, chunks) on the actors of a Ray cluster, retried
   when they fail;
 * :mod:`.overlays`: the overlay images of ``segment`` and ``evaluate``;
-* :mod:`.evaluate_sets`, :mod:`.evaluate_real`, :mod:`.evaluate_report`,
-  :mod:`.evaluate_photos`: the sets, real-photo measurements, report and before/after table of
-  ``flower-seg evaluate``.
+* :mod:`.evaluate_tables`, :mod:`.evaluate_sets`, :mod:`.evaluate_real`,
+  :mod:`.evaluate_report`, :mod:`.evaluate_photos`: the Table 4 run, its sets, real-photo
+  measurements and report, and the before/after table of ``flower-seg evaluate``.
 """
