@@ -2,7 +2,8 @@
 
 Parameters:
     path: a folder of images or one image file; empty = the sample frames bundled with the
-        package (``flower_seg_ros/data/samples``).
+        package (``flower_seg_ros/data/samples``: three synthetic 2704×1520 vehicle frames
+        and a real 858×1151 photograph, ``CREDITS.md`` there).
     rate: frames per second (> 0).
     loop: start over after the last file.
     frame_id: ``header.frame_id`` of the published images.
@@ -14,9 +15,10 @@ Parameters:
     resize_width: if > 0, resize each image to this width (keeping the aspect ratio).
 
 Images are decoded once at start-up and published with ``header.stamp`` = the time of
-publication. The topic (relative ``image``) uses sensor-data QoS (best effort, depth 1),
-overridable through the ``qos_overrides.<topic>.publisher.*`` parameters, where ``<topic>``
-is the fully qualified topic name after namespace and remapping:
+publication, in name order. They need not share a size: each message carries its own image's
+``height``, ``width`` and ``step``. The topic (relative ``image``) uses sensor-data QoS (best
+effort, depth 1), overridable through the ``qos_overrides.<topic>.publisher.*`` parameters,
+where ``<topic>`` is the fully qualified topic name after namespace and remapping:
 ``qos_overrides./image.publisher.reliability`` in the root namespace,
 ``qos_overrides./cam0/image.publisher.reliability`` under ``-r __ns:=/cam0``.
 """

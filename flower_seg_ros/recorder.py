@@ -3,8 +3,9 @@
 Usage: python -m flower_seg_ros.recorder [--out demo_out] [--frames N] [--timeout S]
 
 Subscribes (relative names) ``mask``, ``overlay`` and ``flowers``, and ``/diagnostics`` for the
-status of the segmenter in its own namespace. For each processed frame it prints the bloom
-count, the end-to-end latency (mask receipt here minus ``header.stamp``, i.e. including
+status of the segmenter in its own namespace. For each processed frame it prints its size
+(width x height: frames of several sizes may share the stream), the bloom count, the
+end-to-end latency (mask receipt here minus ``header.stamp``, i.e. including
 transport) and the node's own receipt-to-mask-published latency from its diagnostics, split
 into the time the frame waited in the node's one-slot mailbox (a frame that arrives while the
 previous one is processed waits for it) and the processing time (the figure
@@ -45,7 +46,7 @@ class Recorder(Node):
         self.max_frames = max_frames
         self.out_dir = pathlib.Path(out_dir)
         self.out_dir.mkdir(parents=True, exist_ok=True)
-        self.frames = {}       # stamp -> dict(index, count, e2e, node_latency, saved)
+        self.frames = {}       # stamp -> dict(index, size, count, e2e, node_latency, ...)
         self.order = []
         self.done = []         # completed frame records, in order
         self.diagnostics = {}
@@ -59,7 +60,7 @@ class Recorder(Node):
         key = _stamp_key(header)
         if key not in self.frames:
             self.frames[key] = {'index': len(self.order), 'stamp': key, 'frame_id':
-                                header.frame_id, 'count': None, 'e2e': None,
+                                header.frame_id, 'size': None, 'count': None, 'e2e': None,
                                 'node_latency': None, 'printed': False}
             self.order.append(key)
         return self.frames[key]
@@ -68,6 +69,7 @@ class Recorder(Node):
         now = self.get_clock().now().nanoseconds * 1e-9
         record = self._record(msg.header)
         record['e2e'] = now - _stamp_seconds(record['stamp'])
+        record['size'] = f'{msg.width}x{msg.height}'
         self._save(msg, 'mask', record['index'])
         # A newer mask flushes older frames still waiting for their diagnostics.
         for key in self.order[:-1]:
@@ -121,7 +123,8 @@ class Recorder(Node):
         if 'processing' in record and 'queue_wait' in record:
             node += (f' (waited {record["queue_wait"]:.3f} s, processing '
                      f'{record["processing"]:.3f} s)')
-        print(f'frame {record["index"]:4d}  stamp {_stamp_seconds(record["stamp"]):.3f}  '
+        print(f'frame {record["index"]:4d}  {record["size"]:>9s}  '
+              f'stamp {_stamp_seconds(record["stamp"]):.3f}  '
               f'blooms {record["count"]:4d}  latency: node {node}, end-to-end '
               f'{record["e2e"]:.3f} s  -> {self.out_dir}/mask_{record["index"]:04d}.png',
               flush=True)
@@ -132,7 +135,7 @@ def build_parser():
     parser = argparse.ArgumentParser(prog='python -m flower_seg_ros.recorder',
                                      description=__doc__.splitlines()[0])
     parser.add_argument('--out', default='demo_out', help='output folder (default demo_out)')
-    parser.add_argument('--frames', type=int, default=3, help='frames to record (default 3)')
+    parser.add_argument('--frames', type=int, default=4, help='frames to record (default 4)')
     parser.add_argument('--timeout', type=float, default=300.0,
                         help='give up after this many seconds (default 300)')
     return parser

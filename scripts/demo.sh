@@ -1,9 +1,12 @@
 #!/usr/bin/env bash
 # The main command: the segmenter node and the image player on the bundled sample frames, over
-# loopback-only DDS on a domain of its own. Prints each processed frame's bloom count and
+# loopback-only DDS on a domain of its own. Prints each processed frame's size, bloom count and
 # latency, saves masks and overlays, then stops everything.
 #
-# Usage: scripts/demo.sh [OUT_DIR] [FRAMES]        (defaults: ./demo_out, 3)
+# Usage: scripts/demo.sh [OUT_DIR] [FRAMES]        (defaults: ./demo_out, 4)
+# The bundled frames, played in name order (flower_seg_ros/data/samples/CREDITS.md): three
+# synthetic 2704x1520 vehicle frames, then one real 858x1151 photograph (the FruitCount tile
+# Tree_9_East_a, held out of all training); the default FRAMES=4 is one pass over them.
 # Environment: DEMO_IMAGES (image folder, default: bundled samples), DEMO_MODEL (weights file,
 #   default: shipped), DEMO_RATE (player Hz, default 0.5), DEMO_DOMAIN_ID (default 43),
 #   DEMO_TIMEOUT (s, default 600).
@@ -11,7 +14,7 @@
 set -eo pipefail
 cd "$(dirname "$0")/.."
 out="${1:-demo_out}"
-frames="${2:-3}"
+frames="${2:-4}"
 export ROS_DOMAIN_ID="${DEMO_DOMAIN_ID:-43}"
 . scripts/env.sh "$PWD/requirements.txt"
 export ROS_DOMAIN_ID="${DEMO_DOMAIN_ID:-43}"

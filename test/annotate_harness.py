@@ -1,4 +1,8 @@
-"""Helpers of the annotation tests: a folder of small photos and a real server process."""
+"""Helpers of the annotation tests: a folder of small photos and a real server process.
+
+The server's waits (start-up, HTTP requests, stopping) are limits scaled by
+``FLOWER_SEG_TEST_TIME_FACTOR`` (:mod:`time_limits`).
+"""
 
 import base64
 import gzip
@@ -14,10 +18,13 @@ import urllib.request
 
 import cv2
 import numpy as np
+from time_limits import limit
 
 SAMPLES = Path(__file__).resolve().parents[1] / 'flower_seg_ros' / 'data' / 'samples'
 #: Size of the test photos: small, so that scoring and RGR take well under a second.
 PHOTO_SIZE = (240, 320)  # height, width
+#: Seconds an HTTP request to the server may take (scaled).
+REQUEST_TIMEOUT = 120
 
 
 def real_crops(count, size=PHOTO_SIZE):
@@ -56,7 +63,10 @@ def make_folder(folder, stems):
 
 
 class AnnotateServer:
-    """``flower-seg annotate FOLDER --port 0`` in a subprocess; ``url`` once it listens."""
+    """``flower-seg annotate FOLDER --port 0`` in a subprocess; ``url`` once it listens.
+
+    ``timeout``: seconds (scaled) the server may take to print its address.
+    """
 
     def __init__(self, folder, model_path, *extra, port=0, timeout=120):
         self.command = [sys.executable, '-m', 'flower_seg_ros.cli', 'annotate', str(folder),
@@ -66,7 +76,7 @@ class AnnotateServer:
                                         env={**os.environ, 'PYTHONUNBUFFERED': '1'})
         self.output = []
         self.url = None
-        deadline = time.monotonic() + timeout
+        deadline = time.monotonic() + limit(timeout)
         while time.monotonic() < deadline:
             line = self.process.stdout.readline()
             if not line:
@@ -87,7 +97,7 @@ class AnnotateServer:
         if self.process.poll() is None:
             self.process.terminate()
             try:
-                self.process.wait(10)
+                self.process.wait(limit(10))
             except subprocess.TimeoutExpired:
                 self.process.kill()
                 self.process.wait()
@@ -106,7 +116,7 @@ class AnnotateServer:
         request = urllib.request.Request(self.url.rstrip('/') + path, data=data,
                                          headers=all_headers)
         try:
-            with urllib.request.urlopen(request, timeout=120) as response:
+            with urllib.request.urlopen(request, timeout=limit(REQUEST_TIMEOUT)) as response:
                 return response.status, _decode(response)
         except urllib.error.HTTPError as error:
             return error.code, _decode(error)

@@ -33,7 +33,7 @@ def csv_rows(path):
 
 
 def sample_frames(width=96, count=3):
-    """Return the bundled sample photographs as RGB arrays ``width`` pixels wide."""
+    """Return the bundled synthetic sample frames as RGB arrays ``width`` pixels wide."""
     frames = []
     for path in sorted(SAMPLES.glob('appleb_sample_[0-9].jpg'))[:count]:
         image = cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2RGB)

@@ -10,7 +10,22 @@ from flower_seg_ros.core.network import default_model_path
 import numpy as np
 import pytest
 import ros_harness as rh
+import time_limits
+from time_limits import limit
 from training_harness import write
+
+
+def pytest_configure(config):
+    """Refuse a bad ``FLOWER_SEG_TEST_TIME_FACTOR`` before any test runs."""
+    try:
+        time_limits.factor()
+    except ValueError as error:
+        raise pytest.UsageError(str(error)) from None
+
+
+def pytest_report_header(config):
+    return (f'wait limits x{time_limits.factor():g} ({time_limits.ENV}; '
+            f"-m 'not timing' deselects the tests that depend on them)")
 
 
 @pytest.fixture(scope='session')
@@ -40,7 +55,7 @@ def colcon_install(tmp_path_factory):
     command = [colcon, '--log-base', str(base / 'log'), 'build', '--base-paths', str(rh.ROOT),
                '--build-base', str(base / 'build'), '--install-base', str(base / 'install')]
     result = subprocess.run(command, cwd=str(base), env=rh.ros_env(0), capture_output=True,
-                            text=True, timeout=300)
+                            text=True, timeout=limit(300))
     assert result.returncode == 0, result.stdout + result.stderr
     assert 'Summary: 1 package finished' in result.stdout
     return base / 'install'

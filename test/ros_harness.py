@@ -2,6 +2,9 @@
 
 Loopback-only DDS, a private domain per test file, a segmenter subprocess, a client node in
 the test process and the parameter services used as ``ros2 param`` uses them.
+
+Every ``timeout`` given to these helpers is a wait limit scaled by
+``FLOWER_SEG_TEST_TIME_FACTOR`` (:mod:`time_limits`) here: pass the written figure.
 """
 
 import array
@@ -18,6 +21,7 @@ import time
 
 import numpy as np
 import pytest
+from time_limits import limit
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 LOOPBACK_PROFILE = ROOT / 'config' / 'fastdds_loopback.xml'
@@ -119,12 +123,16 @@ def start_segmenter(domain_id, ros_args=(), executable=None, env_extra=None):
 
 
 def stop_process(process, sig=signal.SIGTERM, timeout=10.0):
-    """Send ``sig``, wait; return (seconds to exit, returncode, stdout, stderr)."""
+    """Send ``sig``, wait; return (seconds to exit, returncode, stdout, stderr).
+
+    A process still running after ``timeout`` (scaled) is killed and reported with infinite
+    seconds.
+    """
     started = time.monotonic()
     if process.poll() is None:
         process.send_signal(sig)
     try:
-        out, err = process.communicate(timeout=timeout)
+        out, err = process.communicate(timeout=limit(timeout))
     except subprocess.TimeoutExpired:
         process.kill()
         out, err = process.communicate()
@@ -148,13 +156,14 @@ class Client:
         self.executor.add_node(self.node)
 
     def spin_until(self, predicate, timeout):
-        """Spin until ``predicate()`` is true; return its final value."""
-        deadline = time.monotonic() + timeout
+        """Spin until ``predicate()`` is true or ``timeout`` (scaled); return its final value."""
+        deadline = time.monotonic() + limit(timeout)
         while not predicate() and time.monotonic() < deadline:
             self.executor.spin_once(timeout_sec=0.02)
         return predicate()
 
     def spin_for(self, seconds):
+        """Spin for ``seconds`` (a pause, not a limit: not scaled)."""
         deadline = time.monotonic() + seconds
         while time.monotonic() < deadline:
             self.executor.spin_once(timeout_sec=0.02)
@@ -162,7 +171,8 @@ class Client:
     def call(self, client, request, timeout=10.0):
         future = client.call_async(request)
         self.spin_until(future.done, timeout)
-        assert future.done(), f'service {client.srv_name} did not answer in {timeout} s'
+        assert future.done(), \
+            f'service {client.srv_name} did not answer in {limit(timeout):g} s'
         return future.result()
 
     def set_parameter(self, node_name, name, value, timeout=10.0):
@@ -198,8 +208,8 @@ class Client:
 
     def _client(self, srv_type, name, timeout):
         client = self.node.create_client(srv_type, name)
-        if not client.wait_for_service(timeout_sec=timeout):
-            raise AssertionError(f'service {name} not available after {timeout} s')
+        if not client.wait_for_service(timeout_sec=limit(timeout)):
+            raise AssertionError(f'service {name} not available after {limit(timeout):g} s')
         return client
 
     def close(self):
@@ -302,8 +312,11 @@ class UserProcess:
         return self.log_path.read_text(errors='replace')
 
     def wait_for_output(self, pattern, timeout):
-        """Wait until the output matches the regular expression; return the match or None."""
-        deadline = time.monotonic() + timeout
+        """Wait until the output matches the regular expression; return the match or None.
+
+        It waits at most ``timeout`` (scaled), and not after the process ended.
+        """
+        deadline = time.monotonic() + limit(timeout)
         while True:
             found = re.search(pattern, self.output())
             if found or time.monotonic() > deadline or self.process.poll() is not None:
@@ -323,7 +336,8 @@ class UserProcess:
         ``how``: ``'interrupt'`` Ctrl-C twice; ``'sigterm'`` SIGTERM to the process (e.g.
         ``ros2 launch``); ``'sigterm_child'`` SIGTERM to the processes it started (the node
         under ``ros2 run``, which does not pass SIGTERM on), as a supervisor stops a node. A
-        process still running after ``timeout`` is killed and reported with infinite seconds.
+        process still running after ``timeout`` (scaled) is killed and reported with infinite
+        seconds.
         """
         started = time.monotonic()
         if self.process.poll() is None:
@@ -335,7 +349,7 @@ class UserProcess:
                     with contextlib.suppress(ProcessLookupError):
                         os.kill(pid, signal.SIGTERM)
         try:
-            self.process.wait(timeout=timeout)
+            self.process.wait(timeout=limit(timeout))
             elapsed = time.monotonic() - started
         except subprocess.TimeoutExpired:
             self.kill()
@@ -348,7 +362,7 @@ class UserProcess:
         with contextlib.suppress(ProcessLookupError):
             os.killpg(self.process.pid, signal.SIGKILL)
         with contextlib.suppress(subprocess.TimeoutExpired):
-            self.process.wait(timeout=10.0)
+            self.process.wait(timeout=limit(10.0))
 
 
 def child_pids(pid):
@@ -360,7 +374,11 @@ def child_pids(pid):
 
 
 def run_ros2(install, domain_id, args, timeout=60.0, env_extra=None):
-    """Run ``ros2 ARGS`` after sourcing the install; return the CompletedProcess (text)."""
+    """Run ``ros2 ARGS`` after sourcing the install; return the CompletedProcess (text).
+
+    ``timeout`` (scaled) is ``subprocess.run``'s.
+    """
     command = sourced(install, 'ros2 ' + ' '.join(shlex.quote(str(a)) for a in args))
     return subprocess.run(['bash', '-c', command], env=ros_env(domain_id, env_extra),
-                          cwd=str(install), capture_output=True, text=True, timeout=timeout)
+                          cwd=str(install), capture_output=True, text=True,
+                          timeout=limit(timeout))

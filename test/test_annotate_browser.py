@@ -15,6 +15,7 @@ import cv2
 from flower_seg_ros.core import label_files
 import numpy as np
 import pytest
+from time_limits import limit
 
 CHROMIUM = '/usr/bin/chromium'
 CHROMEDRIVER = '/usr/bin/chromedriver'
@@ -22,6 +23,8 @@ ROOT = Path(__file__).resolve().parents[1]
 #: The page paints on a copy 200 px wide (the photos are 320 px): traces are scaled up.
 DISPLAY_SIDE = 200
 STEMS = ['a_draw', 'b_toggle', 'c_conflict', 'd_wrong_size', 'e_undo', 'f_draft']
+
+pytestmark = pytest.mark.timing
 
 
 def _browser_missing():
@@ -67,7 +70,7 @@ def driver():
                      '--window-size=1200,800', '--disable-gpu'):
         options.add_argument(argument)
     driver = webdriver.Chrome(service=Service(CHROMEDRIVER), options=options)
-    driver.set_script_timeout(60)
+    driver.set_script_timeout(limit(60))
     yield driver
     driver.quit()
 
@@ -89,7 +92,7 @@ def wait_idle(driver, stem=None, timeout=90):
             'return [document.body.dataset.loaded, document.body.dataset.busy]')
         loaded_ok = bool(body[0]) if stem is None else body[0] in (stem, f'error:{stem}')
         return loaded_ok and body[1] == '0'
-    WebDriverWait(driver, timeout).until(ready)
+    WebDriverWait(driver, limit(timeout)).until(ready)
 
 
 def message(driver):

@@ -17,8 +17,11 @@ from flower_seg_ros.annotation.server import STATIC_DIR
 from flower_seg_ros.core import annotations, label_files
 import numpy as np
 import pytest
+from time_limits import limit
 
 STEMS = ['p1', 'p2', 'p3', 'p4', 'p5']
+
+pytestmark = pytest.mark.timing
 
 
 @pytest.fixture(scope='module')
@@ -241,7 +244,7 @@ def test_a_port_in_use_is_a_clear_error(folder, model_path):
         result = subprocess.run(
             [sys.executable, '-m', 'flower_seg_ros.cli', 'annotate', str(folder),
              '--port', str(port), '--model', str(model_path)],
-            capture_output=True, text=True, timeout=120)
+            capture_output=True, text=True, timeout=limit(120))
     assert result.returncode == 1
     assert f'port {port} on 127.0.0.1 is already in use' in result.stderr
     assert '--port' in result.stderr
@@ -252,7 +255,7 @@ def test_a_missing_folder_or_an_empty_one_is_a_clear_error(tmp_path, model_path)
                              (tmp_path, 'holds no photographs')):
         result = subprocess.run(
             [sys.executable, '-m', 'flower_seg_ros.cli', 'annotate', str(folder),
-             '--model', str(model_path)], capture_output=True, text=True, timeout=120)
+             '--model', str(model_path)], capture_output=True, text=True, timeout=limit(120))
         assert result.returncode == 2 and expected in result.stderr
 
 
@@ -261,5 +264,5 @@ def test_a_bad_model_file_is_a_clear_error(folder, tmp_path):
     bad.write_bytes(b'not weights')
     result = subprocess.run(
         [sys.executable, '-m', 'flower_seg_ros.cli', 'annotate', str(folder), '--port', '0',
-         '--model', str(bad)], capture_output=True, text=True, timeout=120)
+         '--model', str(bad)], capture_output=True, text=True, timeout=limit(120))
     assert result.returncode == 2 and 'bad.pt' in result.stderr

@@ -15,9 +15,12 @@ import sys
 
 import pytest
 import ros_harness as rh
+from time_limits import limit
 
 DOMAIN_ID = 63
 ROOT = rh.ROOT
+
+pytestmark = pytest.mark.timing
 
 
 @pytest.fixture(scope='module')
@@ -62,7 +65,7 @@ def test_package_found_in_ament_index_after_sourcing(install):
         ['bash', '-c', _sourced(install, f'{shlex.quote(sys.executable)} -c '
                                          f'{shlex.quote(script)}')],
         env=rh.ros_env(DOMAIN_ID), cwd=str(install), capture_output=True, text=True,
-        timeout=60)
+        timeout=limit(60))
     assert result.returncode == 0, result.stderr
     share, module = result.stdout.split()
     assert pathlib.Path(share) == install / 'flower_seg_ros' / 'share' / 'flower_seg_ros'

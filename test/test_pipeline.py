@@ -121,6 +121,23 @@ def test_repeated_frames_do_not_overwrite_earlier_results(scale):
     np.testing.assert_array_equal(second.fg, fresh.fg)
 
 
+@pytest.mark.parametrize('scale', [0.5, 1.0])
+def test_frames_of_different_sizes_in_one_stream(scale):
+    # The bundled samples mix 2704x1520 vehicle frames and an 858x1151 photograph: the work
+    # arrays follow each frame's size, and every result is the one of a fresh segmenter.
+    landscape, _ = scene((400, 600), seed=1)
+    portrait, _ = scene((500, 330), discs=[(100, 100, 14), (300, 200, 12)], seed=2)
+    seg = FlowerSegmenter(whiteness_scorer, small_config(scale=scale, refinement='rgr'))
+    results = [seg.segment(image) for image in (landscape, portrait, landscape)]
+    for image, result in zip((landscape, portrait, landscape), results):
+        fresh = FlowerSegmenter(whiteness_scorer, small_config(scale=scale, refinement='rgr'))
+        expected = fresh.segment(image)
+        assert result.mask.shape == image.shape[:2]
+        np.testing.assert_array_equal(result.scores.fg, expected.scores.fg)
+        np.testing.assert_array_equal(result.mask, expected.mask)
+    assert [r.count.count for r in results] == [len(DISCS), 2, len(DISCS)]
+
+
 def test_image_smaller_than_a_portrait():
     image, truth = scene((50, 70), discs=[(25, 35, 10)])
     result = FlowerSegmenter(whiteness_scorer, small_config(scale=1.0)).segment(image)

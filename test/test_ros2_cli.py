@@ -14,6 +14,9 @@ import time
 
 import pytest
 import ros_harness as rh
+from time_limits import limit
+
+pytestmark = pytest.mark.timing
 
 DOMAIN_ID = 70
 NODE = '/cam0/segmenter'
@@ -32,7 +35,7 @@ def _segmenter_command(*ros_args):
 def _check_clean_exit(elapsed, code, output):
     assert 'Traceback' not in output and 'KeyboardInterrupt' not in output, output
     assert code == 0, (code, output)
-    assert elapsed < 2.0, f'took {elapsed:.2f} s to exit\n{output}'
+    assert elapsed < limit(2.0), f'took {elapsed:.2f} s to exit\n{output}'
 
 
 @pytest.fixture(scope='module')
@@ -63,7 +66,7 @@ def test_topic_list_shows_the_namespaced_and_remapped_topics(ros2_install, cam0)
     # Diagnostics go to the absolute /diagnostics, where an aggregator listens.
     expected = {'/cam0/image', '/cam0/flower_mask', '/cam0/bloom_count', '/cam0/flowers',
                 '/diagnostics', '/cam0/overlay', '/cam0/uncertainty'}
-    deadline = time.monotonic() + 30.0
+    deadline = time.monotonic() + limit(30.0)
     while True:
         result = rh.run_ros2(ros2_install, DOMAIN_ID, ['topic', 'list', '--no-daemon'])
         topics = set(result.stdout.split())
@@ -139,7 +142,7 @@ def test_topic_hz_of_the_masks_is_at_most_the_camera_rate(ros2_install, cam0, tm
         _, _, output = hz.stop()
     assert found, output
     rate = float(found.group(1))
-    print(f'ros2 topic hz /cam0/flower_mask: {rate:.2f} Hz (camera 2 Hz, 640x360)')
+    print(f'ros2 topic hz /cam0/flower_mask: {rate:.2f} Hz (camera 2 Hz, 640 wide)')
     assert 0.0 < rate <= 2.0 * 1.25, output
 
 
@@ -170,7 +173,7 @@ def test_wrong_typed_parameter_through_ros2_run_fails_with_one_line(ros2_install
     segmenter = rh.UserProcess(ros2_install, DOMAIN_ID, _segmenter_command('-p', 'tau0:=high'),
                                tmp_path / 'segmenter.log')
     try:
-        code = segmenter.process.wait(timeout=60.0)
+        code = segmenter.process.wait(timeout=limit(60.0))
     finally:
         segmenter.kill()
     output = segmenter.output()

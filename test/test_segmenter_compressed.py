@@ -16,6 +16,8 @@ import ros_harness as rh
 DOMAIN_ID = 75
 NODE = '/segmenter'
 
+pytestmark = pytest.mark.timing
+
 
 @pytest.fixture(scope='module')
 def ros():

@@ -14,6 +14,7 @@ from flower_seg_ros.image_codec import encode_array
 import numpy as np
 import pytest
 import ros_harness as rh
+from time_limits import limit
 
 DOMAIN_ID = 61
 NODE = '/segmenter'
@@ -71,7 +72,7 @@ class _Ros:
             return None
         self.client.spin_until(lambda: find() is not None, timeout)
         found = find()
-        assert found is not None, f'no mask for stamp {stamp} within {timeout} s'
+        assert found is not None, f'no mask for stamp {stamp} within {limit(timeout):g} s'
         return found
 
     def wait_diag(self, predicate, timeout=15.0):
@@ -100,6 +101,7 @@ def _fmt(stamp):
     return f'{stamp // 10**9}.{stamp % 10**9:09d}'
 
 
+@pytest.mark.timing
 def test_image_in_mask_and_count_out_with_input_header(ros):
     frame = rh.flower_frame()
     sent = ros.publish(frame, frame_id='orchard_cam')
@@ -123,6 +125,7 @@ def test_image_in_mask_and_count_out_with_input_header(ros):
     assert float(diag['last_latency_s']) >= float(diag['last_processing_s']) > 0.0
 
 
+@pytest.mark.timing
 def test_encodings_through_the_node_give_the_same_mask(ros):
     frame = rh.flower_frame(seed=5)
     reference = ros.wait_mask(rh.stamp_ns(ros.publish(frame).header))
@@ -148,6 +151,24 @@ def test_encodings_through_the_node_give_the_same_mask(ros):
     assert (mask.height, mask.width) == (240, 320)
 
 
+@pytest.mark.timing
+def test_frames_of_different_sizes_in_one_stream(ros):
+    # As the bundled samples come from the player: landscape vehicle frames and a portrait
+    # photograph in one stream. Each mask has its frame's size; the same frame after another
+    # size gives the same mask.
+    landscape = rh.flower_frame(seed=17)
+    portrait = rh.flower_frame(height=300, width=180, n_flowers=5, seed=19)
+    masks = []
+    for frame in (landscape, portrait, landscape):
+        sent = ros.publish(frame)
+        mask = ros.wait_mask(rh.stamp_ns(sent.header))
+        assert (mask.height, mask.width, mask.step) == frame.shape[:2] + (frame.shape[1],)
+        masks.append(rh.mask_array(mask))
+    np.testing.assert_array_equal(masks[2], masks[0])
+    ros.alive()
+
+
+@pytest.mark.timing
 def test_tau0_set_through_parameter_service_rerefines_and_republishes(ros):
     # A low and a high tau0 (tau_F = 1.25 tau0 must stay in (tau_B, 1)): the soft borders of
     # the blossoms' scores differ between the two even for a confident network.
@@ -185,6 +206,7 @@ def test_tau0_set_through_parameter_service_rerefines_and_republishes(ros):
     np.testing.assert_array_equal(rh.mask_array(back), mask_low)
 
 
+@pytest.mark.timing
 @pytest.mark.parametrize('value,why', [
     (1.5, 'range'), (-0.2, 'range'), (0.0, 'tau0'), (1.0, 'tau0'), ('high', 'type'),
     (0.05, 'tau_f'),   # tau_F = 1.25 * 0.05 = 0.0625 is not above tau_B = 0.1
@@ -205,6 +227,7 @@ def _set_and_wait_republished(ros, name, value, stamp):
     return rh.mask_array(ros.wait_mask(stamp, after=index))
 
 
+@pytest.mark.timing
 def test_refinement_switch_rerefines_and_republishes(ros):
     frame = rh.orchard_frame(1)
     assert ros.client.get_parameter(NODE, 'refinement') == 'rgr+densecrf'   # the yaml
@@ -245,6 +268,7 @@ def test_refinement_switch_rerefines_and_republishes(ros):
             ros.client.set_parameter(NODE, name, value)
 
 
+@pytest.mark.timing
 @pytest.mark.parametrize('name,value,why', [
     ('refinement', 'crf', "one of 'rgr', 'densecrf'"), ('refinement', '', 'refinement'),
     ('refinement', 3, 'type'), ('crf_bilateral_sxy', 0.5, 'range'),
@@ -271,6 +295,7 @@ def test_refinement_parameters_are_described():
             assert descriptor.get('floating_point_range') or descriptor.get('integer_range')
 
 
+@pytest.mark.timing
 def test_read_only_and_ranged_parameters(ros):
     result = ros.client.set_parameter(NODE, 'model_path', '/tmp/other.pt')
     assert not result.successful and 'read-only' in result.reason.lower().replace('_', '-')
@@ -289,6 +314,7 @@ def test_read_only_and_ranged_parameters(ros):
     assert ros.client.get_parameter(NODE, 'scale') == pytest.approx(1.0)
 
 
+@pytest.mark.timing
 def test_malformed_frames_are_counted_and_skipped(ros):
     before = ros.wait_diag(lambda d: 'frames_bad' in d)
     frame = rh.flower_frame(height=40, width=40, n_flowers=2, radius=5)
@@ -311,6 +337,7 @@ def test_malformed_frames_are_counted_and_skipped(ros):
     assert ros.wait_mask(rh.stamp_ns(good.header)).width == 320
 
 
+@pytest.mark.timing
 def test_overlay_and_uncertainty_only_while_subscribed(ros):
     frame = rh.flower_frame(seed=11)
     sent = ros.publish(frame)
@@ -342,6 +369,7 @@ def test_overlay_and_uncertainty_only_while_subscribed(ros):
             ros.client.node.destroy_subscription(sub)
 
 
+@pytest.mark.timing
 def test_30hz_publisher_keeps_latency_bounded_and_processes_newest(ros):
     frame = rh.flower_frame(seed=13)
     ros.client.spin_for(0.3)
@@ -372,8 +400,8 @@ def test_30hz_publisher_keeps_latency_bounded_and_processes_newest(ros):
     assert stamps == sorted(stamps) and set(stamps) <= set(sent)
     waits = [float(d['last_queue_wait_s']) for d in ros.outputs.diagnostics[diag_index:]
              if 'last_queue_wait_s' in d]
-    assert waits and max(waits) < 0.5, waits
+    assert waits and max(waits) < limit(0.5), waits
     # Receipt-to-mask latency = one processing time plus that short wait, frame by frame.
     for d in ros.outputs.diagnostics[diag_index:]:
         if 'last_latency_s' in d:
-            assert float(d['last_latency_s']) < float(d['last_processing_s']) + 0.5, d
+            assert float(d['last_latency_s']) < float(d['last_processing_s']) + limit(0.5), d

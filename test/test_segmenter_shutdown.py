@@ -10,8 +10,11 @@ import time
 
 import pytest
 import ros_harness as rh
+from time_limits import limit
 
 DOMAIN_ID = 62
+
+pytestmark = pytest.mark.timing
 
 
 @pytest.fixture(scope='module')
@@ -34,7 +37,7 @@ def _start_and_wait(client):
 def _check_clean(elapsed, code, out, err):
     assert 'Traceback' not in out + err, out + err
     assert code == 0, (code, out, err)
-    assert elapsed < 2.0, f'took {elapsed:.2f} s to exit'
+    assert elapsed < limit(2.0), f'took {elapsed:.2f} s to exit'
 
 
 @pytest.mark.parametrize('sig', [signal.SIGTERM, signal.SIGINT])
@@ -64,7 +67,7 @@ def test_busy_node_exits_cleanly_on_sigterm(client):
 
 def test_invalid_startup_parameter_is_one_clear_line(client):
     process = rh.start_segmenter(DOMAIN_ID, ['-p', 'tau0:=1.5'])
-    out, err = process.communicate(timeout=60)
+    out, err = process.communicate(timeout=limit(60))
     assert process.returncode == 1
     assert 'Traceback' not in out + err
     assert 'tau0' in err

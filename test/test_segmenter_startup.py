@@ -14,9 +14,12 @@ import time
 
 import pytest
 import ros_harness as rh
+from time_limits import limit
 
 DOMAIN_ID = 73
 NODE = '/segmenter'
+
+pytestmark = pytest.mark.timing
 
 
 def test_topics_and_parameters_exist_while_warming_up_and_the_first_frame_is_kept(tmp_path):
@@ -94,7 +97,7 @@ def test_bad_startup_input_is_one_error_line_and_status_1(tmp_path, case):
         env=rh.ros_env(DOMAIN_ID), cwd=str(rh.ROOT), stdout=subprocess.PIPE,
         stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
-        out, err = process.communicate(timeout=120)
+        out, err = process.communicate(timeout=limit(120))
     except Exception:
         rh.stop_process(process, timeout=1.0)
         raise

@@ -4,10 +4,12 @@ test/test_ros2_launch.py runs it from a colcon install (``source install/setup.b
 the launch file, the executables and the parameters are the installed ones. Active tests: the
 segmenter warms up, and a count and a mono8 mask with the player's header arrive. After the
 shutdown (launch_testing stops every process with SIGINT): every exit status is 0, and no
-process printed a traceback.
+process printed a traceback. The waits are limits scaled by ``FLOWER_SEG_TEST_TIME_FACTOR``
+(``test/time_limits.py``, which the environment of ``launch_test`` passes on).
 """
 
 import os
+import sys
 import time
 import unittest
 
@@ -23,6 +25,9 @@ import rclpy
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image
 from std_msgs.msg import UInt32
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from time_limits import limit  # noqa: E402, I100
 
 
 @pytest.mark.launch_test
@@ -54,18 +59,22 @@ class TestSegmenterLaunch(unittest.TestCase):
         subs = [self.node.create_subscription(UInt32, 'bloom_count', counts.append, reliable),
                 self.node.create_subscription(Image, 'mask', masks.append, reliable)]
         try:
-            deadline = time.monotonic() + 180.0
+            deadline = time.monotonic() + limit(180.0)
             while not (counts and masks) and time.monotonic() < deadline:
                 rclpy.spin_once(self.node, timeout_sec=0.1)
         finally:
             for sub in subs:
                 self.node.destroy_subscription(sub)
-        self.assertTrue(counts and masks, 'no bloom_count and mask within 180 s')
+        self.assertTrue(counts and masks, f'no bloom_count and mask within {limit(180.0):g} s')
         mask = masks[0]
-        self.assertEqual((mask.encoding, mask.width, mask.height), ('mono8', 2704, 1520))
+        # The size of one of the bundled frames the player plays (vehicle frames, a photo).
+        from flower_seg_ros.image_player import list_images, read_rgb, samples_dir
+        sizes = {read_rgb(path).shape[1::-1] for path in list_images(samples_dir())}
+        self.assertEqual(mask.encoding, 'mono8')
+        self.assertIn((mask.width, mask.height), sizes)
         self.assertEqual(mask.header.frame_id, 'camera')   # the player's, copied
         self.assertTrue(set(mask.data) <= {0, 255})
-        proc_output.assertWaitFor('pipeline warmed up', timeout=10)
+        proc_output.assertWaitFor('pipeline warmed up', timeout=limit(10))
 
 
 @launch_testing.post_shutdown_test()
