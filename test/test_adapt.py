@@ -126,6 +126,7 @@ def test_adaptation_writes_weights_the_pipeline_loads_and_a_card_and_resumes(
     assert card['rounds'][1]['teacher'].endswith('round_0/flower_net.pt')
     assert card['base_weights']['path'] == str(init_weights)
     assert card['operating_point']['flowerless_fp_target'] == recipe.calibrate_fp
+    assert card['composite_blossoms'] == 'rendered only'       # cutouts='none'
     assert 0.0 <= card['marked_before'] <= 1.0 and 0.0 <= card['marked_after'] <= 1.0
     for r in card['rounds']:
         lab = r['labels']

@@ -46,6 +46,10 @@ def add_arguments(parser):
                         help='use at most N photographs or frames, evenly spread '
                              '(default: %(default)s)')
     parser.add_argument('--recursive', action='store_true', help='search folders recursively')
+    parser.add_argument('--cutouts', default='', metavar='DIR',
+                        help='folder of VIA-labelled blossom photographs whose blossoms the '
+                             'source mix pastes onto real tiles (default: FruitCount); none: '
+                             'rendered blossoms only, e.g. to measure adapting to FruitCount')
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--threads', type=int, default=0, help='torch threads (0: all CPUs)')
     parser.add_argument('--no-resume', action='store_true',
@@ -145,7 +149,7 @@ def run(args):
         print(f'flower-seg adapt: {len(images)} photographs', file=sys.stderr)
         recipe = training.few_shot_config(
             out_dir=args.out, mix=training.ADAPT_MIX, seed=args.seed, threads=args.threads,
-            progress=not args.no_progress, init=args.model or '')
+            progress=not args.no_progress, init=args.model or '', cutouts=args.cutouts)
         cfg = AdaptConfig(scale=args.scale, minutes=args.minutes, rounds=args.rounds,
                           steps=args.steps)
         card = adapt_to_orchard(images, args.out, cfg, recipe, resume=not args.no_resume,

@@ -432,6 +432,8 @@ def _card(cfg, recipe, base_path, base, names, rounds, after, target_fp, started
         'views': list(cfg.views), 'pseudo_labels': dict(cfg.labels.__dict__),
         'mix': {'rendered': recipe.mix[0], 'negatives': recipe.mix[1],
                 'composites': recipe.mix[2], 'photos': recipe.mix[3]},
+        'composite_blossoms': ('rendered only' if recipe.cutouts == 'none' else
+                               f'rendered and the real ones of {recipe.cutouts or "FruitCount"}'),
         'operating_point': {
             'tau0': cfg.labels.tau0, 'bias': rounds[-1]['calibration']['bias'],
             'flowerless_fp_target': target_fp,
@@ -456,7 +458,8 @@ def write_adapt_card(card, weights):
              f'- Minutes: {card["minutes"]:.1f}'
              + (f' (budget {card["minutes_budget"]:g})' if card['minutes_budget'] else ''),
              f'- Teacher views: {", ".join(card["views"])}',
-             '- Batch shares: ' + ', '.join(f'{k} {v:g}' for k, v in card['mix'].items()),
+             '- Batch shares: ' + ', '.join(f'{k} {v:g}' for k, v in card['mix'].items())
+             + f'; composites of {card["composite_blossoms"]} blossoms',
              f'- Operating point: τ0 {op["tau0"]:g}, flower bias {op["bias"]:+.3f}; '
              f'{op["rule"]} ({100 * op["flowerless_fp_target"]:.2f} %)',
              f'- Marked share of the photographs at τ0: {100 * card["marked_before"]:.2f} % '
