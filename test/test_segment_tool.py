@@ -169,3 +169,38 @@ def test_segment_timings_name_every_stage(tmp_path, model_path, capsys):
                          r'([0-9.]+) s', line)}
     assert sum(values[k] for k in ('network', 'fusion+softmax', 'refinement', 'counting')) == \
         pytest.approx(values['pipeline'], abs=0.03)
+
+
+def test_segment_scale_auto_probes_the_images_and_says_what_it_chose(tmp_path, capsys):
+    """The shipped weights on the bundled vehicle frame, full size and halved."""
+    from pathlib import Path
+
+    import flower_seg_ros
+    from flower_seg_ros.core.label_files import load_image
+
+    sample = Path(flower_seg_ros.__file__).parent / 'data' / 'samples' / 'appleb_sample_0.jpg'
+    half = tmp_path / 'half.png'
+    image = load_image(sample)
+    small = cv2.resize(image, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
+    cv2.imwrite(str(half), cv2.cvtColor(small, cv2.COLOR_RGB2BGR))
+    chosen = {}
+    for name, path in (('full', sample), ('half', half)):
+        rc = main(['segment', str(path), '-o', str(tmp_path / name), '--scale', 'auto',
+                   '--no-progress'])
+        err = capsys.readouterr().err
+        assert rc == 0, err
+        found = re.search(r'--scale auto: ([0-9.]+) \(blossoms', err)
+        assert found, err
+        chosen[name] = float(found.group(1))
+        assert (tmp_path / name / 'counts.csv').is_file()
+    # the halved frame's blossoms are half as wide: about twice the scale
+    assert chosen['half'] == pytest.approx(2 * chosen['full'], rel=0.3)
+
+
+def test_segment_scale_auto_is_refused_for_bags_and_bad_values(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        main(['segment', str(tmp_path), '-o', str(tmp_path / 'o'), '--scale', 'large'])
+    assert "expected a number or 'auto'" in capsys.readouterr().err
+    rc = main(['segment', str(tmp_path), '-o', str(tmp_path / 'o'), '--scale', 'auto',
+               '--topic', '/camera/image'])
+    assert rc == 2 and 'give bags their scale' in capsys.readouterr().err

@@ -47,7 +47,9 @@ def test_tools_declare_model_and_scale_through_the_shared_options(module_name):
     found = _actions(_parser(module_name))
     assert found['--model'].default is None and found['--model'].metavar == 'PATH'
     assert 'shipped in the package' in found['--model'].help
-    assert found['--scale'].type is float
+    # segment also takes 'auto' (its default for image files)
+    assert found['--scale'].type is (options.scale_or_auto if module_name == 'segment'
+                                     else float)
 
 
 def test_refinement_options_take_the_shipped_defaults():

@@ -13,6 +13,8 @@ Their defaults are the shipped pipeline's (:mod:`flower_seg_ros.core.defaults`, 
 every sub-command's parser at each call.
 """
 
+import argparse
+
 from flower_seg_ros.core.defaults import (
     CRF_WORK_SCALE_PER_SCALE, DEFAULT_REFINEMENT, DEFAULT_SCALE, METHODS,
     refinement_work_scales, RGR_WORK_SCALE_PER_SCALE)
@@ -45,12 +47,27 @@ def add_model_option(parser, purpose='network weights file'):
                         help=f'{purpose} (default: the weights shipped in the package)')
 
 
-def add_scale_option(parser, default=None, text=None):
-    """Add ``--scale`` (image -> network pixels; None: the pipeline's); ``text``: its help."""
+def scale_or_auto(text):
+    """Parse a ``--scale`` value: a number, or ``auto`` (chosen from the blossoms)."""
+    if text == 'auto':
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number or 'auto', got {text!r}") from None
+
+
+def add_scale_option(parser, default=None, text=None, auto=False):
+    """Add ``--scale`` (image -> network pixels; None: the pipeline's); ``text``: its help.
+
+    ``auto``: the option also takes ``auto`` (the tool chooses the scale from a first pass,
+    :mod:`flower_seg_ros.core.scale_choice`; ``text`` should say so).
+    """
     if text is None:
         text = (f'image-to-network scale factor (default {DEFAULT_SCALE:g}, for 2704x1520 '
                 'vehicle frames; 0.75 for phone photos, 0.25 for 5184x3456 photographs)')
-    parser.add_argument('--scale', type=float, default=default, help=text)
+    parser.add_argument('--scale', type=scale_or_auto if auto else float, default=default,
+                        help=text)
 
 
 def add_refinement_options(parser, refinement=True, rgr_work_scale=True, crf_weights=True,

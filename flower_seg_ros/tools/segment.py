@@ -1,5 +1,8 @@
 """``flower-seg segment INPUT... -o OUT``: segment and count flowers in image files or folders.
 
+The scale is chosen from the images themselves unless ``--scale`` gives it (``auto``, the
+default for image files: :func:`choose_scale`; bags take the node's default).
+
 For every image the full pipeline runs (portraits -> network -> fusion -> softmax ->
 refinement (``--refinement``: RGR then a DenseCRF by default, RGR, DenseCRF or none) ->
 counting) with the shipped defaults (``PipelineConfig()``) and the tool
@@ -18,6 +21,7 @@ frames are segmented instead, here or with ``--ray`` on a Ray cluster: see
 
 import sys
 
+from flower_seg_ros.core.defaults import DEFAULT_SCALE
 from flower_seg_ros.tools.options import (
     add_model_option, add_refinement_options, add_scale_option, crf_params, option_error)
 
@@ -35,7 +39,11 @@ def add_arguments(parser):
     parser.add_argument('--tau0', type=float, default=None,
                         help='RGR vote threshold tau0 in (0, 1) (default 0.3, as in the paper); '
                              'tau_F = 1.25 tau0')
-    add_scale_option(parser)
+    add_scale_option(parser, auto=True, text=(
+        'image-to-network scale factor, or auto (the default for image files: chosen so '
+        'that the blossoms a first pass finds on a few of the images are about 40 network '
+        f'px across; bags: {DEFAULT_SCALE:g}, the node default). 0.5 suits 2704x1520 '
+        'vehicle frames, 0.75 phone photos, 0.25 5184x3456 photographs'))
     parser.add_argument('--portrait-size', type=int, default=None,
                         help='portrait side r in network pixels (default 321)')
     parser.add_argument('--overlap', type=float, default=None,
@@ -101,6 +109,8 @@ def build_config(args):
     from flower_seg_ros.core.portraits import check_scale
 
     shipped = PipelineConfig()
+    if args.scale == 'auto':
+        raise ValueError('--scale auto: the scale must be chosen first (choose_scale)')
     scale = check_scale(shipped.scale if args.scale is None else args.scale)
     rgr_work_scale, crf_work_scale = refinement_work_scales(scale)
     if args.rgr_work_scale is not None:
@@ -153,8 +163,54 @@ def _check_options(args):
         raise ValueError('--overlay is for image files; with --topic use --write-bag')
 
 
+AUTO_PROBE_IMAGES = 3
+
+
+def choose_scale(args):
+    """For ``--scale auto``: set ``args.scale`` from a first pass over a few of the images.
+
+    Probes up to :data:`AUTO_PROBE_IMAGES` images spread over the inputs with the shipped
+    pipeline (:func:`flower_seg_ros.core.scale_choice.choose_scale`) and says on stderr what
+    it saw; without flowers at any probe scale the default scale is kept.
+    """
+    from flower_seg_ros.core.pipeline import FlowerSegmenter, PipelineConfig
+    from flower_seg_ros.core import scale_choice
+    from flower_seg_ros.tools.lib.segment_images import collect_inputs, read_image
+
+    if args.topic is not None:
+        raise ValueError('--scale auto: for image files and folders; give bags their scale')
+    files, _ = collect_inputs(args.inputs, args.recursive)
+    picks = sorted({round(i * (len(files) - 1) / max(1, AUTO_PROBE_IMAGES - 1))
+                    for i in range(min(AUTO_PROBE_IMAGES, len(files)))})
+    images = []
+    for index in picks:
+        try:
+            images.append(read_image(files[index])[0])
+        except (OSError, ValueError):
+            continue                        # reported with its row by the run itself
+    if not images:
+        raise ValueError('--scale auto: no readable image to choose the scale from')
+    segmenter = FlowerSegmenter.from_model_file(args.model, device=args.device,
+                                                config=PipelineConfig())
+    choice = scale_choice.choose_scale(segmenter, images)
+    seen = ', '.join(f'{p["scale"]:g}: {p["flowers"]} flowers'
+                     + (f' {p["diameter"]:.0f} px' if p['flowers'] else '')
+                     for p in choice.probes)
+    if choice.scale is None:
+        args.scale = DEFAULT_SCALE
+        print(f'flower-seg segment: --scale auto: no flowers in {len(images)} probe images '
+              f'({seen}); keeping {DEFAULT_SCALE:g}', file=sys.stderr)
+    else:
+        args.scale = choice.scale
+        print(f'flower-seg segment: --scale auto: {choice.scale:g} (blossoms '
+              f'{choice.diameter:.0f} px at probe {choice.trusted:g}; probes {seen}; '
+              f'{len(images)} images)', file=sys.stderr)
+
+
 def run(args):
     try:
+        if args.scale == 'auto' or (args.scale is None and args.topic is None):
+            choose_scale(args)
         config = build_config(args)
         _check_options(args)
     except ValueError as error:

@@ -1,0 +1,93 @@
+"""Choosing the scale from the blossoms a first pass finds, with a size-selective test scorer."""
+
+import cv2
+from flower_seg_ros.core.pipeline import FlowerSegmenter, PipelineConfig
+from flower_seg_ros.core.refinement import RGRParams
+from flower_seg_ros.core.scale_choice import choose_scale, scaled_config
+import numpy as np
+import pytest
+
+
+def sized_scorer(portraits, low=12, high=70):
+    """Score white blobs as flowers only when they are ``low``-``high`` network px across.
+
+    Like the network, which finds blossoms of the sizes it was trained on and misses much
+    smaller ones.
+    """
+    out = np.zeros((len(portraits), 2) + portraits.shape[1:3], np.float32)
+    for i, portrait in enumerate(portraits):
+        white = (portrait.min(axis=2) > 180).astype(np.uint8)
+        count, labels, stats, _ = cv2.connectedComponentsWithStats(white)
+        keep = np.zeros(count, bool)
+        diameter = 2.0 * np.sqrt(stats[:, cv2.CC_STAT_AREA] / np.pi)
+        keep[1:] = (diameter[1:] >= low) & (diameter[1:] <= high)
+        out[i, 1] = np.where(keep[labels], 6.0, -6.0)
+    return out
+
+
+def discs(diameter, shape=(480, 720), spacing=None):
+    """Draw a grid of white discs ``diameter`` px across on a green image."""
+    image = np.full(shape + (3,), (60, 120, 40), np.uint8)
+    step = spacing or int(1.6 * diameter)
+    for y in range(step // 2, shape[0] - diameter, step):
+        for x in range(step // 2, shape[1] - diameter, step):
+            cv2.circle(image, (x, y), diameter // 2, (240, 238, 230), -1)
+    return image
+
+
+def white_scorer(portraits):
+    """Score white pixels as flowers at any size."""
+    return sized_scorer(portraits, low=0, high=1e9)
+
+
+def _segmenter(scorer=sized_scorer):
+    return FlowerSegmenter(scorer, PipelineConfig(
+        portrait_size=257, batch_size=4, rgr=RGRParams(n_sets=2), refinement='none',
+        min_flower_area=10))
+
+
+@pytest.mark.parametrize('diameter, trusted, expected', [
+    (30, 1.0, 1.35), (60, 1.0, 0.65), (120, 0.5, 0.35), (240, 0.25, 0.25)])
+def test_the_finest_probe_that_sees_the_blossoms_whole_sets_forty_network_pixels(
+        diameter, trusted, expected):
+    choice = choose_scale(_segmenter(white_scorer), [discs(diameter, shape=(1200, 1600))])
+    assert choice.trusted == trusted
+    assert choice.diameter == pytest.approx(diameter, rel=0.1)
+    assert choice.scale == pytest.approx(expected, rel=0.1)     # 240 px: clipped to 0.25
+    assert [p['scale'] for p in choice.probes] == [0.25, 0.5, 1.0]
+
+
+def test_small_blossoms_missed_at_the_default_scale_are_found_by_the_fine_probe():
+    choice = choose_scale(_segmenter(), [discs(16)])
+    by_scale = {p['scale']: p for p in choice.probes}
+    assert by_scale[0.25]['flowers'] == 0 and by_scale[0.5]['flowers'] == 0
+    assert by_scale[1.0]['flowers'] > 20 and choice.trusted == 1.0
+    assert choice.scale == 1.5                      # 40 / 16 clipped to the largest scale
+
+
+def test_no_blossoms_means_no_choice():
+    choice = choose_scale(_segmenter(), [np.full((200, 300, 3), 90, np.uint8)])
+    assert choice.scale is None and all(p['flowers'] == 0 for p in choice.probes)
+    with pytest.raises(ValueError, match='images'):
+        choose_scale(_segmenter(), [])
+
+
+def test_scaled_config_moves_the_refinement_resolutions_with_the_scale():
+    config = scaled_config(PipelineConfig(), 1.0)
+    assert config.scale == 1.0 and config.rgr.work_scale == 1.0
+    assert config.densecrf.work_scale == 0.5
+    assert scaled_config(PipelineConfig(), 0.5) == PipelineConfig()
+
+
+def test_specks_and_clusters_keep_the_blossom_diameter():
+    from flower_seg_ros.core.scale_choice import typical_diameter
+
+    mask = np.zeros((400, 600), np.uint8)
+    for x in range(60, 560, 120):
+        cv2.circle(mask, (x, 100), 28, 1, -1)        # five blossoms 56 px across
+    for x in range(100, 300, 56):
+        cv2.circle(mask, (x, 300), 28, 1, -1)        # a cluster of four touching ones
+    for x in range(320, 600, 14):
+        mask[380:384, x:x + 4] = 1                   # specks
+    assert typical_diameter([mask > 0]) == pytest.approx(56.0, rel=0.12)
+    assert typical_diameter([np.zeros((5, 5), bool)]) is None
