@@ -206,3 +206,19 @@ def test_adapt_cli_on_a_bag_needs_its_camera_topic(tmp_path, capsys):
     names, images = photos_from_bags([bag], bag_harness.TOPIC, 5)
     assert len(images) == 2
     assert not (tmp_path / 'out' / 'flower_net.pt').exists()
+
+
+def test_the_marked_share_is_capped_by_lowering_the_flower_bias(init_weights):
+    model = network.load_flower_net(init_weights)
+    images = [photo(seed)[0] for seed in range(2)]
+    free = adaptation.cap_marked_share(model, images, 1.0, 0.3)      # no cap: nothing moves
+    assert free['shift'] == 0.0 and free['after'] == free['before']
+    if free['before'] == 0.0:
+        pytest.skip('the initial weights mark nothing here')
+    bias = float(model.classifier.bias[1])
+    capped = adaptation.cap_marked_share(model, images, free['before'] / 2, 0.3)
+    assert capped['shift'] < 0.0
+    assert float(model.classifier.bias[1]) == pytest.approx(bias + capped['shift'], abs=1e-2)
+    assert capped['after'] <= free['before'] / 2 + 1e-3
+    assert adaptation._marked_fraction(model, images, 0.3) == pytest.approx(
+        capped['after'], abs=0.02)

@@ -5,22 +5,14 @@ from flower_seg_ros.core import network, training
 import numpy as np
 import pytest
 import torch
+from training_harness import photo
 
 torch.set_num_threads(2)
 
 
 def _toy_scene(seed, shape=(90, 120)):
-    """Return an image with bright discs (flowers) on a green background, and its mask."""
-    rng = np.random.default_rng(seed)
-    image = np.zeros(shape + (3,), np.uint8)
-    image[...] = (40, 110, 40)
-    image = np.clip(image + rng.normal(0, 12, image.shape), 0, 255).astype(np.uint8)
-    mask = np.zeros(shape, np.uint8)
-    for _ in range(4):
-        c = (int(rng.integers(10, shape[1] - 10)), int(rng.integers(10, shape[0] - 10)))
-        cv2.circle(image, c, 7, (245, 240, 235), -1)
-        cv2.circle(mask, c, 7, 1, -1)
-    return image, mask
+    """Return an image with four bright discs (flowers) on a green background, and its mask."""
+    return photo(seed, shape, discs=4, radius=7)
 
 
 def test_poly_lr_matches_paper_formula():

@@ -4,16 +4,18 @@ import cv2
 import numpy as np
 
 
-def photo(seed, shape=(96, 128)):
-    """Return a green photograph with bright discs (blossoms) and its 0/1 mask."""
+def photo(seed, shape=(96, 128), discs=3, radius=8):
+    """Return a green photograph with ``discs`` bright discs (blossoms) and its 0/1 mask."""
     rng = np.random.default_rng(seed)
     image = np.clip(np.full(shape + (3,), (40, 110, 40), np.float64)
                     + rng.normal(0, 12, shape + (3,)), 0, 255).astype(np.uint8)
     mask = np.zeros(shape, np.uint8)
-    for _ in range(3):
-        c = (int(rng.integers(12, shape[1] - 12)), int(rng.integers(12, shape[0] - 12)))
-        cv2.circle(image, c, 8, (245, 240, 235), -1)
-        cv2.circle(mask, c, 8, 1, -1)
+    margin = radius + 4
+    for _ in range(discs):
+        c = (int(rng.integers(margin, shape[1] - margin)),
+             int(rng.integers(margin, shape[0] - margin)))
+        cv2.circle(image, c, radius, (245, 240, 235), -1)
+        cv2.circle(mask, c, radius, 1, -1)
     return image, mask
 
 

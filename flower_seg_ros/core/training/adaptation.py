@@ -49,7 +49,7 @@ from flower_seg_ros.core.portraits import resize_image
 from flower_seg_ros.core.training.batches import mixed_batches
 from flower_seg_ros.core.training.crops import portrait_index
 from flower_seg_ros.core.training.evaluation import calibrate_flower_bias
-from flower_seg_ros.core.training.fewshot import few_shot_config
+from flower_seg_ros.core.training.fewshot import copy_weights, few_shot_config
 from flower_seg_ros.core.training.loop import IGNORE, Logger, make_optimizer, run_phase
 from flower_seg_ros.core.training.real_data import real_sources as _real_sources
 from flower_seg_ros.core.training.recipe import _finetune_steps, _freeze_blocks, _scene_jobs
@@ -186,6 +186,7 @@ class AdaptConfig:
     labels: PseudoLabelParams = field(default_factory=PseudoLabelParams)
     labelled_anywhere: float = 0.5   # photograph crops centred on any labelled pixel
     calibrate_fp: float = None       # None: what the base weights were calibrated to
+    max_growth: float = 2.0          # marked share of the photographs: at most this x the base's
 
 
 def _say(logger, text):
@@ -343,8 +344,11 @@ def adapt_to_orchard(photos, out_dir, cfg=None, recipe=None, final_path=None, re
         round_recipe = dataclasses.replace(recipe, finetune_steps=cfg.steps)
         steps = _finetune_steps(round_recipe, folder / 'finetune.ckpt', teacher, batch_fn, {},
                                 run_deadline, logger, resume)
+        if k == 0:
+            share_cap = min(1.0, cfg.max_growth * summary['marked_fraction'])
         model, info = _student(folder, teacher_path, batch_fn, steps, recipe, run_deadline,
-                               real, target_fp, logger, resume, progress)
+                               real, target_fp, logger, resume, progress,
+                               (images, share_cap, cfg.labels.tau0))
         info.update(labels=summary, teacher=str(teacher_path))
         rounds.append(info)
         _say(logger, f'round {k}: {info["steps_done"]}/{steps} steps, flower bias '
@@ -366,12 +370,7 @@ def adapt_to_orchard(photos, out_dir, cfg=None, recipe=None, final_path=None, re
     training['recipe'] = 'zero-label adaptation (self-training) of ' + str(base_path)
     net_mod.save_flower_net(model, final, training=training)
     card['weights_sha256'] = net_mod.model_file_sha256(final)
-    written = [final]
-    if final_path is not None:
-        final_path = pathlib.Path(final_path)
-        final_path.parent.mkdir(parents=True, exist_ok=True)
-        final_path.write_bytes(final.read_bytes())
-        written.append(final_path)
+    written = copy_weights(final, final_path)
     for path in written:
         write_adapt_card(card, path)
     _say(logger, f'marked share of the photographs at τ0 {cfg.labels.tau0:g}: '
@@ -381,8 +380,13 @@ def adapt_to_orchard(photos, out_dir, cfg=None, recipe=None, final_path=None, re
 
 
 def _student(folder, init_path, batch_fn, steps, recipe, deadline, real, target_fp, logger,
-             resume, progress):
-    """Train one round's student from ``init_path``, calibrate it; reuse a finished round."""
+             resume, progress, share_cap):
+    """Train one round's student from ``init_path``, calibrate it; reuse a finished round.
+
+    ``share_cap`` is ``(photographs, share, tau0)``: after the calibration the flower bias is
+    lowered further, if need be, until at most ``share`` of the photographs' pixels pass
+    ``tau0`` (:func:`cap_marked_share`).
+    """
     weights = folder / 'flower_net.pt'
     if resume and weights.is_file():
         model = net_mod.load_flower_net(weights)
@@ -402,11 +406,36 @@ def _student(folder, init_path, batch_fn, steps, recipe, deadline, real, target_
             'first10': float(np.mean(losses[:10])), 'last10': float(np.mean(losses[-10:])),
             'train_s': time.time() - t}
     info['calibration'] = calibrate_flower_bias(model, real['negatives'], target_fp)
+    info['share_cap'] = cap_marked_share(model, *share_cap)
+    info['calibration']['bias'] += info['share_cap']['shift']
     training = dict(model.training_info)
     training['adaptation_round'] = info
     training['calibration'] = info['calibration']
     net_mod.save_flower_net(model, weights, training=training)
     return net_mod.load_flower_net(weights), info
+
+
+def cap_marked_share(model, images, share, tau0):
+    """Lower ``model``'s flower bias until at most ``share`` of ``images``' pixels pass τ0.
+
+    ``images`` are at network scale. The guard against self-training's runaway ("everything is
+    flower"): a student may find up to :attr:`AdaptConfig.max_growth` times the blossom pixels
+    its base weights found in the photographs, not more, whatever its calibration on the
+    flowerless tiles says. Returns ``dict(share, before, after, shift)``; ``shift`` (<= 0) was
+    added to the bias.
+    """
+    from flower_seg_ros.core.training.operating_point import flower_margins
+
+    margins = np.concatenate([m.ravel() for m in flower_margins(model, images, scale=1.0)])
+    cut = float(np.log(tau0 / (1.0 - tau0)))        # fg > tau0  <=>  m_F - m_B > cut
+    before = float(np.mean(margins > cut))
+    shift = 0.0
+    if before > share:
+        shift = cut - float(np.quantile(margins, 1.0 - share))
+        with torch.no_grad():
+            model.classifier.bias[1] += shift
+    return {'share': share, 'before': before, 'after': float(np.mean(margins + shift > cut)),
+            'shift': shift}
 
 
 def _marked_fraction(model, images, tau0):
@@ -438,7 +467,9 @@ def _card(cfg, recipe, base_path, base, names, rounds, after, target_fp, started
             'tau0': cfg.labels.tau0, 'bias': rounds[-1]['calibration']['bias'],
             'flowerless_fp_target': target_fp,
             'rule': "the base weights' calibration carried over: the flower score is shifted "
-                    'so that this share of flowerless real tiles passes tau0 after each round'},
+                    'so that this share of flowerless real tiles passes tau0 after each round',
+            'max_growth': cfg.max_growth,
+            'share_cap': [r.get('share_cap') for r in rounds]},
         'marked_before': labels['marked_fraction'], 'marked_after': after,
     }
 
@@ -463,14 +494,17 @@ def write_adapt_card(card, weights):
              f'- Operating point: τ0 {op["tau0"]:g}, flower bias {op["bias"]:+.3f}; '
              f'{op["rule"]} ({100 * op["flowerless_fp_target"]:.2f} %)',
              f'- Marked share of the photographs at τ0: {100 * card["marked_before"]:.2f} % '
-             f'(base) -> {100 * card["marked_after"]:.2f} % (adapted)', '',
+             f'(base) -> {100 * card["marked_after"]:.2f} % (adapted); at most '
+             f'{op["max_growth"]:g} x the base\'s', '',
              '| round | steps | pseudo-labels: flower / background / ignored | flowerless '
-             'tiles after calibration |', '|---|---|---|---|']
-    for k, r in enumerate(card['rounds']):
+             'tiles after calibration | marked share of the photographs: student -> capped |',
+             '|---|---|---|---|---|']
+    for k, (r, cap) in enumerate(zip(card['rounds'], op['share_cap'])):
         lab = r['labels']
         lines.append(f'| {k} | {r["steps_done"]}/{r["steps"]} | '
                      f'{100 * lab["flower_fraction"]:.2f} / '
                      f'{100 * lab["background_fraction"]:.1f} / '
                      f'{100 * lab["ignored_fraction"]:.1f} % | '
-                     f'{100 * r["calibration"]["fp_after"]:.2f} % |')
+                     f'{100 * r["calibration"]["fp_after"]:.2f} % | '
+                     f'{100 * cap["before"]:.2f} -> {100 * cap["after"]:.2f} % |')
     md_path.write_text('\n'.join(lines) + '\n')

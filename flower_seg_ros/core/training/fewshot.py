@@ -64,6 +64,20 @@ def few_shot_config(**changes):
     return RecipeConfig(**base)
 
 
+def copy_weights(final, final_path=None):
+    """Copy the run's ``final`` weights to ``final_path`` (folders made) when it is given.
+
+    Returns the paths that hold the weights now (``final`` first); each gets its card.
+    """
+    written = [pathlib.Path(final)]
+    if final_path is not None:
+        final_path = pathlib.Path(final_path)
+        final_path.parent.mkdir(parents=True, exist_ok=True)
+        final_path.write_bytes(written[0].read_bytes())
+        written.append(final_path)
+    return written
+
+
 def holdout_folds(order, check_runs, holdout):
     """Held-out photographs of each check run: disjoint blocks of ``holdout`` from ``order``.
 
@@ -219,12 +233,7 @@ def finetune_few_shot(samples, cfg, scale=None, minutes=0.0, check_runs=1, holdo
     final.write_bytes((out / 'final' / 'flower_net.pt').read_bytes())
     card = _card(report, info, cfg, init_path, base, bank, photos, scale, steps, minutes,
                  started, final, real, command)
-    written = [final]
-    if final_path is not None:
-        final_path = pathlib.Path(final_path)
-        final_path.parent.mkdir(parents=True, exist_ok=True)
-        final_path.write_bytes(final.read_bytes())
-        written.append(final_path)
+    written = copy_weights(final, final_path)
     for path in written:
         write_card(card, path)
     _say(logger, f'wrote {", ".join(str(p) for p in written)} ({info["steps_done"]}/{steps} '
