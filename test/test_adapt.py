@@ -186,6 +186,8 @@ def test_adapt_cli_bad_input_is_named_and_writes_nothing(tmp_path, capsys):
     assert 'broken.jpg' in err and 'no readable photograph' in err
     assert main(['adapt', str(empty), '--out', str(out), '--max-photos', '0']) == 2
     assert '--max-photos' in capsys.readouterr().err
+    assert main(['adapt', str(empty), '--out', str(out), '--max-growth', '0.5']) == 2
+    assert '--max-growth' in capsys.readouterr().err
     assert main(['adapt', str(empty), '--out', str(out), '--model', str(tmp_path / 'no.pt')]) == 2
     assert 'no such file' in capsys.readouterr().err
     assert not (out / 'flower_net.pt').exists()

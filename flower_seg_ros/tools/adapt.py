@@ -46,6 +46,10 @@ def add_arguments(parser):
                         help='use at most N photographs or frames, evenly spread '
                              '(default: %(default)s)')
     parser.add_argument('--recursive', action='store_true', help='search folders recursively')
+    parser.add_argument('--max-growth', type=float, default=2.0, metavar='G',
+                        help='the adapted weights may mark at most G times the share of the '
+                             'photographs the base weights mark (the guard against '
+                             "self-training's runaway; 0: no cap; default: %(default)s)")
     parser.add_argument('--cutouts', default='', metavar='DIR',
                         help='folder of VIA-labelled blossom photographs whose blossoms the '
                              'source mix pastes onto real tiles (default: FruitCount); none: '
@@ -136,6 +140,9 @@ def run(args):
     try:
         if args.max_photos < 1:
             raise ValueError(f'--max-photos: must be at least 1, got {args.max_photos}')
+        if args.max_growth < 0 or 0 < args.max_growth < 1:
+            raise ValueError(f'--max-growth: must be 0 (no cap) or at least 1, '
+                             f'got {args.max_growth}')
         if args.scale is None:
             args.scale = DEFAULT_SCALE
         if not 0.0 < args.scale <= 4.0:
@@ -151,7 +158,7 @@ def run(args):
             out_dir=args.out, mix=training.ADAPT_MIX, seed=args.seed, threads=args.threads,
             progress=not args.no_progress, init=args.model or '', cutouts=args.cutouts)
         cfg = AdaptConfig(scale=args.scale, minutes=args.minutes, rounds=args.rounds,
-                          steps=args.steps)
+                          steps=args.steps, max_growth=args.max_growth or None)
         card = adapt_to_orchard(images, args.out, cfg, recipe, resume=not args.no_resume,
                                 command=_command(), progress=not args.no_progress,
                                 names=names)

@@ -186,7 +186,8 @@ class AdaptConfig:
     labels: PseudoLabelParams = field(default_factory=PseudoLabelParams)
     labelled_anywhere: float = 0.5   # photograph crops centred on any labelled pixel
     calibrate_fp: float = None       # None: what the base weights were calibrated to
-    max_growth: float = 2.0          # marked share of the photographs: at most this x the base's
+    max_growth: float = 2.0          # marked share of the photographs: at most this x the
+    #                                  base's (None: no cap)
 
 
 def _say(logger, text):
@@ -345,7 +346,8 @@ def adapt_to_orchard(photos, out_dir, cfg=None, recipe=None, final_path=None, re
         steps = _finetune_steps(round_recipe, folder / 'finetune.ckpt', teacher, batch_fn, {},
                                 run_deadline, logger, resume)
         if k == 0:
-            share_cap = min(1.0, cfg.max_growth * summary['marked_fraction'])
+            share_cap = (1.0 if cfg.max_growth is None
+                         else min(1.0, cfg.max_growth * summary['marked_fraction']))
         model, info = _student(folder, teacher_path, batch_fn, steps, recipe, run_deadline,
                                real, target_fp, logger, resume, progress,
                                (images, share_cap, cfg.labels.tau0))
@@ -494,8 +496,9 @@ def write_adapt_card(card, weights):
              f'- Operating point: τ0 {op["tau0"]:g}, flower bias {op["bias"]:+.3f}; '
              f'{op["rule"]} ({100 * op["flowerless_fp_target"]:.2f} %)',
              f'- Marked share of the photographs at τ0: {100 * card["marked_before"]:.2f} % '
-             f'(base) -> {100 * card["marked_after"]:.2f} % (adapted); at most '
-             f'{op["max_growth"]:g} x the base\'s', '',
+             f'(base) -> {100 * card["marked_after"]:.2f} % (adapted); '
+             + (f'at most {op["max_growth"]:g} x the base\'s' if op['max_growth']
+                else 'no cap'), '',
              '| round | steps | pseudo-labels: flower / background / ignored | flowerless '
              'tiles after calibration | marked share of the photographs: student -> capped |',
              '|---|---|---|---|---|']
