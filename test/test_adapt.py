@@ -6,6 +6,7 @@ from flower_seg_ros.cli import main
 from flower_seg_ros.core import network, training
 from flower_seg_ros.core.pipeline import FlowerSegmenter, PipelineConfig
 from flower_seg_ros.core.training import adaptation
+from flower_seg_ros.core.training import pseudo_labels as pseudo
 import numpy as np
 import pytest
 import torch
@@ -16,8 +17,8 @@ torch.set_num_threads(2)
 
 def _scores(mean, low=None, high=None):
     mean = np.asarray(mean, np.float32)
-    return adaptation.TeacherScores(mean=mean, low=mean if low is None else low,
-                                    high=mean if high is None else high)
+    return pseudo.TeacherScores(mean=mean, low=mean if low is None else low,
+                                high=mean if high is None else high)
 
 
 def _flower_map(shape=(60, 60)):
@@ -29,13 +30,13 @@ def _flower_map(shape=(60, 60)):
 
 
 def test_pseudo_labels_on_known_scores():
-    params = adaptation.PseudoLabelParams(flower_keep=0.5, erode=1, margin=5)
+    params = pseudo.PseudoLabelParams(flower_keep=0.5, erode=1, margin=5)
     fg = _flower_map()
     scores = _scores(fg)
-    threshold = adaptation.flower_threshold([scores], params)
+    threshold = pseudo.flower_threshold([scores], params)
     assert 0.4 < threshold <= 0.9                   # the sure half of the candidates
     image = np.zeros((60, 60, 3), np.uint8)
-    labels = adaptation.pseudo_labels(image, scores, params, threshold)
+    labels = pseudo.pseudo_labels(image, scores, params, threshold)
     assert set(np.unique(labels)) == {0, 1, training.IGNORE}
     assert np.array_equal(labels[10:20, 10:20][1:-1, 1:-1], np.ones((8, 8)))  # eroded by 1
     assert (labels[10, 10:20] == training.IGNORE).all()       # the outline is left out
@@ -45,33 +46,33 @@ def test_pseudo_labels_on_known_scores():
     # a pale pixel is never background: it may be a blossom the teacher misses
     pale = image.copy()
     pale[0:4, 30:40] = 240
-    labels = adaptation.pseudo_labels(pale, scores, params, threshold)
+    labels = pseudo.pseudo_labels(pale, scores, params, threshold)
     assert (labels[0:4, 30:40] == training.IGNORE).all() and (labels[0:4, 45:60] == 0).all()
 
 
 def test_views_must_agree_for_a_label():
-    params = adaptation.PseudoLabelParams(flower_keep=1.0, erode=0, margin=0)
+    params = pseudo.PseudoLabelParams(flower_keep=1.0, erode=0, margin=0)
     fg = _flower_map()
     low = fg.copy()
     low[10:15, 10:20] = 0.05                         # one view does not see that half
     high = fg.copy()
     high[0:5, 50:60] = 0.2                           # one view half-marks a corner
-    labels = adaptation.pseudo_labels(np.zeros((60, 60, 3), np.uint8),
-                                      _scores(fg, low, high), params, 0.35)
+    labels = pseudo.pseudo_labels(np.zeros((60, 60, 3), np.uint8),
+                                  _scores(fg, low, high), params, 0.35)
     assert (labels[15:20, 10:20] == 1).all() and (labels[10:15, 10:20] == training.IGNORE).all()
     assert (labels[0:5, 50:60] == training.IGNORE).all() and labels[30, 30] == 0
 
 
 def test_class_balanced_threshold_follows_the_candidates():
-    params = adaptation.PseudoLabelParams(flower_keep=0.25)
+    params = pseudo.PseudoLabelParams(flower_keep=0.25)
     ramp = np.linspace(0.0, 1.0, 101, dtype=np.float32)[None]
-    threshold = adaptation.flower_threshold([_scores(ramp)], params)
+    threshold = pseudo.flower_threshold([_scores(ramp)], params)
     assert threshold == pytest.approx(0.825, abs=0.011)    # top quarter of 0.31..1.0
-    assert adaptation.flower_threshold([_scores(np.zeros((4, 4)))], params) == 1.0
+    assert pseudo.flower_threshold([_scores(np.zeros((4, 4)))], params) == 1.0
     with pytest.raises(ValueError, match='flower_keep'):
-        adaptation.PseudoLabelParams(flower_keep=0.0)
+        pseudo.PseudoLabelParams(flower_keep=0.0)
     with pytest.raises(ValueError, match='background_below < near'):
-        adaptation.PseudoLabelParams(background_below=0.2, near=0.1)
+        pseudo.PseudoLabelParams(background_below=0.2, near=0.1)
 
 
 class _MarkBright:
@@ -92,14 +93,14 @@ def test_teacher_views_mirror_back_and_change_the_exposure():
     image = np.zeros((8, 10, 3), np.uint8)
     image[:, 1] = 200                              # bright column in the left half
     image[:, 8] = 200                              # and its mirror in the right half
-    scores = adaptation.teacher_views(_MarkBright(), image, ('identity', 'mirror'))
+    scores = pseudo.teacher_views(_MarkBright(), image, ('identity', 'mirror'))
     # the mirrored view sees column 8 in its left half; mirrored back it marks column 8
     assert scores.high[0, 1] == pytest.approx(200 / 255) and scores.high[0, 8] > 0.7
     assert scores.low[0, 1] == 0.0 and scores.mean[0, 1] == pytest.approx(100 / 255)
-    dark = adaptation.teacher_views(_MarkBright(), image, ('exposure',))
+    dark = pseudo.teacher_views(_MarkBright(), image, ('exposure',))
     assert 0.0 < dark.mean[0, 1] < 200 / 255       # a darker copy scores lower here
     with pytest.raises(ValueError, match='views'):
-        adaptation.teacher_views(_MarkBright(), image, ('sideways',))
+        pseudo.teacher_views(_MarkBright(), image, ('sideways',))
 
 
 def _recipe(tmp_path, init, negatives, **changes):

@@ -16,11 +16,11 @@ Modules, in the order the data flows through them:
 * :mod:`.fewshot` -- :func:`finetune_few_shot`: the recipe's fine-tuning continued on a
   user's labelled photographs, with a held-out check and a model card;
 * :mod:`.adaptation` -- :func:`adapt_to_orchard`: self-training on a user's unlabelled
-  photographs (pseudo-labels from the current weights), with a model card.
+  photographs, with a model card; its pseudo-labels from the current weights in
+  :mod:`.pseudo_labels`.
 """
 
-from flower_seg_ros.core.training.adaptation import (
-    ADAPT_MIX, adapt_to_orchard, AdaptConfig, PseudoLabelParams)
+from flower_seg_ros.core.training.adaptation import ADAPT_MIX, adapt_to_orchard, AdaptConfig
 from flower_seg_ros.core.training.augmentation import augment_photometric
 from flower_seg_ros.core.training.batches import (
     mixed_batches, portrait_batches, pretrain_batches)
@@ -36,6 +36,7 @@ from flower_seg_ros.core.training.fewshot import (
 from flower_seg_ros.core.training.loop import (
     IGNORE, Logger, make_optimizer, poly_lr, run_phase, set_trainable, to_batch, train_mode)
 from flower_seg_ros.core.training.mining import HardNegativeMiner
+from flower_seg_ros.core.training.pseudo_labels import PseudoLabelParams
 from flower_seg_ros.core.training.recipe import (
     _finetune_steps, FINETUNE_SEED_BASE, fresh_head, PRETRAIN_SEED_BASE,
     RecipeConfig, run_recipe, SURGERY_KEEP, VAL_SEED_BASE)
