@@ -209,10 +209,14 @@ def choose_scale(args):
 
 def run(args):
     try:
-        if args.scale == 'auto' or (args.scale is None and args.topic is None):
-            choose_scale(args)
+        auto = args.scale == 'auto' or (args.scale is None and args.topic is None)
+        if auto:
+            args.scale = None             # every other option is checked before the probes
         config = build_config(args)
         _check_options(args)
+        if auto:
+            choose_scale(args)
+            config = build_config(args)
     except ValueError as error:
         print(f'flower-seg segment: {error}', file=sys.stderr)
         return 2
