@@ -49,7 +49,7 @@ from flower_seg_ros.core.portraits import resize_image
 from flower_seg_ros.core.training.batches import mixed_batches
 from flower_seg_ros.core.training.crops import portrait_index
 from flower_seg_ros.core.training.evaluation import calibrate_flower_bias
-from flower_seg_ros.core.training.fewshot import copy_weights, few_shot_config
+from flower_seg_ros.core.training.fewshot import copy_weights, few_shot_config, finished_run
 from flower_seg_ros.core.training.loop import IGNORE, Logger, make_optimizer, run_phase
 from flower_seg_ros.core.training.pseudo_labels import (
     flower_threshold, pseudo_labels, PseudoLabelParams, teacher_views, VIEWS)
@@ -282,12 +282,10 @@ def _student(folder, init_path, batch_fn, steps, recipe, deadline, real, target_
     ``tau0`` (:func:`cap_marked_share`).
     """
     weights = folder / 'flower_net.pt'
-    if resume and weights.is_file():
-        model = net_mod.load_flower_net(weights)
-        info = model.training_info.get('adaptation_round')
-        if info and info.get('steps') == steps:
-            logger.line(f'{folder.name}: reusing {weights}')
-            return model, info
+    finished = (finished_run(weights, 'adaptation_round', steps, logger, folder.name)
+                if resume else None)
+    if finished:
+        return finished
     model = net_mod.load_flower_net(init_path)
     opt = make_optimizer(model, recipe.finetune_lr, recipe.weight_decay, 1.0,
                          _freeze_blocks(recipe.freeze_blocks, model),

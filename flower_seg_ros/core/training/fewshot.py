@@ -242,15 +242,28 @@ def finetune_few_shot(samples, cfg, scale=None, minutes=0.0, check_runs=1, holdo
     return card
 
 
+def finished_run(weights, record, steps, logger, name):
+    """Return ``(model, info)`` of a run that finished at ``weights``, else None.
+
+    Finished: the file loads and its training record ``record`` says ``steps`` steps (a
+    run of another length is not this one). Says so in the log as ``<name>: reusing``.
+    """
+    if not pathlib.Path(weights).is_file():
+        return None
+    model = net_mod.load_flower_net(weights)
+    info = model.training_info.get(record)
+    if not info or info.get('steps') != steps:
+        return None
+    logger.line(f'{name}: reusing {weights}')
+    return model, info
+
+
 def _train_run(name, run_dir, init_path, batch_fn, steps, cfg, deadline, real, logger, resume):
     """One fine-tuning run from ``init_path``; a finished run (weights on disk) is reused."""
     weights = run_dir / 'flower_net.pt'
-    if resume and weights.is_file():
-        model = net_mod.load_flower_net(weights)
-        info = model.training_info.get('few_shot_run')
-        if info and info.get('steps') == steps:
-            logger.line(f'{name}: reusing {weights}')
-            return model, info
+    finished = finished_run(weights, 'few_shot_run', steps, logger, name) if resume else None
+    if finished:
+        return finished
     run_dir.mkdir(parents=True, exist_ok=True)
     model = net_mod.load_flower_net(init_path)
     opt = make_optimizer(model, cfg.finetune_lr, cfg.weight_decay, 1.0,
