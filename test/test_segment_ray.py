@@ -82,14 +82,22 @@ def test_ray_on_an_image_folder_gives_the_single_process_csv_and_files(tmp_path,
                               cv2.imread(str(tmp_path / 'here' / name))), name
 
 
-def _kill_first_worker_when_busy(stop, csv_path):
-    """Kill the run's first actor (Ray restarts it) once a chunk is back: it is working."""
-    while not stop.is_set():
-        if csv_path.is_file() and len(csv_path.read_text().splitlines()) > 1:
+def _kill_first_worker_when_busy(stop, csv_path, kills=2):
+    """Kill the run's first actor (Ray restarts it) each time a chunk is back, ``kills`` times.
+
+    A kill lands on a chunk only if the actor is working at that moment; a second one, after
+    the next chunk, makes a run that never sees a failure unlikely. Each kill fails at most the
+    one chunk the actor holds, so ``--retries 2`` still brings every chunk home.
+    """
+    seen = 1
+    while not stop.is_set() and kills:
+        rows = len(csv_path.read_text().splitlines()) if csv_path.is_file() else 0
+        if rows > seen:
+            seen = rows
             names = sorted(n for n in ray.util.list_named_actors()
                            if n.startswith(ray_pool.ACTOR_PREFIX))
             ray.kill(ray.get_actor(names[0]), no_restart=False)
-            return
+            kills -= 1
         time.sleep(0.05)
 
 
