@@ -218,10 +218,11 @@ def test_the_marked_share_is_capped_by_lowering_the_flower_bias(init_weights):
     assert free['shift'] == 0.0 and free['after'] == free['before']
     if free['before'] == 0.0:
         pytest.skip('the initial weights mark nothing here')
-    bias = float(model.classifier.bias[1])
+    bias = float(model.classifier.bias[1].detach())
     capped = adaptation.cap_marked_share(model, images, free['before'] / 2, 0.3)
     assert capped['shift'] < 0.0
-    assert float(model.classifier.bias[1]) == pytest.approx(bias + capped['shift'], abs=1e-2)
+    after = float(model.classifier.bias[1].detach())
+    assert after == pytest.approx(bias + capped['shift'], abs=1e-2)
     assert capped['after'] <= free['before'] / 2 + 1e-3
     assert adaptation._marked_fraction(model, images, 0.3) == pytest.approx(
         capped['after'], abs=0.02)
