@@ -232,12 +232,12 @@ def _targets_section(results, refinements):
         return []
     several = len(refinements) > 1
     if several:
-        lines = ['### Targets (issue 3)', '',
+        lines = ['### Targets', '',
                  '| Dataset | Method | F1 | paper DeepLab+RGR F1 | ≥ paper | > HSV F1 | '
                  '≥ fg>τ0 F1 |', '|---|---|---:|---:|:-:|:-:|:-:|']
     else:
         label = REFINEMENT_LABELS[refinements[0]]
-        lines = ['### Targets (issue 3)', '',
+        lines = ['### Targets', '',
                  f'| Dataset | CNN+{label.replace(" + ", "+")} F1 | paper DeepLab+RGR F1 '
                  f'| ≥ paper | > HSV F1 | {label} ≥ fg>τ0 F1 |',
                  '|---|---:|---:|:-:|:-:|:-:|']
