@@ -48,7 +48,7 @@ from flower_seg_ros.core.pipeline import FlowerSegmenter, PipelineConfig
 from flower_seg_ros.core.portraits import resize_image
 from flower_seg_ros.core.training.batches import mixed_batches
 from flower_seg_ros.core.training.crops import portrait_index
-from flower_seg_ros.core.training.evaluation import calibrate_flower_bias
+from flower_seg_ros.core.training.evaluation import calibrate_flower_bias, flower_margins
 from flower_seg_ros.core.training.fewshot import copy_weights, few_shot_config, finished_run
 from flower_seg_ros.core.training.loop import IGNORE, Logger, make_optimizer, run_phase
 from flower_seg_ros.core.training.pseudo_labels import (
@@ -316,8 +316,6 @@ def cap_marked_share(model, images, share, tau0):
     flowerless tiles says. Returns ``dict(share, before, after, shift)``; ``shift`` (<= 0) was
     added to the bias.
     """
-    from flower_seg_ros.core.training.operating_point import flower_margins
-
     margins = np.concatenate([m.ravel() for m in flower_margins(model, images, scale=1.0)])
     cut = float(np.log(tau0 / (1.0 - tau0)))        # fg > tau0  <=>  m_F - m_B > cut
     before = float(np.mean(margins > cut))

@@ -70,6 +70,22 @@ def negative_scores(model, bank, scale=0.5, threshold=0.3, batch_size=8):
     return {'fp_fraction': fractions, 'max_score': np.asarray(maxima), 'by_source': by_source}
 
 
+def flower_margins(model, images, scale=0.5, stride=1):
+    """Return ``d = m_F - m_B`` (float32, every ``stride``-th pixel) of each image at ``scale``.
+
+    Scored by the pipeline's own portraits and fusion
+    (:func:`~flower_seg_ros.core.training.evaluation.network_segmenter`).
+    """
+    was_training = model.training
+    segmenter = network_segmenter(model, scale=scale)
+    out = []
+    for image in images:
+        maps = segmenter.score(image)
+        out.append(np.ascontiguousarray((maps.m_f - maps.m_b)[::stride, ::stride]))
+    model.train(was_training)
+    return out
+
+
 def calibrate_flower_bias(model, bank, target_fp, tau0=0.3, scale=0.5, stride=2,
                           limit=6.0):
     """Shift the flower score m_F so that ``target_fp`` of flowerless pixels pass ``tau0``.
@@ -84,18 +100,11 @@ def calibrate_flower_bias(model, bank, target_fp, tau0=0.3, scale=0.5, stride=2,
     """
     if not 0.0 < target_fp < 1.0:
         raise ValueError(f'target_fp: must lie in (0, 1), got {target_fp}')
-    was_training = model.training
-    segmenter = network_segmenter(model, scale=scale)
-    samples = []
-    for image in bank.images:
-        maps = segmenter.score(image)
-        samples.append((maps.m_f - maps.m_b)[::stride, ::stride].ravel())
-    d = np.concatenate(samples)
+    d = np.concatenate([m.ravel() for m in flower_margins(model, bank.images, scale, stride)])
     edge = float(np.log(tau0 / (1.0 - tau0)))
     bias = float(np.clip(edge - np.quantile(d, 1.0 - target_fp), -limit, limit))
     with torch.no_grad():
         model.classifier.bias[1] += bias
-    model.train(was_training)
     return {'bias': bias, 'target_fp': float(target_fp), 'tau0': float(tau0),
             'scale': float(scale), 'images': len(bank.images),
             'fp_before': float(np.mean(d > edge)), 'fp_after': float(np.mean(d + bias > edge))}

@@ -13,8 +13,9 @@ blossom share, under a ceiling on the share of flowerless pixels it marks:
   lit as the recipe lights them (diffuse, sunlit, backlit; some against the sky), 8-40
   network px across, each tile kept only when its blossoms cover a share of it that real
   orchard photographs show (:data:`BLOSSOM_SHARE`);
-* :func:`flower_margins`: ``d = m_F - m_B`` of every pixel, one network pass per image, so
-  any ``b`` is scored without running the network again (``S > τ0`` iff ``d + b > logit τ0``);
+* :func:`~flower_seg_ros.core.training.evaluation.flower_margins` (the calibration's):
+  ``d = m_F - m_B`` of every pixel, one network pass per image, so any ``b`` is scored
+  without running the network again (``S > τ0`` iff ``d + b > logit τ0``);
 * :func:`operating_points`: precision, recall and F1 of ``S > τ0`` on the mix and the marked
   share of the flowerless tiles, for each ``b``; :func:`pipeline_operating_points`: the same
   for the masks of the whole pipeline (refinement included, as the node and ``segment``
@@ -27,6 +28,7 @@ to choose by: at ``S > τ0`` the blurred outline of every small blossom counts a
 precision, and the refinement is what removes it.
 """
 
+from flower_seg_ros.core.metrics import Confusion, segmentation_scores
 import numpy as np
 
 #: Share of a photograph's pixels its blossoms cover in real orchards (the held-out orchard
@@ -72,24 +74,6 @@ def validation_mix(tiles, cutouts, seed=0, count=60, scale=0.5, attempts=8):
     return images, masks
 
 
-def flower_margins(model, images, scale=0.5, stride=1):
-    """Return ``d = m_F - m_B`` (float32, every ``stride``-th pixel) of each image at ``scale``.
-
-    Scored by the pipeline's own portraits and fusion
-    (:func:`~flower_seg_ros.core.training.evaluation.network_segmenter`).
-    """
-    from flower_seg_ros.core.training.evaluation import network_segmenter
-
-    was_training = model.training
-    segmenter = network_segmenter(model, scale=scale)
-    out = []
-    for image in images:
-        maps = segmenter.score(image)
-        out.append(np.ascontiguousarray((maps.m_f - maps.m_b)[::stride, ::stride]))
-    model.train(was_training)
-    return out
-
-
 def operating_points(mix_margins, mix_masks, flowerless_margins, biases, tau0=0.3):
     """Score each bias of ``biases``: a list of dicts, one per bias, in order.
 
@@ -112,13 +96,10 @@ def operating_points(mix_margins, mix_masks, flowerless_margins, biases, tau0=0.
         cut = edge - float(bias)
         tp = pos.size - np.searchsorted(pos, cut, side='right')
         fp = neg_mix.size - np.searchsorted(neg_mix, cut, side='right')
-        fn = pos.size - tp
-        precision = tp / (tp + fp) if tp + fp else 0.0
-        recall = tp / (tp + fn) if tp + fn else 0.0
-        f1 = 2 * precision * recall / (precision + recall) if precision + recall else 0.0
+        scores = segmentation_scores(Confusion(tp=int(tp), fp=int(fp), fn=int(pos.size - tp)))
         flowerless = (neg.size - np.searchsorted(neg, cut, side='right')) / max(neg.size, 1)
-        rows.append({'bias': float(bias), 'precision': float(precision),
-                     'recall': float(recall), 'f1': float(f1),
+        rows.append({'bias': float(bias), 'precision': float(scores['precision']),
+                     'recall': float(scores['recall']), 'f1': float(scores['f1']),
                      'flowerless': float(flowerless)})
     return rows
 
@@ -147,7 +128,7 @@ def pipeline_operating_points(segmenter, mix_images, mix_masks, flowerless_image
     :class:`~flower_seg_ros.core.blossom_recall.BlossomRecall` of the mix's blossoms.
     """
     from flower_seg_ros.core.blossom_recall import BlossomRecall
-    from flower_seg_ros.core.metrics import confusion, segmentation_scores
+    from flower_seg_ros.core.metrics import confusion
 
     biases = [float(b) for b in biases]
     conf = {b: [] for b in biases}
