@@ -1,6 +1,6 @@
 """Tests for flower counting on known instance layouts."""
 
-from flower_seg_ros.core.counting import count_flowers, FlowerCount
+from flower_seg_ros.core.counting import count_flowers, FlowerCount, instance_means
 import numpy as np
 import pytest
 
@@ -170,3 +170,23 @@ def test_markers_argument_checks():
         count_flowers(mask, markers=np.zeros((4, 4), bool))
     with pytest.raises(ValueError, match='^markers'):
         count_flowers(mask, markers=np.zeros((8, 8), bool), split_touching=True)
+
+
+def test_instance_means_average_the_scores_of_each_instance():
+    # Two discs of known size; the scores are 0.9 on the first, 0.2 or 0.6 (half each) on the
+    # second, and 1 on the background (which must not count).
+    mask = disc_mask((60, 80), [(20, 20, 6), (40, 60, 8)])
+    result = count_flowers(mask, min_area=10)
+    assert result.count == 2
+    scores = np.ones((60, 80), np.float32)
+    scores[result.labels == 1] = 0.9
+    second = np.flatnonzero(result.labels.ravel() == 2)
+    scores.ravel()[second[::2]] = 0.2
+    scores.ravel()[second[1::2]] = 0.6
+    expected_second = (0.2 * second[::2].size + 0.6 * second[1::2].size) / second.size
+    means = instance_means(result, scores)
+    assert means.dtype == np.float64 and means.shape == (2,)
+    np.testing.assert_allclose(means, [0.9, expected_second], rtol=1e-6)
+    assert instance_means(count_flowers(np.zeros((5, 5), bool)), np.ones((5, 5))).shape == (0,)
+    with pytest.raises(ValueError, match='values'):
+        instance_means(result, scores[:-1])

@@ -52,6 +52,36 @@ class FlowerCount:
                         dtype=np.float64).reshape(-1, 2)
 
 
+def instance_means(count, values):
+    """Return the mean of a score map over each counted flower's pixels.
+
+    Args:
+        count: :class:`FlowerCount` (its ``labels``: 0 = background, ``i + 1`` = the pixels of
+            ``instances[i]``, each label non-empty).
+        values: H×W score map of ``count.labels``' shape, e.g. the pipeline's softmax flower
+            probability ``SegmentationResult.scores.fg`` (then every mean is in [0, 1]).
+
+    Returns:
+        float64 array of ``count.count`` entries, in the order of ``count.instances``: entry
+        ``i`` = the sum of ``values`` over the pixels labelled ``i + 1`` divided by their
+        number (``instances[i].area``). Empty for no instances.
+    """
+    values = np.asarray(values)
+    labels = count.labels
+    if values.shape != labels.shape:
+        raise ValueError(f'values: expected shape {labels.shape}, got {values.shape}')
+    n = int(count.count)
+    if n == 0:
+        return np.zeros(0, dtype=np.float64)
+    flat = labels.reshape(-1)
+    where = np.flatnonzero(flat)
+    which = flat[where]
+    sums = np.bincount(which, weights=values.reshape(-1)[where].astype(np.float64),
+                       minlength=n + 1)
+    areas = np.bincount(which, minlength=n + 1)
+    return sums[1:n + 1] / areas[1:n + 1]
+
+
 def count_flowers(mask, min_area=30, split_touching=False, split_depth=2.0, max_area=None,
                   markers=None):
     """Count flowers as connected components of ``mask``.
