@@ -5,14 +5,23 @@ Topics (relative names but ``/diagnostics``, so namespaces and ``-r`` remapping 
 - subscribes ``image`` (sensor_msgs/Image), sensor-data QoS with depth 1; with the read-only
   parameter ``input_transport:=compressed`` it subscribes ``image/compressed``
   (sensor_msgs/CompressedImage, JPEG or PNG, image_transport's naming) instead;
-- publishes ``mask`` (mono8, 0/255, input size and header), ``bloom_count``
-  (std_msgs/UInt32), ``flowers`` (geometry_msgs/PoseArray, input header, one pose per counted
-  flower at its centroid in pixel coordinates: the stamped count is ``len(poses)``), and, only
-  while subscribed, ``overlay`` (rgb8) and ``uncertainty`` (32FC1, the spread of the Monte
-  Carlo votes, in [0, 0.5]);
+- publishes ``mask`` (mono8, 0/255, input size and header), ``detections``
+  (vision_msgs/Detection2DArray, input header, one Detection2D per counted flower in the
+  count's order: pixel bbox, ``class_id`` ``'flower'``, ``score`` = the mean softmax flower
+  probability over its pixels, in [0, 1]; conventions in
+  :mod:`flower_seg_ros.segmenter_messages`), ``bloom_count`` (std_msgs/UInt32, the flowers
+  in this frame: summed over frames it counts a flower once per frame that sees it; per-tree
+  counts come from the bloom mapper), ``flowers`` (geometry_msgs/PoseArray, deprecated, see
+  below), and, only while subscribed, ``overlay`` (rgb8) and ``uncertainty`` (32FC1, the
+  spread of the Monte Carlo votes, in [0, 0.5]);
 - publishes its diagnostics on the absolute ``/diagnostics`` (diagnostic_msgs/DiagnosticArray,
   one status named ``<fully qualified node name>: flower segmentation``, as diagnostic_updater
   does: :mod:`flower_seg_ros.diagnostics`).
+
+``flowers`` (input header, one pose per counted flower at its centroid, ``position`` =
+(column, row, 0) in pixels) is deprecated in favour of ``detections`` and will be removed: a
+Pose means metres in the header's frame, so RViz and tf2 place these pixel positions wrongly.
+It is still published, as before.
 
 The input subscription and the ``mask``, ``overlay`` and ``uncertainty`` publishers take the
 standard QoS override parameters, keyed by the fully qualified topic name after namespace and
@@ -30,7 +39,9 @@ only checks the message layout and parks the frame in a one-slot mailbox; the wo
 pipeline on the newest frame. A frame that replaces one still waiting in the mailbox is
 counted as dropped. Changing a refinement or counting parameter (``tau0`` and friends,
 ``refinement``, the ``crf_*`` weights) re-refines the last frame from its cached scores on the
-worker thread and republishes it with the same header.
+worker thread and republishes it (mask, detections, count, ...) with the same header: a
+consumer of ``detections`` must replace the detections it holds for that stamp, not add to them
+(the bloom mapper does).
 
 ``refinement`` selects the method (``rgr``, the paper's; ``densecrf``; ``rgr+densecrf``, the
 default; ``none`` = ``S > tau0``, see :func:`flower_seg_ros.core.refinement.refine`).
@@ -52,6 +63,7 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from flower_seg_ros import diagnostics, image_codec, segmenter_messages
+from flower_seg_ros.core.counting import instance_means
 from flower_seg_ros.core.pipeline import FlowerSegmenter
 from flower_seg_ros.node_process import run_node
 from flower_seg_ros.segmenter_parameters import (CONFIG_FIELDS, DESCRIPTORS, make_config,
@@ -65,6 +77,7 @@ from rclpy.qos import (HistoryPolicy, qos_profile_sensor_data, QoSProfile, Relia
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import CompressedImage, Image
 from std_msgs.msg import UInt32
+from vision_msgs.msg import Detection2DArray
 
 
 NODE_NAME = 'segmenter'
@@ -129,6 +142,7 @@ class SegmenterNode(Node):
                                                qos_overriding_options=overridable())
         self._count_pub = self.create_publisher(UInt32, 'bloom_count', 10)
         self._flowers_pub = self.create_publisher(PoseArray, 'flowers', 10)
+        self._detections_pub = self.create_publisher(Detection2DArray, 'detections', 10)
         self._overlay_pub = self.create_publisher(Image, 'overlay', out_qos,
                                                   qos_overriding_options=overridable())
         self._uncertainty_pub = self.create_publisher(Image, 'uncertainty', out_qos,
@@ -321,6 +335,8 @@ class SegmenterNode(Node):
         mask_published = time.monotonic()
         self._count_pub.publish(UInt32(data=int(result.count.count)))
         self._flowers_pub.publish(segmenter_messages.flowers_msg(header, result.count.instances))
+        self._detections_pub.publish(segmenter_messages.detections_msg(
+            header, result.count.instances, instance_means(result.count, result.scores.fg)))
         if self._overlay_pub.get_subscription_count() > 0:
             self._overlay_pub.publish(segmenter_messages.overlay_msg(header, image, result.mask))
             with self._lock:

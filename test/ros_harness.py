@@ -231,17 +231,20 @@ class Outputs:
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import Image
         from std_msgs.msg import UInt32
+        from vision_msgs.msg import Detection2DArray
         node = client.node
         reliable = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
         self.node_name = node_name
         self.masks, self.counts, self.flowers, self.diagnostics = [], [], [], []
-        self.overlays, self.uncertainty = [], []
+        self.overlays, self.uncertainty, self.detections = [], [], []
         self.subs = [
             node.create_subscription(Image, prefix + 'mask', self.masks.append, reliable),
             node.create_subscription(UInt32, prefix + 'bloom_count', self.counts.append,
                                      reliable),
             node.create_subscription(PoseArray, prefix + 'flowers', self.flowers.append,
                                      reliable),
+            node.create_subscription(Detection2DArray, prefix + 'detections',
+                                     self.detections.append, reliable),
             # /diagnostics is absolute and shared: only the statuses of node_name count.
             node.create_subscription(DiagnosticArray, diagnostics.TOPIC,
                                      self._on_diagnostics, reliable),
@@ -262,7 +265,7 @@ class Outputs:
 
     def clear(self):
         for collected in (self.masks, self.counts, self.flowers, self.diagnostics,
-                          self.overlays, self.uncertainty):
+                          self.overlays, self.uncertainty, self.detections):
             collected.clear()
 
 

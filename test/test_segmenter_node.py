@@ -82,14 +82,22 @@ class _Ros:
         return self.outputs.last_diagnostics()
 
     def flowers_for(self, stamp, timeout=10.0):
-        def find():
-            matches = [m for m in self.outputs.flowers if rh.stamp_ns(m.header) == stamp]
-            return matches[-1] if matches else None
-        self.client.spin_until(lambda: find() is not None, timeout)
-        return find()
+        return _last_for(self.client, self.outputs.flowers, stamp, timeout)
+
+    def detections_for(self, stamp, timeout=10.0):
+        return _last_for(self.client, self.outputs.detections, stamp, timeout)
 
     def alive(self):
         assert self.process.poll() is None, 'segmenter process died'
+
+
+def _last_for(client, messages, stamp, timeout, after=0):
+    """Wait for a message with ``stamp`` among ``messages[after:]``; return the last or None."""
+    def find():
+        matches = [m for m in messages[after:] if rh.stamp_ns(m.header) == stamp]
+        return matches[-1] if matches else None
+    client.spin_until(lambda: find() is not None, timeout)
+    return find()
 
 
 def _int(diag, key):
@@ -121,8 +129,110 @@ def test_image_in_mask_and_count_out_with_input_header(ros):
     for pose in flowers.poses:   # centroids in pixel coordinates, inside the mask
         col, row = int(round(pose.position.x)), int(round(pose.position.y))
         assert 0 <= row < 240 and 0 <= col < 320
+    # The detections: same header, one per counted flower, in the same order; each pixel
+    # bbox holds its flower's centroid.
+    detections = ros.detections_for(stamp)
+    assert detections is not None and detections.header == sent.header
+    assert len(detections.detections) == len(flowers.poses)
+    for detection, pose in zip(detections.detections, flowers.poses):
+        box = detection.bbox
+        assert detection.header == sent.header and detection.id == ''
+        assert abs(pose.position.x - box.center.position.x) <= box.size_x / 2
+        assert abs(pose.position.y - box.center.position.y) <= box.size_y / 2
+        assert [r.hypothesis.class_id for r in detection.results] == ['flower']
+        assert 0.0 <= detection.results[0].hypothesis.score <= 1.0
     diag = ros.wait_diag(lambda d: d.get('last_stamp') == _fmt(stamp))
     assert float(diag['last_latency_s']) >= float(diag['last_processing_s']) > 0.0
+
+
+# Two discs (row, col, radius) for the in-process node: a white one its scorer is sure of
+# (flower probability 0.95) and a grey one it is less sure of (0.73).
+DISCS = {255: (30, 40, 10), 205: (80, 110, 7)}
+
+
+def disc_scorer(portraits):
+    """Score bright pixels as flowers: raw m_F - m_B = (min channel - 180) / 25, else -4."""
+    level = portraits.min(axis=3).astype(np.float32)
+    m_f = np.where(level > 180, (level - 180) / 25.0, -4.0)
+    return np.stack([np.zeros_like(m_f), m_f], axis=1)
+
+
+def disc_frame():
+    image = np.full((120, 160, 3), (60, 110, 45), np.uint8)
+    rows, cols = np.ogrid[:120, :160]
+    for level, (r, c, rad) in DISCS.items():
+        image[(rows - r) ** 2 + (cols - c) ** 2 <= rad ** 2] = level
+    return image
+
+
+@pytest.fixture(scope='module')
+def fake(ros):
+    """Run a segmenter in this process (namespace /fake): :func:`disc_scorer`, no refinement."""
+    from flower_seg_ros.segmenter_node import SegmenterNode
+    from rclpy.parameter import Parameter
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import Image
+    client = ros.client
+    node = SegmenterNode(scorer=disc_scorer, context=client.context, namespace='fake',
+                         parameter_overrides=[
+                             Parameter('scale', value=1.0), Parameter('refinement', value='none'),
+                             Parameter('qos_overrides./fake/image.subscription.reliability',
+                                       value='reliable')])
+    client.executor.add_node(node)
+    publisher = client.node.create_publisher(
+        Image, 'fake/image', QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+    outputs = rh.Outputs(client, prefix='fake/', node_name='/fake/segmenter')
+    try:
+        assert client.spin_until(
+            lambda: publisher.get_subscription_count() > 0
+            and outputs.subs[3].get_publisher_count() > 0, 20.0), 'fake node not matched'
+        yield _Ros(None, client, publisher, outputs)
+    finally:
+        node.stop()
+        client.executor.remove_node(node)
+        node.destroy_node()
+
+
+def test_detections_are_the_drawn_discs_with_header_and_scores(fake):
+    sent = fake.publish(disc_frame(), frame_id='orchard_cam')
+    detections = fake.detections_for(rh.stamp_ns(sent.header), timeout=30.0)
+    assert detections is not None, 'no detections'
+    assert detections.header == sent.header
+    assert len(detections.detections) == 2
+    found = {}
+    for detection in detections.detections:
+        assert detection.header == sent.header and detection.id == ''
+        box = detection.bbox
+        (hypothesis,) = detection.results
+        assert hypothesis.hypothesis.class_id == 'flower'
+        found[(box.center.position.y, box.center.position.x, box.size_y, box.size_x,
+               box.center.theta)] = hypothesis.hypothesis.score
+    # A disc of radius rad at (r, c) spans rows r - rad .. r + rad: centre (c, r) exactly
+    # (pixel centres), size 2 rad + 1; its score is the mean flower probability.
+    white, grey = ((r, c, 2 * rad + 1, 2 * rad + 1, 0.0) for r, c, rad in DISCS.values())
+    assert set(found) == {white, grey}
+    assert found[white] == pytest.approx(1 / (1 + np.exp(-3.0)), abs=1e-3)
+    assert found[grey] == pytest.approx(1 / (1 + np.exp(-1.0)), abs=1e-3)
+    assert 0.0 <= found[grey] < found[white] <= 1.0
+
+
+def test_detections_republished_with_the_same_header_after_tau0(fake):
+    assert fake.client.set_parameter('/fake/segmenter', 'tau0', 0.3).successful
+    sent = fake.publish(disc_frame())
+    stamp = rh.stamp_ns(sent.header)
+    first = fake.detections_for(stamp, timeout=30.0)
+    assert first is not None and len(first.detections) == 2
+    index = len(fake.outputs.detections)
+    try:
+        # Above the grey disc's 0.73: the frame comes again, same header, one flower left.
+        assert fake.client.set_parameter('/fake/segmenter', 'tau0', 0.75).successful
+        again = _last_for(fake.client, fake.outputs.detections, stamp, 15.0, after=index)
+        assert again is not None, 'detections not republished'
+        assert again.header == sent.header
+        assert [d.header for d in again.detections] == [sent.header]
+        assert again.detections[0].bbox.size_x == 2 * DISCS[255][2] + 1
+    finally:
+        fake.client.set_parameter('/fake/segmenter', 'tau0', 0.3)
 
 
 @pytest.mark.timing
