@@ -29,6 +29,7 @@ setup(
             # node_process: SIGINT handled before the node modules' imports
             'segmenter = flower_seg_ros.node_process:segmenter',
             'image_player = flower_seg_ros.node_process:image_player',
+            'bloom_mapper = flower_seg_ros.node_process:bloom_mapper',
         ],
     },
 )

@@ -21,6 +21,8 @@ SUBCOMMANDS = {
     'bench-stream': 'bench_stream',
     'bench-bags': 'bench_bags',
     'synth': 'synth',
+    'simulate-row': 'simulate_row',
+    'map': 'map',
     'annotate': 'annotate',
     'bench-annotate': 'bench_annotate',
 }

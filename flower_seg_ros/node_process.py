@@ -151,6 +151,11 @@ def segmenter():
     return _run('flower_seg_ros.segmenter_node')
 
 
+def bloom_mapper():
+    """Console script ``bloom_mapper`` (``ros2 run flower_seg_ros bloom_mapper``)."""
+    return _run('flower_seg_ros.bloom_mapper_node')
+
+
 def image_player():
     """Console script ``image_player`` (``ros2 run flower_seg_ros image_player``)."""
     return _run('flower_seg_ros.image_player')

@@ -35,15 +35,30 @@ def add_arguments(parser):
                              'bags (folders with metadata.yaml, or .db3 / .mcap files)')
     parser.add_argument('-o', '--output', required=True, metavar='OUT',
                         help='output folder (created if needed)')
+    add_pipeline_arguments(parser, auto_scale=True)
+    _add_output_arguments(parser)
+
+
+def add_pipeline_arguments(parser, auto_scale=False):
+    """Add the pipeline's options (model, scale, tau0, refinement, counting, device...).
+
+    :func:`build_config` makes the ``PipelineConfig`` of them; ``flower-seg map`` takes them
+    too. ``auto_scale`` offers ``--scale auto`` (image files).
+    """
     add_model_option(parser)
     parser.add_argument('--tau0', type=float, default=None,
                         help='RGR vote threshold tau0 in (0, 1) (default 0.3, as in the paper); '
                              'tau_F = 1.25 tau0')
-    add_scale_option(parser, auto=True, text=(
-        'image-to-network scale factor, or auto (the default for image files: chosen so '
-        'that the blossoms a first pass finds on a few of the images are about 40 network '
-        f'px across; bags: {DEFAULT_SCALE:g}, the node default). 0.5 suits 2704x1520 '
-        'vehicle frames, 0.75 phone photos, 0.25 5184x3456 photographs'))
+    if auto_scale:
+        add_scale_option(parser, auto=True, text=(
+            'image-to-network scale factor, or auto (the default for image files: chosen so '
+            'that the blossoms a first pass finds on a few of the images are about 40 network '
+            f'px across; bags: {DEFAULT_SCALE:g}, the node default). 0.5 suits 2704x1520 '
+            'vehicle frames, 0.75 phone photos, 0.25 5184x3456 photographs'))
+    else:
+        add_scale_option(parser, text=(
+            f'image-to-network scale factor (default {DEFAULT_SCALE:g}, the node default); '
+            'choose it so that blossoms are about 40 network px across'))
     parser.add_argument('--portrait-size', type=int, default=None,
                         help='portrait side r in network pixels (default 321)')
     parser.add_argument('--overlap', type=float, default=None,
@@ -60,6 +75,9 @@ def add_arguments(parser):
     parser.add_argument('--device', default='cpu', help="torch device, e.g. 'cpu' or 'cuda'")
     parser.add_argument('--batch-size', type=int, default=None,
                         help='portraits per network batch (default 8)')
+
+
+def _add_output_arguments(parser):
     parser.add_argument('--overlay', action='store_true',
                         help='also write <stem>_overlay.jpg (tinted flowers + centroids)')
     parser.add_argument('--recursive', action='store_true',

@@ -40,7 +40,8 @@ class Scene:
     image: np.ndarray           # uint8 H×W×3 RGB
     labels: np.ndarray          # uint8 H×W, index into SCENE_CLASSES
     flower_mask: np.ndarray     # bool H×W, visible open flowers and buds
-    meta: dict = field(default_factory=dict)   # species, seed, jpeg_quality, object counts
+    # species, seed, jpeg_quality, object counts; 'blossoms': (n, 3) column, row, radius (px)
+    meta: dict = field(default_factory=dict)
 
 
 def render_scene(species, seed, shape=None, layout_mask=None, jpeg=True):
@@ -85,9 +86,17 @@ def render_scene(species, seed, shape=None, layout_mask=None, jpeg=True):
     if jpeg:
         image = jpeg_round_trip(image, desc['jpeg'], s)
     flower_mask = np.isin(labels, FLOWER_MASK_CLASSES)
+    flowers, buds = desc['flowers'], desc['buds']
+    # Each open flower and bud as (column, row, radius) in output pixels, flowers first; a
+    # bud's radius is its longer half-axis.
+    blossoms = np.concatenate([
+        np.stack([flowers['cx'] * sx, flowers['cy'] * sy, flowers['r'] * s], 1),
+        np.stack([buds['cx'] * sx, buds['cy'] * sy,
+                  buds['r'] * np.maximum(buds['elong'], 1.0) * s], 1)]).reshape(-1, 3)
     meta = {'species': species, 'seed': seed, 'jpeg_quality': desc['jpeg'],
             'jpeg_params': jpeg_params(desc['jpeg'], s), 'scale': s,
             'jpeg_applied': bool(jpeg), 'n_flowers': int(len(desc['flowers']['cx'])),
             'n_buds': int(len(desc['buds']['cx'])), 'n_leaves': int(len(desc['leaves']['cx'])),
-            'layout': 'mask' if layout_mask is not None else 'procedural'}
+            'layout': 'mask' if layout_mask is not None else 'procedural',
+            'blossoms': blossoms}
     return Scene(image=image, labels=labels, flower_mask=flower_mask, meta=meta)

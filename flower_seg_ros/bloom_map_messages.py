@@ -1,0 +1,117 @@
+"""The ``bloom_mapper`` node's messages <-> the ROS-free bloom map (no rclpy node here).
+
+In: ``vision_msgs/Detection2DArray`` (the segmenter's ``detections``) and its
+``sensor_msgs/CameraInfo`` make camera-frame rays (:func:`detection_rays`: each detection's
+bounding-box centre, undistorted and rectified by ``image_geometry.PinholeCameraModel``);
+``geometry_msgs/TransformStamped`` makes a :class:`~flower_seg_ros.core.bloom_map.geometry.
+Transform`. Out: the per-tree counts as a ``visualization_msgs/MarkerArray``
+(:func:`tree_markers`), the landmarks as one ``POINTS`` marker, and the bloom density as a
+``nav_msgs/OccupancyGrid`` (:func:`density_grid_msg`). ``flower-seg map`` uses the same
+functions on the messages of a bag.
+"""
+
+from flower_seg_ros.core.bloom_map.geometry import Transform
+from geometry_msgs.msg import Point
+from image_geometry import PinholeCameraModel
+from nav_msgs.msg import OccupancyGrid
+import numpy as np
+from std_msgs.msg import ColorRGBA
+from visualization_msgs.msg import Marker, MarkerArray
+
+#: Marker namespaces of :func:`tree_markers`.
+TREE_NAMESPACE, LABEL_NAMESPACE, LANDMARK_NAMESPACE = 'trees', 'tree_counts', 'flowers'
+
+
+def frame_key(header):
+    """Return the key a frame is known by: ``(sec, nanosec, frame_id)`` of its header."""
+    return (int(header.stamp.sec), int(header.stamp.nanosec), str(header.frame_id))
+
+
+def camera_model(info):
+    """Return the ``PinholeCameraModel`` of a ``CameraInfo``; ValueError if it has no focal."""
+    k = list(info.k)
+    if len(k) != 9 or not (k[0] > 0 and k[4] > 0) or info.width == 0 or info.height == 0:
+        raise ValueError('camera_info: no intrinsics (K[0] and K[4] must be > 0, width and '
+                         'height set)')
+    if len(list(info.p)) != 12 or not list(info.p)[0] > 0:
+        raise ValueError('camera_info: no projection matrix P (P[0] must be > 0)')
+    model = PinholeCameraModel()
+    model.fromCameraInfo(info)
+    return model
+
+
+def detection_rays(model, detections):
+    """Return the (n, 3) optical-frame rays of a ``Detection2DArray``'s bounding-box centres."""
+    rays = np.zeros((len(detections.detections), 3))
+    for i, detection in enumerate(detections.detections):
+        centre = detection.bbox.center.position
+        rectified = model.rectifyPoint((centre.x, centre.y))
+        rays[i] = model.projectPixelTo3dRay(rectified)
+    return rays
+
+
+def transform_of(stamped):
+    """Return the :class:`Transform` of a ``geometry_msgs/TransformStamped``."""
+    t, q = stamped.transform.translation, stamped.transform.rotation
+    return Transform.from_quaternion((t.x, t.y, t.z), (q.x, q.y, q.z, q.w))
+
+
+def tree_markers(frame_id, stamp, trees, counts, landmarks=None, height=3.2):
+    """Return a ``MarkerArray``: a trunk cylinder and a count label per tree, the flowers.
+
+    Each tree gets a ``CYLINDER`` (namespace ``trees``) at its trunk and a
+    ``TEXT_VIEW_FACING`` label ``"<tree_id>: <flowers>"`` above it (``tree_counts``); marker ids
+    are the trees' order. ``landmarks`` ((n, 3) map positions) adds one ``POINTS`` marker
+    (``flowers``). Every marker replaces the one of the same namespace and id.
+    """
+    array = MarkerArray()
+    top = max(1, int(max(counts))) if len(counts) else 1
+    for index, (tree, count) in enumerate(zip(trees, counts)):
+        shade = float(count) / top
+        trunk = _marker(frame_id, stamp, TREE_NAMESPACE, index, Marker.CYLINDER)
+        trunk.pose.position.x, trunk.pose.position.y = tree.x, tree.y
+        trunk.pose.position.z = height / 2
+        trunk.scale.x = trunk.scale.y = 0.08 + 0.3 * shade
+        trunk.scale.z = height
+        trunk.color = ColorRGBA(r=1.0, g=1.0 - 0.6 * shade, b=1.0 - shade, a=0.6)
+        label = _marker(frame_id, stamp, LABEL_NAMESPACE, index, Marker.TEXT_VIEW_FACING)
+        label.pose.position.x, label.pose.position.y = tree.x, tree.y
+        label.pose.position.z = height + 0.3
+        label.scale.z = 0.25
+        label.color = ColorRGBA(r=1.0, g=1.0, b=1.0, a=1.0)
+        label.text = f'{tree.tree_id}: {int(count)}'
+        array.markers.extend([trunk, label])
+    if landmarks is not None:
+        points = _marker(frame_id, stamp, LANDMARK_NAMESPACE, 0, Marker.POINTS)
+        points.scale.x = points.scale.y = 0.03
+        points.color = ColorRGBA(r=1.0, g=0.9, b=0.95, a=1.0)
+        points.points = [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in landmarks]
+        array.markers.append(points)
+    return array
+
+
+def _marker(frame_id, stamp, namespace, index, kind):
+    marker = Marker()
+    marker.header.frame_id = frame_id
+    marker.header.stamp = stamp
+    marker.ns, marker.id, marker.type, marker.action = namespace, index, kind, Marker.ADD
+    marker.pose.orientation.w = 1.0
+    return marker
+
+
+def density_grid_msg(grid, frame_id, stamp):
+    """Return the ``OccupancyGrid`` of a density grid (:class:`~.mapper.DensityGrid`).
+
+    Cell value = 100 × flowers in the cell / flowers in the fullest cell.
+    """
+    msg = OccupancyGrid()
+    msg.header.frame_id = frame_id
+    msg.header.stamp = stamp
+    msg.info.map_load_time = stamp
+    msg.info.resolution = float(grid.resolution)
+    msg.info.height, msg.info.width = (int(n) for n in grid.counts.shape)
+    msg.info.origin.position.x, msg.info.origin.position.y = grid.origin
+    msg.info.origin.orientation.w = 1.0
+    top = max(1, int(grid.counts.max())) if grid.counts.size else 1
+    msg.data = np.round(100.0 * grid.counts / top).astype(np.int8).ravel().tolist()
+    return msg

@@ -1,0 +1,341 @@
+"""The ``bloom_mapper`` node: the segmenter's detections along a row -> flowers per tree.
+
+A thin ROS 2 layer over :class:`~flower_seg_ros.core.bloom_map.mapper.BloomMapper`.
+
+Topics (relative names but ``/diagnostics``, ``/tf`` and ``/tf_static``):
+
+- subscribes ``detections`` (vision_msgs/Detection2DArray, the segmenter's) and
+  ``camera_info`` (sensor_msgs/CameraInfo, beside the image as cameras publish it: remap both
+  with the camera's namespace). A frame's camera info is the one with the same stamp, else
+  the latest (intrinsics rarely change); without any, frames are not mapped and the
+  diagnostics say so;
+- looks up ``map_frame <- detections' frame_id`` at each frame's stamp with tf2, waiting up to
+  ``tf_timeout`` seconds for the transform; a frame still without one is skipped and counted;
+- publishes ``tree_counts`` (visualization_msgs/MarkerArray: a trunk cylinder and a label
+  ``"<tree_id>: <flowers>"`` per tree, the flower landmarks as points), ``bloom_density``
+  (nav_msgs/OccupancyGrid in ``map_frame``, 100 = the fullest cell; reliable, transient local,
+  so a late RViz gets the last one) once a second while the map changes, and its diagnostics
+  on ``/diagnostics`` (diagnostic_updater, status ``<node>: bloom map``).
+
+Every flower is counted once: detections are projected onto the canopy (the vertical planes
+through the rows of ``trees_file``, else a plane ``row_offset`` metres in front of the camera)
+and matched to the landmarks in 3-D (``gate`` metres). A frame is known by its header: one
+that comes again (the segmenter republishes its last frame with the same header after a
+parameter change) replaces its earlier detections. Frames may arrive out of order or not at
+all (dropped): nothing assumes a rate.
+
+Trees come from ``trees_file`` (CSV or GeoJSON, :mod:`flower_seg_ros.core.bloom_map.trees`) or,
+without one, from a row line: ``tree_count`` trees ``tree_spacing`` apart from
+(``row_start_x``, ``row_start_y``) along ``row_heading`` (radians). The service ``~/save``
+(std_srvs/Trigger) writes ``output_file`` (CSV, and GeoJSON beside it) and ``state_file``; both
+are also written at shutdown, and ``state_file`` every ``state_period`` seconds. A mapper that
+starts with an existing ``state_file`` goes on from it (a restart loses nothing saved).
+"""
+
+import collections
+import os
+import sys
+import threading
+import time
+
+from flower_seg_ros import bloom_map_messages as messages
+from flower_seg_ros.core.bloom_map import mapper as core
+from flower_seg_ros.core.bloom_map.trees import read_trees, trees_along_row, write_trees
+from flower_seg_ros.node_process import run_node
+from nav_msgs.msg import OccupancyGrid
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.duration import Duration
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.time import Time
+from sensor_msgs.msg import CameraInfo
+from std_srvs.srv import Trigger
+import tf2_ros
+from vision_msgs.msg import Detection2DArray
+from visualization_msgs.msg import MarkerArray
+
+NODE_NAME = 'bloom_mapper'
+TASK = 'bloom map'
+
+#: name -> (default, description). The numbers' defaults are the core's.
+PARAMETERS = {
+    'map_frame': ('map', 'frame the flowers and trees are mapped in'),
+    'trees_file': ('', 'CSV or GeoJSON of the trunks (tree_id, row_id, x, y in map_frame)'),
+    'row_id': ('1', 'row id of the trees of the row line (no trees_file)'),
+    'row_start_x': (0.0, 'first trunk of the row line, x (m, map_frame)'),
+    'row_start_y': (0.0, 'first trunk of the row line, y (m, map_frame)'),
+    'row_heading': (0.0, 'direction of the row line, radians from the map x axis'),
+    'tree_spacing': (1.5, 'metres between the trunks of the row line'),
+    'tree_count': (0, 'trees on the row line; 0 = no trees (landmarks only)'),
+    'row_offset': (core.DEFAULT_ROW_OFFSET,
+                   'canopy distance in front of the camera (m) when no trees give the rows'),
+    'gate': (core.DEFAULT_GATE, 'a detection this close (m) to a landmark is that flower'),
+    'min_observations': (core.DEFAULT_MIN_OBSERVATIONS,
+                         'frames that must see a flower before it counts'),
+    'max_tree_distance': (core.DEFAULT_MAX_TREE_DISTANCE,
+                          'a flower farther (m) from every trunk is on no tree'),
+    'grid_resolution': (core.DEFAULT_GRID_RESOLUTION, 'bloom_density cell size (m)'),
+    'tf_timeout': (0.5, "seconds to wait for a frame's transform before skipping it"),
+    'output_file': ('', 'per-tree counts written by ~/save and at shutdown (.csv; .geojson '
+                        'beside it)'),
+    'state_file': ('', "the map's observations: reloaded at start, saved periodically"),
+    'state_period': (10.0, 'seconds between state_file saves'),
+}
+
+
+class BloomMapperNode(Node):
+    """ROS 2 node wrapping :class:`~flower_seg_ros.core.bloom_map.mapper.BloomMapper`."""
+
+    def __init__(self, **kwargs):
+        super().__init__(NODE_NAME, **kwargs)
+        for name, (default, description) in PARAMETERS.items():
+            self.declare_parameter(name, default,
+                                   ParameterDescriptor(description=description,
+                                                       read_only=True))
+        p = {name: self.get_parameter(name).value for name in PARAMETERS}
+        self._p = p
+        if p['trees_file']:
+            self._trees = read_trees(p['trees_file'])
+        elif p['tree_count'] > 0:
+            self._trees = trees_along_row((p['row_start_x'], p['row_start_y']),
+                                          p['row_heading'], p['tree_spacing'],
+                                          p['tree_count'], row_id=p['row_id'])
+        else:
+            self._trees = []
+        self._mapper = core.BloomMapper(self._trees, row_offset=p['row_offset'], gate=p['gate'],
+                                        min_observations=p['min_observations'],
+                                        max_tree_distance=p['max_tree_distance'])
+        if p['state_file'] and os.path.exists(p['state_file']):
+            self._mapper.load(p['state_file'])
+            self.get_logger().info(f'map reloaded from {p["state_file"]}: '
+                                   f'{self._mapper.landmarks.frames} frames, '
+                                   f'{len(self._mapper.landmarks)} flowers')
+
+        self._lock = threading.Lock()
+        self._wakeup = threading.Condition(self._lock)
+        self._queue = collections.deque()
+        self._infos = collections.OrderedDict()   # stamp -> CameraInfo, the last few
+        self._stats = collections.Counter()
+        self._changed = True
+        self._stop = False
+
+        self._tf_buffer = tf2_ros.Buffer(cache_time=Duration(seconds=120))
+        self._tf_listener = tf2_ros.TransformListener(self._tf_buffer, self)
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self._markers_pub = self.create_publisher(MarkerArray, 'tree_counts', latched)
+        self._grid_pub = self.create_publisher(OccupancyGrid, 'bloom_density', latched)
+        self.create_subscription(CameraInfo, 'camera_info', self._on_camera_info, 10)
+        self._detections_sub = self.create_subscription(Detection2DArray, 'detections',
+                                                        self._on_detections, 50)
+        self.create_service(Trigger, '~/save', self._on_save)
+        self.create_timer(1.0, self._publish_map)
+        if p['state_file']:
+            self.create_timer(max(0.5, float(p['state_period'])), self._save_state)
+
+        import diagnostic_updater
+        self._updater = diagnostic_updater.Updater(self)
+        self._updater.setHardwareID('none')
+        self._updater.add(TASK, self._diagnose)
+
+        self._worker = threading.Thread(target=self._run_worker, name='bloom-mapper-worker',
+                                        daemon=True)
+        self._worker.start()
+        canopy = ('the planes through the rows' if self._trees
+                  else f'a plane {p["row_offset"]} m ahead')
+        self.get_logger().info(f'ready: {len(self._trees)} trees, canopy on {canopy}, '
+                               f'mapping in {p["map_frame"]}')
+
+    # ----------------------------------------------------------------- input
+    def _on_camera_info(self, msg):
+        with self._lock:
+            self._infos[(msg.header.stamp.sec, msg.header.stamp.nanosec)] = msg
+            while len(self._infos) > 50:
+                self._infos.popitem(last=False)
+
+    def _on_detections(self, msg):
+        with self._lock:
+            self._stats['received'] += 1
+            self._queue.append(msg)
+            self._wakeup.notify()
+
+    def _camera_info_for(self, stamp):
+        with self._lock:
+            if not self._infos:
+                return None
+            latest = next(reversed(self._infos.values()))
+            return self._infos.get((stamp.sec, stamp.nanosec), latest)
+
+    # ----------------------------------------------------------------- worker
+    def _run_worker(self):
+        while True:
+            with self._lock:
+                while not (self._stop or self._queue):
+                    self._wakeup.wait()
+                if self._stop:
+                    return
+                msg = self._queue.popleft()
+            try:
+                self._map_frame(msg)
+            except Exception as error:  # noqa: B902 - a bad frame never stops the mapper
+                with self._lock:
+                    self._stats['errors'] += 1
+                self.get_logger().error(f'mapping a frame failed: {error!r}',
+                                        throttle_duration_sec=5.0)
+
+    def _map_frame(self, msg):
+        info = self._camera_info_for(msg.header.stamp)
+        if info is None:
+            with self._lock:
+                self._stats['skipped_no_camera_info'] += 1
+            return
+        try:
+            model = messages.camera_model(info)
+        except ValueError as error:
+            with self._lock:
+                self._stats['skipped_bad_camera_info'] += 1
+                self._bad_info = str(error)
+            return
+        try:
+            stamped = self._tf_buffer.lookup_transform(
+                self._p['map_frame'], msg.header.frame_id, Time.from_msg(msg.header.stamp),
+                timeout=Duration(seconds=float(self._p['tf_timeout'])))
+        except (tf2_ros.LookupException, tf2_ros.ConnectivityException,
+                tf2_ros.ExtrapolationException, tf2_ros.InvalidArgumentException) as error:
+            with self._lock:
+                self._stats['skipped_no_transform'] += 1
+                self._last_tf_error = str(error).splitlines()[0] if str(error) else repr(error)
+            return
+        rays = messages.detection_rays(model, msg)
+        with self._lock:
+            update = self._mapper.add_frame(messages.frame_key(msg.header),
+                                            messages.transform_of(stamped), rays)
+            self._stats['mapped'] += 1
+            self._stats['replaced'] += int(update.replaced)
+            self._stats['detections'] += update.observations
+            self._changed = True
+
+    # ----------------------------------------------------------------- output
+    def tree_counts(self):
+        """Return ``(trees, counts per tree, flowers on no tree)`` (thread-safe)."""
+        with self._lock:
+            counts, unassigned = self._mapper.tree_counts()
+        return self._trees, counts, unassigned
+
+    def _publish_map(self):
+        with self._lock:
+            if not self._changed:
+                return
+            self._changed = False
+            counts, _ = self._mapper.tree_counts()
+            positions, _ = self._mapper.landmark_positions()
+            grid = self._mapper.density_grid(float(self._p['grid_resolution']))
+        stamp = self.get_clock().now().to_msg()
+        frame = self._p['map_frame']
+        self._markers_pub.publish(messages.tree_markers(frame, stamp, self._trees, counts,
+                                                        landmarks=positions))
+        self._grid_pub.publish(messages.density_grid_msg(grid, frame, stamp))
+
+    def save(self):
+        """Write ``output_file`` (+ GeoJSON) and ``state_file``; return what was written."""
+        written = []
+        trees, counts, _ = self.tree_counts()
+        output = self._p['output_file']
+        if output:
+            base, _ = os.path.splitext(output)
+            write_trees(output, trees, counts)
+            write_trees(base + '.geojson', trees, counts)
+            written += [output, base + '.geojson']
+        if self._save_state():
+            written.append(self._p['state_file'])
+        return written
+
+    def _save_state(self):
+        if not self._p['state_file']:
+            return False
+        with self._lock:
+            self._mapper.save(self._p['state_file'])
+        return True
+
+    def _on_save(self, request, response):
+        try:
+            written = self.save()
+        except OSError as error:
+            response.success, response.message = False, f'cannot write: {error}'
+            return response
+        response.success = bool(written)
+        response.message = ('wrote ' + ', '.join(written) if written
+                            else 'nothing to write: set output_file and/or state_file')
+        return response
+
+    def _diagnose(self, status):
+        values = self.diagnostics_values()
+        for key, value in values.items():
+            status.add(key, f'{value:.6g}' if isinstance(value, float) else str(value))
+        if values['errors']:
+            status.summary(2, 'mapping errors')
+        elif values['frames_received'] and not values['frames_mapped'] \
+                and values['skipped_no_camera_info']:
+            status.summary(1, 'no camera_info: detections are not mapped')
+        elif values['skipped_bad_camera_info']:
+            status.summary(1, 'camera_info without intrinsics')
+        elif values['skipped_no_transform']:
+            status.summary(1, 'frames skipped: no transform to ' + self._p['map_frame'])
+        else:
+            status.summary(0, 'ok')
+        return status
+
+    def diagnostics_values(self):
+        """Return the mapper's counters as a name -> value dict."""
+        with self._lock:
+            counts, unassigned = self._mapper.tree_counts()
+            values = {
+                'frames_received': self._stats['received'],
+                'frames_mapped': self._stats['mapped'],
+                'frames_replaced': self._stats['replaced'],
+                'skipped_no_camera_info': self._stats['skipped_no_camera_info'],
+                'skipped_bad_camera_info': self._stats['skipped_bad_camera_info'],
+                'skipped_no_transform': self._stats['skipped_no_transform'],
+                'errors': self._stats['errors'],
+                'detections': self._stats['detections'],
+                'flowers': len(self._mapper.landmarks),
+                'flowers_on_trees': int(counts.sum()),
+                'flowers_on_no_tree': unassigned,
+                'trees': len(self._trees),
+                'queue': len(self._queue),
+            }
+            if getattr(self, '_last_tf_error', None):
+                values['last_transform_error'] = self._last_tf_error
+        return values
+
+    # ----------------------------------------------------------------- shutdown
+    def stop(self, timeout=2.0):
+        """Finish the queued frames (up to ``timeout`` s), stop the worker and save."""
+        with self._lock:
+            self._stop = not self._queue
+            self._wakeup.notify_all()
+        deadline = time.monotonic() + timeout
+        while self._queue and time.monotonic() < deadline:
+            time.sleep(0.02)
+        with self._lock:
+            self._stop = True
+            self._wakeup.notify_all()
+        self._worker.join(timeout)
+        try:
+            self.save()
+        except OSError as error:
+            print(f'[bloom_mapper] cannot save at shutdown: {error}', file=sys.stderr)
+
+
+def _stop(node):
+    node.stop()
+
+
+def main(args=None, interrupts=None):
+    """Entry point of ``ros2 run flower_seg_ros bloom_mapper``."""
+    return run_node(NODE_NAME, BloomMapperNode, args=args, interrupts=interrupts,
+                    before_destroy=_stop)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,148 @@
+"""Rigid transforms and the canopy surfaces that detection rays are projected onto.
+
+A detection is a ray from the camera's optical centre (the camera's optical frame: z forward,
+x right, y down). Without a depth image the flower is taken to lie on the canopy, a vertical
+plane: either the plane through a row's trunks (:class:`RowPlanes`, from the trees file) or a
+plane at a fixed offset in front of the camera (:class:`OffsetPlane`, the camera's range to the
+canopy). Positions are metres in the map frame.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Transform:
+    """A rigid transform ``p_target = rotation @ p_source + translation``."""
+
+    rotation: np.ndarray     # 3×3
+    translation: np.ndarray  # (3,)
+
+    @classmethod
+    def from_quaternion(cls, translation, quaternion):
+        """Return the transform of a translation (x, y, z) and a quaternion (x, y, z, w)."""
+        x, y, z, w = (float(v) for v in quaternion)
+        norm = np.sqrt(x * x + y * y + z * z + w * w)
+        if not np.isfinite(norm) or norm < 1e-9:
+            raise ValueError(f'quaternion: not a rotation: {tuple(quaternion)!r}')
+        x, y, z, w = x / norm, y / norm, z / norm, w / norm
+        rotation = np.array([
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+        return cls(rotation, np.asarray(translation, dtype=np.float64).reshape(3))
+
+    def quaternion(self):
+        """Return the rotation as the unit quaternion x, y, z, w (w >= 0)."""
+        m = self.rotation
+        d = np.diag(m)
+        w = np.sqrt(max(0.0, 1.0 + d.sum())) / 2
+        x = np.copysign(np.sqrt(max(0.0, 1.0 + d[0] - d[1] - d[2])) / 2, m[2, 1] - m[1, 2])
+        y = np.copysign(np.sqrt(max(0.0, 1.0 - d[0] + d[1] - d[2])) / 2, m[0, 2] - m[2, 0])
+        z = np.copysign(np.sqrt(max(0.0, 1.0 - d[0] - d[1] + d[2])) / 2, m[1, 0] - m[0, 1])
+        q = np.array([x, y, z, w])
+        return q / np.linalg.norm(q)
+
+    def __matmul__(self, other):
+        """Compose: ``(a @ b).apply(p) == a.apply(b.apply(p))``."""
+        return Transform(self.rotation @ other.rotation,
+                         self.rotation @ other.translation + self.translation)
+
+    def apply(self, points):
+        """Transform (n, 3) points (or one (3,) point)."""
+        return np.asarray(points, dtype=np.float64) @ self.rotation.T + self.translation
+
+    def rotate(self, vectors):
+        """Rotate (n, 3) direction vectors (no translation)."""
+        return np.asarray(vectors, dtype=np.float64) @ self.rotation.T
+
+    def inverse(self):
+        """Return the inverse transform."""
+        rotation = self.rotation.T
+        return Transform(rotation, -rotation @ self.translation)
+
+
+def ray_plane(origin, directions, point, normal):
+    """Intersect rays from ``origin`` with the plane through ``point`` with ``normal``.
+
+    Returns ``(distance, points)``: the distance along each (unit) direction, ``inf`` where the
+    ray is parallel to the plane or meets it behind the origin, and the (n, 3) hit points.
+    """
+    directions = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
+    normal = np.asarray(normal, dtype=np.float64)
+    denominator = directions @ normal
+    with np.errstate(divide='ignore', invalid='ignore'):
+        distance = ((np.asarray(point, dtype=np.float64) - origin) @ normal) / denominator
+    distance = np.where(np.isfinite(distance) & (distance > 0), distance, np.inf)
+    hits = origin + directions * np.where(np.isfinite(distance), distance, 0.0)[:, None]
+    return distance, hits
+
+
+class OffsetPlane:
+    """The canopy as a vertical plane ``offset`` metres in front of the camera.
+
+    The plane is perpendicular to the horizontal part of the optical axis (map z is up): a
+    camera that looks sideways at a row sees the canopy at its range, whatever its heading.
+    """
+
+    def __init__(self, offset):
+        offset = float(offset)
+        if not np.isfinite(offset) or offset <= 0:
+            raise ValueError(f'row_offset: expected a distance > 0 m, got {offset!r}')
+        self.offset = offset
+
+    def project(self, camera_to_map, rays):
+        """Return the (n, 3) map points of camera-frame ``rays`` and a bool mask of hits."""
+        origin = camera_to_map.translation
+        axis = camera_to_map.rotation[:, 2].copy()
+        axis[2] = 0.0
+        length = np.linalg.norm(axis)
+        if length < 1e-6:   # looking straight up or down: no canopy in front
+            n = len(rays)
+            return np.zeros((n, 3)), np.zeros(n, dtype=bool)
+        normal = axis / length
+        distance, hits = ray_plane(origin, camera_to_map.rotate(rays),
+                                   origin + self.offset * normal, normal)
+        return hits, np.isfinite(distance)
+
+
+class RowPlanes:
+    """The canopy as the vertical planes through each row's trunks (from the trees file).
+
+    Each row's trunks are fitted with a line (least squares in the map's x-y plane); a ray is
+    projected onto the first row plane it meets within that row's extent (its end trunks plus
+    ``margin`` metres), so a camera between two rows maps onto the row it looks at.
+    """
+
+    def __init__(self, trees, margin=1.0):
+        by_row = {}
+        for tree in trees:
+            by_row.setdefault(tree.row_id, []).append((tree.x, tree.y))
+        self.rows = []
+        for row_id, xy in by_row.items():
+            xy = np.asarray(xy, dtype=np.float64)
+            centre = xy.mean(axis=0)
+            if len(xy) == 1:
+                raise ValueError(f'trees: row {row_id!r} has one tree; a row plane needs two '
+                                 'or more (or give row_offset instead)')
+            _, _, vt = np.linalg.svd(xy - centre)
+            direction = vt[0]
+            along = (xy - centre) @ direction
+            self.rows.append((row_id, centre, direction, along.min() - margin,
+                              along.max() + margin))
+
+    def project(self, camera_to_map, rays):
+        """Return the (n, 3) map points of camera-frame ``rays`` and a bool mask of hits."""
+        origin = camera_to_map.translation
+        directions = camera_to_map.rotate(rays)
+        best = np.full(len(directions), np.inf)
+        points = np.zeros((len(directions), 3))
+        for _, centre, direction, low, high in self.rows:
+            normal = np.array([-direction[1], direction[0], 0.0])
+            distance, hits = ray_plane(origin, directions, [centre[0], centre[1], 0.0], normal)
+            along = (hits[:, :2] - centre) @ direction
+            better = np.isfinite(distance) & (along >= low) & (along <= high) & (distance < best)
+            best[better] = distance[better]
+            points[better] = hits[better]
+        return points, np.isfinite(best)
