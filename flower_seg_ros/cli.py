@@ -20,6 +20,7 @@ SUBCOMMANDS = {
     'bench-node': 'bench_node',
     'bench-stream': 'bench_stream',
     'bench-bags': 'bench_bags',
+    'bench-map': 'bench_map',
     'synth': 'synth',
     'simulate-row': 'simulate_row',
     'map': 'map',

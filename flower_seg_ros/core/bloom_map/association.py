@@ -47,6 +47,10 @@ class LandmarkMap:
         """Return whether frame ``key`` has been integrated."""
         return tuple(key) in self._frames
 
+    def frame_landmarks(self, key):
+        """Return the landmark index of each observation of frame ``key``, in its order."""
+        return self._frames[tuple(key)][0].copy()
+
     def __len__(self):
         """Return the number of live landmarks."""
         return int(np.count_nonzero(self._counts))
@@ -58,14 +62,19 @@ class LandmarkMap:
 
     def positions(self, min_observations=1):
         """Return the (n, 3) positions and (n,) observation counts of the landmarks."""
-        keep = self._counts >= max(1, int(min_observations))
+        keep = self.indices(min_observations)
         return self._sums[keep] / self._counts[keep, None], self._counts[keep].copy()
+
+    def indices(self, min_observations=1):
+        """Return the indices of the landmarks (those :meth:`positions` gives, in its order)."""
+        return np.flatnonzero(self._counts >= max(1, int(min_observations)))
 
     def integrate(self, key, points):
         """Add the (n, 3) map ``points`` of frame ``key``; return a :class:`FrameUpdate`.
 
         A ``key`` seen before has its earlier points removed first (the frame replaced).
         """
+        key = tuple(key)   # as __contains__ and from_state have it
         points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         if not np.isfinite(points).all():
             raise ValueError('points: not all finite')

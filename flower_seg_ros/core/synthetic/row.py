@@ -38,7 +38,7 @@ TILE_HEIGHT = TILE_WIDTH / 1.5
 CANOPY_BOTTOM = 0.5              # m above the ground
 SKY_TOP = 3.6                    # m: the top of what is drawn
 MIN_VISIBLE_FRACTION = 0.3
-MIN_VISIBLE_PIXELS = 12
+MIN_VISIBLE_PIXELS = 30         # the counting's smallest flower (min_flower_area)
 #: The optical frame in base_link (x forward along the row, y left, z up): looking left.
 BASE_TO_OPTICAL_ROTATION = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 START_STAMP_NS = 1_767_225_600 * 10 ** 9   # 2026-01-01T00:00:00Z
@@ -164,9 +164,30 @@ class RowDrive:
         walk = c.odometry_noise * math.sqrt(step) * rng.standard_normal((n, 2))
         walk[0] = 0.0
         walk = np.cumsum(walk, axis=0)
-        driven = c.speed * self.odometry_times
-        self.odometry_xy = np.stack([self.path_start + driven * (1 + c.odometry_drift)
-                                     + walk[:, 0], walk[:, 1]], 1)
+        self._odometry_walk = walk
+        self.odometry_xy = self.odometry_path(c.odometry_drift)
+
+    def odometry_path(self, drift):
+        """Return the (n, 2) odometry x, y at :attr:`odometry_times` with scale ``drift``.
+
+        The random walk is the drive's own; only the scale error changes, so one rendered
+        drive measures what a drift does.
+        """
+        driven = self.config.speed * self.odometry_times
+        return np.stack([self.path_start + driven * (1 + drift) + self._odometry_walk[:, 0],
+                         self._odometry_walk[:, 1]], 1)
+
+    def odometry_camera_to_map(self, index, odometry_xy=None):
+        """Return the optical frame's pose at frame ``index`` as the odometry has it.
+
+        The odometry (``odometry_xy``, default the drive's) interpolated linearly at the
+        frame's time, as tf2 interpolates ``odom -> base_link``, then the static camera mount.
+        """
+        xy = self.odometry_xy if odometry_xy is None else odometry_xy
+        t = self.frame_times[index]
+        x = np.interp(t, self.odometry_times, xy[:, 0])
+        y = np.interp(t, self.odometry_times, xy[:, 1])
+        return Transform(np.eye(3), np.array([x, y, 0.0])) @ self.base_to_optical()
 
     def true_base_x(self, t):
         """Return the true x of base_link at ``t`` seconds after the start."""

@@ -1,0 +1,253 @@
+"""``flower-seg bench-map``: per-tree counts of the bloom map on simulated rows, against truth.
+
+For each seed one row is rendered (:class:`~flower_seg_ros.core.synthetic.row.RowDrive`) and
+driven at 3 km/h with 4 frames a second; slower rates, 6 km/h (every second frame of the same
+positions) and dropped frames are subsets of those frames, so every condition sees the same
+flowers. Each condition maps its frames with a fresh
+:class:`~flower_seg_ros.core.bloom_map.mapper.BloomMapper`, the detections going through the
+segmenter's ``detections`` message and ``image_geometry`` as in the nodes, the poses from the
+drive's odometry (noise, and a drift where named). Detections are either ideal (each visible
+blossom's pixels in the frame, from the truth: what association alone can do) or the shipped
+network's (``--network-seeds``: the pipeline at ``--scale`` on the 1 Hz frames). Printed per
+condition, means over the seeds: per-tree MAPE and R² against the visible truth, the sum of
+the per-frame counts (what summing ``bloom_count`` gives), landmarks counted twice, on the
+right tree, and their median position error. Last, the mapper's CPU time per frame of 200
+detections.
+"""
+
+import sys
+
+HELP = ('Measure the bloom map on simulated rows: per-tree count errors, double counts, rate '
+        'and speed invariance, drift, mapper CPU per frame.')
+
+KMH = 1 / 3.6
+BASE_RATE = 4.0      # Hz of the rendered drive at 3 km/h
+
+
+def add_arguments(parser):
+    from flower_seg_ros.tools.options import add_model_option
+    parser.add_argument('--seeds', type=int, default=3, help='rows rendered (default 3)')
+    parser.add_argument('--trees', type=int, default=20, help='trees per row (default 20)')
+    parser.add_argument('--width', type=int, default=1920,
+                        help='image width, px (default 1920; height 3/4)')
+    parser.add_argument('--network-seeds', type=int, default=0,
+                        help='rows (of --seeds) also mapped with the network (default 0)')
+    parser.add_argument('--scale', type=float, default=1.0,
+                        help='the network runs at this scale (default 1.0)')
+    add_model_option(parser)
+    parser.add_argument('--json', default=None, metavar='FILE', help='also write the figures')
+
+
+def _conditions(n_frames, rng):
+    """(name, frame indices, drift) of each condition, over the 4 Hz frames at 3 km/h."""
+    every = list(range(n_frames))
+    half = every[::2]
+    dropped = sorted(rng.choice(half, size=len(half) // 2, replace=False).tolist())
+    return [
+        ('3 km/h, 2 Hz', half, 0.0),
+        ('3 km/h, 1 Hz', every[::4], 0.0),
+        ('3 km/h, 0.5 Hz', every[::8], 0.0),
+        ('6 km/h, 2 Hz', every[::4], 0.0),
+        ('6 km/h, 1 Hz', every[::8], 0.0),
+        ('6 km/h, 0.5 Hz', every[::16], 0.0),
+        ('3 km/h, 2 Hz, 50 % dropped', dropped, 0.0),
+        ('3 km/h, 2 Hz, 1 % drift', half, 0.01),
+    ]
+
+
+def _camera_info(config):
+    from sensor_msgs.msg import CameraInfo
+    info = CameraInfo()
+    info.width, info.height = config.image_width, config.image_height
+    info.distortion_model = 'plumb_bob'
+    info.d = [0.0] * 5
+    k = config.camera_matrix()
+    info.k = k.ravel().tolist()
+    info.r = [1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0]
+    info.p = [k[0, 0], 0.0, k[0, 2], 0.0, 0.0, k[1, 1], k[1, 2], 0.0, 0.0, 0.0, 1.0, 0.0]
+    return info
+
+
+def _rays(model, header, instances, scores):
+    from flower_seg_ros import bloom_map_messages, segmenter_messages
+    msg = segmenter_messages.detections_msg(header, instances, scores)
+    return bloom_map_messages.detection_rays(model, msg)
+
+
+def _header(stamp_ns):
+    from std_msgs.msg import Header
+    header = Header(frame_id='camera_optical_frame')
+    header.stamp.sec, header.stamp.nanosec = divmod(int(stamp_ns), 10 ** 9)
+    return header
+
+
+def _truth_rays(drive, model):
+    """Rays of the ideal detections of every frame, and the per-frame counts."""
+    from flower_seg_ros.core.counting import FlowerInstance
+    from flower_seg_ros.core.synthetic.row import frame_detections
+    rays, counts, ids = [], [], []
+    for frame in drive.frames():
+        # The truth's visible blossoms are the ones a perfect detector finds.
+        found = [d for d in frame_detections(frame.instances) if drive.visible[d[0]]]
+        instances = [FlowerInstance(area=a, centroid=c, bbox=b) for _, a, c, b in found]
+        rays.append(_rays(model, _header(frame.stamp_ns), instances, [1.0] * len(instances)))
+        counts.append(len(instances))
+        ids.append([blossom for blossom, _, _, _ in found])
+    return rays, counts, ids
+
+
+def _network_rays(drive, model, segmenter, indices):
+    import time
+
+    from flower_seg_ros.core.counting import instance_means
+    rays, counts, seconds = {}, {}, []
+    for frame in drive.frames(indices):
+        started = time.perf_counter()
+        result = segmenter.segment(frame.image)
+        seconds.append(time.perf_counter() - started)
+        rays[frame.index] = _rays(model, _header(frame.stamp_ns), result.count.instances,
+                                  instance_means(result.count, result.scores.fg))
+        counts[frame.index] = result.count.count
+        print(f'  network: frame {frame.index}: {result.count.count} flowers, '
+              f'{seconds[-1]:.1f} s', file=sys.stderr)
+    return rays, counts, seconds
+
+
+def _map(drive, trees, rays, counts, indices, drift, ids=None):
+    from flower_seg_ros.core.bloom_map.mapper import BloomMapper
+    from flower_seg_ros.core.bloom_map.scoring import (count_errors, identity_matches,
+                                                       landmark_matches)
+    from flower_seg_ros.core.bloom_map.trees import assign_to_trees
+
+    odometry = drive.odometry_path(drift)
+    mapper = BloomMapper(trees)
+    for index in indices:
+        mapper.add_frame((index,), drive.odometry_camera_to_map(index, odometry), rays[index])
+    per_tree, _ = mapper.tree_counts()
+    _, visible = drive.truth_per_tree()
+    figures = count_errors(per_tree, visible)
+    summed = sum(counts[i] for i in indices)
+    figures['summed'] = 100.0 * summed / max(1, int(visible.sum()))
+    positions, _ = mapper.landmark_positions()
+    owner = assign_to_trees(positions[:, :2], trees, mapper.max_tree_distance)
+    if ids is None:     # the network's detections: match landmarks to blossoms by position
+        figures.update(landmark_matches(positions, owner, drive.blossom_xyz, drive.blossom_tree))
+    else:
+        live = mapper.landmarks.indices(mapper.min_observations)
+        observations = [(int(landmark), blossom) for index in indices
+                        for landmark, blossom in zip(mapper.landmarks.frame_landmarks((index,)),
+                                                     ids[index])]
+        figures.update(identity_matches(
+            observations, dict(zip(live.tolist(), positions)), dict(zip(live.tolist(), owner)),
+            drive.blossom_xyz, drive.blossom_tree))
+    figures['per_tree'] = per_tree.tolist()
+    return figures
+
+
+def _mapper_cpu(drive, trees, rays, model):
+    """Seconds per frame of 200 detections (rays + association) into a full row's map."""
+    import time
+
+    import numpy as np
+
+    from flower_seg_ros.core.bloom_map.mapper import BloomMapper
+    from flower_seg_ros.core.counting import FlowerInstance
+    mapper = BloomMapper(trees)
+    for index in range(0, len(rays), 2):
+        mapper.add_frame((index,), drive.odometry_camera_to_map(index), rays[index])
+    rng = np.random.default_rng(0)
+    c = drive.config
+    instances = []
+    for _ in range(200):
+        r, col = rng.uniform(10, c.image_height - 10), rng.uniform(10, c.image_width - 10)
+        instances.append(FlowerInstance(area=100, centroid=(r, col),
+                                        bbox=(int(r) - 5, int(col) - 5, int(r) + 5,
+                                              int(col) + 5)))
+    header = _header(0)
+    times = []
+    for repeat in range(20):
+        index = (repeat * 7) % len(rays)
+        started = time.process_time()
+        frame_rays = _rays(model, header, instances, [1.0] * 200)
+        mapper.add_frame(('cpu', repeat), drive.odometry_camera_to_map(index), frame_rays)
+        times.append(time.process_time() - started)
+    return float(np.median(times))
+
+
+def run(args):
+    import json
+
+    import numpy as np
+
+    from flower_seg_ros import bloom_map_messages
+    from flower_seg_ros.core.bloom_map.trees import trees_along_row
+    from flower_seg_ros.core.synthetic.row import RowDrive
+
+    if args.seeds < 1 or args.trees < 2 or args.network_seeds > args.seeds:
+        print('flower-seg bench-map: need --seeds >= 1, --trees >= 2, --network-seeds <= '
+              '--seeds', file=sys.stderr)
+        return 2
+    segmenter = None
+    if args.network_seeds:
+        from flower_seg_ros.core.pipeline import FlowerSegmenter, PipelineConfig
+        segmenter = FlowerSegmenter.from_model_file(args.model,
+                                                    config=PipelineConfig(scale=args.scale))
+    results = {'truth': {}, 'network': {}}
+    cpu = None
+    for seed in range(args.seeds):
+        drive = RowDrive(trees=args.trees, image_width=args.width,
+                         image_height=int(round(args.width * 3 / 4)), speed=3 * KMH,
+                         rate=BASE_RATE, seed=seed)
+        c = drive.config
+        model = bloom_map_messages.camera_model(_camera_info(c))
+        trees = trees_along_row((0.0, c.camera_range), 0.0, c.tree_spacing, c.trees)
+        flowers, visible = drive.truth_per_tree()
+        print(f'seed {seed}: {int(visible.sum())} visible flowers ({int(flowers.sum())} '
+              f'rendered), {len(drive.frame_times)} frames at 4 Hz', file=sys.stderr)
+        rays, counts, ids = _truth_rays(drive, model)
+        conditions = _conditions(len(rays), np.random.default_rng(seed))
+        for name, indices, drift in conditions:
+            results['truth'].setdefault(name, []).append(
+                _map(drive, trees, rays, counts, indices, drift, ids))
+        if cpu is None:
+            cpu = _mapper_cpu(drive, trees, rays, model)
+        if seed < args.network_seeds:
+            one_hz = sorted(set(conditions[1][1]))
+            net_rays, net_counts, seconds = _network_rays(drive, model, segmenter, one_hz)
+            for name, indices, drift in conditions:
+                if set(indices) <= set(one_hz):
+                    results['network'].setdefault(name, []).append(
+                        _map(drive, trees, net_rays, net_counts, indices, drift))
+            results['network_seconds_per_frame'] = float(np.median(seconds))
+    results['mapper_cpu_s_per_200'] = cpu
+    _print(results, args)
+    if args.json:
+        with open(args.json, 'w') as handle:
+            json.dump(results, handle, indent=1)
+    return 0
+
+
+def _print(results, args):
+    import numpy as np
+
+    print(f'bloom map on simulated rows: {args.trees} trees, {args.seeds} seeds, '
+          f'{args.width} px; per-tree counts against the visible truth')
+    header = ('| detections | condition | MAPE % | R² | counted % of truth | summed bloom_count '
+              '% | twice % | merged % | right tree % | median error cm |')
+    print(header)
+    print('|' + '---|' * 10)
+    for kind in ('truth', 'network'):
+        for name, runs in results[kind].items():
+            def mean(key, runs=runs):
+                return float(np.nanmean([r[key] for r in runs]))
+            twice = 'twice' if kind == 'truth' else 'duplicates'
+            merged = f'{mean("merged"):.1f}' if kind == 'truth' else '-'
+            print(f'| {"ideal" if kind == "truth" else "network"} | {name} | {mean("mape"):.1f} '
+                  f'| {mean("r2"):.3f} | {mean("total"):.1f} | {mean("summed"):.0f} '
+                  f'| {mean(twice):.1f} | {merged} | {mean("right_tree"):.1f} '
+                  f'| {100 * mean("median_error"):.1f} |')
+    print(f'mapper CPU per frame of 200 detections (rays + association, one core): '
+          f'{1000 * results["mapper_cpu_s_per_200"]:.1f} ms')
+    if 'network_seconds_per_frame' in results:
+        print(f'network: {results["network_seconds_per_frame"]:.1f} s per frame at scale '
+              f'{args.scale:g} (median)')
