@@ -35,14 +35,24 @@ class Transform:
 
     def quaternion(self):
         """Return the rotation as the unit quaternion x, y, z, w (w >= 0)."""
+        # Shepperd: the largest of |x|, |y|, |z|, |w| from the diagonal, the others from the
+        # off-diagonal sums and differences (signs from the diagonal alone fail at 180°).
         m = self.rotation
         d = np.diag(m)
-        w = np.sqrt(max(0.0, 1.0 + d.sum())) / 2
-        x = np.copysign(np.sqrt(max(0.0, 1.0 + d[0] - d[1] - d[2])) / 2, m[2, 1] - m[1, 2])
-        y = np.copysign(np.sqrt(max(0.0, 1.0 - d[0] + d[1] - d[2])) / 2, m[0, 2] - m[2, 0])
-        z = np.copysign(np.sqrt(max(0.0, 1.0 - d[0] - d[1] + d[2])) / 2, m[1, 0] - m[0, 1])
-        q = np.array([x, y, z, w])
-        return q / np.linalg.norm(q)
+        squares = 1.0 + np.array([d[0] - d[1] - d[2], -d[0] + d[1] - d[2],
+                                  -d[0] - d[1] + d[2], d.sum()])
+        k = int(np.argmax(squares))
+        s = 2.0 * np.sqrt(max(squares[k], 1e-12))   # 4 * |q[k]|
+        if k == 0:
+            q = [s / 4, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
+        elif k == 1:
+            q = [(m[0, 1] + m[1, 0]) / s, s / 4, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
+        elif k == 2:
+            q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, s / 4, (m[1, 0] - m[0, 1]) / s]
+        else:
+            q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, s / 4]
+        q = np.array(q) / np.linalg.norm(q)
+        return -q if q[3] < 0 else q
 
     def __matmul__(self, other):
         """Compose: ``(a @ b).apply(p) == a.apply(b.apply(p))``."""

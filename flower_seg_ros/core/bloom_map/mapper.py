@@ -126,7 +126,7 @@ class BloomMapper:
             if state.get('version') != STATE_VERSION:
                 raise ValueError(f'version {state.get("version")!r}, expected {STATE_VERSION}')
             landmarks = LandmarkMap.from_state(state['map'], gate=self.landmarks.gate)
-        except (OSError, ValueError, KeyError, TypeError) as error:
+        except (OSError, ValueError, KeyError, TypeError, AttributeError) as error:
             raise ValueError(f'mapper state {path}: cannot be loaded ({error})') from None
         self.landmarks = landmarks
         self.rejected = int(state.get('rejected', 0))

@@ -58,9 +58,11 @@ def read_trees(path):
     """
     path = Path(path)
     try:
-        text = path.read_text(encoding='utf-8')
+        text = path.read_text(encoding='utf-8-sig')   # a spreadsheet's BOM is no header
     except (OSError, UnicodeDecodeError) as error:
         raise TreesFileError(f'trees file {path}: cannot be read ({error})') from None
+    if not text.strip():
+        raise TreesFileError(f'trees file {path}: is empty')
     if text.lstrip().startswith('{'):
         trees = _read_geojson(path, text)
     else:

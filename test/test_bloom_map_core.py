@@ -1,0 +1,507 @@
+"""The bloom map's ROS-free core on known scenes: transforms, rays, association, trees, mapper."""
+
+import csv
+import json
+import math
+
+from flower_seg_ros.core.bloom_map.association import LandmarkMap
+from flower_seg_ros.core.bloom_map.geometry import (OffsetPlane, ray_plane, RowPlanes,
+                                                    Transform)
+from flower_seg_ros.core.bloom_map.mapper import BloomMapper
+from flower_seg_ros.core.bloom_map.trees import (assign_to_trees, read_trees, Tree,
+                                                 trees_along_row, TreesFileError, write_trees)
+import numpy as np
+import pytest
+
+#: Optical frame (z forward, x right, y down) of a camera looking along map +y, z up.
+LOOK_PLUS_Y = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+
+
+def camera_at(x, y=0.0, z=1.5, rotation=LOOK_PLUS_Y):
+    return Transform(rotation, np.array([x, y, z]))
+
+
+def rays_to(camera, points):
+    """Return the optical-frame rays from ``camera`` to map ``points`` (unnormalised)."""
+    return camera.inverse().apply(points)
+
+
+def rotation_about(axis, angle):
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    q = np.concatenate([axis * math.sin(angle / 2), [math.cos(angle / 2)]])
+    return Transform.from_quaternion([0, 0, 0], q).rotation
+
+
+# ----------------------------------------------------------------- geometry
+
+def test_from_quaternion_known_rotations():
+    quarter_z = Transform.from_quaternion([1, 2, 3], [0, 0, math.sin(math.pi / 4),
+                                                      math.cos(math.pi / 4)])
+    np.testing.assert_allclose(quarter_z.apply([1.0, 0.0, 0.0]), [1.0, 3.0, 3.0], atol=1e-12)
+    # Not normalised: the same rotation.
+    scaled = Transform.from_quaternion([0, 0, 0], [0, 0, 2.0, 2.0])
+    np.testing.assert_allclose(scaled.rotation, quarter_z.rotation, atol=1e-12)
+    np.testing.assert_allclose(Transform.from_quaternion([0, 0, 0], [0, 0, 0, 1]).rotation,
+                               np.eye(3))
+    with pytest.raises(ValueError, match='quaternion'):
+        Transform.from_quaternion([0, 0, 0], [0, 0, 0, 0])
+    with pytest.raises(ValueError, match='quaternion'):
+        Transform.from_quaternion([0, 0, 0], [0, 0, math.nan, 1])
+
+
+@pytest.mark.parametrize('quaternion', [
+    (0, 0, 0, 1), (1, 0, 0, 0), (0, 1, 0, 0), (0, 0, 1, 0),          # 180° about an axis
+    (1, 1, 0, 0), (1, -1, 0, 0), (0, 1, -1, 0), (1, -1, 1, 0),       # 180°, mixed signs
+    (-0.5, 0.5, -0.5, 0.5), (0.3, -0.2, 0.5, 0.01), (0.01, 0.02, -0.03, -0.99)])
+def test_quaternion_round_trip(quaternion):
+    q = np.asarray(quaternion, float) / np.linalg.norm(quaternion)
+    transform = Transform.from_quaternion([0.5, -1, 2], q)
+    back = transform.quaternion()
+    assert back[3] >= 0 and np.linalg.norm(back) == pytest.approx(1.0)
+    np.testing.assert_allclose(back, q if q[3] >= 0 else -q, atol=1e-9)
+    np.testing.assert_allclose(Transform.from_quaternion([0, 0, 0], back).rotation,
+                               transform.rotation, atol=1e-9)
+
+
+def test_quaternion_round_trip_random_rotations():
+    rng = np.random.default_rng(3)
+    for q in rng.standard_normal((200, 4)):
+        rotation = Transform.from_quaternion([0, 0, 0], q).rotation
+        back = Transform.from_quaternion([0, 0, 0], Transform(rotation, np.zeros(3)).quaternion())
+        np.testing.assert_allclose(back.rotation, rotation, atol=1e-9)
+
+
+def test_compose_and_inverse():
+    a = Transform(rotation_about([0, 0, 1], 0.7), np.array([1.0, 2.0, 0.5]))
+    b = Transform(rotation_about([1, 1, 0], -1.2), np.array([-0.3, 0.0, 2.0]))
+    points = np.random.default_rng(0).uniform(-5, 5, (10, 3))
+    np.testing.assert_allclose((a @ b).apply(points), a.apply(b.apply(points)), atol=1e-12)
+    identity = a @ a.inverse()
+    np.testing.assert_allclose(identity.rotation, np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(identity.translation, 0.0, atol=1e-12)
+    np.testing.assert_allclose(a.inverse().apply(a.apply(points)), points, atol=1e-12)
+    # rotate() turns directions and ignores the translation.
+    np.testing.assert_allclose(a.rotate([[1.0, 0, 0]]), a.apply([[1.0, 0, 0]]) - a.translation,
+                               atol=1e-12)
+    assert a.apply([1.0, 0.0, 0.0]).shape == (3,)
+
+
+def test_ray_plane_hits_misses_and_behind():
+    origin = np.array([0.0, 0.0, 1.0])
+    directions = np.array([[0, 1, 0], [1, 1, 0] / np.sqrt(2), [1, 0, 0], [0, -1, 0]])
+    distance, hits = ray_plane(origin, directions, [0, 2, 0], [0, 1, 0])
+    np.testing.assert_allclose(distance[:2], [2.0, 2 * np.sqrt(2)])
+    np.testing.assert_allclose(hits[:2], [[0, 2, 1], [2, 2, 1]], atol=1e-12)
+    assert np.isinf(distance[2])   # parallel
+    assert np.isinf(distance[3])   # the plane is behind
+
+
+def test_offset_plane_at_its_range_whatever_the_heading():
+    plane = OffsetPlane(1.5)
+    for heading in (0.0, 0.8, math.pi):
+        pose = Transform(rotation_about([0, 0, 1], heading) @ LOOK_PLUS_Y,
+                         np.array([3.0, -1.0, 1.2]))
+        rays = np.array([[0, 0, 1], [0.3, -0.2, 1], [-0.5, 0.4, 1]])
+        points, hit = plane.project(pose, rays)
+        assert hit.all()
+        axis = pose.rotation[:, 2]
+        np.testing.assert_allclose((points - pose.translation) @ axis, 1.5, atol=1e-9)
+        # On the rays: the points are along each ray's map direction.
+        directions = pose.rotate(rays)
+        along = points - pose.translation
+        np.testing.assert_allclose(np.cross(along, directions), 0.0, atol=1e-9)
+    # A ray pointing backwards never meets the canopy.
+    _, hit = plane.project(camera_at(0.0), np.array([[0, 0, -1.0]]))
+    assert not hit.any()
+    # A camera looking straight down has no canopy in front.
+    down = Transform(np.diag([1.0, -1.0, -1.0]), np.zeros(3))
+    _, hit = plane.project(down, np.array([[0, 0, 1.0]]))
+    assert not hit.any()
+    for bad in (0, -1, math.inf, math.nan):
+        with pytest.raises(ValueError, match='row_offset'):
+            OffsetPlane(bad)
+
+
+def test_row_planes_project_onto_the_row_in_view():
+    trees = trees_along_row((0.0, 1.5), 0.0, 1.5, 3)
+    planes = RowPlanes(trees)
+    camera = camera_at(1.0)
+    targets = np.array([[1.0, 1.5, 1.5], [2.5, 1.5, 2.0], [-0.5, 1.5, 1.0]])
+    points, hit = planes.project(camera, rays_to(camera, targets))
+    assert hit.all()
+    np.testing.assert_allclose(points, targets, atol=1e-9)
+    # Beyond the row's extent (its end trunks + 1 m): no hit.
+    _, hit = planes.project(camera, rays_to(camera, np.array([[5.5, 1.5, 1.5]])))
+    assert not hit.any()
+    with pytest.raises(ValueError, match='one tree'):
+        RowPlanes([Tree('1', 'a', 0.0, 0.0)])
+
+
+def test_row_planes_first_row_a_ray_meets_within_its_extent():
+    # Row A at y = 1.5 (x 0..3, margin 1 m), row B behind it at y = 3 (x 0..9).
+    trees = (trees_along_row((0.0, 1.5), 0.0, 1.5, 3, row_id='A')
+             + trees_along_row((0.0, 3.0), 0.0, 3.0, 4, row_id='B', first_id=10))
+    planes = RowPlanes(trees)
+    camera = camera_at(0.0, z=1.0)
+    rays = rays_to(camera, np.array([[1.0, 1.5, 1.0],      # row A
+                                     [3.0, 1.0, 1.0],      # meets A at x = 4.5 (beyond): B
+                                     [-3.0, 1.0, 1.0]]))   # beyond both rows' extents
+    points, hit = planes.project(camera, rays)
+    np.testing.assert_array_equal(hit, [True, True, False])
+    np.testing.assert_allclose(points[0], [1.0, 1.5, 1.0], atol=1e-9)
+    np.testing.assert_allclose(points[1], [9.0, 3.0, 1.0], atol=1e-9)
+    # A camera between the rows looking at B (-y rotated to +y is B's side) maps onto B.
+    between = camera_at(2.0, y=2.0)
+    points, hit = planes.project(between, rays_to(between, np.array([[2.0, 3.0, 1.5]])))
+    assert hit.all()
+    np.testing.assert_allclose(points[0], [2.0, 3.0, 1.5], atol=1e-9)
+    # ... and turned around, onto A.
+    back = camera_at(2.0, y=2.0, rotation=rotation_about([0, 0, 1], math.pi) @ LOOK_PLUS_Y)
+    points, hit = planes.project(back, rays_to(back, np.array([[2.0, 1.5, 1.5]])))
+    assert hit.all()
+    np.testing.assert_allclose(points[0], [2.0, 1.5, 1.5], atol=1e-9)
+
+
+# ----------------------------------------------------------------- association
+
+def test_landmarks_gated_one_to_one():
+    landmarks = LandmarkMap(gate=0.05)
+    first = np.array([[0.0, 1.5, 1.0], [0.2, 1.5, 1.0], [1.0, 1.5, 1.0]])
+    update = landmarks.integrate((0, 0, 'cam'), first)
+    assert (update.observations, update.matched, update.new) == (3, 0, 3)
+    # The same flowers a little off, plus one new flower and one beyond the gate.
+    second = np.array([[0.01, 1.5, 1.0], [0.21, 1.51, 1.0], [0.5, 1.5, 1.0], [1.08, 1.5, 1.0]])
+    update = landmarks.integrate((1, 0, 'cam'), second)
+    assert (update.matched, update.new, update.replaced) == (2, 2, False)
+    assert len(landmarks) == 5 and landmarks.frames == 2
+    positions, counts = landmarks.positions()
+    assert sorted(counts.tolist()) == [1, 1, 1, 2, 2]
+    np.testing.assert_allclose(positions[0], [0.005, 1.5, 1.0])
+    # min_observations keeps the landmarks seen twice.
+    positions, counts = landmarks.positions(min_observations=2)
+    assert len(positions) == 2 and (counts == 2).all()
+    # Two detections of one frame near one landmark never merge: one joins, one is new.
+    update = landmarks.integrate((2, 0, 'cam'), [[1.0, 1.5, 1.01], [1.0, 1.5, 0.99]])
+    assert (update.matched, update.new) == (1, 1)
+
+
+def test_landmarks_assignment_is_minimum_cost():
+    landmarks = LandmarkMap(gate=0.05)
+    landmarks.integrate(('a',), [[0.0, 0.0, 0.0], [0.06, 0.0, 0.0]])
+    # Greedy nearest-first would give the first point to landmark 1 (0.02 away) and leave
+    # the second (0.04 from landmark 1, 0.1 from landmark 0) new; the assignment matches both.
+    update = landmarks.integrate(('b',), [[0.04, 0.0, 0.0], [0.1, 0.0, 0.0]])
+    assert (update.matched, update.new) == (2, 0)
+    assert len(landmarks) == 2
+
+
+def test_landmarks_frame_given_again_replaces_it():
+    landmarks = LandmarkMap(gate=0.05)
+    landmarks.integrate((0, 0, 'cam'), [[0.0, 1.5, 1.0], [1.0, 1.5, 1.0]])
+    landmarks.integrate((1, 0, 'cam'), [[0.0, 1.5, 1.0], [2.0, 1.5, 1.0]])
+    assert len(landmarks) == 3
+    # Frame 1 again with one flower fewer: the landmark only it held goes, nothing doubles.
+    update = landmarks.integrate((1, 0, 'cam'), [[0.01, 1.5, 1.0]])
+    assert update.replaced and update.removed == 1
+    assert (update.matched, update.new) == (1, 0)
+    assert len(landmarks) == 2 and landmarks.frames == 2
+    positions, counts = landmarks.positions()
+    order = np.argsort(positions[:, 0])
+    np.testing.assert_allclose(positions[order, 0], [0.005, 1.0])
+    assert counts[order].tolist() == [2, 1]
+    assert (1, 0, 'cam') in landmarks and [1, 0, 'cam'] in landmarks
+    assert (9, 0, 'cam') not in landmarks
+    # Replaced by an empty frame: its landmarks that others saw stay.
+    update = landmarks.integrate((1, 0, 'cam'), np.zeros((0, 3)))
+    assert update.removed == 0 and len(landmarks) == 2
+    update = landmarks.integrate((0, 0, 'cam'), np.zeros((0, 3)))
+    assert update.removed == 2 and len(landmarks) == 0
+    assert landmarks.positions()[0].shape == (0, 3)
+
+
+def test_landmarks_reject_bad_input():
+    for gate in (0, -0.1, math.nan):
+        with pytest.raises(ValueError, match='gate'):
+            LandmarkMap(gate)
+    with pytest.raises(ValueError, match='finite'):
+        LandmarkMap().integrate(('a',), [[0.0, math.nan, 0.0]])
+
+
+def test_landmarks_state_round_trip():
+    rng = np.random.default_rng(1)
+    flowers = rng.uniform(0, 3, (20, 3))
+    landmarks = LandmarkMap(gate=0.05)
+    for frame in range(4):
+        seen = flowers[frame * 3:frame * 3 + 10] + rng.normal(0, 0.005, (10, 3))
+        landmarks.integrate((frame, 500, 'cam'), seen)
+    landmarks.integrate((1, 500, 'cam'), flowers[3:8])     # a replaced frame
+    state = json.loads(json.dumps(landmarks.state()))
+    again = LandmarkMap.from_state(state)
+    assert again.gate == landmarks.gate and again.frames == landmarks.frames
+    assert len(again) == len(landmarks)
+    for a, b in zip(landmarks.positions(), again.positions()):
+        np.testing.assert_allclose(a, b, atol=1e-5)
+    assert (2, 500, 'cam') in again
+    # The rebuilt map goes on as the original would.
+    extra = flowers[15:20] + 0.001
+    assert again.integrate((9, 0, 'cam'), extra) == landmarks.integrate((9, 0, 'cam'), extra)
+    assert LandmarkMap.from_state(state, gate=0.2).gate == 0.2
+    state['frames'][0]['landmarks'] = state['frames'][0]['landmarks'][:-1]
+    with pytest.raises(ValueError, match='do not match'):
+        LandmarkMap.from_state(state)
+
+
+# ----------------------------------------------------------------- trees
+
+def write_text(path, text):
+    path.write_text(text, encoding='utf-8')
+    return path
+
+
+def test_read_trees_csv_and_geojson(tmp_path):
+    expected = [Tree('t1', 'r1', 0.0, 1.5), Tree('t2', 'r1', 1.5, 1.5), Tree('7', '', -2.0, 3.25)]
+    csv_path = write_text(tmp_path / 'trees.csv', 'tree_id,variety,row_id,x,y\n'
+                          't1,Gala,r1,0,1.5\nt2,Gala,r1,1.5,1.5\n7,Fuji,,-2,3.25\n')
+    assert read_trees(csv_path) == expected
+    # A spreadsheet's UTF-8 byte order mark before the header.
+    bom = tmp_path / 'bom.csv'
+    bom.write_bytes(b'\xef\xbb\xbf' + csv_path.read_bytes())
+    assert read_trees(bom) == expected
+    features = [{'type': 'Feature', 'properties': {'tree_id': t.tree_id, 'row_id': t.row_id},
+                 'geometry': {'type': 'Point', 'coordinates': [t.x, t.y]}} for t in expected]
+    features[2]['properties'] = {'tree_id': 7}     # a number id, no row
+    geojson = write_text(tmp_path / 'trees.geojson',
+                         json.dumps({'type': 'FeatureCollection', 'features': features}))
+    assert read_trees(geojson) == expected
+
+
+@pytest.mark.parametrize('name, text, match', [
+    ('empty.csv', '', 'empty'),
+    ('blank.csv', '\n  \n', 'empty'),
+    ('header.csv', 'tree_id,row_id,x,y\n', 'no trees'),
+    ('no_y.csv', 'tree_id,row_id,x\n1,a,0\n', 'no column y'),
+    ('text_x.csv', 'tree_id,row_id,x,y\n1,a,0,1\n2,a,two,1\n', r'line 3: x .two. is not a n'),
+    ('inf_y.csv', 'tree_id,row_id,x,y\n1,a,0,inf\n', 'line 2: y .* not finite'),
+    ('short.csv', 'tree_id,row_id,x,y\n1,a,0\n', 'line 2: y None is not a number'),
+    ('no_id.csv', 'tree_id,row_id,x,y\n,a,0,1\n', 'line 2: empty tree_id'),
+    ('twice.csv', 'tree_id,row_id,x,y\n1,a,0,1\n2,a,1,1\n1,b,2,1\n', "'1' appears twice"),
+    ('bad.geojson', '{"type": "FeatureCollection", "features": [', 'not valid JSON'),
+    ('kind.geojson', '{"type": "Feature"}', 'FeatureCollection'),
+    ('none.geojson', '{"type": "FeatureCollection", "features": []}', 'no trees'),
+    ('line.geojson', '{"type": "FeatureCollection", "features": [{"type": "Feature", '
+     '"properties": {"tree_id": 1}, "geometry": {"type": "LineString", "coordinates": '
+     '[[0, 0], [1, 1]]}}]}', 'feature 0: not a Point'),
+    ('noid.geojson', '{"type": "FeatureCollection", "features": [{"type": "Feature", '
+     '"properties": {}, "geometry": {"type": "Point", "coordinates": [0, 0]}}]}',
+     'feature 0: no tree_id'),
+    ('nan.geojson', '{"type": "FeatureCollection", "features": [{"type": "Feature", '
+     '"properties": {"tree_id": 1}, "geometry": {"type": "Point", "coordinates": ["a", 0]}}]}',
+     'feature 0: x .a. is not a number'),
+])
+def test_read_trees_errors_say_what_and_where(tmp_path, name, text, match):
+    path = write_text(tmp_path / name, text)
+    with pytest.raises(TreesFileError, match=match) as error:
+        read_trees(path)
+    assert str(path) in str(error.value)
+
+
+def test_read_trees_missing_file(tmp_path):
+    with pytest.raises(TreesFileError, match='cannot be read') as error:
+        read_trees(tmp_path / 'nowhere.csv')
+    assert 'nowhere.csv' in str(error.value)
+    assert isinstance(error.value, ValueError)
+
+
+def test_trees_along_row():
+    trees = trees_along_row((1.0, 2.0), math.pi / 2, 1.5, 3, row_id=4, first_id=10)
+    assert [t.tree_id for t in trees] == ['10', '11', '12']
+    assert {t.row_id for t in trees} == {'4'}
+    np.testing.assert_allclose([(t.x, t.y) for t in trees], [(1, 2), (1, 3.5), (1, 5)],
+                               atol=1e-12)
+    for spacing, count in ((0, 3), (-1, 3), (1.5, 0)):
+        with pytest.raises(ValueError):
+            trees_along_row((0, 0), 0.0, spacing, count)
+
+
+def test_assign_to_trees_nearest_within_max_distance():
+    trees = trees_along_row((0.0, 1.5), 0.0, 1.5, 3)
+    points = np.array([[0.1, 1.5, 1.0], [0.74, 1.5, 2.0], [0.76, 1.4, 0.5], [3.2, 1.0, 1.0],
+                       [5.0, 1.5, 1.0], [1.5, 4.0, 1.0]])
+    np.testing.assert_array_equal(assign_to_trees(points, trees, max_distance=1.5),
+                                  [0, 0, 1, 2, -1, -1])
+    np.testing.assert_array_equal(assign_to_trees(points[:, :2], trees, max_distance=3.0),
+                                  [0, 0, 1, 2, 2, 1])
+    assert assign_to_trees(np.zeros((0, 3)), trees).shape == (0,)
+    np.testing.assert_array_equal(assign_to_trees(points, []), [-1] * 6)
+
+
+@pytest.mark.parametrize('suffix', ['.csv', '.geojson'])
+def test_write_trees_and_read_back(tmp_path, suffix):
+    trees = [Tree('a1', 'north', 0.12345, 1.5), Tree('a2', 'north', 1.5, 1.5),
+             Tree('b1', 'south', 0.0, -3.0)]
+    plain = tmp_path / f'plain{suffix}'
+    write_trees(plain, trees)
+    counted = tmp_path / f'counted{suffix}'
+    write_trees(counted, trees, counts=np.array([3, 0, 12]))
+    assert not list(tmp_path.glob('*.tmp'))
+    for path in (plain, counted):
+        back = read_trees(path)
+        assert [(t.tree_id, t.row_id) for t in back] == [(t.tree_id, t.row_id) for t in trees]
+        np.testing.assert_allclose([(t.x, t.y) for t in back], [(t.x, t.y) for t in trees],
+                                   atol=1e-4)
+    if suffix == '.csv':
+        with open(plain, newline='') as handle:
+            assert next(csv.reader(handle)) == ['tree_id', 'row_id', 'x', 'y']
+        with open(counted, newline='') as handle:
+            rows = list(csv.DictReader(handle))
+        assert [int(r['flowers']) for r in rows] == [3, 0, 12]
+    else:
+        features = json.loads(plain.read_text())['features']
+        assert all('flowers' not in f['properties'] for f in features)
+        features = json.loads(counted.read_text())['features']
+        assert [f['properties']['flowers'] for f in features] == [3, 0, 12]
+    # Writing again replaces the file.
+    write_trees(counted, trees[:1], counts=[5])
+    assert [t.tree_id for t in read_trees(counted)] == ['a1']
+
+
+# ----------------------------------------------------------------- mapper
+
+#: Flowers on the canopy plane through the trunks (y = 1.5), around three trees.
+FLOWERS = np.array([[-0.3, 1.5, 1.2], [0.2, 1.5, 1.8], [0.4, 1.5, 1.0],      # tree 1
+                    [1.3, 1.5, 1.5], [1.7, 1.5, 2.1],                        # tree 2
+                    [2.8, 1.5, 1.1], [3.1, 1.5, 1.6], [3.3, 1.5, 2.0], [3.05, 1.5, 1.3]])
+PER_TREE = [3, 2, 4]
+
+
+def drive(mapper, flowers=FLOWERS, xs=np.arange(-0.5, 3.6, 0.5), view=1.5, noise=0.0,
+          seed=0):
+    """Add a frame per camera x (looking at +y) seeing the flowers within ``view`` m."""
+    rng = np.random.default_rng(seed)
+    for i, x in enumerate(xs):
+        camera = camera_at(float(x))
+        seen = flowers[np.abs(flowers[:, 0] - x) < view / 2]
+        rays = rays_to(camera, seen) + rng.normal(0, noise, (len(seen), 3))
+        mapper.add_frame((100 + i, 0, 'camera'), camera, rays)
+
+
+@pytest.mark.parametrize('use_row_planes', [True, False])
+def test_mapper_counts_known_flowers_once_per_tree(use_row_planes):
+    trees = trees_along_row((0.0, 1.5), 0.0, 1.5, 3)
+    mapper = BloomMapper(trees, row_offset=1.5, use_row_planes=use_row_planes)
+    drive(mapper, noise=0.002)
+    positions, observations = mapper.landmark_positions()
+    assert len(positions) == len(FLOWERS)
+    assert (observations >= 2).all()          # each flower in several frames, one landmark
+    order = np.lexsort(positions.T[::-1])
+    np.testing.assert_allclose(positions[order], FLOWERS[np.lexsort(FLOWERS.T[::-1])],
+                               atol=0.01)
+    counts, unassigned = mapper.tree_counts()
+    assert counts.tolist() == PER_TREE and unassigned == 0
+    assert mapper.rejected == 0
+
+
+def test_mapper_frame_given_again_and_rays_that_miss():
+    trees = trees_along_row((0.0, 1.5), 0.0, 1.5, 3)
+    mapper = BloomMapper(trees)
+    camera = camera_at(0.0)
+    rays = rays_to(camera, FLOWERS[:3])
+    mapper.add_frame((1, 0, 'camera'), camera, rays)
+    update = mapper.add_frame([1, 0, 'camera'], camera, rays[:2])
+    # Only that frame held its three landmarks: they go, and its two flowers start again.
+    assert update.replaced and (update.removed, update.new) == (3, 2)
+    assert mapper.tree_counts()[0].tolist() == [2, 0, 0]
+    # A ray looking backwards or far beyond the row meets no canopy.
+    update = mapper.add_frame((2, 0, 'camera'), camera, [[0, 0, -1.0], [1.0, 0, 0.01]])
+    assert update.observations == 0 and mapper.rejected == 2
+
+
+def test_mapper_min_observations_and_max_tree_distance():
+    trees = trees_along_row((0.0, 1.5), 0.0, 1.5, 3)
+    mapper = BloomMapper(trees, min_observations=2, max_tree_distance=0.25)
+    drive(mapper, xs=[-0.5, 0.0, 0.5, 3.5], view=1.0)
+    # Seen twice: the flowers at x -0.3, 0.2 and 0.4 (tree 3's only by the frame at 3.5);
+    # of those, only the one at 0.2 is within 0.25 m of a trunk.
+    positions, observations = mapper.landmark_positions()
+    np.testing.assert_allclose(np.sort(positions[:, 0]), [-0.3, 0.2, 0.4], atol=1e-9)
+    assert (observations == 2).all()
+    assert len(mapper.landmarks) == 6
+    counts, unassigned = mapper.tree_counts()
+    assert counts.tolist() == [1, 0, 0] and unassigned == 2
+    with pytest.raises(ValueError, match='min_observations'):
+        BloomMapper(trees, min_observations=0)
+
+
+def test_mapper_without_trees_counts_landmarks_only():
+    mapper = BloomMapper(row_offset=1.5)
+    drive(mapper)
+    counts, unassigned = mapper.tree_counts()
+    assert counts.shape == (0,) and unassigned == len(FLOWERS)
+
+
+def test_density_grid_cell_counts():
+    trees = trees_along_row((0.0, 1.5), 0.0, 1.5, 3)
+    mapper = BloomMapper(trees)
+    drive(mapper)
+    grid = mapper.density_grid(resolution=0.5, margin=1.0)
+    assert grid.resolution == 0.5
+    assert grid.counts.sum() == len(FLOWERS)
+    # Every flower in its cell, the cells from the grid's origin.
+    expected = np.zeros_like(grid.counts)
+    for x, y, _ in FLOWERS:
+        column = int(math.floor((x - grid.origin[0]) / 0.5))
+        row = int(math.floor((y - grid.origin[1]) / 0.5))
+        expected[row, column] += 1
+    np.testing.assert_array_equal(grid.counts, expected)
+    # The grid spans the trees and flowers with the margin: origin at or below min - margin.
+    assert grid.origin[0] <= -0.3 - 1.0 and grid.origin[0] > -0.3 - 1.5
+    assert grid.origin[1] <= 1.5 - 1.0
+    assert grid.origin[0] + grid.counts.shape[1] * 0.5 >= 3.3 + 1.0
+    assert grid.origin[1] + grid.counts.shape[0] * 0.5 >= 1.5 + 1.0
+    # The cells of tree 3 (x 2.8 .. 3.3) hold its four flowers.
+    columns = slice(int((2.5 - grid.origin[0]) / 0.5), int((3.5 - grid.origin[0]) / 0.5))
+    assert grid.counts[:, columns].sum() == 4
+    empty = BloomMapper().density_grid()
+    assert empty.counts.sum() == 0 and empty.counts.size >= 1
+
+
+def test_mapper_save_load_round_trip(tmp_path):
+    trees = trees_along_row((0.0, 1.5), 0.0, 1.5, 3)
+    mapper = BloomMapper(trees)
+    drive(mapper, noise=0.002)
+    mapper.add_frame((999, 0, 'camera'), camera_at(0.0), [[0, 0, -1.0]])   # one rejected
+    path = tmp_path / 'map_state.json'
+    mapper.save(path)
+    assert not list(tmp_path.glob('*.tmp'))
+    loaded = BloomMapper(trees)
+    loaded.load(path)
+    assert loaded.rejected == 1
+    assert loaded.landmarks.frames == mapper.landmarks.frames
+    assert loaded.tree_counts()[0].tolist() == PER_TREE
+    np.testing.assert_allclose(loaded.landmark_positions()[0], mapper.landmark_positions()[0],
+                               atol=1e-5)
+    # The loaded mapper knows its frames: one given again replaces, not adds.
+    assert (100, 0, 'camera') in loaded.landmarks
+    drive(loaded, noise=0.002)
+    assert loaded.tree_counts()[0].tolist() == PER_TREE
+    assert loaded.landmarks.frames == mapper.landmarks.frames
+
+
+@pytest.mark.parametrize('text', ['{"version": 1, "map": {"gate": 0.05, "fram',   # cut short
+                                  '[]', '"state"', '{"version": 1}', '{"version": 99, "map": {}}',
+                                  '{"version": 1, "map": {"gate": 0.05, "landmarks": 1, '
+                                  '"frames": [{"key": [1], "landmarks": [4], '
+                                  '"points": [[0, 0, 0]]}]}}', ''])
+def test_mapper_load_corrupt_state_is_a_value_error(tmp_path, text):
+    path = write_text(tmp_path / 'map_state.json', text)
+    mapper = BloomMapper()
+    drive(mapper)
+    before = mapper.landmarks.frames
+    with pytest.raises(ValueError, match='mapper state .*map_state.json.*cannot be loaded'):
+        mapper.load(path)
+    assert mapper.landmarks.frames == before          # the mapper is left as it was
+
+
+def test_mapper_load_missing_file(tmp_path):
+    with pytest.raises(ValueError, match='cannot be loaded'):
+        BloomMapper().load(tmp_path / 'none.json')
