@@ -10,6 +10,8 @@ Transform`. Out: the per-tree counts as a ``visualization_msgs/MarkerArray``
 functions on the messages of a bag.
 """
 
+import copy
+
 from flower_seg_ros.core.bloom_map.geometry import Transform
 from geometry_msgs.msg import Point
 from image_geometry import PinholeCameraModel
@@ -28,13 +30,21 @@ def frame_key(header):
 
 
 def camera_model(info):
-    """Return the ``PinholeCameraModel`` of a ``CameraInfo``; ValueError if it has no focal."""
+    """Return the ``PinholeCameraModel`` of a ``CameraInfo``; ValueError if it has no focal.
+
+    A rectification matrix ``R`` left all zero (drivers of monocular cameras do) is taken as
+    the identity, a monocular camera's ``R``: ``image_geometry`` would otherwise rectify every
+    point to NaN.
+    """
     k = list(info.k)
     if len(k) != 9 or not (k[0] > 0 and k[4] > 0) or info.width == 0 or info.height == 0:
         raise ValueError('camera_info: no intrinsics (K[0] and K[4] must be > 0, width and '
                          'height set)')
     if len(list(info.p)) != 12 or not list(info.p)[0] > 0:
         raise ValueError('camera_info: no projection matrix P (P[0] must be > 0)')
+    if not any(list(info.r)):
+        info = copy.deepcopy(info)
+        info.r = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
     model = PinholeCameraModel()
     model.fromCameraInfo(info)
     return model

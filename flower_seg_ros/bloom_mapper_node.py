@@ -38,6 +38,7 @@ import sys
 import threading
 import time
 
+from diagnostic_msgs.msg import DiagnosticStatus
 from flower_seg_ros import bloom_map_messages as messages
 from flower_seg_ros.core.bloom_map import mapper as core
 from flower_seg_ros.core.bloom_map.trees import read_trees, trees_along_row, write_trees
@@ -46,7 +47,7 @@ from nav_msgs.msg import OccupancyGrid
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.duration import Duration
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
 from sensor_msgs.msg import CameraInfo
 from std_srvs.srv import Trigger
@@ -125,7 +126,9 @@ class BloomMapperNode(Node):
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self._markers_pub = self.create_publisher(MarkerArray, 'tree_counts', latched)
         self._grid_pub = self.create_publisher(OccupancyGrid, 'bloom_density', latched)
-        self.create_subscription(CameraInfo, 'camera_info', self._on_camera_info, 10)
+        # Best effort matches the camera drivers' sensor-data publishers and reliable ones.
+        self.create_subscription(CameraInfo, 'camera_info', self._on_camera_info,
+                                 qos_profile_sensor_data)
         self._detections_sub = self.create_subscription(Detection2DArray, 'detections',
                                                         self._on_detections, 50)
         self.create_service(Trigger, '~/save', self._on_save)
@@ -136,6 +139,9 @@ class BloomMapperNode(Node):
         import diagnostic_updater
         self._updater = diagnostic_updater.Updater(self)
         self._updater.setHardwareID('none')
+        # '<fully qualified name>: bloom map', as the segmenter's: the mappers of two cameras
+        # stay apart (the Updater's own use_fqn gives '//bloom_mapper' in the root namespace).
+        self._updater.node_name = self.get_fully_qualified_name()
         self._updater.add(TASK, self._diagnose)
 
         self._worker = threading.Thread(target=self._run_worker, name='bloom-mapper-worker',
@@ -149,6 +155,7 @@ class BloomMapperNode(Node):
     # ----------------------------------------------------------------- input
     def _on_camera_info(self, msg):
         with self._lock:
+            self._stats['camera_info_received'] += 1
             self._infos[(msg.header.stamp.sec, msg.header.stamp.nanosec)] = msg
             while len(self._infos) > 50:
                 self._infos.popitem(last=False)
@@ -200,8 +207,7 @@ class BloomMapperNode(Node):
             stamped = self._tf_buffer.lookup_transform(
                 self._p['map_frame'], msg.header.frame_id, Time.from_msg(msg.header.stamp),
                 timeout=Duration(seconds=float(self._p['tf_timeout'])))
-        except (tf2_ros.LookupException, tf2_ros.ConnectivityException,
-                tf2_ros.ExtrapolationException, tf2_ros.InvalidArgumentException) as error:
+        except tf2_ros.TransformException as error:
             with self._lock:
                 self._stats['skipped_no_transform'] += 1
                 self._last_tf_error = str(error).splitlines()[0] if str(error) else repr(error)
@@ -272,17 +278,19 @@ class BloomMapperNode(Node):
         values = self.diagnostics_values()
         for key, value in values.items():
             status.add(key, f'{value:.6g}' if isinstance(value, float) else str(value))
+        # The levels are bytes (diagnostic_msgs' byte field): an int fails in the timer.
+        ok, warn, error = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
         if values['errors']:
-            status.summary(2, 'mapping errors')
+            status.summary(error, 'mapping errors')
         elif values['frames_received'] and not values['frames_mapped'] \
                 and values['skipped_no_camera_info']:
-            status.summary(1, 'no camera_info: detections are not mapped')
+            status.summary(warn, 'no camera_info: detections are not mapped')
         elif values['skipped_bad_camera_info']:
-            status.summary(1, 'camera_info without intrinsics')
+            status.summary(warn, 'camera_info without intrinsics')
         elif values['skipped_no_transform']:
-            status.summary(1, 'frames skipped: no transform to ' + self._p['map_frame'])
+            status.summary(warn, 'frames skipped: no transform to ' + self._p['map_frame'])
         else:
-            status.summary(0, 'ok')
+            status.summary(ok, 'ok')
         return status
 
     def diagnostics_values(self):
@@ -290,6 +298,7 @@ class BloomMapperNode(Node):
         with self._lock:
             counts, unassigned = self._mapper.tree_counts()
             values = {
+                'camera_info_received': self._stats['camera_info_received'],
                 'frames_received': self._stats['received'],
                 'frames_mapped': self._stats['mapped'],
                 'frames_replaced': self._stats['replaced'],
@@ -306,6 +315,8 @@ class BloomMapperNode(Node):
             }
             if getattr(self, '_last_tf_error', None):
                 values['last_transform_error'] = self._last_tf_error
+            if getattr(self, '_bad_info', None):
+                values['last_camera_info_error'] = self._bad_info
         return values
 
     # ----------------------------------------------------------------- shutdown
