@@ -41,11 +41,16 @@ class RowDriveConfig:
         for name in positive:
             if getattr(self, name) <= 0:
                 raise ValueError(f'{name}: expected > 0, got {getattr(self, name)!r}')
-        if int(self.trees) < 1 or self.image_width < 64 or self.image_height < 64:
-            raise ValueError('trees >= 1 and an image of at least 64×64 pixels are needed')
+        for name, low in (('trees', 1), ('image_width', 64), ('image_height', 64),
+                          ('seed', 0)):
+            value = getattr(self, name)
+            if value != int(value) or value < low:
+                raise ValueError(f'{name}: expected an integer >= {low}, got {value!r}')
         if not 10 <= self.hfov_deg <= 150:
             raise ValueError(f'hfov_deg: expected 10-150, got {self.hfov_deg!r}')
-        for name in ('odometry_noise', 'odometry_drift', 'wobble_deg', 'exposure', 'seed'):
+        if self.odometry_drift <= -1:   # a scale error: -0.01 = 1 % short
+            raise ValueError(f'odometry_drift: expected > -1, got {self.odometry_drift!r}')
+        for name in ('odometry_noise', 'wobble_deg', 'exposure'):
             if getattr(self, name) < 0:
                 raise ValueError(f'{name}: expected >= 0, got {getattr(self, name)!r}')
 
