@@ -1,0 +1,84 @@
+"""Segmenter + bloom mapper of one camera: its images in, flowers per tree out.
+
+Usage: ros2 launch flower_seg_ros bloom_map.launch.py [namespace:=cam0] [image:=image]
+       [camera_info:=camera_info] [use_sim_time:=false] [trees_file:=trees.csv]
+       [output_file:=counts.csv] [state_file:=map_state.json] [row_offset:=1.5]
+       [params_file:=/path/to/segmenter.yaml]
+
+Both nodes run in ``namespace`` (default: none). The segmenter subscribes ``image`` and the
+mapper ``camera_info`` (relative names resolve in the namespace, so ``image:=color/image_raw``
+is ``/cam0/color/image_raw``; an absolute name is taken as it is); the segmenter's
+``detections`` feed the mapper's within the namespace. ``use_sim_time:=true`` for a bag
+played with ``ros2 bag play --clock``. The mapper's parameters default to the node's
+(``bloom_mapper_node.PARAMETERS``); the segmenter's come from ``params_file`` (default the
+installed ``config/segmenter.yaml``), which must be a readable file, as in
+``segmenter.launch.py``. When a node ends the launch ends with it; with an error (a bad
+start-up input, its one error line above) ``ros2 launch`` exits with status 1.
+"""
+
+import os
+
+from ament_index_python.packages import get_package_share_directory
+from flower_seg_ros.bloom_mapper_node import PARAMETERS
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, OpaqueFunction, RegisterEventHandler, Shutdown
+from launch.event_handlers import OnProcessExit
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+from launch_ros.parameter_descriptions import ParameterValue
+
+#: The mapper parameters given as launch arguments, with their types.
+MAPPER_ARGUMENTS = {'trees_file': str, 'output_file': str, 'state_file': str, 'row_offset': float}
+
+
+def _nodes(context):
+    params_file = LaunchConfiguration('params_file').perform(context)
+    if not (os.path.isfile(params_file) and os.access(params_file, os.R_OK)):
+        raise RuntimeError(f'params_file {params_file}: not a readable file')
+    namespace = LaunchConfiguration('namespace')
+    sim_time = {'use_sim_time': ParameterValue(LaunchConfiguration('use_sim_time'),
+                                               value_type=bool)}
+    segmenter = Node(package='flower_seg_ros', executable='segmenter', name='segmenter',
+                     namespace=namespace, parameters=[params_file, sim_time],
+                     remappings=[('image', LaunchConfiguration('image'))],
+                     output='screen', emulate_tty=True)
+    mapper = Node(package='flower_seg_ros', executable='bloom_mapper', name='bloom_mapper',
+                  namespace=namespace,
+                  parameters=[sim_time, {name: ParameterValue(LaunchConfiguration(name),
+                                                              value_type=kind)
+                                         for name, kind in MAPPER_ARGUMENTS.items()}],
+                  remappings=[('camera_info', LaunchConfiguration('camera_info'))],
+                  output='screen', emulate_tty=True)
+    return [segmenter, mapper] + [
+        RegisterEventHandler(OnProcessExit(target_action=node, on_exit=_on_exit))
+        for node in (segmenter, mapper)]
+
+
+def _on_exit(event, context):
+    if context.is_shutdown:
+        return None   # stopping already (Ctrl-C); a second Shutdown would hang the launch
+    if event.returncode != 0:
+        # An exception is the one way a launch file makes `ros2 launch` exit non-zero.
+        raise RuntimeError(f'{event.action.node_name} exited with status {event.returncode}')
+    return [Shutdown(reason=f'{event.action.node_name} exited')]
+
+
+def generate_launch_description():
+    share = get_package_share_directory('flower_seg_ros')
+    return LaunchDescription([
+        DeclareLaunchArgument('namespace', default_value='',
+                              description="Namespace of both nodes (the camera's)."),
+        DeclareLaunchArgument('image', default_value='image',
+                              description="The segmenter's input image topic."),
+        DeclareLaunchArgument('camera_info', default_value='camera_info',
+                              description='The camera info topic of that image.'),
+        DeclareLaunchArgument('use_sim_time', default_value='false',
+                              description='Use /clock (a bag played with --clock).'),
+        DeclareLaunchArgument('params_file',
+                              default_value=os.path.join(share, 'config', 'segmenter.yaml'),
+                              description='Segmenter parameters file.'),
+    ] + [DeclareLaunchArgument(name, default_value=str(PARAMETERS[name][0]),
+                               description=f'bloom_mapper: {PARAMETERS[name][1]}.')
+         for name in MAPPER_ARGUMENTS] + [
+        OpaqueFunction(function=_nodes),
+    ])
