@@ -70,8 +70,8 @@ def typestore():
 
 def _open_reader(bag):
     from rosbags.highlevel import AnyReader
-    reader = AnyReader([Path(bag)], default_typestore=typestore())
-    try:
+    try:   # the constructor checks the path and the storage format already
+        reader = AnyReader([Path(bag)], default_typestore=typestore())
         reader.open()
     except FileNotFoundError as error:
         raise BagInputError(f'bag {bag}: cannot be opened ({error})') from None

@@ -1,0 +1,134 @@
+"""``flower-seg map`` over a simulated row: per-tree counts, the heat map, resuming, bad input."""
+
+import csv
+import json
+from pathlib import Path
+import re
+
+import cv2
+from flower_seg_ros import cli
+from flower_seg_ros.core.bloom_map.trees import read_trees
+from flower_seg_ros.tools.lib.bag_io import typestore
+import pytest
+
+OUTPUTS = ('trees.csv', 'trees.geojson', 'bloom_map.png', 'map_state.json')
+
+
+@pytest.fixture(scope='module')
+def row(tmp_path_factory):
+    """Simulate a two-tree row driven fast: three 320 px frames (the network: s each)."""
+    out = tmp_path_factory.mktemp('row') / 'row'
+    rc = cli.main(['simulate-row', '-o', str(out), '--trees', '2', '--speed', '2.8',
+                   '--rate', '1', '--seed', '2', '--width', '320', '--no-progress'])
+    assert rc == 0
+    return out
+
+
+def run_map(bag, trees, out, model_path, *extra):
+    return cli.main(['map', str(bag), '--trees', str(trees), '-o', str(out), '--model',
+                     str(model_path), '--scale', '1.0', '--no-progress', *extra])
+
+
+def image_count(bag):
+    from rosbags.highlevel import AnyReader
+    with AnyReader([Path(bag)], default_typestore=typestore()) as reader:
+        return sum(c.msgcount for c in reader.connections
+                   if c.topic == '/camera/image_raw/compressed')
+
+
+def test_map_writes_counts_heatmap_and_state_then_resumes(row, tmp_path, model_path, capsys):
+    out = tmp_path / 'map'
+    frames = image_count(row / 'bag')
+    assert frames >= 2
+    rc = run_map(row / 'bag', row / 'trees.csv', out, model_path)
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    assert f'from {frames} frames' in captured.out
+    assert 'skipped: 0 undecodable, 0 without camera info, 0 without a transform' in captured.out
+    for name in OUTPUTS:
+        assert (out / name).is_file(), name
+    assert not list(out.glob('*.tmp'))
+    # trees.csv: the trees file's trees, each with its flowers.
+    with open(out / 'trees.csv', newline='') as handle:
+        rows = list(csv.DictReader(handle))
+    assert list(rows[0]) == ['tree_id', 'row_id', 'x', 'y', 'flowers']
+    assert [r['tree_id'] for r in rows] == [t.tree_id for t in read_trees(row / 'trees.csv')]
+    counts = [int(r['flowers']) for r in rows]
+    assert all(n >= 0 for n in counts)
+    # The GeoJSON says the same; both read back as trees files.
+    features = json.loads((out / 'trees.geojson').read_text())['features']
+    assert [f['properties']['flowers'] for f in features] == counts
+    assert read_trees(out / 'trees.geojson') == read_trees(out / 'trees.csv')
+    heatmap = cv2.imread(str(out / 'bloom_map.png'))
+    assert heatmap is not None and heatmap.shape[0] > 40 and heatmap.shape[1] > 40
+    state = json.loads((out / 'map_state.json').read_text())
+    assert len(state['map']['frames']) == frames
+    assert f'{sum(counts)} flowers on 2 trees' in captured.out
+
+    # A rerun goes on from the state: no frame mapped again, the same counts.
+    before = (out / 'map_state.json').read_text()
+    rc = run_map(row / 'bag', row / 'trees.csv', out, model_path)
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    assert f'going on from {out / "map_state.json"} ({frames} frames done)' in captured.err
+    assert 'from 0 frames' in captured.out
+    with open(out / 'trees.csv', newline='') as handle:
+        assert [int(r['flowers']) for r in csv.DictReader(handle)] == counts
+    assert json.loads((out / 'map_state.json').read_text()) == json.loads(before)
+
+
+def test_map_corrupt_state_exit_2(row, tmp_path, model_path, capsys):
+    out = tmp_path / 'map'
+    out.mkdir()
+    (out / 'map_state.json').write_text('{"version": 1, "map": {"gate"')
+    assert run_map(row / 'bag', row / 'trees.csv', out, model_path) == 2
+    err = capsys.readouterr().err
+    assert 'map_state.json' in err and 'remove it to start over' in err
+    assert sorted(p.name for p in out.iterdir()) == ['map_state.json']
+
+
+def write_tf_only_bag(path):
+    """Write a bag with /tf and no image topic."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    store = typestore()
+    types = store.types
+    message = types['tf2_msgs/msg/TFMessage'](transforms=[])
+    writer = Writer(path, version=Writer.VERSION_LATEST, storage_plugin=StoragePlugin.MCAP)
+    writer.open()
+    try:
+        connection = writer.add_connection('/tf', 'tf2_msgs/msg/TFMessage', typestore=store)
+        writer.write(connection, 1, store.serialize_cdr(message, 'tf2_msgs/msg/TFMessage'))
+    finally:
+        writer.close()
+    return path
+
+
+@pytest.mark.parametrize('case, match', [
+    ('missing trees', 'trees file .*nowhere.csv'),
+    ('bad trees', 'line 2: x'),
+    ('no images', '0 image topics'),
+    ('not a bag', 'cannot be opened'),
+    ('missing bag', 'cannot be opened'),
+])
+def test_map_bad_input_exit_2_writes_nothing(row, tmp_path, model_path, capsys, case, match):
+    bag, trees = row / 'bag', row / 'trees.csv'
+    if case == 'missing trees':
+        trees = tmp_path / 'nowhere.csv'
+    elif case == 'bad trees':
+        trees = tmp_path / 'bad.csv'
+        trees.write_text('tree_id,row_id,x,y\n1,1,one,1.5\n')
+    elif case == 'no images':
+        bag = write_tf_only_bag(tmp_path / 'tf_only')
+    elif case == 'not a bag':
+        bag = tmp_path / 'notes.txt'
+        bag.write_text('not a bag\n')
+    else:
+        bag = tmp_path / 'gone'
+    out = tmp_path / 'out'
+    capsys.readouterr()
+    assert run_map(bag, trees, out, model_path) == 2
+    err = capsys.readouterr().err
+    assert err.startswith('flower-seg map: ')
+    assert len(err.strip().splitlines()) == 1 and 'Traceback' not in err
+    assert re.search(match, err), err
+    assert not out.exists()
