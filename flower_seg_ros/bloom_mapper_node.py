@@ -27,7 +27,7 @@ all (dropped): nothing assumes a rate.
 Trees come from ``trees_file`` (CSV or GeoJSON, :mod:`flower_seg_ros.core.bloom_map.trees`) or,
 without one, from a row line: ``tree_count`` trees ``tree_spacing`` apart from
 (``row_start_x``, ``row_start_y``) along ``row_heading`` (radians). The service ``~/save``
-(std_srvs/Trigger) writes ``output_file`` (CSV, and GeoJSON beside it) and ``state_file``; both
+(std_srvs/Trigger) writes ``output_file`` (CSV and GeoJSON, same stem) and ``state_file``; both
 are also written at shutdown, and ``state_file`` every ``state_period`` seconds. A mapper that
 starts with an existing ``state_file`` goes on from it (a restart loses nothing saved).
 """
@@ -56,6 +56,8 @@ from vision_msgs.msg import Detection2DArray
 from visualization_msgs.msg import MarkerArray
 
 NODE_NAME = 'bloom_mapper'
+#: Frames waiting for the worker at most; more drop the oldest (counted as frames_dropped).
+MAX_QUEUE = 100
 TASK = 'bloom map'
 
 #: name -> (default, description). The numbers' defaults are the core's.
@@ -163,6 +165,11 @@ class BloomMapperNode(Node):
     def _on_detections(self, msg):
         with self._lock:
             self._stats['received'] += 1
+            if len(self._queue) >= MAX_QUEUE:
+                # Behind by MAX_QUEUE frames (each may wait tf_timeout for its transform):
+                # the oldest goes, counted, so the map keeps up with the drive.
+                self._queue.popleft()
+                self._stats['dropped'] += 1
             self._queue.append(msg)
             self._wakeup.notify()
 
@@ -249,9 +256,9 @@ class BloomMapperNode(Node):
         output = self._p['output_file']
         if output:
             base, _ = os.path.splitext(output)
-            write_trees(output, trees, counts)
-            write_trees(base + '.geojson', trees, counts)
-            written += [output, base + '.geojson']
+            for path in (base + '.csv', base + '.geojson'):
+                write_trees(path, trees, counts)
+                written.append(path)
         if self._save_state():
             written.append(self._p['state_file'])
         return written
@@ -302,6 +309,7 @@ class BloomMapperNode(Node):
                 'frames_received': self._stats['received'],
                 'frames_mapped': self._stats['mapped'],
                 'frames_replaced': self._stats['replaced'],
+                'frames_dropped': self._stats['dropped'],
                 'skipped_no_camera_info': self._stats['skipped_no_camera_info'],
                 'skipped_bad_camera_info': self._stats['skipped_bad_camera_info'],
                 'skipped_no_transform': self._stats['skipped_no_transform'],

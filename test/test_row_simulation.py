@@ -37,22 +37,25 @@ def test_drive_covers_the_row_and_truth_is_per_tree(drive):
     assert xs[-1] > 3.0 + c.tree_spacing / 2 + c.view_width / 2 - c.speed / c.rate
     np.testing.assert_allclose(np.diff(drive.frame_times), 1 / c.rate)
     # Blossoms on the canopy plane, within the trees' cells and the canopy's height.
-    b = drive.blossom_xyz
+    on_tree = drive.blossom_tree >= 0
+    # The rendered blossoms beyond the end trees' cells are hidden by the hedge: no tree's.
+    assert not drive.visible[~on_tree].any()
+    b = drive.blossom_xyz[on_tree]
     assert len(b) > 50
     np.testing.assert_allclose(b[:, 1], c.camera_range)
-    assert b[:, 0].min() >= -0.75 - 0.01 and b[:, 0].max() <= 3.75 + 0.01
+    assert b[:, 0].min() >= -0.75 - 0.02 and b[:, 0].max() <= 3.75 + 0.02
     # (a blossom the canopy's edge cuts may have its centre up to a radius beyond it)
     assert b[:, 2].min() >= 0.5 - 0.1 and b[:, 2].max() <= 0.5 + 2 * 2.0 / 1.5 + 0.1
     assert np.median(b[:, 2]) == pytest.approx(0.5 + 2.0 / 1.5, abs=0.5)
     # Each blossom's tree is its nearest trunk.
-    np.testing.assert_array_equal(drive.blossom_tree,
+    np.testing.assert_array_equal(drive.blossom_tree[on_tree],
                                   np.abs(b[:, :1] - drive.tree_x[None]).argmin(axis=1))
     flowers, visible = drive.truth_per_tree()
     assert flowers.shape == visible.shape == (3,)
     assert flowers.sum() == len(b) and visible.sum() == drive.visible.sum()
     assert (visible <= flowers).all() and (visible > 0).all()
     # Visible blossoms are inside the drive's views (height and along the row).
-    seen = b[drive.visible]
+    seen = drive.blossom_xyz[drive.visible]
     assert (np.abs(seen[:, 2] - c.camera_height) < c.image_height / 2 * drive.pixel).all()
 
 

@@ -91,7 +91,8 @@ class RowDrive:
         tile_h = int(round(TILE_HEIGHT / self.pixel))
         canvas = np.empty((height, width, 3), np.uint8)
         flowers = np.zeros((height, width), bool)
-        blossoms = []
+        instances = np.zeros((height, width), np.int32)
+        blossoms, first = [], 0
         self._fill_sky_and_ground(rng, canvas)
         top = self._row_of(CANOPY_BOTTOM + 2 * TILE_HEIGHT)
         n_tiles = int(math.ceil(width / tile_w))
@@ -103,8 +104,19 @@ class RowDrive:
                 h, w = min(tile_h, height - y0), min(tile_w, width - x0)
                 canvas[y0:y0 + h, x0:x0 + w] = scene.image[:h, :w]
                 flowers[y0:y0 + h, x0:x0 + w] = scene.flower_mask[:h, :w]
-                b = scene.meta['blossoms'] + [x0, y0, 0.0]
-                blossoms.append(b[(b[:, 0] < x0 + w) & (b[:, 1] < y0 + h)])
+                # Each blossom's disc, smaller ones on top, inside its own tile and cut to
+                # the tile's flower pixels (a disc never takes a neighbour tile's petals).
+                local = np.zeros((h, w), np.int32)
+                tile = scene.meta['blossoms']
+                for index in np.argsort(-tile[:, 2], kind='stable'):
+                    col, row, radius = tile[index]
+                    cv2.circle(local, (int(round(col * 16)), int(round(row * 16))),
+                               max(1, int(round(radius * 1.15 * 16))),
+                               first + int(index) + 1, -1, cv2.LINE_8, 4)
+                local[~scene.flower_mask[:h, :w]] = 0
+                instances[y0:y0 + h, x0:x0 + w] = local
+                blossoms.append(tile + [x0, y0, 0.0])
+                first += len(tile)
         blossoms = np.concatenate(blossoms)
         # No canopy beyond the first and the last tree's cells: a hedge of leaves, blurred.
         low, high = self._column_of(cell_low), self._column_of(cell_high)
@@ -116,24 +128,29 @@ class RowDrive:
                 blurred = cv2.GaussianBlur(canvas[:, part], (0, 0), sigma)
                 canvas[:, a:b] = blurred[:, a - part.start:b - part.start]
                 flowers[:, a:b] = False
-        keep = (blossoms[:, 0] >= low) & (blossoms[:, 0] < high)
-        blossoms = blossoms[keep]
-        # Instance image: each blossom's disc, smaller ones on top, cut to its flower pixels.
-        instances = np.zeros((height, width), np.int32)
-        for index in np.argsort(-blossoms[:, 2], kind='stable'):
-            col, row, radius = blossoms[index]
-            cv2.circle(instances, (int(round(col * 16)), int(round(row * 16))),
-                       max(1, int(round(radius * 1.15 * 16))), int(index) + 1, -1,
-                       cv2.LINE_8, 4)
-        instances[~flowers] = 0
+                instances[:, a:b] = 0
+        # A blossom is where its visible pixels are (its disc's centre if none are left).
+        labels = np.arange(1, len(blossoms) + 1)
         visible_px = np.bincount(instances.ravel(), minlength=len(blossoms) + 1)[1:]
+        where = np.flatnonzero(instances.ravel())
+        ids = instances.ravel()[where]
+        rows, cols = np.divmod(where, width)
+        n = len(blossoms) + 1
+        with np.errstate(invalid='ignore', divide='ignore'):
+            centre_col = np.bincount(ids, cols, n)[labels] / visible_px
+            centre_row = np.bincount(ids, rows, n)[labels] / visible_px
+        seen = visible_px > 0
+        blossoms[seen, 0], blossoms[seen, 1] = centre_col[seen], centre_row[seen]
+        keep = seen | ((blossoms[:, 0] >= low) & (blossoms[:, 0] < high))
         disc = np.pi * blossoms[:, 2] ** 2
         self.canvas, self.instances = canvas, instances
-        # Blossoms in 3-D: on the canopy plane (y = camera_range).
+        # Blossoms in 3-D: on the canopy plane (y = camera_range). Those outside the trees'
+        # cells with nothing visible are no tree's: they are left out of the truth.
         self.blossom_xyz = np.stack([self.x_min + (blossoms[:, 0] + 0.5) * self.pixel,
                                      np.full(len(blossoms), c.camera_range),
                                      SKY_TOP - (blossoms[:, 1] + 0.5) * self.pixel], 1)
         self.blossom_tree = np.abs(self.blossom_xyz[:, :1] - self.tree_x[None]).argmin(axis=1)
+        self.blossom_tree[~keep] = -1
         self.unoccluded = ((visible_px >= MIN_VISIBLE_PIXELS)
                            & (visible_px >= MIN_VISIBLE_FRACTION * disc))
 
@@ -271,8 +288,9 @@ class RowDrive:
     def truth_per_tree(self):
         """Return ``(flowers, visible_flowers)`` per tree, int arrays in tree order."""
         n = int(self.config.trees)
-        return (np.bincount(self.blossom_tree, minlength=n),
-                np.bincount(self.blossom_tree[self.visible], minlength=n))
+        on_tree = self.blossom_tree >= 0
+        return (np.bincount(self.blossom_tree[on_tree], minlength=n),
+                np.bincount(self.blossom_tree[on_tree & self.visible], minlength=n))
 
 
 def frame_detections(instances, min_area=30):
