@@ -163,13 +163,16 @@ def _mapper_cpu(drive, trees, rays, model):
         instances.append(FlowerInstance(area=100, centroid=(r, col),
                                         bbox=(int(r) - 5, int(col) - 5, int(r) + 5,
                                               int(col) + 5)))
-    header = _header(0)
+    from flower_seg_ros import bloom_map_messages, segmenter_messages
+    # The message is the segmenter's work; the mapper's is its rays and the association.
+    msg = segmenter_messages.detections_msg(_header(0), instances, [1.0] * 200)
     times = []
     for repeat in range(20):
         index = (repeat * 7) % len(rays)
+        pose = drive.odometry_camera_to_map(index)
         started = time.process_time()
-        frame_rays = _rays(model, header, instances, [1.0] * 200)
-        mapper.add_frame(('cpu', repeat), drive.odometry_camera_to_map(index), frame_rays)
+        frame_rays = bloom_map_messages.detection_rays(model, msg)
+        mapper.add_frame(('cpu', repeat), pose, frame_rays)
         times.append(time.process_time() - started)
     return float(np.median(times))
 
@@ -233,7 +236,7 @@ def _print(results, args):
     print(f'bloom map on simulated rows: {args.trees} trees, {args.seeds} seeds, '
           f'{args.width} px; per-tree counts against the visible truth')
     header = ('| detections | condition | MAPE % | R² | counted % of truth | summed bloom_count '
-              '% | twice % | merged % | right tree % | median error cm |')
+              '% | twice % | lost % | right tree % | median error cm |')
     print(header)
     print('|' + '---|' * 10)
     for kind in ('truth', 'network'):
@@ -241,7 +244,7 @@ def _print(results, args):
             def mean(key, runs=runs):
                 return float(np.nanmean([r[key] for r in runs]))
             twice = 'twice' if kind == 'truth' else 'duplicates'
-            merged = f'{mean("merged"):.1f}' if kind == 'truth' else '-'
+            merged = f'{mean("lost"):.1f}' if kind == 'truth' else '-'
             print(f'| {"ideal" if kind == "truth" else "network"} | {name} | {mean("mape"):.1f} '
                   f'| {mean("r2"):.3f} | {mean("total"):.1f} | {mean("summed"):.0f} '
                   f'| {mean(twice):.1f} | {merged} | {mean("right_tree"):.1f} '

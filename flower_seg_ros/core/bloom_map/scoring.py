@@ -66,29 +66,40 @@ def identity_matches(observations, landmarks, landmark_tree, blossoms, blossom_t
 
     ``observations``: (landmark index, blossom id) of every detection the map took;
     ``landmarks``: index -> (3,) position and ``landmark_tree``: index -> tree, for the
-    counted landmarks. ``twice``: extra landmarks per blossom seen (a blossom in k landmarks
-    adds k - 1), percent of the blossoms seen; ``merged``: extra blossoms per landmark,
-    percent of the landmarks; a blossom's own landmark is the one holding most of its
-    detections: ``right_tree`` is the percentage of blossoms whose own landmark is on their
-    tree, ``median_error`` the median distance (m) to it.
+    counted landmarks. A landmark *is* the blossom most of its detections came from. ``twice``:
+    landmarks that are a blossom another landmark is already, percent of the blossoms that
+    have a landmark (flowers counted twice); ``lost``: blossoms detected but no landmark's,
+    percent of the blossoms detected (flowers merged into a neighbour's landmark);
+    ``swapped``: detections that went to a landmark of another blossom, percent of all.
+    ``right_tree``: of the blossoms with a landmark, the percentage whose (first) landmark is
+    on their tree; ``median_error``: the median distance (m) from them to it.
     """
-    by_blossom, by_landmark = {}, {}
+    held = {}
+    detected = set()
     for landmark, blossom in observations:
+        detected.add(blossom)
         if landmark in landmarks:
-            by_blossom.setdefault(blossom, []).append(landmark)
-            by_landmark.setdefault(landmark, set()).add(blossom)
-    out = {'claimed': len(by_blossom), 'twice': float('nan'), 'merged': float('nan'),
-           'right_tree': float('nan'), 'median_error': float('nan')}
-    if not by_blossom:
+            held.setdefault(landmark, []).append(blossom)
+    out = {'claimed': 0, 'twice': float('nan'), 'lost': float('nan'),
+           'swapped': float('nan'), 'right_tree': float('nan'), 'median_error': float('nan')}
+    if not held:
         return out
-    out['twice'] = 100.0 * sum(len(set(v)) - 1 for v in by_blossom.values()) / len(by_blossom)
-    out['merged'] = 100.0 * sum(len(v) - 1 for v in by_landmark.values()) / len(by_landmark)
+    own, swapped, total = {}, 0, 0
+    for landmark, blossoms_seen in held.items():
+        values, counts = np.unique(blossoms_seen, return_counts=True)
+        blossom = int(values[counts.argmax()])
+        own.setdefault(blossom, []).append(landmark)
+        swapped += len(blossoms_seen) - int(counts.max())
+        total += len(blossoms_seen)
+    out['claimed'] = len(own)
+    out['twice'] = 100.0 * sum(len(v) - 1 for v in own.values()) / len(own)
+    out['lost'] = 100.0 * len(detected - set(own)) / max(1, len(detected))
+    out['swapped'] = 100.0 * swapped / max(1, total)
     right, errors = [], []
-    for blossom, held in by_blossom.items():
-        values, counts = np.unique(held, return_counts=True)
-        own = int(values[counts.argmax()])
-        right.append(landmark_tree[own] == blossom_tree[blossom])
-        errors.append(float(np.linalg.norm(np.asarray(landmarks[own]) - blossoms[blossom])))
+    for blossom, its in own.items():
+        first = its[0]
+        right.append(landmark_tree[first] == blossom_tree[blossom])
+        errors.append(float(np.linalg.norm(np.asarray(landmarks[first]) - blossoms[blossom])))
     out['right_tree'] = 100.0 * float(np.mean(right))
     out['median_error'] = float(np.median(errors))
     return out
