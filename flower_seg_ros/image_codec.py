@@ -6,6 +6,9 @@ to :func:`decode_rgb` on its worker thread. Both raise :class:`ImageFormatError`
 ``ValueError``) whose message names the offending field, so the node can log it and count the
 frame as bad. The encoders build the field values of the node's output images.
 
+Depth images (REP 118's ``32FC1`` metres and ``16UC1`` millimetres, as depth cameras publish
+them) go through :func:`decode_depth` to ``float32`` metres.
+
 ``sensor_msgs/CompressedImage`` (JPEG or PNG, as image_transport's ``compressed`` plugin and
 most recorders write it) goes through :func:`check_compressed` (header only: format, size) and
 :func:`decode_compressed_rgb` in the same way.
@@ -73,22 +76,27 @@ def check_layout(encoding, height, width, step, data_length, max_pixels=None):
             f'encoding: unsupported {encoding!r} (supported: {", ".join(SUPPORTED_ENCODINGS)})',
             'unknown_encoding')
     channels, depth = _LAYOUT[encoding]
+    _check_size(encoding, channels * depth, height, width, step, data_length, max_pixels)
+    return channels, depth
+
+
+def _check_size(encoding, pixel_bytes, height, width, step, data_length, max_pixels):
+    """Raise :class:`ImageFormatError` unless size, step and data length fit ``pixel_bytes``."""
     if height <= 0 or width <= 0:
         raise ImageFormatError(f'height/width: image is empty ({width}×{height})', 'zero_size')
     if max_pixels is not None and height * width > max_pixels:
         raise ImageFormatError(
             f'height/width: {width}×{height} = {height * width} pixels exceeds the cap '
             f'max_input_pixels={max_pixels}', 'too_large')
-    row_bytes = width * channels * depth
+    row_bytes = width * pixel_bytes
     if step < row_bytes:
         raise ImageFormatError(
-            f'step: {step} bytes per row is less than width × {channels * depth} bytes per '
+            f'step: {step} bytes per row is less than width × {pixel_bytes} bytes per '
             f'pixel = {row_bytes} for {encoding}', 'bad_step')
     if data_length != step * height:
         raise ImageFormatError(
             f'data: length {data_length} differs from step × height = {step} × {height} = '
             f'{step * height}', 'bad_data_length')
-    return channels, depth
 
 
 def to_array(encoding, height, width, step, data, is_bigendian=False, max_pixels=None):
@@ -140,6 +148,47 @@ def decode_rgb(encoding, height, width, step, data, is_bigendian=False, max_pixe
     pattern = encoding.split('_')[1][:4]
     code = getattr(cv2, _BAYER_TO_RGB[pattern])
     return cv2.cvtColor(np.ascontiguousarray(pixels), code)
+
+
+#: Depth image encodings (REP 118) -> sample dtype (little-endian; big-endian by the message's
+#: ``is_bigendian``) and metres per unit.
+_DEPTH_LAYOUT = {
+    '32FC1': ('<f4', 1.0),      # metres; NaN = no depth, ±inf = too close / too far
+    '16UC1': ('<u2', 0.001),    # millimetres; 0 = no depth
+}
+
+DEPTH_ENCODINGS = tuple(sorted(_DEPTH_LAYOUT))
+
+
+def decode_depth(encoding, height, width, step, data, is_bigendian=False, max_pixels=None):
+    """Convert the fields of a depth image message to a contiguous H×W ``float32`` array, metres.
+
+    The encodings are REP 118's, as depth cameras publish them: ``32FC1`` (metres, passed
+    through as they are: NaN = no depth, ±inf = out of range) and ``16UC1`` (millimetres,
+    divided by 1000; 0 = no depth becomes NaN). Each pixel is the depth along the optical axis
+    (the point's z in the optical frame), not the distance along its ray. Row padding is
+    removed; the result is a copy.
+
+    Raises:
+        ImageFormatError: reason ``'unknown_encoding'`` (not a depth encoding, e.g. ``mono16``
+            or ``rgb8``) or those of :func:`check_layout`: 'zero_size', 'too_large',
+            'bad_step', 'bad_data_length'.
+    """
+    if encoding not in _DEPTH_LAYOUT:
+        raise ImageFormatError(
+            f'encoding: unsupported depth encoding {encoding!r} (supported: '
+            f'{", ".join(DEPTH_ENCODINGS)}, metres and millimetres)', 'unknown_encoding')
+    dtype, scale = _DEPTH_LAYOUT[encoding]
+    dtype = np.dtype(dtype).newbyteorder('>' if is_bigendian else '<')
+    _check_size(encoding, dtype.itemsize, height, width, step, len(data), max_pixels)
+    buffer = np.frombuffer(data, dtype=np.uint8)
+    rows = np.ascontiguousarray(buffer.reshape(height, step)[:, :width * dtype.itemsize])
+    values = rows.view(dtype).reshape(height, width)
+    if encoding == '32FC1':
+        return values.astype(np.float32)
+    metres = values.astype(np.float32) * np.float32(scale)
+    metres[values == 0] = np.nan
+    return metres
 
 
 #: CompressedImage formats decoded here (the codec part of the ``format`` field).

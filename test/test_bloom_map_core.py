@@ -5,6 +5,7 @@ import json
 import math
 
 from flower_seg_ros.core.bloom_map.association import LandmarkMap
+from flower_seg_ros.core.bloom_map.depth import detection_depths
 from flower_seg_ros.core.bloom_map.geometry import (OffsetPlane, ray_plane, RowPlanes,
                                                     Transform)
 from flower_seg_ros.core.bloom_map.mapper import BloomMapper
@@ -505,3 +506,119 @@ def test_mapper_load_corrupt_state_is_a_value_error(tmp_path, text):
 def test_mapper_load_missing_file(tmp_path):
     with pytest.raises(ValueError, match='cannot be loaded'):
         BloomMapper().load(tmp_path / 'none.json')
+
+
+# ----------------------------------------------------------------- depth
+
+def test_detection_depths_median_of_the_central_half():
+    depth = np.full((20, 20), 9.0)              # the box's outer quarter: must not count
+    depth[6:10, 6:10] = 1.0 + 0.01 * np.arange(4)[None, :] + 0.1 * np.arange(4)[:, None]
+    # Box rows/columns 4..11: its central half is rows/columns 6..9.
+    got = detection_depths(depth, [(4, 4, 12, 12)])
+    assert got.shape == (1,) and got[0] == pytest.approx(np.median(depth[6:10, 6:10]))
+    # A constant plane: its depth, whatever the box.
+    flat = np.full((30, 40), 2.5, np.float32)
+    np.testing.assert_allclose(detection_depths(flat, [(0, 0, 30, 40), (3, 7, 4, 8),
+                                                       (10, 10, 12.5, 17.2)]), 2.5)
+    # A one-pixel box: that pixel; a 2x2 box: its first pixel, the one whose centre is in
+    # the central half [y0 + 0.5, y1 - 0.5).
+    ramp = np.arange(400, dtype=float).reshape(20, 20) + 1
+    assert detection_depths(ramp, [(3, 5, 4, 6)])[0] == ramp[3, 5]
+    assert detection_depths(ramp, [(3, 5, 5, 7)])[0] == ramp[3, 5]
+    assert detection_depths(ramp, np.zeros((0, 4))).shape == (0,)
+
+
+def test_detection_depths_uses_the_valid_pixels_only():
+    depth = np.full((20, 20), 1.5)
+    depth[6:10, 6:8] = [[0.0, np.nan], [np.inf, -np.inf], [0.0, 0.0], [np.nan, np.nan]]
+    depth[6:10, 8:10] = [[1.0, 1.1], [1.2, 1.3], [1.4, 1.5], [1.6, 1.7]]
+    # The box's central half (rows, columns 6..9): half without depth, half 1.0 .. 1.7.
+    assert detection_depths(depth, [(4, 4, 12, 12)])[0] == pytest.approx(1.35)
+    # None valid: NaN; a box outside the image or empty: NaN.
+    depth[:, :] = np.nan
+    depth[0, 0] = 0.0
+    got = detection_depths(depth, [(4, 4, 12, 12), (0, 0, 1, 1), (30, 30, 40, 40), (5, 5, 5, 9)])
+    assert np.isnan(got).all()
+    with pytest.raises(ValueError, match='depth'):
+        detection_depths(np.zeros(5), [(0, 0, 1, 1)])
+
+
+def test_detection_depths_scales_boxes_to_another_size():
+    # The depth image at half the camera image's size, each pixel's depth its column's.
+    depth = np.tile(np.arange(16, dtype=float) + 1, (10, 1))
+    # Camera box columns 8..15 = depth columns 4..7: central half 5, 6 (depths 6, 7).
+    got = detection_depths(depth, [(4, 8, 12, 16)], image_shape=(20, 32))
+    assert got[0] == pytest.approx(6.5)
+    # The same box in the depth image's own pixels (no image_shape): columns 8..15 there.
+    assert detection_depths(depth, [(4, 8, 12, 16)])[0] == pytest.approx(12.5)
+    with pytest.raises(ValueError, match='image_shape'):
+        detection_depths(depth, [(4, 8, 12, 16)], image_shape=(0, 32))
+
+
+#: A 160x120 pinhole camera (pixel-centre convention).
+FOCAL, CX, CY = 100.0, 79.5, 59.5
+
+
+def tilted_plane_depth(width=160, height=120):
+    """Return the depth image of the plane map y = 1.2 + 0.2 x seen by ``camera_at(0.0)``.
+
+    The camera's optical z is map y and its optical x map x: a pixel's ray (x', y', 1) meets
+    the plane at optical depth t = 1.2 / (1 - 0.2 x').
+    """
+    x = (np.arange(width) - CX) / FOCAL
+    return np.tile(1.2 / (1.0 - 0.2 * x), (height, 1))
+
+
+def test_mapper_places_flowers_at_the_depth_of_a_known_plane():
+    camera = camera_at(0.0)
+    xs = np.array([-0.3, -0.1, 0.0, 0.15, 0.35])
+    flowers = np.stack([xs, 1.2 + 0.2 * xs, [1.3, 1.6, 1.5, 1.2, 1.75]], axis=1)
+    optical = camera.inverse().apply(flowers)
+    u = FOCAL * optical[:, 0] / optical[:, 2] + CX
+    v = FOCAL * optical[:, 1] / optical[:, 2] + CY
+    # 9x9 pixel boxes centred on the flowers (edges at the pixel-centre coordinate + 0.5).
+    boxes = np.stack([v + 0.5 - 4.5, u + 0.5 - 4.5, v + 0.5 + 4.5, u + 0.5 + 4.5], axis=1)
+    depths = detection_depths(tilted_plane_depth(), boxes)
+    np.testing.assert_allclose(depths, optical[:, 2], atol=0.003)
+    rays = np.stack([(u - CX) / FOCAL, (v - CY) / FOCAL, np.ones(len(u))], axis=1)
+    rays *= np.array([0.5, 2.0, 3.0, 1.0, 7.0])[:, None]     # any length
+    # The canopy (the trunks' row plane) is at y = 1.5: the depths put them on the tilted one.
+    mapper = BloomMapper(trees_along_row((0.0, 1.5), 0.0, 1.5, 3))
+    update = mapper.add_frame((1, 0, 'camera'), camera, rays, depths)
+    assert update.new == 5 and mapper.depth_placed == 5 and mapper.rejected == 0
+    positions, _ = mapper.landmark_positions()
+    order = np.argsort(positions[:, 0])
+    np.testing.assert_allclose(positions[order], flowers, atol=0.005)
+    # Exactly the depth given: the camera-frame point ray / ray_z * depth.
+    exact = BloomMapper(row_offset=1.5)
+    exact.add_frame((1, 0, 'camera'), camera, rays, optical[:, 2])
+    np.testing.assert_allclose(np.sort(exact.landmark_positions()[0][:, 0]), xs, atol=1e-12)
+
+
+def test_mapper_invalid_depth_falls_back_to_the_canopy():
+    camera = camera_at(0.0)
+    rays = rays_to(camera, FLOWERS[:3])     # on the row plane y = 1.5
+    mapper = BloomMapper(trees_along_row((0.0, 1.5), 0.0, 1.5, 3))
+    depths = [np.nan, 0.0, 1.2]
+    mapper.add_frame((1, 0, 'camera'), camera, rays, depths)
+    positions, _ = mapper.landmark_positions()
+    order = np.argsort(positions[:, 0])
+    expected = FLOWERS[:3].copy()
+    expected[2] = camera.apply(rays[2] / rays[2, 2] * 1.2)   # the one with a depth
+    np.testing.assert_allclose(positions[order], expected[np.argsort(expected[:, 0])],
+                               atol=1e-9)
+    assert expected[2, 1] == pytest.approx(1.2) and mapper.depth_placed == 1
+    # inf, negative and None: the canopy; a ray looking backwards with a depth: no point.
+    canopy = BloomMapper(trees_along_row((0.0, 1.5), 0.0, 1.5, 3))
+    canopy.add_frame((1, 0, 'camera'), camera, rays, [np.inf, -1.0, np.nan])
+    canopy.add_frame((2, 0, 'camera'), camera, rays)
+    canopy.add_frame((3, 0, 'camera'), camera, [[0.0, 0.0, -1.0]], [1.0])
+    positions, observations = canopy.landmark_positions()
+    np.testing.assert_allclose(positions[np.argsort(positions[:, 0])], FLOWERS[:3], atol=1e-9)
+    assert (observations == 2).all() and canopy.depth_placed == 0 and canopy.rejected == 1
+    # A ray that misses the canopy but has a depth is placed.
+    placed = BloomMapper(trees_along_row((0.0, 1.5), 0.0, 1.5, 3))
+    update = placed.add_frame((1, 0, 'camera'), camera, [[1.0, 0.0, 0.01]], [0.5])
+    assert update.observations == 1 and placed.rejected == 0
+    with pytest.raises(ValueError, match='depths'):
+        placed.add_frame((2, 0, 'camera'), camera, rays, [1.0])

@@ -166,3 +166,46 @@ def test_overlay_tints_only_the_mask():
     assert (overlay[5, 5] == [178, 50, 178]).all()   # interior: blend
     assert (overlay[3, 3] == [255, 0, 255]).all()    # outline
     np.testing.assert_array_equal(image, 100)         # input untouched
+
+
+# ----------------------------------------------------------------- depth images
+
+def test_decode_depth_32fc1_metres_both_byte_orders_and_padding():
+    values = np.array([[1.25, np.nan, 0.0], [np.inf, 2.5, 0.75]], dtype=np.float32)
+    fields = image_codec.encode_32fc1(values)
+    decoded = image_codec.decode_depth('32FC1', 2, 3, fields['step'], fields['data'])
+    assert decoded.dtype == np.float32 and decoded.flags['C_CONTIGUOUS']
+    np.testing.assert_array_equal(decoded, values)   # NaN, 0 and inf as they are
+    big = values.astype('>f4')
+    padded = np.concatenate([big.view(np.uint8), np.zeros((2, 4), np.uint8)], axis=1)
+    decoded = image_codec.decode_depth('32FC1', 2, 3, 16, padded.tobytes(), is_bigendian=True)
+    np.testing.assert_array_equal(decoded, values)
+
+
+@pytest.mark.parametrize('big_endian', [False, True])
+def test_decode_depth_16uc1_millimetres_zero_is_no_depth(big_endian):
+    millimetres = np.array([[1200, 0, 65535], [1, 500, 1500]], dtype=np.uint16)
+    data = millimetres.astype('>u2' if big_endian else '<u2').tobytes()
+    decoded = image_codec.decode_depth('16UC1', 2, 3, 6, array.array('B', data),
+                                       is_bigendian=big_endian)
+    assert decoded.dtype == np.float32 and decoded.shape == (2, 3)
+    assert np.isnan(decoded[0, 1])
+    np.testing.assert_allclose(decoded[[0, 0, 1, 1, 1], [0, 2, 0, 1, 2]],
+                               [1.2, 65.535, 0.001, 0.5, 1.5], rtol=1e-6)
+
+
+@pytest.mark.parametrize('encoding, step, length, reason, field', [
+    ('mono16', 6, 12, 'unknown_encoding', 'encoding'),
+    ('rgb8', 9, 18, 'unknown_encoding', 'encoding'),
+    ('16UC1', 4, 8, 'bad_step', 'step'),
+    ('32FC1', 12, 20, 'bad_data_length', 'data'),
+])
+def test_decode_depth_bad_fields_raise_with_reason(encoding, step, length, reason, field):
+    with pytest.raises(ImageFormatError, match='^' + field) as info:
+        image_codec.decode_depth(encoding, 2, 3, step, bytes(length))
+    assert info.value.reason == reason
+    if reason == 'unknown_encoding':
+        assert '16UC1' in str(info.value) and '32FC1' in str(info.value)
+    # The colour decoders do not take depth encodings.
+    with pytest.raises(ImageFormatError, match='^encoding'):
+        decode_rgb('16UC1', 2, 3, 6, bytes(12))

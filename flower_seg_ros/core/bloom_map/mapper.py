@@ -2,10 +2,12 @@
 
 :class:`BloomMapper` takes, per frame, the camera's pose in the map and the camera-frame rays
 of the frame's detections (a ray per flower: the undistorted pixel through the optical centre;
-the ROS node and ``flower-seg map`` make them with ``image_geometry``). It projects them onto
-the canopy (:mod:`.geometry`), matches them to the landmarks (:mod:`.association`) and counts
-the landmarks per tree (:mod:`.trees`). Its state (every frame's observations) is saved to and
-reloaded from a JSON file, so a restarted mapper goes on where it stopped.
+the ROS node and ``flower-seg map`` make them with ``image_geometry``), and optionally their
+depths (:mod:`.depth`, from a depth image). It places each flower at its depth along its ray
+where it has one, else projects the ray onto the canopy (:mod:`.geometry`), matches them to
+the landmarks (:mod:`.association`) and counts the landmarks per tree (:mod:`.trees`).
+Its state (every frame's observations) is saved to and reloaded from a JSON file, so a
+restarted mapper goes on where it stopped.
 """
 
 from dataclasses import dataclass
@@ -63,9 +65,12 @@ class BloomMapper:
             raise ValueError(f'min_observations: expected >= 1, got {min_observations!r}')
         self.max_tree_distance = float(max_tree_distance)
         self.landmarks = LandmarkMap(gate)
-        self.rejected = 0     # detections whose ray met no canopy
+        self.rejected = 0     # detections whose ray met no canopy (and had no depth)
+        #: Detections placed at their depth (:meth:`add_frame`'s ``depths``), not on the canopy;
+        #: counted since construction (not in the state file).
+        self.depth_placed = 0
 
-    def add_frame(self, key, camera_to_map, rays):
+    def add_frame(self, key, camera_to_map, rays, depths=None):
         """Add one frame's detections; return its :class:`~.association.FrameUpdate`.
 
         Args:
@@ -74,9 +79,25 @@ class BloomMapper:
             camera_to_map: :class:`~.geometry.Transform` of the camera's optical frame into
                 the map at the frame's stamp.
             rays: (n, 3) directions in the optical frame (any length, not all zero).
+            depths: None, or (n,) depths in metres, one per ray (e.g.
+                :func:`~.depth.detection_depths` of the frame's depth image): the optical z of
+                the flower's point, as depth images store it (not the distance along the ray).
+                Where a depth is finite and > 0 (and the ray points forward, z > 0), the flower
+                is the camera-frame point ``ray / ray_z * depth`` in the map; elsewhere (NaN,
+                0, inf, or ``depths`` None) the ray is projected onto the canopy as without.
         """
         rays = np.asarray(rays, dtype=np.float64).reshape(-1, 3)
         points, hit = self.canopy.project(camera_to_map, rays)
+        if depths is not None:
+            depths = np.asarray(depths, dtype=np.float64).reshape(-1)
+            if len(depths) != len(rays):
+                raise ValueError(f'depths: {len(depths)} for {len(rays)} rays')
+            placed = np.isfinite(depths) & (depths > 0) & (rays[:, 2] > 0)
+            if placed.any():
+                camera_points = rays[placed] * (depths[placed] / rays[placed, 2])[:, None]
+                points[placed] = camera_to_map.apply(camera_points)
+                hit = hit | placed
+            self.depth_placed += int(np.count_nonzero(placed))
         self.rejected += int(np.count_nonzero(~hit))
         return self.landmarks.integrate(tuple(key), points[hit])
 
