@@ -1,4 +1,7 @@
-"""``flower-seg map`` over a simulated row: per-tree counts, the heat map, resuming, bad input."""
+"""``flower-seg map`` over a simulated row: per-tree counts, the heat map, resuming, bad input.
+
+``--ray``: a real local Ray (``ray.init(num_cpus=2)``) gives the one-process run's trees.
+"""
 
 import csv
 import json
@@ -109,6 +112,7 @@ def write_tf_only_bag(path):
     ('no images', '0 image topics'),
     ('not a bag', 'cannot be opened'),
     ('missing bag', 'cannot be opened'),
+    ('workers without ray', '--workers needs --ray'),
 ])
 def test_map_bad_input_exit_2_writes_nothing(row, tmp_path, model_path, capsys, case, match):
     bag, trees = row / 'bag', row / 'trees.csv'
@@ -125,10 +129,42 @@ def test_map_bad_input_exit_2_writes_nothing(row, tmp_path, model_path, capsys, 
     else:
         bag = tmp_path / 'gone'
     out = tmp_path / 'out'
+    extra = ['--workers', '2'] if case == 'workers without ray' else []
     capsys.readouterr()
-    assert run_map(bag, trees, out, model_path) == 2
+    assert run_map(bag, trees, out, model_path, *extra) == 2
     err = capsys.readouterr().err
     assert err.startswith('flower-seg map: ')
     assert len(err.strip().splitlines()) == 1 and 'Traceback' not in err
     assert re.search(match, err), err
     assert not out.exists()
+
+
+@pytest.fixture
+def local_ray():
+    ray = pytest.importorskip('ray')
+    # A new local Ray even where a cluster was started on the machine (ray start).
+    ray.init(address='local', num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        yield
+    finally:
+        ray.shutdown()
+
+
+def test_map_on_ray_gives_the_one_process_trees(row, tmp_path, model_path, local_ray, capsys):
+    bag, trees = row / 'bag', row / 'trees.csv'
+    assert run_map(bag, trees, tmp_path / 'here', model_path) == 0
+    here = capsys.readouterr().out
+    rc = run_map(bag, trees, tmp_path / 'ray', model_path, '--ray', '--workers', '2',
+                 '--chunk-frames', '1')
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    frames = image_count(bag)
+    assert f'Ray with 2 CPU(s): 2 worker(s), {frames} chunk(s)' in captured.err
+    assert captured.out.replace('/ray/', '/here/') == here
+    assert (tmp_path / 'ray' / 'trees.csv').read_text() == (
+        tmp_path / 'here' / 'trees.csv').read_text()
+    with open(tmp_path / 'ray' / 'trees.csv', newline='') as handle:
+        assert sum(int(r['flowers']) for r in csv.DictReader(handle)) > 0
+    states = [json.loads((tmp_path / name / 'map_state.json').read_text())
+              for name in ('here', 'ray')]
+    assert states[0] == states[1]

@@ -9,11 +9,17 @@ map frame from the images' ``frame_id``. Writes ``OUT/trees.csv`` (``tree_id``, 
 where on the canopy, along each row) and ``OUT/map_state.json`` (a rerun goes on from it).
 A frame that cannot be decoded, has no camera info or no transform is skipped, counted, and
 the run goes on; a bag that cannot be opened, or the trees file, stops it with exit status 2.
+
+``--ray [ADDRESS]`` segments the frames on Ray actors (chunks of ``--chunk-frames`` frames by
+recording time, as ``flower-seg segment --topic T --ray`` does) and maps them here in
+recording order through the one-process run's code, so both give the same trees; a chunk that
+fails every ``--retries`` is reported, exit status 1, and a rerun maps it.
 """
 
 import sys
 
 from flower_seg_ros.core.bloom_map import mapper as core
+from flower_seg_ros.tools.lib.bag_chunks import DEFAULT_CHUNK_FRAMES
 
 HELP = ('Count the flowers per tree of row drives recorded as rosbag2 bags (segmenter + bloom '
         'mapper offline); writes trees.csv, trees.geojson and a heat map.')
@@ -46,6 +52,35 @@ def add_arguments(parser):
                              f'{core.DEFAULT_MAX_TREE_DISTANCE:g})')
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
     add_pipeline_arguments(parser)
+    parser.add_argument('--chunk-frames', type=int, default=DEFAULT_CHUNK_FRAMES,
+                        help='frames per unit of work, by recording time (default '
+                             f'{DEFAULT_CHUNK_FRAMES})')
+    ray = parser.add_argument_group('Ray')
+    ray.add_argument('--ray', nargs='?', const='', default=None, metavar='ADDRESS',
+                     help='segment the frames on Ray: a new local Ray without ADDRESS, else '
+                          'the cluster at ADDRESS (e.g. 10.0.0.5:6379 or auto); mapped here')
+    ray.add_argument('--workers', type=int, default=None,
+                     help='Ray actors, one network each (default: cluster CPUs / '
+                          '--cpus-per-worker)')
+    ray.add_argument('--cpus-per-worker', type=float, default=1.0,
+                     help='CPUs Ray reserves per actor (default 1)')
+    ray.add_argument('--retries', type=int, default=2,
+                     help='times a failed chunk is sent out again, and a dead actor restarted '
+                          '(default 2)')
+
+
+def _check_options(args):
+    """Refuse Ray options out of range, or without ``--ray``."""
+    if args.workers is not None and args.workers < 1:
+        raise ValueError(f'--workers: must be >= 1, got {args.workers}')
+    if args.retries < 0:
+        raise ValueError(f'--retries: must be >= 0, got {args.retries}')
+    if not args.cpus_per_worker > 0:
+        raise ValueError(f'--cpus-per-worker: must be > 0, got {args.cpus_per_worker}')
+    if args.chunk_frames < 1:
+        raise ValueError(f'--chunk-frames: must be >= 1, got {args.chunk_frames}')
+    if args.workers is not None and args.ray is None:
+        raise ValueError('--workers needs --ray')
 
 
 def run(args):
@@ -53,19 +88,20 @@ def run(args):
 
     from flower_seg_ros.core.bloom_map.trees import read_trees, TreesFileError
     from flower_seg_ros.tools.lib import map_bags
+    from flower_seg_ros.tools.lib.bag_chunks import plan_chunks
     from flower_seg_ros.tools.lib.bag_io import BagInputError, open_image_topic
     from flower_seg_ros.tools.segment import build_config
 
     try:
+        _check_options(args)
         config = build_config(args)
         trees = read_trees(args.trees)
         mapper = core.BloomMapper(trees, gate=args.gate, min_observations=args.min_observations,
                                   max_tree_distance=args.max_tree_distance)
-        topics = []
+        infos = []
         for bag in args.bags:
-            topic = args.topic or map_bags.image_topic_of(bag)
-            open_image_topic(bag, topic)
-            topics.append(topic)
+            infos.append(open_image_topic(bag, args.topic or map_bags.image_topic_of(bag)))
+        chunks = plan_chunks(infos, args.chunk_frames)
     except (ValueError, TreesFileError, BagInputError) as error:
         print(f'flower-seg map: {error}', file=sys.stderr)
         return 2
@@ -80,69 +116,50 @@ def run(args):
             return 2
         print(f'flower-seg map: going on from {state} ({mapper.landmarks.frames} frames done)',
               file=sys.stderr)
-    from flower_seg_ros.core.pipeline import FlowerSegmenter
-    segmenter = FlowerSegmenter.from_model_file(args.model, device=args.device, config=config)
-    stats = _map_bags(args, segmenter, mapper, topics, state)
+    bags_mapper = map_bags.BagsMapper(mapper, args.map_frame, lambda: mapper.save(state),
+                                      SAVE_EVERY)
+    try:
+        failed = _map_chunks(args, config, chunks, bags_mapper, sum(i.count for i in infos))
+    except ValueError as error:          # the model file, the Ray address
+        print(f'flower-seg map: {error}', file=sys.stderr)
+        return 2
     mapper.save(state)
     _write_outputs(out, mapper)
     counts, unassigned = mapper.tree_counts()
+    stats = bags_mapper.stats
     print(f'{int(counts.sum())} flowers on {len(trees)} trees ({unassigned} on no tree) from '
           f'{stats["mapped"]} frames; skipped: {stats["bad"]} undecodable, '
           f'{stats["no_info"]} without camera info, {stats["no_tf"]} without a transform; '
           f'wrote {out / "trees.csv"}')
-    return 0
+    for chunk, reason in failed:
+        print(f'  failed: {chunk.describe()}: {reason}', file=sys.stderr)
+    return 1 if failed else 0
 
 
-def _map_bags(args, segmenter, mapper, topics, state):
-    from flower_seg_ros import bloom_map_messages as messages, segmenter_messages
-    from flower_seg_ros.core.counting import instance_means
+def _map_chunks(args, config, chunks, bags_mapper, total):
+    """Segment and map the chunks, here or on Ray; return the failed (chunk, reason)."""
+    from tqdm import tqdm
+
     from flower_seg_ros.tools.lib import map_bags
-    from flower_seg_ros.tools.lib.bag_io import open_image_topic, read_frames
-    from std_msgs.msg import Header
 
-    stats = {'mapped': 0, 'bad': 0, 'no_info': 0, 'no_tf': 0}
-    total = sum(open_image_topic(bag, topic).count for bag, topic in zip(args.bags, topics))
-    bar = None
-    if not args.no_progress:
-        from tqdm import tqdm
-        bar = tqdm(total=total, unit='frame', desc='map', file=sys.stderr)
+    bar = tqdm(total=total, unit='frame', desc='map', file=sys.stderr,
+               disable=args.no_progress, dynamic_ncols=True)
+
+    def log(text):
+        tqdm.write(text.replace('flower-seg segment:', 'flower-seg map:', 1), file=sys.stderr)
+
     try:
-        for bag, topic in zip(args.bags, topics):
-            geometry = map_bags.read_geometry(bag, map_bags.camera_info_topic(topic))
-
-            for frame in read_frames(bag, topic):
-                if bar is not None:
-                    bar.update(1)
-                header = Header(frame_id=frame.frame_id)
-                header.stamp.sec, header.stamp.nanosec = frame.stamp
-                key = messages.frame_key(header)
-                if key in mapper.landmarks:
-                    continue
-                if frame.image is None:
-                    stats['bad'] += 1
-                    continue
-                info = map_bags.camera_info_at(geometry, frame.stamp)
-                if info is None:
-                    stats['no_info'] += 1
-                    continue
-                stamped, _ = map_bags.lookup_camera(geometry, args.map_frame, frame.frame_id,
-                                                    frame.stamp)
-                if stamped is None:
-                    stats['no_tf'] += 1
-                    continue
-                result = segmenter.segment(frame.image)
-                detections = segmenter_messages.detections_msg(
-                    header, result.count.instances, instance_means(result.count,
-                                                                   result.scores.fg))
-                rays = messages.detection_rays(messages.camera_model(info), detections)
-                mapper.add_frame(key, messages.transform_of(stamped), rays)
-                stats['mapped'] += 1
-                if stats['mapped'] % SAVE_EVERY == 0:
-                    mapper.save(state)
+        if args.ray is not None:
+            return map_bags.run_on_ray(args, config, chunks, bags_mapper, bar, log)
+        from flower_seg_ros.core.pipeline import FlowerSegmenter
+        segmenter = FlowerSegmenter.from_model_file(args.model, device=args.device,
+                                                    config=config)
+        failed = map_bags.run_here(segmenter, chunks, bags_mapper, bar)
+        for chunk, reason in failed:
+            log(f'flower-seg map: {reason}')
+        return failed
     finally:
-        if bar is not None:
-            bar.close()
-    return stats
+        bar.close()
 
 
 def _write_outputs(out, mapper):

@@ -9,6 +9,12 @@ each frame's counted flowers become the segmenter node's ``detections`` message
 stamp, exactly as the two nodes do it live. Messages are deserialized with rclpy's own
 serialization, so tf2 and image_geometry see real ROS messages.
 
+The frames are cut into chunks by recording time (:func:`.bag_chunks.plan_chunks`), each
+segmented by :func:`.map_chunks.detect_chunk` into the flowers' boxes and scores: here, chunk
+after chunk (:func:`run_here`), or on Ray actors (:func:`run_on_ray`, :mod:`.ray_pool`). Either
+way :class:`BagsMapper` maps every frame, bag after bag in recording order, through one
+function (:meth:`BagsMapper.map_frame`), so the Ray run gives the one-process run's trees.
+
 The mapper's state is saved to ``OUT/map_state.json`` every few frames and at the end; a rerun
 loads it and skips the frames it holds (resumable).
 """
@@ -110,3 +116,153 @@ def lookup_camera(geometry, map_frame, frame_id, stamp):
     except (tf2_ros.LookupException, tf2_ros.ConnectivityException,
             tf2_ros.ExtrapolationException, tf2_ros.InvalidArgumentException) as error:
         return None, str(error).splitlines()[0] if str(error) else type(error).__name__
+
+
+class BagsMapper:
+    """The driver's side: geometry per bag, and each segmented frame into the mapper.
+
+    ``save()`` is called every ``save_every`` mapped frames. ``stats`` counts the frames
+    ``mapped`` and those skipped as ``bad`` (undecodable), ``no_info`` and ``no_tf``.
+    """
+
+    def __init__(self, mapper, map_frame, save, save_every):
+        self.mapper = mapper
+        self.map_frame_id = map_frame
+        self.save = save
+        self.save_every = save_every
+        self.stats = {'mapped': 0, 'bad': 0, 'no_info': 0, 'no_tf': 0}
+        self._bag = None
+        self._geometry = None
+
+    def geometry(self, bag, topic):
+        """Return the :class:`BagGeometry` of ``bag`` (read once while its frames come)."""
+        if self._bag != (bag, topic):
+            self._geometry = read_geometry(bag, camera_info_topic(topic))
+            self._bag = (bag, topic)
+        return self._geometry
+
+    def placed(self, geometry, frame):
+        """Return whether ``frame`` (stamp, frame_id) has a camera info and a camera pose."""
+        return (camera_info_at(geometry, frame.stamp) is not None
+                and lookup_camera(geometry, self.map_frame_id, frame.frame_id,
+                                  frame.stamp)[0] is not None)
+
+    def map_frame(self, geometry, frame):
+        """Map one :class:`.map_chunks.FrameDetections`, as the two nodes do it live.
+
+        Skips a frame the mapper holds already; counts one it cannot place.
+        """
+        from flower_seg_ros import bloom_map_messages as messages, segmenter_messages
+        from flower_seg_ros.tools.lib.map_chunks import Box
+        from std_msgs.msg import Header
+
+        if frame.key in self.mapper.landmarks:
+            return
+        if frame.skipped:
+            self.stats['bad'] += 1
+            return
+        info = camera_info_at(geometry, frame.stamp)
+        if info is None:
+            self.stats['no_info'] += 1
+            return
+        stamped, _ = lookup_camera(geometry, self.map_frame_id, frame.frame_id, frame.stamp)
+        if stamped is None:
+            self.stats['no_tf'] += 1
+            return
+        if frame.boxes is None:
+            raise RuntimeError(f'frame {frame.key}: placed but not segmented')
+        header = Header(frame_id=frame.frame_id)
+        header.stamp.sec, header.stamp.nanosec = frame.stamp
+        detections = segmenter_messages.detections_msg(
+            header, [Box(box) for box in frame.boxes], frame.scores)
+        rays = messages.detection_rays(messages.camera_model(info), detections)
+        self.mapper.add_frame(frame.key, messages.transform_of(stamped), rays)
+        self.stats['mapped'] += 1
+        if self.stats['mapped'] % self.save_every == 0:
+            self.save()
+
+    def map_result(self, result):
+        """Map the frames of a :class:`.map_chunks.MapChunkResult`, in their order."""
+        if not result.frames:
+            return
+        geometry = self.geometry(result.chunk.bag, result.chunk.topic)
+        for frame in result.frames:
+            self.map_frame(geometry, frame)
+
+
+def run_here(segmenter, chunks, bags_mapper, bar=None):
+    """Segment and map ``chunks`` in order in this process; return the failed (chunk, reason).
+
+    A frame that cannot be placed (no camera info or transform) is not segmented.
+    """
+    from flower_seg_ros.tools.lib.map_chunks import detect_chunk
+
+    failed = []
+    for chunk in chunks:
+        geometry = bags_mapper.geometry(chunk.bag, chunk.topic)
+
+        def on_frame(frame, geometry=geometry):
+            bags_mapper.map_frame(geometry, frame)
+            if bar is not None:
+                bar.update(1)
+
+        result = detect_chunk(segmenter, chunk, done=bags_mapper.mapper.landmarks,
+                              wanted=lambda frame: bags_mapper.placed(geometry, frame),
+                              on_frame=on_frame)
+        if bar is not None:
+            bar.update(result.already)
+        if result.error:
+            failed.append((chunk, result.error))
+    return failed
+
+
+class InOrder:
+    """Chunk results that arrive in any order, handed on in chunk order (failed: empty)."""
+
+    def __init__(self, chunks, take):
+        self._count = len(chunks)
+        self._take = take
+        self._waiting = {}
+        self._next = 0
+
+    def add(self, result):
+        self._waiting[result.chunk.index] = result
+        while self._next < self._count and self._next in self._waiting:
+            self._take(self._waiting.pop(self._next))
+            self._next += 1
+
+
+def run_on_ray(args, config, chunks, bags_mapper, bar=None, log=print):
+    """Segment ``chunks`` on Ray actors and map them here in chunk order.
+
+    Returns the failed (chunk, reason): a chunk that failed every retry (nothing of it is
+    mapped; a rerun does it) or stopped reading part-way (the frames before are mapped).
+
+    Raises:
+        ValueError: a bad weights file, or no Ray cluster at ``args.ray``.
+    """
+    from flower_seg_ros.tools.lib import ray_pool
+    from flower_seg_ros.tools.lib.map_chunks import detect_chunk, MapChunkResult
+
+    done = frozenset(tuple(frame['key'])
+                     for frame in bags_mapper.mapper.landmarks.state()['frames'])
+    refs = {}
+
+    def task_args(chunk):
+        # The done keys go to the object store once, not with every chunk.
+        if 'done' not in refs:
+            import ray
+            refs['done'] = ray.put(done)
+        return (refs['done'],)
+
+    ordered = InOrder(chunks, bags_mapper.map_result)
+
+    def on_result(result):
+        if bar is not None:
+            bar.update(len(result.frames) + result.already)
+        ordered.add(result)
+
+    return ray_pool.run_units(
+        chunks, detect_chunk, args, config, on_result=on_result,
+        failed_result=lambda chunk, reason: MapChunkResult(chunk, error=reason),
+        task_args=task_args, log=log)
