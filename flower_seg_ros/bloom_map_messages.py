@@ -4,14 +4,19 @@ In: ``vision_msgs/Detection2DArray`` (the segmenter's ``detections``) and its
 ``sensor_msgs/CameraInfo`` make camera-frame rays (:func:`detection_rays`: each detection's
 bounding-box centre, undistorted and rectified by ``image_geometry.PinholeCameraModel``);
 ``geometry_msgs/TransformStamped`` makes a :class:`~flower_seg_ros.core.bloom_map.geometry.
-Transform`. Out: the per-tree counts as a ``visualization_msgs/MarkerArray``
-(:func:`tree_markers`), the landmarks as one ``POINTS`` marker, and the bloom density as a
-``nav_msgs/OccupancyGrid`` (:func:`density_grid_msg`). ``flower-seg map`` uses the same
+Transform`. A depth image (``sensor_msgs/Image``, REP 118's ``32FC1`` metres or ``16UC1``
+millimetres, decoded by :func:`flower_seg_ros.image_codec.decode_depth`) gives each detection
+its depth (:func:`detection_depths`: in its bounding box, :func:`detection_boxes`). Out: the
+per-tree counts as a ``visualization_msgs/MarkerArray`` (:func:`tree_markers`), the landmarks
+as one ``POINTS`` marker, and the bloom density as a ``nav_msgs/OccupancyGrid``
+(:func:`density_grid_msg`). ``flower-seg map`` uses the same
 functions on the messages of a bag.
 """
 
 import copy
 
+from flower_seg_ros import image_codec
+from flower_seg_ros.core.bloom_map import depth as core_depth
 from flower_seg_ros.core.bloom_map.geometry import Transform
 from geometry_msgs.msg import Point
 from image_geometry import PinholeCameraModel
@@ -58,6 +63,46 @@ def detection_rays(model, detections):
         rectified = model.rectifyPoint((centre.x, centre.y))
         rays[i] = model.projectPixelTo3dRay(rectified)
     return rays
+
+
+def detection_boxes(detections):
+    """Return the (n, 4) pixel boxes ``(y0, x0, y1, x1)`` (half-open) of a Detection2DArray.
+
+    The bbox's centre is in pixel-centre coordinates (the segmenter's convention,
+    :mod:`flower_seg_ros.segmenter_messages`: ``center = (x0 + x1) / 2 - 0.5``), so the box's
+    edges are ``center + 0.5 ± size / 2``: ``x0 .. x1`` as pixel edges, pixel ``c`` spanning
+    ``[c, c + 1)`` (floats for other detectors' boxes).
+    """
+    boxes = np.zeros((len(detections.detections), 4))
+    for i, detection in enumerate(detections.detections):
+        box = detection.bbox
+        x, y = box.center.position.x + 0.5, box.center.position.y + 0.5
+        boxes[i] = (y - box.size_y / 2, x - box.size_x / 2, y + box.size_y / 2,
+                    x + box.size_x / 2)
+    return boxes
+
+
+def depth_image(msg):
+    """Return the H×W float32 depths (metres, NaN = none) of a depth ``sensor_msgs/Image``.
+
+    Raises:
+        flower_seg_ros.image_codec.ImageFormatError: not a 32FC1/16UC1 image of valid layout.
+    """
+    return image_codec.decode_depth(msg.encoding, msg.height, msg.width, msg.step, msg.data,
+                                    is_bigendian=bool(msg.is_bigendian))
+
+
+def detection_depths(depth_msg, detections, info):
+    """Return the (n,) depths (metres, NaN = none) of a Detection2DArray's detections.
+
+    ``depth_msg`` is the frame's depth image, aligned with the camera image of ``info`` (the
+    ``CameraInfo``: its ``width`` × ``height``; a depth image of another size has the boxes
+    scaled to it); each detection's depth is the median of the valid depths in the central
+    half of its box (:func:`flower_seg_ros.core.bloom_map.depth.detection_depths`). Raises
+    :class:`~flower_seg_ros.image_codec.ImageFormatError` as :func:`depth_image`.
+    """
+    return core_depth.detection_depths(depth_image(depth_msg), detection_boxes(detections),
+                                       image_shape=(info.height, info.width))
 
 
 def transform_of(stamped):

@@ -9,6 +9,12 @@ Topics (relative names but ``/diagnostics``, ``/tf`` and ``/tf_static``):
   with the camera's namespace). A frame's camera info is the one with the same stamp, else
   the latest (intrinsics rarely change); without any, frames are not mapped and the
   diagnostics say so;
+- subscribes ``depth`` (sensor_msgs/Image, REP 118's ``32FC1`` metres or ``16UC1``
+  millimetres: a depth camera's ``<camera>/depth/image_raw`` remapped to ``depth``, aligned
+  with the image: the same view, at its size or another), sensor-data QoS. A frame uses the
+  depth image with exactly its stamp (the last 50 are kept): each detection is placed at the
+  median valid depth in the central half of its box, the canopy plane where it has none (no
+  depth there, or no depth image of that stamp, or one that does not decode: counted);
 - looks up ``map_frame <- detections' frame_id`` at each frame's stamp with tf2, waiting up to
   ``tf_timeout`` seconds for the transform; a frame still without one is skipped and counted;
 - publishes ``tree_counts`` (visualization_msgs/MarkerArray: a trunk cylinder and a label
@@ -17,12 +23,12 @@ Topics (relative names but ``/diagnostics``, ``/tf`` and ``/tf_static``):
   so a late RViz gets the last one) once a second while the map changes, and its diagnostics
   on ``/diagnostics`` (diagnostic_updater, status ``<node>: bloom map``).
 
-Every flower is counted once: detections are projected onto the canopy (the vertical planes
-through the rows of ``trees_file``, else a plane ``row_offset`` metres in front of the camera)
-and matched to the landmarks in 3-D (``gate`` metres). A frame is known by its header: one
-that comes again (the segmenter republishes its last frame with the same header after a
-parameter change) replaces its earlier detections. Frames may arrive out of order or not at
-all (dropped): nothing assumes a rate.
+Every flower is counted once: detections are placed at their depth (with a depth image), else
+projected onto the canopy (the vertical planes through the rows of ``trees_file``, else a plane
+``row_offset`` metres in front of the camera) and matched to the landmarks in 3-D (``gate``
+metres). A frame is known by its header: one that comes again (the segmenter republishes its
+last frame with the same header after a parameter change) replaces its earlier detections.
+Frames may arrive out of order or not at all (dropped): nothing assumes a rate.
 
 Trees come from ``trees_file`` (CSV or GeoJSON, :mod:`flower_seg_ros.core.bloom_map.trees`) or,
 without one, from a row line: ``tree_count`` trees ``tree_spacing`` apart from
@@ -42,6 +48,7 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from flower_seg_ros import bloom_map_messages as messages
 from flower_seg_ros.core.bloom_map import mapper as core
 from flower_seg_ros.core.bloom_map.trees import read_trees, trees_along_row, write_trees
+from flower_seg_ros.image_codec import ImageFormatError
 from flower_seg_ros.node_process import run_node
 from nav_msgs.msg import OccupancyGrid
 from rcl_interfaces.msg import ParameterDescriptor
@@ -49,7 +56,7 @@ from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
-from sensor_msgs.msg import CameraInfo
+from sensor_msgs.msg import CameraInfo, Image
 from std_srvs.srv import Trigger
 import tf2_ros
 from vision_msgs.msg import Detection2DArray
@@ -58,6 +65,8 @@ from visualization_msgs.msg import MarkerArray
 NODE_NAME = 'bloom_mapper'
 #: Frames waiting for the worker at most; more drop the oldest (counted as frames_dropped).
 MAX_QUEUE = 100
+#: camera_info and depth messages kept (by arrival) for the frames of their stamps.
+KEEP_STAMPED = 50
 TASK = 'bloom map'
 
 #: name -> (default, description). The numbers' defaults are the core's.
@@ -118,6 +127,7 @@ class BloomMapperNode(Node):
         self._wakeup = threading.Condition(self._lock)
         self._queue = collections.deque()
         self._infos = collections.OrderedDict()   # stamp -> CameraInfo, the last few
+        self._depths = collections.OrderedDict()  # stamp -> depth Image, the last few
         self._stats = collections.Counter()
         self._changed = True
         self._stop = False
@@ -131,6 +141,7 @@ class BloomMapperNode(Node):
         # Best effort matches the camera drivers' sensor-data publishers and reliable ones.
         self.create_subscription(CameraInfo, 'camera_info', self._on_camera_info,
                                  qos_profile_sensor_data)
+        self.create_subscription(Image, 'depth', self._on_depth, qos_profile_sensor_data)
         self._detections_sub = self.create_subscription(Detection2DArray, 'detections',
                                                         self._on_detections, 50)
         self.create_service(Trigger, '~/save', self._on_save)
@@ -158,9 +169,12 @@ class BloomMapperNode(Node):
     def _on_camera_info(self, msg):
         with self._lock:
             self._stats['camera_info_received'] += 1
-            self._infos[(msg.header.stamp.sec, msg.header.stamp.nanosec)] = msg
-            while len(self._infos) > 50:
-                self._infos.popitem(last=False)
+            _keep(self._infos, msg)
+
+    def _on_depth(self, msg):
+        with self._lock:   # decoded on the worker, for the frame of its stamp only
+            self._stats['depth_received'] += 1
+            _keep(self._depths, msg)
 
     def _on_detections(self, msg):
         with self._lock:
@@ -220,10 +234,23 @@ class BloomMapperNode(Node):
                 self._last_tf_error = str(error).splitlines()[0] if str(error) else repr(error)
             return
         rays = messages.detection_rays(model, msg)
+        depths = None
         with self._lock:
+            depth_msg = self._depths.get((msg.header.stamp.sec, msg.header.stamp.nanosec))
+        if depth_msg is not None:
+            try:
+                depths = messages.detection_depths(depth_msg, msg, info)
+            except ImageFormatError as error:   # mapped on the canopy, counted
+                with self._lock:
+                    self._stats['depth_errors'] += 1
+                    self._bad_depth = str(error)
+        with self._lock:
+            placed = self._mapper.depth_placed
             update = self._mapper.add_frame(messages.frame_key(msg.header),
-                                            messages.transform_of(stamped), rays)
+                                            messages.transform_of(stamped), rays, depths)
             self._stats['mapped'] += 1
+            self._stats['mapped_with_depth' if depths is not None else 'mapped_on_canopy'] += 1
+            self._stats['detections_at_depth'] += self._mapper.depth_placed - placed
             self._stats['replaced'] += int(update.replaced)
             self._stats['detections'] += update.observations
             self._changed = True
@@ -296,6 +323,8 @@ class BloomMapperNode(Node):
             status.summary(warn, 'camera_info without intrinsics')
         elif values['skipped_no_transform']:
             status.summary(warn, 'frames skipped: no transform to ' + self._p['map_frame'])
+        elif values['depth_errors']:
+            status.summary(warn, 'depth images that do not decode: frames on the canopy')
         else:
             status.summary(ok, 'ok')
         return status
@@ -308,6 +337,8 @@ class BloomMapperNode(Node):
                 'camera_info_received': self._stats['camera_info_received'],
                 'frames_received': self._stats['received'],
                 'frames_mapped': self._stats['mapped'],
+                'frames_mapped_with_depth': self._stats['mapped_with_depth'],
+                'frames_mapped_on_canopy': self._stats['mapped_on_canopy'],
                 'frames_replaced': self._stats['replaced'],
                 'frames_dropped': self._stats['dropped'],
                 'skipped_no_camera_info': self._stats['skipped_no_camera_info'],
@@ -315,6 +346,9 @@ class BloomMapperNode(Node):
                 'skipped_no_transform': self._stats['skipped_no_transform'],
                 'errors': self._stats['errors'],
                 'detections': self._stats['detections'],
+                'detections_at_depth': self._stats['detections_at_depth'],
+                'depth_received': self._stats['depth_received'],
+                'depth_errors': self._stats['depth_errors'],
                 'flowers': len(self._mapper.landmarks),
                 'flowers_on_trees': int(counts.sum()),
                 'flowers_on_no_tree': unassigned,
@@ -325,6 +359,8 @@ class BloomMapperNode(Node):
                 values['last_transform_error'] = self._last_tf_error
             if getattr(self, '_bad_info', None):
                 values['last_camera_info_error'] = self._bad_info
+            if getattr(self, '_bad_depth', None):
+                values['last_depth_error'] = self._bad_depth
         return values
 
     # ----------------------------------------------------------------- shutdown
@@ -344,6 +380,13 @@ class BloomMapperNode(Node):
             self.save()
         except OSError as error:
             print(f'[bloom_mapper] cannot save at shutdown: {error}', file=sys.stderr)
+
+
+def _keep(by_stamp, msg):
+    """Keep ``msg`` in ``by_stamp`` under its header's stamp, the last KEEP_STAMPED only."""
+    by_stamp[(msg.header.stamp.sec, msg.header.stamp.nanosec)] = msg
+    while len(by_stamp) > KEEP_STAMPED:
+        by_stamp.popitem(last=False)
 
 
 def _stop(node):

@@ -2,12 +2,13 @@
 
 Each test runs a :class:`~flower_seg_ros.bloom_mapper_node.BloomMapperNode` in this process
 (its own namespace, on the client's executor; its worker thread does the mapping) and drives
-it with published messages as a camera and the segmenter do: ``camera_info`` (best effort, as
-camera drivers publish it), the segmenter's ``detections`` and the camera's pose on ``/tf`` or
-``/tf_static``. The flowers are known 3-D points on the canopy plane y = 1.5 m; each frame's
-detections are their projections (fx = fy = 500, 640x480) from a camera at (x, 0, 1.5) looking
-along +y. What comes back is read as a user reads it: the ``tree_counts`` labels, the
-``bloom_density`` grid, ``/diagnostics``, the files ``~/save`` writes.
+it with published messages as a camera and the segmenter do: ``camera_info`` and ``depth``
+(best effort, as camera drivers publish them), the segmenter's ``detections`` and the camera's
+pose on ``/tf`` or ``/tf_static``. The flowers are known 3-D points on the canopy plane
+y = 1.5 m; each frame's detections are their projections (fx = fy = 500, 640x480) from a
+camera at (x, 0, 1.5) looking along +y. What comes back is read as a user reads it: the
+``tree_counts`` labels, the ``bloom_density`` grid, ``/diagnostics``, the files ``~/save``
+writes.
 """
 
 import csv
@@ -123,7 +124,7 @@ class Mapper:
         from rclpy.parameter import Parameter
         from rclpy.qos import (DurabilityPolicy, qos_profile_sensor_data, QoSProfile,
                                ReliabilityPolicy)
-        from sensor_msgs.msg import CameraInfo
+        from sensor_msgs.msg import CameraInfo, Image
         from vision_msgs.msg import Detection2DArray
         from visualization_msgs.msg import MarkerArray
         parameters.setdefault('tf_timeout', 1.0)   # only a frame without a transform waits
@@ -141,6 +142,8 @@ class Mapper:
                                                     f'/{namespace}/detections', reliable)
         self.info_pub = node.create_publisher(CameraInfo, f'/{namespace}/camera_info',
                                               qos_profile_sensor_data)
+        self.depth_pub = node.create_publisher(Image, f'/{namespace}/depth',
+                                               qos_profile_sensor_data)
         self.markers, self.grids, self.diagnostics = [], [], []
         self.subs = [
             node.create_subscription(MarkerArray, f'/{namespace}/tree_counts',
@@ -153,6 +156,7 @@ class Mapper:
         assert client.spin_until(
             lambda: self.detections_pub.get_subscription_count() > 0
             and self.info_pub.get_subscription_count() > 0
+            and self.depth_pub.get_subscription_count() > 0
             and self.subs[0].get_publisher_count() > 0, 10.0), 'mapper not matched'
 
     def _on_diagnostics(self, msg):
@@ -165,6 +169,17 @@ class Mapper:
         self.info_pub.publish(camera_info_msg(stamp_ns, **options))
         assert self.client.spin_until(
             lambda: self.node.diagnostics_values()['camera_info_received'] > 0, 5.0)
+
+    def publish_depth(self, stamp_ns, depth, encoding='32FC1', frame_id=CAMERA):
+        """Publish a depth image (best effort: again until the node has it)."""
+        received = self.node.diagnostics_values()['depth_received']
+        msg = rh.image_msg(depth, stamp_ns, frame_id, encoding=encoding)
+        for _ in range(10):
+            self.depth_pub.publish(msg)
+            if self.client.spin_until(
+                    lambda: self.node.diagnostics_values()['depth_received'] > received, 1.0):
+                return
+        raise AssertionError('the depth image never reached the mapper')
 
     def publish(self, stamp_ns, pixels, frame_id=CAMERA):
         msg = detections_msg(stamp_ns, pixels, frame_id)
@@ -222,6 +237,7 @@ class Mapper:
             self.client.node.destroy_subscription(sub)
         self.client.node.destroy_publisher(self.detections_pub)
         self.client.node.destroy_publisher(self.info_pub)
+        self.client.node.destroy_publisher(self.depth_pub)
 
 
 @pytest.fixture
@@ -418,3 +434,55 @@ def test_bloom_density_reaches_a_late_subscriber(client, mappers):
     per_cell = np.zeros(data.shape, dtype=int)
     np.add.at(per_cell, (cells[:, 1], cells[:, 0]), 1)
     assert np.array_equal(data, np.round(100 * per_cell / per_cell.max()))
+
+
+def flower_positions(mapper):
+    """Return the (n, 3) flower landmarks of the last tree_counts message."""
+    flowers = [m for m in mapper.markers[-1].markers if m.ns == 'flowers'][0]
+    return np.array([(p.x, p.y, p.z) for p in flowers.points])
+
+
+def test_depth_image_of_its_stamp_places_the_flowers_at_its_depth(client, mappers):
+    mapper = mappers('depth', **ROW)
+    mapper.publish_info()
+    pixels = project(0.0)          # flowers 0-2 on the canopy plane y = 1.5
+    assert len(pixels) == 3
+    # A depth image of the frame's stamp, 1.2 m everywhere (the camera's optical z is map y):
+    # the flowers are 1.2 m in front of the camera, on their rays, not on the row plane.
+    stamp = next_stamp(client)
+    mapper.publish_depth(stamp, np.full((480, 640), 1.2, np.float32))
+    mapper.publish(stamp, pixels)
+    values = mapper.wait_values(frames_mapped=1, frames_mapped_with_depth=1)
+    assert values['detections_at_depth'] == 3 and values['frames_mapped_on_canopy'] == 0
+    mapper.wait_labels({'1': 3, '2': 0, '3': 0})
+    expected = FLOWERS[:3] * [1.2 / 1.5, 1.0, 1.0]
+    expected[:, 1] = 1.2
+    expected[:, 2] = HEIGHT + (FLOWERS[:3, 2] - HEIGHT) * 1.2 / 1.5
+    found = flower_positions(mapper)
+    np.testing.assert_allclose(found[np.argsort(found[:, 0])], expected, atol=1e-3)
+    # A frame whose stamp has no depth image (the last one is another stamp's): the canopy,
+    # as without depth; three more flowers, on the row plane.
+    seen = len(mapper.markers)
+    mapper.publish(next_stamp(client), pixels)
+    values = mapper.wait_values(frames_mapped=2, frames_mapped_on_canopy=1)
+    assert values['frames_mapped_with_depth'] == 1 and values['detections_at_depth'] == 3
+    mapper.wait_labels({'1': 6, '2': 0, '3': 0}, after=seen)
+    found = flower_positions(mapper)
+    on_canopy = found[np.abs(found[:, 1] - 1.5) < 1e-6]
+    np.testing.assert_allclose(on_canopy[np.argsort(on_canopy[:, 0])], FLOWERS[:3], atol=1e-3)
+    # 16UC1 millimetres at half the image's size (boxes scaled): the same 1.2 m, the same
+    # flowers seen again.
+    stamp = next_stamp(client)
+    mapper.publish_depth(stamp, np.full((240, 320), 1200, np.uint16), encoding='16UC1')
+    mapper.publish(stamp, pixels)
+    values = mapper.wait_values(frames_mapped=3, frames_mapped_with_depth=2)
+    assert values['detections_at_depth'] == 6 and values['flowers'] == 6
+    # A depth image that does not decode (mono16 is no depth encoding): the canopy, counted.
+    stamp = next_stamp(client)
+    mapper.publish_depth(stamp, np.full((480, 640), 1200, np.uint16), encoding='mono16')
+    mapper.publish(stamp, pixels)
+    values = mapper.wait_values(frames_mapped=4, frames_mapped_on_canopy=2, depth_errors=1)
+    assert values['flowers'] == 6 and 'mono16' in values['last_depth_error']
+    level, message, _ = mapper.wait_diagnostics(
+        lambda level, message, values: values['depth_errors'] == '1')
+    assert level == b'\x01' and 'depth' in message
