@@ -90,6 +90,23 @@ def test_frame_instances_agree_with_the_true_pose(drive):
     assert np.median(wrong_pose) > 0.3          # the check sees a pose one frame off
 
 
+def test_frame_depth_is_the_canopy_plane_seen_from_the_true_pose(drive):
+    c = drive.config
+    frame = drive.frame(3, depth=True)
+    assert drive.frame(3).depth is None
+    depth = frame.depth
+    assert depth.shape == (240, 320) and depth.dtype == np.float32
+    # Each pixel with depth: its ray at that optical z is a point on the canopy plane.
+    v, u = np.nonzero(depth > 0)
+    optical = (np.linalg.inv(c.camera_matrix()) @ np.stack([u, v, np.ones_like(u)])).T
+    points = frame.camera_to_map.apply(optical * depth[v, u, None])
+    np.testing.assert_allclose(points[:, 1], c.camera_range, atol=1e-5)
+    assert points[:, 2].min() >= 0.5 - 1e-6 and points[:, 2].max() <= 0.5 + 4 / 1.5 + 1e-6
+    # Below the canopy (the bottom rows see the ground under 0.5 m): no depth.
+    assert (depth[-1] == 0).all() and (depth[c.image_height // 2] > 0).all()
+    assert depth[120, 160] == pytest.approx(c.camera_range, abs=0.01)
+
+
 def test_frame_blossom_pixels_are_blossom_coloured(drive):
     frame = drive.frame(len(drive.frame_times) // 2)
     blossom = frame.instances > 0
@@ -272,3 +289,24 @@ def test_simulate_row_bad_option_exit_2_writes_nothing(tmp_path, capsys):
     assert rc == 2
     assert 'trees' in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_simulate_row_depth_writes_the_depth_images_with_the_image_headers(tmp_path):
+    from flower_seg_ros import image_codec
+    out = tmp_path / 'row'
+    assert cli.main(['simulate-row', '-o', str(out), '--depth'] + ARGS) == 0
+    messages, types = read_bag(out / 'bag')
+    assert types['/camera/depth/image_raw'] == 'sensor_msgs/msg/Image'
+    images, depths = messages['/camera/image_raw/compressed'], messages['/camera/depth/image_raw']
+    assert len(depths) == len(images) > 1
+    for (image_time, image), (depth_time, depth) in zip(images, depths):
+        assert depth_time == image_time
+        assert stamp_ns(depth.header) == stamp_ns(image.header)
+        assert depth.header.frame_id == image.header.frame_id == 'camera_optical_frame'
+        assert (depth.encoding, depth.width, depth.height, depth.step) == ('32FC1', 320, 240,
+                                                                           1280)
+        metres = image_codec.decode_depth(depth.encoding, depth.height, depth.width, depth.step,
+                                          depth.data, bool(depth.is_bigendian))
+        # The canopy plane at the image centre: the camera's range (1.5 m, a small wobble).
+        assert metres[120, 160] == pytest.approx(1.5, abs=0.01)
+        assert (metres[-1] == 0).all()     # the ground below the canopy: no depth

@@ -1,7 +1,8 @@
 """``flower-seg simulate-row -o DIR``: a rendered drive along a row, as a rosbag2 with its truth.
 
 Writes ``DIR/bag/`` (rosbag2, MCAP: the camera's images, ``camera_info``, ``/tf`` and
-``/tf_static``; :mod:`flower_seg_ros.tools.lib.row_bag`), ``DIR/trees.csv`` (``tree_id``,
+``/tf_static``; with ``--depth`` also ``/camera/depth/image_raw``, 32FC1 metres, each image's
+header; :mod:`flower_seg_ros.tools.lib.row_bag`), ``DIR/trees.csv`` (``tree_id``,
 ``row_id``, ``x``, ``y`` of each trunk in the map frame) and ``DIR/truth.csv`` (``tree_id``,
 ``flowers`` = blossoms rendered on the tree, ``visible_flowers`` = those some frame sees
 unoccluded). The scene: :mod:`flower_seg_ros.core.synthetic.row`.
@@ -43,6 +44,9 @@ def add_arguments(parser):
                              f'(default {d.odometry_drift:g})')
     parser.add_argument('--raw', action='store_true',
                         help='sensor_msgs/Image (rgb8) instead of JPEG CompressedImage')
+    parser.add_argument('--depth', action='store_true',
+                        help="also write each frame's depth image (/camera/depth/image_raw, "
+                             "32FC1 metres, 0 = no depth) with the image's header")
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
 
 
@@ -82,7 +86,8 @@ def run(args):
             bar.update(1)
 
     try:
-        written = write_row_bag(out / 'bag', drive, compressed=not args.raw, progress=progress)
+        written = write_row_bag(out / 'bag', drive, compressed=not args.raw, progress=progress,
+                                depth=args.depth)
     finally:
         if bar is not None:
             bar.close()

@@ -16,6 +16,11 @@ know), blurred by the motion during ``exposure``. The odometry (``odom -> base_l
 true path with a random-walk error (``odometry_noise`` metres per metre driven, along and
 across) and a scale drift (``odometry_drift``, a fraction of the distance driven).
 
+A frame can come with its depth image (:meth:`RowDrive.depth_image`): each pixel's depth along
+the optical axis (its point's z in the optical frame, as depth cameras give it), exact from the
+true pose, where its ray meets the canopy plane within the canopy's height; 0 (no depth) above
+and below it (sky, ground) and where the ray does not meet the plane.
+
 Truth: every blossom's tree (nearest trunk, as the mapper assigns them), whether it is
 visible (at least ``MIN_VISIBLE_FRACTION`` of its disc unoccluded and at least
 ``MIN_VISIBLE_PIXELS`` pixels, with its centre inside some frame) and, per frame, the instance
@@ -53,6 +58,7 @@ class RowFrame:
     image: np.ndarray            # uint8 H×W×3 RGB
     instances: np.ndarray        # int32 H×W: blossom id + 1, 0 = no blossom
     camera_to_map: Transform     # the true pose of the optical frame
+    depth: np.ndarray = None     # float32 H×W metres (optical z), 0 = none; None unless asked
 
 
 class RowDrive:
@@ -228,13 +234,16 @@ class RowDrive:
         return START_STAMP_NS + int(round(float(t) * 1e9))
 
     # ----------------------------------------------------------------- frames
-    def frames(self, indices=None):
-        """Yield the :class:`RowFrame` of each index (all frames by default), in order."""
-        for index in (range(len(self.frame_times)) if indices is None else indices):
-            yield self.frame(int(index))
+    def frames(self, indices=None, depth=False):
+        """Yield the :class:`RowFrame` of each index (all frames by default), in order.
 
-    def frame(self, index):
-        """Render frame ``index``."""
+        ``depth``: with each frame's depth image (:attr:`RowFrame.depth`).
+        """
+        for index in (range(len(self.frame_times)) if indices is None else indices):
+            yield self.frame(int(index), depth=depth)
+
+    def frame(self, index, depth=False):
+        """Render frame ``index`` (``depth``: with its :meth:`depth_image`)."""
         c = self.config
         pose = self.true_camera_to_map(index)
         crop, homography = self._canvas_homography(pose)
@@ -252,7 +261,29 @@ class RowDrive:
             kernel = np.zeros((1, n), np.float32)
             kernel[0, (n - int(round(blur))) // 2:(n + int(round(blur))) // 2 + 1] = 1.0
             image = cv2.filter2D(image, -1, kernel / kernel.sum())
-        return RowFrame(index, self.stamp_ns(self.frame_times[index]), image, instances, pose)
+        return RowFrame(index, self.stamp_ns(self.frame_times[index]), image, instances, pose,
+                        self.depth_image(pose) if depth else None)
+
+    def depth_image(self, pose):
+        """Return the float32 H×W depth image (metres) of the camera at ``pose``, 0 = no depth.
+
+        Pixel (row v, column u) is the optical-frame z of the point where its ray (through the
+        pixel's centre, ``K^-1 (u, v, 1)``: z = 1) meets the canopy plane y = camera_range, for
+        points from ``CANOPY_BOTTOM`` to the canopy's top (``CANOPY_BOTTOM + 2 TILE_HEIGHT``);
+        0 above and below (sky, ground) and for rays that do not meet the plane ahead.
+        """
+        c = self.config
+        u, v = np.meshgrid(np.arange(c.image_width, dtype=np.float64),
+                           np.arange(c.image_height, dtype=np.float64))
+        pixels = np.stack([u, v, np.ones_like(u)], axis=-1)
+        directions = pixels @ (pose.rotation @ np.linalg.inv(c.camera_matrix())).T
+        _, cy, cz = pose.translation
+        with np.errstate(divide='ignore', invalid='ignore'):
+            depth = (c.camera_range - cy) / directions[..., 1]   # the ray's z is 1: optical z
+        z = cz + depth * directions[..., 2]
+        valid = (np.isfinite(depth) & (depth > 0) & (z >= CANOPY_BOTTOM)
+                 & (z <= CANOPY_BOTTOM + 2 * TILE_HEIGHT))
+        return np.where(valid, depth, 0.0).astype(np.float32)
 
     def _canvas_homography(self, pose):
         """Return the canvas crop and the homography from frame pixels to crop pixels."""

@@ -6,6 +6,10 @@ Topics, as a camera driver and a localisation stack record them:
   ``compressed=False``, ``/camera/image_raw`` (sensor_msgs/Image, rgb8);
 - ``/camera/camera_info`` (sensor_msgs/CameraInfo, plumb_bob, no distortion), one per image,
   the same header;
+- with ``depth=True``, ``/camera/depth/image_raw`` (sensor_msgs/Image, ``32FC1`` metres along
+  the optical axis, 0 = no depth: the frame's
+  :meth:`~flower_seg_ros.core.synthetic.row.RowDrive.depth_image`), one per image, the same
+  header (a depth camera registered to the colour camera);
 - ``/tf_static`` (``map -> odom``, identity; ``base_link -> camera_optical_frame``) and
   ``/tf`` (``odom -> base_link``, the drift-prone odometry, at ``tf_rate``).
 
@@ -20,6 +24,7 @@ import numpy as np
 
 IMAGE_TOPIC = '/camera/image_raw'
 CAMERA_INFO_TOPIC = '/camera/camera_info'
+DEPTH_TOPIC = '/camera/depth/image_raw'
 MAP_FRAME, ODOM_FRAME, BASE_FRAME = 'map', 'odom', 'base_link'
 CAMERA_FRAME = 'camera_optical_frame'
 _TF = 'tf2_msgs/msg/TFMessage'
@@ -27,10 +32,10 @@ _INFO = 'sensor_msgs/msg/CameraInfo'
 
 
 def write_row_bag(path, drive, compressed=True, jpeg_quality=90, storage='mcap',
-                  progress=None):
+                  progress=None, depth=False):
     """Write ``drive`` to a new bag folder ``path``; return the number of images written.
 
-    ``progress(done, total)`` is called after each image.
+    ``progress(done, total)`` is called after each image; ``depth`` adds the depth images.
     """
     from rosbags.rosbag2 import StoragePlugin, Writer
 
@@ -45,6 +50,8 @@ def write_row_bag(path, drive, compressed=True, jpeg_quality=90, storage='mcap',
     try:
         images = writer.add_connection(image_topic, image_type, typestore=store)
         infos = writer.add_connection(CAMERA_INFO_TOPIC, _INFO, typestore=store)
+        depths = (writer.add_connection(DEPTH_TOPIC, IMAGE_TYPE, typestore=store) if depth
+                  else None)
         tf = writer.add_connection('/tf', _TF, typestore=store)
         tf_static = writer.add_connection('/tf_static', _TF, typestore=store,
                                           offered_qos_profiles=_latched_qos())
@@ -83,7 +90,7 @@ def write_row_bag(path, drive, compressed=True, jpeg_quality=90, storage='mcap',
         p = np.concatenate([k, np.zeros((3, 1))], axis=1)
         total = len(drive.frame_times)
         written = 0
-        for frame in drive.frames():
+        for frame in drive.frames(depth=depth):
             stamp = frame.stamp_ns
             head = header(stamp, CAMERA_FRAME)
             info = types[_INFO](
@@ -107,6 +114,12 @@ def write_row_bag(path, drive, compressed=True, jpeg_quality=90, storage='mcap',
                 writer.write(*_without_order(messages.pop(0)))
             writer.write(infos, stamp, store.serialize_cdr(info, _INFO))
             writer.write(images, stamp, store.serialize_cdr(image, image_type))
+            if depth:
+                pixels = np.ascontiguousarray(frame.depth, dtype='<f4')
+                depth_image = types[IMAGE_TYPE](
+                    header=head, height=c.image_height, width=c.image_width, encoding='32FC1',
+                    is_bigendian=0, step=4 * c.image_width, data=pixels.view(np.uint8).ravel())
+                writer.write(depths, stamp, store.serialize_cdr(depth_image, IMAGE_TYPE))
             written += 1
             if progress is not None:
                 progress(written, total)
