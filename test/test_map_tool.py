@@ -168,3 +168,7 @@ def test_map_on_ray_gives_the_one_process_trees(row, tmp_path, model_path, local
     states = [json.loads((tmp_path / name / 'map_state.json').read_text())
               for name in ('here', 'ray')]
     assert states[0] == states[1]
+    # A rerun on Ray sends the state's frames to the workers as done: none mapped again.
+    assert run_map(bag, trees, tmp_path / 'ray', model_path, '--ray', '--workers', '2') == 0
+    assert 'from 0 frames' in capsys.readouterr().out
+    assert json.loads((tmp_path / 'ray' / 'map_state.json').read_text()) == states[1]
