@@ -486,3 +486,14 @@ def test_depth_image_of_its_stamp_places_the_flowers_at_its_depth(client, mapper
     level, message, _ = mapper.wait_diagnostics(
         lambda level, message, values: values['depth_errors'] == '1')
     assert level == b'\x01' and 'depth' in message
+
+
+def test_detection_boxes_are_the_segmenters_pixel_boxes():
+    from flower_seg_ros import bloom_map_messages as messages
+    # The segmenter's box rows 1..4, columns 2..7 (half-open 1..5, 2..8): centre
+    # ((2 + 8) / 2 - 0.5, (1 + 5) / 2 - 0.5) = (4.5, 2.5), size 6 x 4; and a one-pixel one.
+    msg = detections_msg(0, [(4.5, 2.5), (7.0, 3.0)])
+    msg.detections[0].bbox.size_x, msg.detections[0].bbox.size_y = 6.0, 4.0
+    msg.detections[1].bbox.size_x = msg.detections[1].bbox.size_y = 1.0
+    np.testing.assert_allclose(messages.detection_boxes(msg), [(1, 2, 5, 8), (3, 7, 4, 8)])
+    assert messages.detection_boxes(detections_msg(0, [])).shape == (0, 4)
