@@ -239,3 +239,137 @@ def test_bundled_samples():
         assert image.shape == (1520, 2704, 3)
         mask = cv2.imread(str(path.with_name(path.stem + '_mask.png')), cv2.IMREAD_UNCHANGED)
         assert mask.shape == (1520, 2704) and 0.002 < (mask > 0).mean() < 0.15
+
+
+# The paper's four profiles render bit for bit as before the rendered-only looks (YoungHD)
+# were added: sha256 over image and labels bytes of seed 3 at the SMALL shapes, recorded with
+# the code of commit 65bf694 (numpy / OpenCV of requirements-dev.txt; a different OpenCV build
+# may round anti-aliased edges differently and would need them recorded again).
+REFERENCE_SHA256 = {
+    'AppleA': '958c1d7d9892010e62db0e5141c71017cee725f7ebd7450bfbd6429d7fd1ff6e',
+    'AppleB': '512f83977db8e95b808abef34c2540e94e7d44c2ba56ba71b6f136ab8e055ab2',
+    'Peach': '9bc2215a5d1a017b9845544fd14e2ab00a12e37859f965bdacdf77d36cbae76c',
+    'Pear': '7fb88d839c812f4a4e33a67512ddcbee6b6744ffdd56cca1ead942c37bf629f6',
+}
+
+
+@pytest.mark.parametrize('species', SPECIES)
+def test_paper_profiles_unchanged(species):
+    import hashlib
+
+    scene = render_scene(species, 3, SMALL[species])
+    digest = hashlib.sha256(scene.image.tobytes() + scene.labels.tobytes()).hexdigest()
+    assert digest == REFERENCE_SHA256[species]
+
+
+YHD_SMALL = (240, 320)       # 1/8 of the phone's 1920×2560
+
+
+def test_young_hd_is_a_render_profile_not_a_species():
+    from flower_seg_ros.core.datasets import USDA_SPECIES
+    from flower_seg_ros.core.synthetic import PROFILES, RENDER_PROFILES
+    from flower_seg_ros.tools.lib import evaluate_sets
+
+    assert RENDER_PROFILES == SPECIES + ('YoungHD',)
+    assert 'YoungHD' in PROFILES and 'YoungHD' not in USDA_SPECIES
+    assert NATIVE_SHAPE['YoungHD'] == (1920, 2560)
+    # Evaluated only on request; its validation seeds follow the four sets'.
+    assert list(evaluate_sets.SET_SIZES) == list(SPECIES)
+    sets = evaluate_sets.synthetic_sets(['YoungHD'], images=2, resolution_scale=0.05)
+    assert [item.seed for item in sets[0].items] == [evaluate_sets.VAL_SEED_BASE + 4000 + i
+                                                     for i in range(2)]
+    assert sets[0].network_scale == pytest.approx(0.75 / 0.05)
+
+
+@pytest.mark.parametrize('seed', [0, 5])     # seed 5 is overcast
+def test_young_hd_exact_ground_truth(seed):
+    scene = render_scene('YoungHD', seed, YHD_SMALL)
+    assert scene.image.shape == YHD_SMALL + (3,)
+    np.testing.assert_array_equal(scene.flower_mask, np.isin(scene.labels, FLOWER_MASK_CLASSES))
+    present = set(np.unique(scene.labels).tolist())
+    for name in ('sky', 'leaf', 'branch', 'ground', 'flower', 'bud'):
+        assert SCENE_CLASSES.index(name) in present, name
+    assert SCENE_CLASSES.index('panel') not in present
+    # Sky at the top, the grass alley at the bottom.
+    assert (scene.labels[:YHD_SMALL[0] // 8] == SCENE_CLASSES.index('sky')).mean() > 0.5
+    assert (scene.labels[-YHD_SMALL[0] // 8:] == SCENE_CLASSES.index('ground')).mean() > 0.5
+    assert 0.002 < scene.flower_mask.mean() < 0.05
+
+
+def test_young_hd_sunny_and_overcast():
+    from flower_seg_ros.core.synthetic.profiles import PROFILES, scene_profile
+
+    prof = PROFILES['YoungHD']
+    sunny = [scene_profile(np.random.default_rng(s), prof).sunny for s in range(40)]
+    assert 5 < sum(sunny) < 35
+    # Profiles without an overcast share draw nothing.
+    rng = np.random.default_rng(0)
+    assert scene_profile(rng, PROFILES['AppleA']) is PROFILES['AppleA']
+    assert rng.random() == np.random.default_rng(0).random()
+
+
+def test_young_hd_blossom_sizes():
+    # Blossoms 15-40 px across at native size (10-30 px at 0.75), rendered here at 0.5.
+    from flower_seg_ros.core.blossom_recall import describe_blossoms
+
+    scale = 0.5
+    diameters, visible = [], []
+    for seed in (1, 2):
+        scene = render_scene('YoungHD', seed, (960, 1280))
+        n = scene.meta['n_flowers']
+        diameters.append(2.0 * scene.meta['blossoms'][:n, 2] / scale)
+        visible += [b['diameter'] / scale for b in describe_blossoms(
+            scene.flower_mask, scene.flower_mask, scene.image)]
+    d = np.concatenate(diameters)
+    assert 15.0 < np.percentile(d, 10) and np.percentile(d, 90) < 45.0
+    assert 20.0 < np.median(d) < 35.0
+    # Visible blossoms (components: buds, partly hidden flowers, touching clusters).
+    assert 10.0 < np.median(visible) < 40.0
+
+
+def test_young_hd_hail_net_is_never_labelled(monkeypatch):
+    # The same scene without its hail net: the image changes in the sky, no label does.
+    from flower_seg_ros.core.synthetic import render as render_module
+
+    with_net = render_scene('YoungHD', 1, YHD_SMALL)
+    describe = render_module.describe_scene
+
+    def without_net(*args):
+        desc = describe(*args)
+        assert 'hail_net' in desc
+        del desc['hail_net']
+        return desc
+    monkeypatch.setattr(render_module, 'describe_scene', without_net)
+    bare = render_scene('YoungHD', 1, YHD_SMALL)
+    np.testing.assert_array_equal(with_net.labels, bare.labels)
+    np.testing.assert_array_equal(with_net.flower_mask, bare.flower_mask)
+    diff = np.abs(with_net.image.astype(int) - bare.image.astype(int)).max(axis=2) > 12
+    assert diff.mean() > 0.01
+    # Where the net shows, the scene is sky (the camera's blur spreads it a pixel or two).
+    near_sky = cv2.dilate((with_net.labels == SCENE_CLASSES.index('sky')).astype(np.uint8),
+                          np.ones((5, 5), np.uint8)) > 0
+    assert diff[~near_sky].mean() < 0.01
+
+
+def test_young_hd_deterministic_per_seed():
+    a = render_scene('YoungHD', 7, YHD_SMALL)
+    b = render_scene('YoungHD', 7, YHD_SMALL)
+    c = render_scene('YoungHD', 8, YHD_SMALL)
+    np.testing.assert_array_equal(a.image, b.image)
+    np.testing.assert_array_equal(a.labels, b.labels)
+    np.testing.assert_array_equal(a.meta['blossoms'], b.meta['blossoms'])
+    assert np.abs(a.image.astype(int) - c.image.astype(int)).mean() > 5
+
+
+def test_synth_tool_young_hd(tmp_path):
+    import argparse
+
+    from flower_seg_ros.tools import synth
+    parser = argparse.ArgumentParser()
+    synth.add_arguments(parser)
+    args = parser.parse_args(['--species', 'YoungHD', '--split', 'val', '--count', '1',
+                              '--shape', '120', '160', '-o', str(tmp_path)])
+    assert synth.run(args) == 0
+    mask = cv2.imread(str(tmp_path / 'masks' / 'YoungHD_val_00000.png'), cv2.IMREAD_UNCHANGED)
+    scene = render_scene('YoungHD', 1_000_000, (120, 160))
+    np.testing.assert_array_equal(mask > 0, scene.flower_mask)

@@ -1,7 +1,8 @@
 """``flower-seg evaluate``: the paper's Table 4 on synthetic (or real) sets, τ0 sweep, overlays.
 
 Synthetic mode (default) renders the validation sets AppleA (30 images), AppleB (18), Peach (24)
-and Pear (18) with :func:`render_scene` from fixed seeds (distinct from the training seeds) at
+and Pear (18) (``--species YoungHD`` adds 12 scenes of a rendered young high-density orchard)
+with :func:`render_scene` from fixed seeds (distinct from the training seeds) at
 native resolution, or reduced by ``--resolution-scale`` for speed. ``--data ROOT`` evaluates a
 real dataset found by :func:`find_dataset` (the USDA release as laid out, or images/ + masks/).
 
@@ -38,7 +39,7 @@ import sys
 from flower_seg_ros.tools.lib import evaluate_tables
 from flower_seg_ros.tools.lib.evaluate_real import (
     DEFAULT_REAL_NEGATIVES, DEFAULT_REAL_PHOTOS, DEFAULT_REAL_TRACES, REFINEMENTS)
-from flower_seg_ros.tools.lib.evaluate_sets import default_cache_dir, SET_SIZES
+from flower_seg_ros.tools.lib.evaluate_sets import default_cache_dir, EXTRA_SET_SIZES, SET_SIZES
 from flower_seg_ros.tools.options import add_model_option, add_refinement_options, add_scale_option
 
 HELP = ('Evaluate on the synthetic AppleA/AppleB/Peach/Pear validation sets (or --data ROOT): '
@@ -65,8 +66,10 @@ def add_arguments(parser):
                              'the shipped ones)')
     parser.add_argument('--split', default='val', choices=('train', 'val', 'all'),
                         help='split of --data to evaluate (default val)')
-    parser.add_argument('--species', nargs='+', default=None, choices=tuple(SET_SIZES),
-                        help='sets to evaluate (default: all four)')
+    parser.add_argument('--species', nargs='+', default=None,
+                        choices=tuple(SET_SIZES) + tuple(EXTRA_SET_SIZES),
+                        help="sets to evaluate (default: the paper's four; YoungHD, a "
+                             'rendered young high-density orchard, only when named)')
     parser.add_argument('--images', type=int, default=None, metavar='N',
                         help='use only the first N images of each set (default: 30/18/24/18)')
     parser.add_argument('--resolution-scale', type=float, default=1.0, metavar='F',

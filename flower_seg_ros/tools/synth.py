@@ -18,8 +18,9 @@ SAMPLE_SEEDS = (11, 23, 37)
 
 
 def add_arguments(parser):
-    from flower_seg_ros.core.synthetic import SPECIES
-    parser.add_argument('--species', choices=SPECIES, default='AppleA')
+    from flower_seg_ros.core.synthetic import RENDER_PROFILES
+    # The paper's four species, and rendered-only looks such as YoungHD.
+    parser.add_argument('--species', choices=RENDER_PROFILES, default='AppleA')
     parser.add_argument('--split', choices=('train', 'val'), default='train')
     parser.add_argument('--count', type=int, default=10, help='number of scenes')
     parser.add_argument('--seed', type=int, default=0, help='first seed (scene i uses seed+i)')

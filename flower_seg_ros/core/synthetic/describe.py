@@ -95,6 +95,42 @@ def _describe_trees(rng, prof, hn, wn):
     return branches
 
 
+def _describe_leaders(rng, prof, hn, wn):
+    """Young high-density trees: leaders and laterals as (points, widths, colour, level) list.
+
+    Slender near-vertical leaders span the frame, about evenly spaced, each with short
+    laterals (and a few side shoots on them). The leaders bear spurs too (level 1), so
+    blossoms sit along leader and laterals alike.
+    """
+    branches = []
+
+    def colour():
+        hue = prof.branch_hue[0] + prof.branch_hue[1] * rng.standard_normal()
+        return hsv_to_rgb(hue, _uniform(rng, prof.branch_sat), _uniform(rng, prof.branch_val))
+
+    n = int(rng.integers(prof.trunk_count[0], prof.trunk_count[1] + 1))
+    for k in range(n):
+        x0 = (k + rng.uniform(0.25, 0.75)) / n * wn
+        lpts, lw = _branch_polyline(rng, (x0, hn * 1.05), -math.pi / 2 + 0.05
+                                    * rng.standard_normal(), hn * rng.uniform(0.85, 1.25),
+                                    prof.branch_width * rng.uniform(0.9, 1.4), 0.02, n=16)
+        branches.append((lpts, lw, colour(), 1))
+        for _ in range(int(rng.integers(prof.branch_count[0], prof.branch_count[1] + 1))):
+            i = int(rng.integers(2, len(lpts) - 1))
+            side = rng.choice([-1.0, 1.0])
+            angle = -math.pi / 2 + side * rng.uniform(0.6, 1.75)
+            pts, widths = _branch_polyline(rng, lpts[i], angle, rng.uniform(0.04, 0.16) * wn,
+                                           lw[i] * rng.uniform(0.35, 0.55), 0.1, n=8)
+            branches.append((pts, widths, colour(), 1))
+            for _ in range(int(rng.integers(prof.twig_count[0], prof.twig_count[1] + 1))):
+                j = int(rng.integers(1, len(pts) - 1))
+                a = angle + rng.choice([-1, 1]) * rng.uniform(0.4, 1.0)
+                tp, tw = _branch_polyline(rng, pts[j], a, rng.uniform(0.02, 0.05) * wn,
+                                          widths[j] * rng.uniform(0.4, 0.6), 0.2, n=4)
+                branches.append((tp, tw, colour(), 2))
+    return branches
+
+
 def _spur_points(rng, branches, spacing, hn, wn):
     pts = []
     for bpts, _widths, _c, level in branches:
@@ -132,7 +168,7 @@ def _describe_flowers(rng, prof, hn, wn, spurs, layout_mask):
         area = 0.0
         k = 0
         while area < target and k < 2000:
-            if len(spurs) and rng.random() < 0.85:
+            if len(spurs) and rng.random() < prof.spur_share:
                 c = spurs[int(rng.integers(0, len(spurs)))] + rng.normal(0, r_med, 2)
             else:
                 c = np.array([rng.uniform(0, wn), rng.uniform(0, hn)])
@@ -278,6 +314,36 @@ def _describe_front_leaves(rng, prof, hn, wn):
         'blur': rng.uniform(0.004, 0.012, n) * wn}
 
 
+def _describe_posts(rng, prof, wn):
+    """Trellis posts: (x fraction, width native px, lean, top fraction, colour, highlight)."""
+    posts = []
+    for _ in range(int(rng.integers(prof.posts[0], prof.posts[1] + 1))):
+        if rng.random() < 0.5:       # weathered wood
+            rgb = hsv_to_rgb(rng.uniform(25.0, 38.0), rng.uniform(0.2, 0.4),
+                             rng.uniform(0.3, 0.5))
+        else:                        # concrete or galvanised steel
+            rgb = hsv_to_rgb(rng.uniform(30.0, 220.0), rng.uniform(0.0, 0.06),
+                             rng.uniform(0.45, 0.7))
+        posts.append((rng.uniform(0.05, 0.95), prof.post_width * rng.uniform(0.5, 1.5),
+                      rng.normal(0.0, 0.01), rng.uniform(-0.2, 0.15), rgb,
+                      rng.uniform(1.1, 1.4)))
+    return posts
+
+
+def _describe_hail_net(rng, prof, hn):
+    """Describe the hail net overhead: a dark mesh of two line families over the sky."""
+    theta = rng.uniform(0.0, np.pi / 2)
+    square = rng.random() < 0.5
+    # A square grid or a diamond (diagonal) mesh; the second family at 90° or 50-80°.
+    second = theta + (np.pi / 2 if square else rng.uniform(0.9, 1.4))
+    return {
+        'angles': (theta, second), 'spacing': _uniform(rng, prof.hail_net_spacing),
+        'width': rng.uniform(1.5, 3.5), 'opacity': prof.hail_net * rng.uniform(0.6, 1.0),
+        'colour': hsv_to_rgb(rng.uniform(0, 360), rng.uniform(0.0, 0.1), rng.uniform(0.05, 0.2)),
+        'edge': rng.uniform(0.6, 1.3), 'blur': rng.uniform(0.3, 1.0),
+        'offset': rng.random(2)}
+
+
 def describe_scene(rng, prof, hn, wn, layout_mask):
     """Describe the whole scene in native coordinates (no pixels yet)."""
     desc = {}
@@ -331,10 +397,26 @@ def describe_scene(rng, prof, hn, wn, layout_mask):
     desc['panel_sat_spread'] = _uniform(rng, prof.panel_sat_spread)
     desc['panel_folds'] = rng.uniform(0.05, 0.15)
     desc['panel_gradient'] = rng.uniform(-1, 1, 2) * prof.panel_gradient
+    lo, hi = prof.wire_count
     desc['wires'] = [(rng.uniform(0.1, 0.9), rng.uniform(-0.03, 0.03), rng.uniform(2.0, 6.0),
                       rng.uniform(0.25, 0.9))
-                     for _ in range(int(rng.integers(0, 3)) if prof.wires else 0)]
-    desc['branches'] = _describe_trees(rng, prof, hn, wn)
+                     for _ in range(int(rng.integers(lo, hi + 1)) if prof.wires else 0)]
+    # What the paper's four profiles lack (posts, dandelions, the hail net) draws from the
+    # stream only where a profile asks for it, so their scenes stay as they were.
+    if prof.posts[1] > 0:
+        desc['posts'] = _describe_posts(rng, prof, wn)
+    if prof.dandelions > 0:
+        n_dand = int(rng.integers(0, prof.dandelions + 1))
+        desc['dandelions'] = np.stack([rng.random(n_dand), rng.random(n_dand) ** 0.7], 1)
+        desc['dandelion_r'] = prof.flower_radius * rng.uniform(0.35, 0.6)
+        desc['dandelion_colour'] = hsv_to_rgb(rng.uniform(48.0, 56.0), rng.uniform(0.8, 0.95),
+                                              rng.uniform(0.85, 1.0))
+    if prof.hail_net > 0:
+        desc['hail_net'] = _describe_hail_net(rng, prof, hn)
+    if prof.tree_form == 'leader':
+        desc['branches'] = _describe_leaders(rng, prof, hn, wn)
+    else:
+        desc['branches'] = _describe_trees(rng, prof, hn, wn)
     desc['branch_z'] = rng.uniform(0.2, 0.55, len(desc['branches']))
     spurs = _spur_points(rng, desc['branches'], prof.leaf_length * 1.2, hn, wn)
     desc['flowers'], desc['buds'] = _describe_flowers(rng, prof, hn, wn, spurs, layout_mask)

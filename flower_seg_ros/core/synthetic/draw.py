@@ -106,6 +106,8 @@ def render_background(rng, prof, desc, shape, s):
             cv2.ellipse(image, (int(x * _ONE), int(y * _ONE)),
                         (int(rad * _ONE), int(rad * 0.6 * _ONE)), float(a), 0, 360, col, -1,
                         cv2.LINE_AA, _SHIFT)
+    if 'dandelions' in desc:
+        _dandelions(image, desc, horizon, bw, bh, sb)
     sp = desc['far_specks']
     if len(sp):
         t0 = np.interp(sp[:, 0], xs_b, top)
@@ -126,6 +128,8 @@ def render_background(rng, prof, desc, shape, s):
     labels = np.full((h, w), SKY, np.uint8)
     labels[(row >= top_f[None, :]) & (row < hor_f[None, :])] = LEAF
     labels[row >= hor_f[None, :]] = GROUND
+    if 'hail_net' in desc:
+        image = _hail_net(image, labels == SKY, desc['hail_net'], top_f, s)
     if prof.panel:
         y0 = max(0, int(round(desc['panel_top'] * h)))
         y1 = min(h, int(round(desc['panel_bottom'] * h)))
@@ -133,6 +137,54 @@ def render_background(rng, prof, desc, shape, s):
             image[y0:y1] = _panel(rng, desc, (y1 - y0, w))
             labels[y0:y1] = PANEL
     return image, labels
+
+
+def _dandelions(image, desc, horizon, bw, bh, sb):
+    """Yellow dandelion heads in the grass (in place), denser towards the camera."""
+    dand = desc['dandelions']
+    if not len(dand):
+        return
+    hor = np.interp(dand[:, 0], np.linspace(0, 1, bw), horizon)
+    y = (hor + 0.01 + dand[:, 1] * (0.99 - hor)) * bh
+    # Nearer the camera (lower in the frame) they are bigger.
+    rad = desc['dandelion_r'] * sb * (0.5 + dand[:, 1])
+    col = tuple(float(c) for c in desc['dandelion_colour'])
+    for x, yy, r in zip(dand[:, 0] * bw, y, rad):
+        cv2.circle(image, (int(x * _ONE), int(yy * _ONE)), int(max(0.7, r) * _ONE), col, -1,
+                   cv2.LINE_AA, _SHIFT)
+
+
+def _hail_net(image, sky, net, top_f, s):
+    """Blend the dark hail-net mesh over the sky pixels (the labels stay sky).
+
+    Two families of parallel lines at the net's angles, drawn at full size; lines thinner
+    than a pixel are drawn one pixel wide and fainter, so the net darkens the sky alike at
+    every scale.
+    """
+    h, w = sky.shape
+    alpha = np.zeros((h, w), np.float32)
+    spacing = max(2.0, net['spacing'] * s)
+    width = net['width'] * s
+    th = max(1, int(round(width)))
+    diag = math.hypot(h, w)
+    for angle, off in zip(net['angles'], net['offset']):
+        d = np.array([math.cos(angle), math.sin(angle)])      # along the lines
+        nrm = np.array([-d[1], d[0]])                          # across them
+        centre = np.array([w / 2.0, h / 2.0])
+        for k in np.arange(-diag / 2 - spacing * off, diag / 2, spacing):
+            p = centre + nrm * k
+            p0 = np.round((p - d * diag) * _ONE).astype(int)
+            p1 = np.round((p + d * diag) * _ONE).astype(int)
+            cv2.line(alpha, tuple(int(v) for v in p0), tuple(int(v) for v in p1), 1.0, th,
+                     cv2.LINE_AA, _SHIFT)
+    alpha = gaussian_blur(alpha, net['blur'] * s)
+    alpha = np.minimum(alpha, 1.0) * np.float32(net['opacity'] * min(1.0, width / th))
+    # The net ends somewhere over the sky (or covers all of it).
+    edge = net['edge'] * float(top_f.max())
+    alpha[int(np.clip(edge, 0, 1) * h):] = 0.0
+    alpha *= sky
+    colour = np.asarray(net['colour'], np.float32)
+    return image * (1.0 - alpha[..., None]) + colour * alpha[..., None]
 
 
 def _panel(rng, desc, shape):
@@ -159,8 +211,19 @@ def _panel(rng, desc, shape):
 
 
 def draw_wires(canvas, labels, desc, shape, s):
-    """Draw the trellis wires across the frame (in place on canvas and labels)."""
+    """Draw the trellis posts and wires across the frame (in place on canvas and labels)."""
     h, w = shape
+    for x, width, lean, top, rgb, shine in desc.get('posts', ()):
+        th = max(1, int(round(width * s)))
+        p0 = (int(x * w * _ONE), int(1.05 * h * _ONE))
+        p1 = (int((x + lean) * w * _ONE), int(top * h * _ONE))
+        cv2.line(canvas, p0, p1, _color255(rgb), th, cv2.LINE_AA, _SHIFT)
+        cv2.line(labels, p0, p1, BRANCH, th, cv2.LINE_8, _SHIFT)
+        if th >= 4:      # the lit side of the post
+            off = (th * _ONE) // 4
+            cv2.line(canvas, (p0[0] - off, p0[1]), (p1[0] - off, p1[1]),
+                     _color255(np.clip(rgb * shine, 0, 1)), max(1, th // 3), cv2.LINE_AA,
+                     _SHIFT)
     for y, slope, width, val in desc['wires']:
         y0 = int((y - slope / 2) * h * _ONE)
         y1 = int((y + slope / 2) * h * _ONE)

@@ -21,17 +21,31 @@ What the tables say about the scenes, and how the profiles follow:
   (hue 325.2) that are darker (50.2 %) and more saturated (21.2 %).
 - Pear (overcast, GoPro): cluttered grey branches and dull green ground, little sky (value
   42.4, IQR 20.8); white flowers with a cool cast (hue 215.4) and red-purple anthers.
+
+Besides the paper's four sets (``SPECIES``, the training and Table 4 sets), ``RENDER_PROFILES``
+holds looks that are rendered only, with no paper table behind them:
+
+- YoungHD (young high-density apple, phone camera 2560×1920, sunlit or overcast): one to three
+  slender central leaders about a metre apart, spanning the frame, with short laterals;
+  pinkish-white blossoms (15-40 px across at native size) clustered on spurs along leader and
+  laterals, pink king blooms and balloon buds; posts and trellis wires; a grass alley with
+  dandelions at the bottom, rows behind, bright sky with a dark hail net over it. Not tuned to
+  any measured statistics: a look described from photographs, not calibrated to them.
 """
 
 from dataclasses import dataclass, replace
 
 SPECIES = ('AppleA', 'AppleB', 'Peach', 'Pear')
+# Every profile render_scene knows: the paper's four first (their index keeps each scene's
+# random streams), then the rendered-only looks.
+RENDER_PROFILES = SPECIES + ('YoungHD',)
 
 NATIVE_SHAPE = {
     'AppleA': (3456, 5184),
     'AppleB': (1520, 2704),
     'Peach': (1520, 2704),
     'Pear': (1520, 2704),
+    'YoungHD': (1920, 2560),
 }
 
 # Paper Table 2 (images) and Table 3 (flowers): (mu_H, IQR_H, mu_S, IQR_S, mu_V, IQR_V),
@@ -106,7 +120,12 @@ class SpeciesProfile:
     branch_hue: tuple = (30.0, 10.0)
     branch_sat: tuple = (0.2, 0.4)
     branch_val: tuple = (0.25, 0.5)
+    tree_form: str = 'bush'                 # 'bush' or 'leader' (slender central leaders)
+    spur_share: float = 0.85                # share of flower clusters placed on spurs
     wires: bool = True                      # trellis wires
+    wire_count: tuple = (0, 2)              # wires per frame, inclusive
+    posts: tuple = (0, 0)                   # trellis posts per frame, inclusive
+    post_width: float = 40.0                # median post width, native px
     front_leaves: float = 2.0               # mean number of big defocused leaves at the lens
     # --- background ----------------------------------------------------------------------
     horizon: tuple = (0.45, 0.8)            # horizon height as image fraction from top
@@ -120,6 +139,9 @@ class SpeciesProfile:
     far_val: tuple = (0.35, 0.6)
     far_blossoms: bool = True               # far rows in bloom (blurred white specks)
     fallen_petals: int = 120                # up to this many fallen petals on the ground
+    dandelions: int = 0                     # up to this many yellow flower heads in the grass
+    hail_net: float = 0.0                   # opacity of a dark hail net over the sky (0: none)
+    hail_net_spacing: tuple = (14.0, 40.0)  # mesh spacing, native px
     ground_hues: tuple = ((0.5, 42.0, 10.0), (0.5, 30.0, 8.0))
     ground_sat: tuple = (0.2, 0.4)
     ground2_hues: tuple = ((1.0, 70.0, 12.0),)   # second cover (grass patches)
@@ -143,6 +165,19 @@ class SpeciesProfile:
     blur_sigma: tuple = (0.5, 3.0)          # global defocus, native px
     motion_blur: tuple = (0.0, 6.0)         # motion-blur length, native px
     jpeg_quality: tuple = (80, 95)
+    # --- weather -------------------------------------------------------------------------
+    overcast_prob: float = 0.0              # share of scenes drawn overcast (sunny profiles)
+    overcast: tuple = ()                    # (field, value) pairs of the overcast variant
+
+
+def scene_profile(rng, prof):
+    """Return the profile of one scene: ``prof``, or its overcast variant (``overcast_prob``).
+
+    Profiles with ``overcast_prob == 0`` draw nothing from ``rng``.
+    """
+    if prof.overcast_prob > 0.0 and rng.random() < prof.overcast_prob:
+        return replace(prof, sunny=False, **dict(prof.overcast))
+    return prof
 
 
 APPLE_A = SpeciesProfile(name='AppleA', sunny=True, panel=False)
@@ -206,4 +241,35 @@ PEAR = replace(
     saturation_gain=(0.85, 1.0), sat_variation=0.5, gamma=(0.95, 1.05), noise_sigma=0.015,
     blur_sigma=(0.4, 1.2), motion_blur=(0.0, 3.0), jpeg_quality=(75, 92))
 
-PROFILES = {p.name: p for p in (APPLE_A, APPLE_B, PEACH, PEAR)}
+YOUNG_HD = replace(
+    APPLE_A, name='YoungHD',
+    # Blossoms 15-40 px across at 2560×1920 (r = radius of the petal tips), clustered on the
+    # spurs of leader and laterals; pinkish white, a share of pink king blooms, pink buds.
+    flower_radius=14.0, flower_radius_sigma=0.3, coverage=(0.004, 0.025), visible_fraction=0.3,
+    cluster_size=(3, 6), bud_fraction=0.35, spur_share=0.97,
+    petal_hues=((0.6, 350.0, 12.0), (0.25, 20.0, 10.0), (0.15, 45.0, 10.0)),
+    petal_sat=(0.02, 0.12), petal_val=(0.9, 1.0), pink_prob=0.45, pink_amount=(0.15, 0.5),
+    shade_tint=0.15, flower_light=0.7, aged_fraction=0.01, centre_hue=58.0,
+    bud_hue=(342.0, 8.0), bud_sat=(0.3, 0.6), bud_val=(0.7, 0.95),
+    # Young trees at bloom: slender leaders with short laterals, small new leaves.
+    tree_form='leader', trunk_count=(1, 3), branch_count=(5, 10), twig_count=(0, 1),
+    branch_width=14.0, branch_hue=(28.0, 8.0), branch_sat=(0.2, 0.4), branch_val=(0.22, 0.4),
+    leaf_cover=0.22, canopy_bias=-1.0, free_leaves=0.0, leaf_length=42.0,
+    leaf_hue=(62.0, 100.0), leaf_sat=(0.4, 0.75), leaf_val=(0.45, 0.85), specular_fraction=0.1,
+    front_leaves=0.15, wire_count=(2, 4), posts=(1, 2), post_width=40.0,
+    # Rows behind, a grass alley with dandelions, bright sky under a hail net.
+    horizon=(0.6, 0.8), far_band=(0.12, 0.3), sky_hue=212.0, sky_sat=(0.1, 0.35),
+    sky_val=(0.88, 1.0), clouds=(0.0, 0.6), far_hue=(85.0, 12.0), far_sat=(0.2, 0.4),
+    far_val=(0.35, 0.6), fallen_petals=40, dandelions=150, hail_net=0.75,
+    ground_hues=((1.0, 88.0, 10.0),), ground_sat=(0.4, 0.6), ground_val=(0.4, 0.6),
+    ground2_hues=((1.0, 76.0, 8.0),), ground2_sat=(0.35, 0.55), ground_mix=(-0.5, 0.5),
+    # Phone camera.
+    saturation_gain=(0.95, 1.1), sat_variation=0.2, noise_sigma=0.01, blur_sigma=(0.4, 1.5),
+    motion_blur=(0.0, 2.0), jpeg_quality=(85, 95),
+    overcast_prob=0.4,
+    overcast=(('sky_sat', (0.0, 0.06)), ('sky_val', (0.82, 0.97)), ('clouds', (0.3, 0.8)),
+              ('flower_light', 0.85), ('petal_val', (0.82, 0.95)), ('shade_tint', 0.0),
+              ('leaf_val', (0.35, 0.6)), ('specular_fraction', 0.0),
+              ('saturation_gain', (0.85, 1.0)), ('far_val', (0.3, 0.45))))
+
+PROFILES = {p.name: p for p in (APPLE_A, APPLE_B, PEACH, PEAR, YOUNG_HD)}

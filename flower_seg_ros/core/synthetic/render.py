@@ -23,7 +23,8 @@ from flower_seg_ros.core.synthetic.draw import (
 from flower_seg_ros.core.synthetic.primitives import (
     BRANCH, BUD, FLOWER, FLOWER_MASK_CLASSES, gaussian_blur, GROUND, hsv_to_rgb, LEAF, PANEL,
     SCENE_CLASSES, SKY)
-from flower_seg_ros.core.synthetic.profiles import NATIVE_SHAPE, PROFILES, SPECIES
+from flower_seg_ros.core.synthetic.profiles import (
+    NATIVE_SHAPE, PROFILES, RENDER_PROFILES, scene_profile)
 from flower_seg_ros.core.validation import check_binary_mask, check_int
 import numpy as np
 
@@ -48,7 +49,8 @@ def render_scene(species, seed, shape=None, layout_mask=None, jpeg=True):
     """Render one synthetic orchard scene.
 
     Args:
-        species: one of ``SPECIES`` (picks the profile: light, background, flower colours).
+        species: one of ``RENDER_PROFILES``: the paper's four ``SPECIES`` or a rendered-only
+            look such as ``'YoungHD'`` (picks the profile: light, background, flower colours).
         seed: non-negative integer; the same (species, seed, layout) gives the same scene.
         shape: (H, W) of the output; ``None`` gives ``NATIVE_SHAPE[species]``. A smaller shape
             renders the same scene with every size scaled.
@@ -60,7 +62,7 @@ def render_scene(species, seed, shape=None, layout_mask=None, jpeg=True):
         Scene with ``image`` (uint8 RGB), ``labels`` (SCENE_CLASSES ids) and ``flower_mask``.
     """
     if species not in PROFILES:
-        raise ValueError(f'species: expected one of {SPECIES}, got {species!r}')
+        raise ValueError(f'species: expected one of {RENDER_PROFILES}, got {species!r}')
     seed = check_int(seed, 'seed', 0)
     hn, wn = NATIVE_SHAPE[species]
     if shape is None:
@@ -71,9 +73,10 @@ def render_scene(species, seed, shape=None, layout_mask=None, jpeg=True):
     w = check_int(shape[1], 'shape', 16, 20000)
     if layout_mask is not None:
         layout_mask = check_binary_mask(np.asarray(layout_mask), name='layout_mask')
-    prof = PROFILES[species]
-    streams = np.random.SeedSequence([seed, SPECIES.index(species), 7213]).spawn(3)
+    streams = np.random.SeedSequence([seed, RENDER_PROFILES.index(species), 7213]).spawn(3)
     rng_desc, rng_bg, rng_cam = (np.random.default_rng(x) for x in streams)
+    # The scene's weather (sunny or overcast) where the profile has both.
+    prof = scene_profile(rng_desc, PROFILES[species])
     desc = describe_scene(rng_desc, prof, hn, wn, layout_mask)
     sx, sy = w / wn, h / hn
     s = math.sqrt(sx * sy)

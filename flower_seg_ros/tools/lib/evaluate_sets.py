@@ -22,10 +22,15 @@ from flower_seg_ros.tools.lib.evaluate_real import (
     method_keys, METHOD_NAMES, refinement_keys, REFINEMENT_LABELS)
 
 SET_SIZES = {'AppleA': 30, 'AppleB': 18, 'Peach': 24, 'Pear': 18}
+# Rendered-only looks (RENDER_PROFILES beyond the paper's four): evaluated on request
+# (--species), never by default, so the paper's four-set evaluation stays as it was.
+EXTRA_SET_SIZES = {'YoungHD': 12}
 # Image-to-network scale at native resolution: AppleA 5184×3456 photographs at 0.25, the
-# 2704×1520 GoPro sets at 0.5 (the paper's 321 vs 155 px portraits).
-NETWORK_SCALE = {'AppleA': 0.25, 'AppleB': 0.5, 'Peach': 0.5, 'Pear': 0.5}
-# Seeds: validation scene i of species k uses VAL_SEED_BASE + 1000 k + i; the HSV tuning scenes
+# 2704×1520 GoPro sets at 0.5 (the paper's 321 vs 155 px portraits); the YoungHD phone frames
+# (2560×1920, blossoms 15-40 px) at 0.75, where their blossoms are 10-30 px.
+NETWORK_SCALE = {'AppleA': 0.25, 'AppleB': 0.5, 'Peach': 0.5, 'Pear': 0.5, 'YoungHD': 0.75}
+# Seeds: validation scene i of species k (its index in RENDER_PROFILES: AppleA 0 ... YoungHD 4)
+# uses VAL_SEED_BASE + 1000 k + i; the HSV tuning scenes
 # (synthetic AppleA train) use HSV_TRAIN_SEED_BASE + i. Both lie far from the training seeds.
 VAL_SEED_BASE = 9_100_000
 HSV_TRAIN_SEED_BASE = 9_200_000
@@ -165,19 +170,20 @@ def synthetic_sets(species, images=None, resolution_scale=1.0, min_area=30, scal
     ``resolution_scale``, so the network sees the pixels it would see at native resolution).
     """
     from flower_seg_ros.core import synthetic
-    from flower_seg_ros.core.synthetic import NATIVE_SHAPE, render_scene, SPECIES
+    from flower_seg_ros.core.synthetic import NATIVE_SHAPE, render_scene, RENDER_PROFILES
 
     cache = cache or EvalCache(None)
     code = source_hash(Path(synthetic.__file__).parent)
+    sizes = {**SET_SIZES, **EXTRA_SET_SIZES}
     sets = []
     for name in species:
-        count = SET_SIZES[name] if images is None else min(images, SET_SIZES[name])
+        count = sizes[name] if images is None else min(images, sizes[name])
         native = NATIVE_SHAPE[name]
         shape = (max(16, round(native[0] * resolution_scale)),
                  max(16, round(native[1] * resolution_scale)))
         items = []
         for i in range(count):
-            seed = VAL_SEED_BASE + 1000 * SPECIES.index(name) + i
+            seed = VAL_SEED_BASE + 1000 * RENDER_PROFILES.index(name) + i
 
             key = f'scene/{code}/{name}/{seed}/{shape[0]}x{shape[1]}'
 
