@@ -113,6 +113,7 @@ def write_tf_only_bag(path):
     ('not a bag', 'cannot be opened'),
     ('missing bag', 'cannot be opened'),
     ('workers without ray', '--workers needs --ray'),
+    ('no depth topic', 'depth topic /camera/depth/image_raw: no such topic'),
 ])
 def test_map_bad_input_exit_2_writes_nothing(row, tmp_path, model_path, capsys, case, match):
     bag, trees = row / 'bag', row / 'trees.csv'
@@ -126,10 +127,11 @@ def test_map_bad_input_exit_2_writes_nothing(row, tmp_path, model_path, capsys, 
     elif case == 'not a bag':
         bag = tmp_path / 'notes.txt'
         bag.write_text('not a bag\n')
-    else:
+    elif case == 'missing bag':
         bag = tmp_path / 'gone'
     out = tmp_path / 'out'
-    extra = ['--workers', '2'] if case == 'workers without ray' else []
+    extra = {'workers without ray': ['--workers', '2'],
+             'no depth topic': ['--depth-topic', '/camera/depth/image_raw']}.get(case, [])
     capsys.readouterr()
     assert run_map(bag, trees, out, model_path, *extra) == 2
     err = capsys.readouterr().err
@@ -172,3 +174,33 @@ def test_map_on_ray_gives_the_one_process_trees(row, tmp_path, model_path, local
     assert run_map(bag, trees, tmp_path / 'ray', model_path, '--ray', '--workers', '2') == 0
     assert 'from 0 frames' in capsys.readouterr().out
     assert json.loads((tmp_path / 'ray' / 'map_state.json').read_text()) == states[1]
+
+
+def test_map_places_flowers_at_the_depth_images_depth(tmp_path, model_path, capsys):
+    """With --depth-topic the flowers sit at the depth image's depth, not on the trunk plane."""
+    row = tmp_path / 'row'
+    assert cli.main(['simulate-row', '-o', str(row), '--trees', '2', '--speed', '2.8',
+                     '--rate', '1', '--seed', '2', '--width', '320', '--depth',
+                     '--no-progress']) == 0
+    frames = image_count(row / 'bag')
+    # The trees file says the trunks stand 0.3 m farther than they do: on the canopy plane the
+    # flowers land there; at their depth, where the simulated canopy is (y = 1.5 m).
+    moved = tmp_path / 'moved.csv'
+    moved.write_text(''.join(
+        line if i == 0 else line.replace(',1.5000', ',1.8000')
+        for i, line in enumerate((row / 'trees.csv').read_text().splitlines(True))))
+    ys = {}
+    # With the depth images beside them the bag has two image topics: the camera is named.
+    for name, extra in (('plane', ['--topic', '/camera/image_raw/compressed']),
+                        ('depth', ['--depth-topic', '/camera/depth/image_raw'])):
+        capsys.readouterr()
+        assert run_map(row / 'bag', moved, tmp_path / name, model_path, *extra) == 0
+        out = capsys.readouterr().out
+        if name == 'depth':
+            assert f'; {frames} at their depth (0 depth images that do not decode)' in out
+        state = json.loads((tmp_path / name / 'map_state.json').read_text())
+        points = [p for frame in state['map']['frames'] for p in frame['points']]
+        assert points, 'the network found no flower'
+        ys[name] = sorted(p[1] for p in points)[len(points) // 2]
+    assert ys['plane'] == pytest.approx(1.8, abs=0.01)
+    assert ys['depth'] == pytest.approx(1.5, abs=0.03)

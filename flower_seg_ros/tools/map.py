@@ -7,6 +7,8 @@ Runs the segmenter's pipeline and the bloom mapper over the bags, offline
 map frame from the images' ``frame_id``. Writes ``OUT/trees.csv`` (``tree_id``, ``row_id``,
 ``x``, ``y``, ``flowers``), ``OUT/trees.geojson``, ``OUT/bloom_map.png`` (flowers per tree and
 where on the canopy, along each row) and ``OUT/map_state.json`` (a rerun goes on from it).
+With ``--depth-topic`` (depth images aligned with the camera, REP 118 encodings) a frame's
+flowers sit at their depth where its depth image (same stamp) gives one, else on the canopy.
 A frame that cannot be decoded, has no camera info or no transform is skipped, counted, and
 the run goes on; a bag that cannot be opened, or the trees file, stops it with exit status 2.
 
@@ -39,6 +41,10 @@ def add_arguments(parser):
                         help='output folder (created if needed)')
     parser.add_argument('--topic', default=None,
                         help="camera topic (default: the bag's one image topic)")
+    parser.add_argument('--depth-topic', default=None,
+                        help='depth images aligned with the camera (sensor_msgs/Image 32FC1 m '
+                             'or 16UC1 mm, e.g. /camera/depth/image_raw): flowers at their '
+                             'depth where a frame has one, else on the canopy plane')
     parser.add_argument('--map-frame', default='map', help='frame of the trees (default map)')
     parser.add_argument('--gate', type=float, default=core.DEFAULT_GATE,
                         help='a detection this close (m) to a flower is that flower '
@@ -100,7 +106,10 @@ def run(args):
                                   max_tree_distance=args.max_tree_distance)
         infos = []
         for bag in args.bags:
-            infos.append(open_image_topic(bag, args.topic or map_bags.image_topic_of(bag)))
+            topic = args.topic or map_bags.image_topic_of(bag, args.depth_topic)
+            infos.append(open_image_topic(bag, topic))
+            if args.depth_topic:
+                map_bags.check_depth_topic(bag, args.depth_topic)
         chunks = plan_chunks(infos, args.chunk_frames)
     except (ValueError, TreesFileError, BagInputError) as error:
         print(f'flower-seg map: {error}', file=sys.stderr)
@@ -117,7 +126,7 @@ def run(args):
         print(f'flower-seg map: going on from {state} ({mapper.landmarks.frames} frames done)',
               file=sys.stderr)
     bags_mapper = map_bags.BagsMapper(mapper, args.map_frame, lambda: mapper.save(state),
-                                      SAVE_EVERY)
+                                      SAVE_EVERY, depth_topic=args.depth_topic)
     try:
         failed = _map_chunks(args, config, chunks, bags_mapper, sum(i.count for i in infos))
     except ValueError as error:          # the model file, the Ray address
@@ -129,8 +138,10 @@ def run(args):
     stats = bags_mapper.stats
     print(f'{int(counts.sum())} flowers on {len(trees)} trees ({unassigned} on no tree) from '
           f'{stats["mapped"]} frames; skipped: {stats["bad"]} undecodable, '
-          f'{stats["no_info"]} without camera info, {stats["no_tf"]} without a transform; '
-          f'wrote {out / "trees.csv"}')
+          f'{stats["no_info"]} without camera info, {stats["no_tf"]} without a transform'
+          + (f'; {stats["with_depth"]} at their depth ({stats["depth_errors"]} depth images '
+             'that do not decode)' if args.depth_topic else '')
+          + f'; wrote {out / "trees.csv"}')
     for chunk, reason in failed:
         print(f'  failed: {chunk.describe()}: {reason}', file=sys.stderr)
     return 1 if failed else 0

@@ -26,6 +26,7 @@ from flower_seg_ros.tools.lib.bag_io import _open_reader, BagInputError, IMAGE_T
 
 CAMERA_INFO_TYPE = 'sensor_msgs/msg/CameraInfo'
 TF_TYPE = 'tf2_msgs/msg/TFMessage'
+DEPTH_TYPE = 'sensor_msgs/msg/Image'
 
 
 def camera_info_topic(image_topic):
@@ -40,11 +41,12 @@ def camera_info_topic(image_topic):
     return ''.join('/' + p for p in parts[:-1]) + '/camera_info'
 
 
-def image_topic_of(bag):
-    """Return the one image topic of ``bag``; BagInputError if it has none or several."""
+def image_topic_of(bag, depth_topic=None):
+    """Return the one image topic of ``bag`` but ``depth_topic``; BagInputError if not one."""
     reader = _open_reader(bag)
     try:
-        topics = sorted({c.topic for c in reader.connections if c.msgtype in IMAGE_TYPES})
+        topics = sorted({c.topic for c in reader.connections
+                         if c.msgtype in IMAGE_TYPES and c.topic != depth_topic})
     finally:
         reader.close()
     if len(topics) != 1:
@@ -60,6 +62,60 @@ class BagGeometry:
     buffer: object                              # tf2_ros.Buffer
     infos: dict = field(default_factory=dict)   # (sec, nanosec) -> CameraInfo
     transforms: int = 0
+    depths: object = None                       # DepthImages of the bag, or None
+
+
+def check_depth_topic(bag, topic):
+    """Raise :class:`BagInputError` unless ``bag`` records ``topic`` as a ``sensor_msgs/Image``."""
+    reader = _open_reader(bag)
+    try:
+        types = {c.msgtype for c in reader.connections if c.topic == topic}
+    finally:
+        reader.close()
+    if types != {DEPTH_TYPE}:
+        found = ', '.join(sorted(types)) or 'no such topic'
+        raise BagInputError(f'bag {bag}: depth topic {topic}: {found} (expected {DEPTH_TYPE})')
+
+
+class DepthImages:
+    """The depth images of a bag's ``topic``, read one at a time by stamp.
+
+    Opening indexes the messages' stamps and recording times (one pass over the topic);
+    :meth:`at` reads the one image of a stamp again, so a row's depth images are never all in
+    memory. Raises :class:`BagInputError` if the bag has no such ``sensor_msgs/Image`` topic.
+    """
+
+    def __init__(self, bag, topic):
+        from rclpy.serialization import deserialize_message
+        from sensor_msgs.msg import Image
+
+        self._deserialize = lambda raw: deserialize_message(bytes(raw), Image)
+        self.bag, self.topic = bag, topic
+        self._reader = _open_reader(bag)
+        self._connections = [c for c in self._reader.connections
+                             if c.topic == topic and c.msgtype == DEPTH_TYPE]
+        if not self._connections:
+            self._reader.close()
+            raise BagInputError(f'bag {bag}: no depth topic {topic} ({DEPTH_TYPE})')
+        self._log_times = {}
+        for _, log_time, raw in self._reader.messages(connections=self._connections):
+            header = self._deserialize(raw).header
+            self._log_times[(header.stamp.sec, header.stamp.nanosec)] = log_time
+
+    def at(self, stamp):
+        """Return the depth ``Image`` with header stamp ``stamp`` (sec, nanosec), or None."""
+        log_time = self._log_times.get(tuple(stamp))
+        if log_time is None:
+            return None
+        for _, _, raw in self._reader.messages(connections=self._connections, start=log_time,
+                                               stop=log_time + 1):
+            msg = self._deserialize(raw)
+            if (msg.header.stamp.sec, msg.header.stamp.nanosec) == tuple(stamp):
+                return msg
+        return None
+
+    def close(self):
+        self._reader.close()
 
 
 def read_geometry(bag, info_topic):
@@ -125,19 +181,25 @@ class BagsMapper:
     ``mapped`` and those skipped as ``bad`` (undecodable), ``no_info`` and ``no_tf``.
     """
 
-    def __init__(self, mapper, map_frame, save, save_every):
+    def __init__(self, mapper, map_frame, save, save_every, depth_topic=None):
         self.mapper = mapper
         self.map_frame_id = map_frame
         self.save = save
         self.save_every = save_every
-        self.stats = {'mapped': 0, 'bad': 0, 'no_info': 0, 'no_tf': 0}
+        self.depth_topic = depth_topic
+        self.stats = {'mapped': 0, 'bad': 0, 'no_info': 0, 'no_tf': 0, 'with_depth': 0,
+                      'depth_errors': 0}
         self._bag = None
         self._geometry = None
 
     def geometry(self, bag, topic):
         """Return the :class:`BagGeometry` of ``bag`` (read once while its frames come)."""
         if self._bag != (bag, topic):
+            if self._geometry is not None and self._geometry.depths is not None:
+                self._geometry.depths.close()
             self._geometry = read_geometry(bag, camera_info_topic(topic))
+            if self.depth_topic:
+                self._geometry.depths = DepthImages(bag, self.depth_topic)
             self._bag = (bag, topic)
         return self._geometry
 
@@ -176,10 +238,28 @@ class BagsMapper:
         detections = segmenter_messages.detections_msg(
             header, [Box(box) for box in frame.boxes], frame.scores)
         rays = messages.detection_rays(messages.camera_model(info), detections)
-        self.mapper.add_frame(frame.key, messages.transform_of(stamped), rays)
+        depths = self._depths(geometry, frame.stamp, detections, info)
+        self.mapper.add_frame(frame.key, messages.transform_of(stamped), rays, depths=depths)
         self.stats['mapped'] += 1
         if self.stats['mapped'] % self.save_every == 0:
             self.save()
+
+    def _depths(self, geometry, stamp, detections, info):
+        """Return the detections' depths from the depth image of ``stamp``, or None."""
+        from flower_seg_ros import bloom_map_messages as messages
+        from flower_seg_ros.image_codec import ImageFormatError
+        if geometry.depths is None:
+            return None
+        depth = geometry.depths.at(stamp)
+        if depth is None:
+            return None
+        try:
+            depths = messages.detection_depths(depth, detections, info)
+        except ImageFormatError:
+            self.stats['depth_errors'] += 1
+            return None
+        self.stats['with_depth'] += 1
+        return depths
 
     def map_result(self, result):
         """Map the frames of a :class:`.map_chunks.MapChunkResult`, in their order."""
