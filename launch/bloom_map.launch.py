@@ -1,7 +1,7 @@
 """Segmenter + bloom mapper of one camera: its images in, flowers per tree out.
 
 Usage: ros2 launch flower_seg_ros bloom_map.launch.py [namespace:=cam0] [image:=image]
-       [camera_info:=camera_info] [use_sim_time:=false] [trees_file:=trees.csv]
+       [camera_info:=camera_info] [depth:=depth] [use_sim_time:=false] [trees_file:=trees.csv]
        [output_file:=counts.csv] [state_file:=map_state.json] [row_offset:=1.5]
        [params_file:=/path/to/segmenter.yaml]
 
@@ -47,7 +47,8 @@ def _nodes(context):
                   parameters=[sim_time, {name: ParameterValue(LaunchConfiguration(name),
                                                               value_type=kind)
                                          for name, kind in MAPPER_ARGUMENTS.items()}],
-                  remappings=[('camera_info', LaunchConfiguration('camera_info'))],
+                  remappings=[('camera_info', LaunchConfiguration('camera_info')),
+                              ('depth', LaunchConfiguration('depth'))],
                   output='screen', emulate_tty=True)
     return [segmenter, mapper] + [
         RegisterEventHandler(OnProcessExit(target_action=node, on_exit=_on_exit))
@@ -72,6 +73,8 @@ def generate_launch_description():
                               description="The segmenter's input image topic."),
         DeclareLaunchArgument('camera_info', default_value='camera_info',
                               description='The camera info topic of that image.'),
+        DeclareLaunchArgument('depth', default_value='depth',
+                              description='Depth images aligned with the image (optional).'),
         DeclareLaunchArgument('use_sim_time', default_value='false',
                               description='Use /clock (a bag played with --clock).'),
         DeclareLaunchArgument('params_file',

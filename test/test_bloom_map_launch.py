@@ -41,7 +41,8 @@ def test_launch_runs_both_nodes_in_the_namespace_and_stops_cleanly(ros2_install,
     launch = rh.UserProcess(
         ros2_install, DOMAIN_ID,
         'ros2 launch flower_seg_ros bloom_map.launch.py namespace:=cam0 use_sim_time:=false '
-        'image:=color/image_raw camera_info:=color/camera_info row_offset:=2.0 '
+        'image:=color/image_raw camera_info:=color/camera_info depth:=depth/image_raw '
+        'row_offset:=2.0 '
         f'output_file:={shlex.quote(str(output))} state_file:={shlex.quote(str(state))}',
         tmp_path / 'launch.log')
     try:
@@ -55,11 +56,13 @@ def test_launch_runs_both_nodes_in_the_namespace_and_stops_cleanly(ros2_install,
             result.stdout + result.stderr
         result = _wait_ros2(ros2_install, ['node', 'info', MAPPER, '--no-daemon'],
                             lambda out: '/cam0/detections:' in out
-                            and '/cam0/color/camera_info:' in out)
+                            and '/cam0/color/camera_info:' in out
+                            and '/cam0/depth/image_raw:' in out)
         subscribers = result.stdout.split('Subscribers:')[1].split('Publishers:')[0]
         assert '/cam0/detections: vision_msgs/msg/Detection2DArray' in subscribers, result.stdout
         assert '/cam0/color/camera_info: sensor_msgs/msg/CameraInfo' in subscribers, \
             result.stdout
+        assert '/cam0/depth/image_raw: sensor_msgs/msg/Image' in subscribers, result.stdout
         result = _wait_ros2(ros2_install, ['node', 'info', '/cam0/segmenter', '--no-daemon'],
                             lambda out: '/cam0/detections:' in out)
         publishers = result.stdout.split('Publishers:')[1].split('Service Servers:')[0]
