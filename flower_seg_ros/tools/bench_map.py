@@ -34,6 +34,8 @@ def add_arguments(parser):
                         help='rows (of --seeds) also mapped with the network (default 0)')
     parser.add_argument('--scale', type=float, default=1.0,
                         help='the network runs at this scale (default 1.0)')
+    parser.add_argument('--split-touching', action='store_true',
+                        help="the network's count splits touching flowers (segment's option)")
     add_model_option(parser)
     parser.add_argument('--json', default=None, metavar='FILE', help='also write the figures')
 
@@ -99,18 +101,33 @@ def _truth_rays(drive, model):
 def _network_rays(drive, model, segmenter, indices):
     import time
 
+    import numpy as np
+
     from flower_seg_ros.core.counting import instance_means
+    from flower_seg_ros.core.synthetic.row import frame_detections
     rays, counts, seconds = {}, {}, []
+    # Where the counts go: regions counted against visible blossoms in the frame, the mask's
+    # pixels against the blossoms' pixels, blossoms whose centre the mask covers.
+    tally = dict.fromkeys(('regions', 'blossoms', 'touched', 'tp', 'marked', 'truth'), 0)
     for frame in drive.frames(indices):
         started = time.perf_counter()
         result = segmenter.segment(frame.image)
         seconds.append(time.perf_counter() - started)
+        visible = [d for d in frame_detections(frame.instances) if drive.visible[d[0]]]
+        truth = frame.instances > 0
+        tally['regions'] += result.count.count
+        tally['blossoms'] += len(visible)
+        tally['touched'] += sum(bool(result.mask[int(round(r)), int(round(c))])
+                                for _, _, (r, c), _ in visible)
+        tally['tp'] += int(np.count_nonzero(result.mask & truth))
+        tally['marked'] += int(np.count_nonzero(result.mask))
+        tally['truth'] += int(np.count_nonzero(truth))
         rays[frame.index] = _rays(model, _header(frame.stamp_ns), result.count.instances,
                                   instance_means(result.count, result.scores.fg))
         counts[frame.index] = result.count.count
         print(f'  network: frame {frame.index}: {result.count.count} flowers, '
               f'{seconds[-1]:.1f} s', file=sys.stderr)
-    return rays, counts, seconds
+    return rays, counts, seconds, tally
 
 
 def _map(drive, trees, rays, counts, indices, drift, ids=None):
@@ -193,8 +210,9 @@ def run(args):
     segmenter = None
     if args.network_seeds:
         from flower_seg_ros.core.pipeline import FlowerSegmenter, PipelineConfig
-        segmenter = FlowerSegmenter.from_model_file(args.model,
-                                                    config=PipelineConfig(scale=args.scale))
+        segmenter = FlowerSegmenter.from_model_file(
+            args.model, config=PipelineConfig(scale=args.scale,
+                                              split_touching=args.split_touching))
     results = {'truth': {}, 'network': {}}
     cpu = None
     for seed in range(args.seeds):
@@ -216,7 +234,9 @@ def run(args):
             cpu = _mapper_cpu(drive, trees, rays, model)
         if seed < args.network_seeds:
             one_hz = sorted(set(conditions[1][1]))
-            net_rays, net_counts, seconds = _network_rays(drive, model, segmenter, one_hz)
+            net_rays, net_counts, seconds, tally = _network_rays(drive, model, segmenter,
+                                                                 one_hz)
+            results['network_frames'] = tally
             for name, indices, drift in conditions:
                 if set(indices) <= set(one_hz):
                     results['network'].setdefault(name, []).append(
@@ -251,6 +271,16 @@ def _print(results, args):
                   f'| {100 * mean("median_error"):.1f} |')
     print(f'mapper CPU per frame of 200 detections (rays + association, one core): '
           f'{1000 * results["mapper_cpu_s_per_200"]:.1f} ms')
+    if 'network_frames' in results:
+        t = results['network_frames']
+        blossoms = max(1, t['blossoms'])
+        print(f'network per frame (1 Hz frames of the first row): {t["regions"]} flowers '
+              f'counted for {t["blossoms"]} visible blossoms '
+              f'({100 * t["regions"] / blossoms:.0f} %); mask pixel precision '
+              f'{100 * t["tp"] / max(1, t["marked"]):.1f} %, recall '
+              f'{100 * t["tp"] / max(1, t["truth"]):.1f} %; '
+              f'{100 * t["touched"] / blossoms:.0f} % of the visible blossoms have their '
+              'centre in the mask')
     if 'network_seconds_per_frame' in results:
         print(f'network: {results["network_seconds_per_frame"]:.1f} s per frame at scale '
               f'{args.scale:g} (median)')
