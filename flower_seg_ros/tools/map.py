@@ -22,6 +22,7 @@ import sys
 
 from flower_seg_ros.core.bloom_map import mapper as core
 from flower_seg_ros.tools.lib.bag_chunks import DEFAULT_CHUNK_FRAMES
+from flower_seg_ros.tools.options import add_ray_options, check_ray_options
 
 HELP = ('Count the flowers per tree of row drives recorded as rosbag2 bags (segmenter + bloom '
         'mapper offline); writes trees.csv, trees.geojson and a heat map.')
@@ -61,32 +62,19 @@ def add_arguments(parser):
     parser.add_argument('--chunk-frames', type=int, default=DEFAULT_CHUNK_FRAMES,
                         help='frames per unit of work, by recording time (default '
                              f'{DEFAULT_CHUNK_FRAMES})')
-    ray = parser.add_argument_group('Ray')
-    ray.add_argument('--ray', nargs='?', const='', default=None, metavar='ADDRESS',
-                     help='segment the frames on Ray: a new local Ray without ADDRESS, else '
-                          'the cluster at ADDRESS (e.g. 10.0.0.5:6379 or auto); mapped here')
-    ray.add_argument('--workers', type=int, default=None,
-                     help='Ray actors, one network each (default: cluster CPUs / '
-                          '--cpus-per-worker)')
-    ray.add_argument('--cpus-per-worker', type=float, default=1.0,
-                     help='CPUs Ray reserves per actor (default 1)')
-    ray.add_argument('--retries', type=int, default=2,
-                     help='times a failed chunk is sent out again, and a dead actor restarted '
-                          '(default 2)')
+    add_ray_options(
+        parser, 'Ray',
+        ray_help='segment the frames on Ray: a new local Ray without ADDRESS, else the '
+                 'cluster at ADDRESS (e.g. 10.0.0.5:6379 or auto); mapped here',
+        retries_help='times a failed chunk is sent out again, and a dead actor restarted '
+                     '(default 2)')
 
 
 def _check_options(args):
-    """Refuse Ray options out of range, or without ``--ray``."""
-    if args.workers is not None and args.workers < 1:
-        raise ValueError(f'--workers: must be >= 1, got {args.workers}')
-    if args.retries < 0:
-        raise ValueError(f'--retries: must be >= 0, got {args.retries}')
-    if not args.cpus_per_worker > 0:
-        raise ValueError(f'--cpus-per-worker: must be > 0, got {args.cpus_per_worker}')
+    """Refuse Ray options out of range, or without ``--ray``, and a bad ``--chunk-frames``."""
+    check_ray_options(args)
     if args.chunk_frames < 1:
         raise ValueError(f'--chunk-frames: must be >= 1, got {args.chunk_frames}')
-    if args.workers is not None and args.ray is None:
-        raise ValueError('--workers needs --ray')
 
 
 def run(args):

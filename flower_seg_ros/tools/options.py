@@ -143,3 +143,33 @@ def crf_params(args, base=None):
         return dataclasses.replace(base, **changes)
     except ValueError as error:
         raise option_error(error, options) from None
+
+
+def add_ray_options(parser, title, ray_help, retries_help):
+    """Add the Ray options (``--ray [ADDRESS] --workers --cpus-per-worker --retries``).
+
+    ``segment`` and ``map`` share them (:mod:`flower_seg_ros.tools.lib.ray_pool` reads them);
+    :func:`check_ray_options` checks them.
+    """
+    ray = parser.add_argument_group(title)
+    ray.add_argument('--ray', nargs='?', const='', default=None, metavar='ADDRESS',
+                     help=ray_help)
+    ray.add_argument('--workers', type=int, default=None,
+                     help='Ray actors, one network each (default: cluster CPUs / '
+                          '--cpus-per-worker)')
+    ray.add_argument('--cpus-per-worker', type=float, default=1.0,
+                     help='CPUs Ray reserves per actor (default 1)')
+    ray.add_argument('--retries', type=int, default=2, help=retries_help)
+    return ray
+
+
+def check_ray_options(args):
+    """Raise ValueError for a Ray option out of range, or given without ``--ray``."""
+    if args.workers is not None and args.workers < 1:
+        raise ValueError(f'--workers: must be >= 1, got {args.workers}')
+    if args.retries < 0:
+        raise ValueError(f'--retries: must be >= 0, got {args.retries}')
+    if not args.cpus_per_worker > 0:
+        raise ValueError(f'--cpus-per-worker: must be > 0, got {args.cpus_per_worker}')
+    if args.workers is not None and args.ray is None:
+        raise ValueError('--workers needs --ray')

@@ -23,7 +23,8 @@ import sys
 
 from flower_seg_ros.core.defaults import DEFAULT_SCALE
 from flower_seg_ros.tools.options import (
-    add_model_option, add_refinement_options, add_scale_option, crf_params, option_error)
+    add_model_option, add_ray_options, add_refinement_options, add_scale_option,
+    check_ray_options, crf_params, option_error)
 
 HELP = ('Segment and count flowers in image files or folders, or in a camera topic of rosbag2 '
         'bags (--topic; --ray for a Ray cluster); writes masks or a result bag + CSV.')
@@ -99,18 +100,12 @@ def _add_output_arguments(parser):
                       help='storage format of the result bags (default mcap)')
     bags.add_argument('--chunk-frames', type=int, default=None,
                       help='frames per unit of work, by recording time (default 50)')
-    ray = parser.add_argument_group('Ray (image files, or bags with --topic)')
-    ray.add_argument('--ray', nargs='?', const='', default=None, metavar='ADDRESS',
-                     help='run the images (or the bag chunks) on Ray: a new local Ray without '
-                          'ADDRESS, else the cluster at ADDRESS (e.g. 10.0.0.5:6379 or auto)')
-    ray.add_argument('--workers', type=int, default=None,
-                     help='Ray actors, one network each (default: cluster CPUs / '
-                          '--cpus-per-worker)')
-    ray.add_argument('--cpus-per-worker', type=float, default=1.0,
-                     help='CPUs Ray reserves per actor (default 1)')
-    ray.add_argument('--retries', type=int, default=2,
-                     help='times a failed Ray task (an image or a chunk) is sent out again, '
-                          'and a dead actor restarted (default 2)')
+    add_ray_options(
+        parser, 'Ray (image files, or bags with --topic)',
+        ray_help='run the images (or the bag chunks) on Ray: a new local Ray without '
+                 'ADDRESS, else the cluster at ADDRESS (e.g. 10.0.0.5:6379 or auto)',
+        retries_help='times a failed Ray task (an image or a chunk) is sent out again, and a '
+                     'dead actor restarted (default 2)')
 
 
 def build_config(args):
@@ -155,14 +150,7 @@ def build_config(args):
 def _check_options(args):
     """Refuse options that do not fit the input (bag-only ones without ``--topic``, ...)."""
     from flower_seg_ros.tools.lib.bag_io import is_bag
-    if args.workers is not None and args.workers < 1:
-        raise ValueError(f'--workers: must be >= 1, got {args.workers}')
-    if args.retries < 0:
-        raise ValueError(f'--retries: must be >= 0, got {args.retries}')
-    if not args.cpus_per_worker > 0:
-        raise ValueError(f'--cpus-per-worker: must be > 0, got {args.cpus_per_worker}')
-    if args.workers is not None and args.ray is None:
-        raise ValueError('--workers needs --ray')
+    check_ray_options(args)
     if args.topic is None:
         for name in ('write_bag', 'chunk_frames'):
             if getattr(args, name, None) is not None:
