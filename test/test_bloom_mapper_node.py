@@ -286,6 +286,22 @@ def test_flowers_seen_in_three_frames_are_counted_once_on_their_tree(client, map
     assert status[:2] == (b'\x00', 'ok')
 
 
+def test_frames_out_of_order_give_the_same_counts(client, mappers):
+    mapper = mappers('reversed', **ROW)
+    mapper.publish_info()
+    # The poses go out first (tf keeps them), the frames newest first: one mapping, as in order.
+    frames = []
+    for index, x in enumerate((0.0, 0.5, 1.0)):
+        stamp = next_stamp(client)
+        client.tf.sendTransform(transform_msg(camera_pose(x), stamp, child='rig_optical'))
+        frames.append((stamp, project(x, noise=0.3, seed=index)))
+    for stamp, pixels in reversed(frames):
+        mapper.publish(stamp, pixels, frame_id='rig_optical')
+    values = mapper.wait_values(frames_mapped=3, detections=13)
+    assert values['flowers'] == 6 and values['skipped_no_transform'] == 0
+    mapper.wait_labels({'1': 3, '2': 3, '3': 0})
+
+
 def test_republished_frame_replaces_its_detections(client, mappers):
     mapper = mappers('republish', **ROW)
     mapper.publish_info()
