@@ -57,7 +57,8 @@ def _conditions(n_frames, rng):
     ]
 
 
-def _camera_info(config):
+def camera_info_of(config):
+    """Return the ``sensor_msgs/CameraInfo`` of a drive's camera (as simulate-row writes it)."""
     from sensor_msgs.msg import CameraInfo
     info = CameraInfo()
     info.width, info.height = config.image_width, config.image_height
@@ -83,8 +84,12 @@ def _header(stamp_ns):
     return header
 
 
-def _truth_rays(drive, model):
-    """Rays of the ideal detections of every frame, and the per-frame counts."""
+def ideal_rays(drive, model):
+    """Return the rays of every frame's ideal detections, the per-frame counts, blossom ids.
+
+    Each visible blossom with pixels in the frame is one detection, made into the segmenter's
+    ``detections`` message and its rays with ``model`` (a ``PinholeCameraModel``).
+    """
     from flower_seg_ros.core.counting import FlowerInstance
     from flower_seg_ros.core.synthetic.row import frame_detections
     rays, counts, ids = [], [], []
@@ -130,7 +135,12 @@ def _network_rays(drive, model, segmenter, indices):
     return rays, counts, seconds, tally
 
 
-def _map(drive, trees, rays, counts, indices, drift, ids=None):
+def map_drive(drive, trees, rays, counts, indices, drift, ids=None):
+    """Map frames ``indices`` of ``drive`` with a fresh mapper; return the figures (a dict).
+
+    ``rays``/``counts`` per frame (:func:`ideal_rays` or the network's), the poses from the
+    drive's odometry with scale ``drift``; ``ids`` (ideal detections) scores by identity.
+    """
     from flower_seg_ros.core.bloom_map.mapper import BloomMapper
     from flower_seg_ros.core.bloom_map.scoring import (count_errors, identity_matches,
                                                        landmark_matches)
@@ -220,16 +230,16 @@ def run(args):
                          image_height=int(round(args.width * 3 / 4)), speed=3 * KMH,
                          rate=BASE_RATE, seed=seed)
         c = drive.config
-        model = bloom_map_messages.camera_model(_camera_info(c))
+        model = bloom_map_messages.camera_model(camera_info_of(c))
         trees = trees_along_row((0.0, c.camera_range), 0.0, c.tree_spacing, c.trees)
         flowers, visible = drive.truth_per_tree()
         print(f'seed {seed}: {int(visible.sum())} visible flowers ({int(flowers.sum())} '
               f'rendered), {len(drive.frame_times)} frames at 4 Hz', file=sys.stderr)
-        rays, counts, ids = _truth_rays(drive, model)
+        rays, counts, ids = ideal_rays(drive, model)
         conditions = _conditions(len(rays), np.random.default_rng(seed))
         for name, indices, drift in conditions:
             results['truth'].setdefault(name, []).append(
-                _map(drive, trees, rays, counts, indices, drift, ids))
+                map_drive(drive, trees, rays, counts, indices, drift, ids))
         if cpu is None:
             cpu = _mapper_cpu(drive, trees, rays, model)
         if seed < args.network_seeds:
@@ -240,7 +250,7 @@ def run(args):
             for name, indices, drift in conditions:
                 if set(indices) <= set(one_hz):
                     results['network'].setdefault(name, []).append(
-                        _map(drive, trees, net_rays, net_counts, indices, drift))
+                        map_drive(drive, trees, net_rays, net_counts, indices, drift))
             results['network_seconds_per_frame'] = float(np.median(seconds))
     results['mapper_cpu_s_per_200'] = cpu
     _print(results, args)
