@@ -35,3 +35,12 @@ def refinement_work_scales(scale):
     """
     return (min(1.0, RGR_WORK_SCALE_PER_SCALE * scale),
             min(1.0, CRF_WORK_SCALE_PER_SCALE * scale))
+
+
+#: The bloom map's defaults (:class:`~flower_seg_ros.core.bloom_map.mapper.BloomMapper`, the
+#: ``bloom_mapper`` node's parameters, ``flower-seg map``'s options).
+BLOOM_MAP_GATE = 0.05               # m: a detection this close to a landmark is that flower
+BLOOM_MAP_ROW_OFFSET = 1.5          # m: camera to canopy when no trees file gives the row
+BLOOM_MAP_MAX_TREE_DISTANCE = 1.5   # m: a landmark farther from every trunk is on no tree
+BLOOM_MAP_MIN_OBSERVATIONS = 1      # frames that must see a landmark before it counts
+BLOOM_MAP_GRID_RESOLUTION = 0.25    # m: cell of the bloom-density grid

@@ -20,7 +20,7 @@ fails every ``--retries`` is reported, exit status 1, and a rerun maps it.
 
 import sys
 
-from flower_seg_ros.core.bloom_map import mapper as core
+from flower_seg_ros.core import defaults
 from flower_seg_ros.tools.lib.bag_chunks import DEFAULT_CHUNK_FRAMES
 from flower_seg_ros.tools.options import add_ray_options, check_ray_options
 
@@ -47,16 +47,17 @@ def add_arguments(parser):
                              'or 16UC1 mm, e.g. /camera/depth/image_raw): flowers at their '
                              'depth where a frame has one, else on the canopy plane')
     parser.add_argument('--map-frame', default='map', help='frame of the trees (default map)')
-    parser.add_argument('--gate', type=float, default=core.DEFAULT_GATE,
+    parser.add_argument('--gate', type=float, default=defaults.BLOOM_MAP_GATE,
                         help='a detection this close (m) to a flower is that flower '
-                             f'(default {core.DEFAULT_GATE:g})')
-    parser.add_argument('--min-observations', type=int, default=core.DEFAULT_MIN_OBSERVATIONS,
+                             f'(default {defaults.BLOOM_MAP_GATE:g})')
+    parser.add_argument('--min-observations', type=int,
+                        default=defaults.BLOOM_MAP_MIN_OBSERVATIONS,
                         help='frames that must see a flower before it counts (default '
-                             f'{core.DEFAULT_MIN_OBSERVATIONS})')
+                             f'{defaults.BLOOM_MAP_MIN_OBSERVATIONS})')
     parser.add_argument('--max-tree-distance', type=float,
-                        default=core.DEFAULT_MAX_TREE_DISTANCE,
+                        default=defaults.BLOOM_MAP_MAX_TREE_DISTANCE,
                         help='a flower farther (m) from every trunk is on no tree (default '
-                             f'{core.DEFAULT_MAX_TREE_DISTANCE:g})')
+                             f'{defaults.BLOOM_MAP_MAX_TREE_DISTANCE:g})')
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
     add_pipeline_arguments(parser)
     parser.add_argument('--chunk-frames', type=int, default=DEFAULT_CHUNK_FRAMES,
@@ -80,6 +81,7 @@ def _check_options(args):
 def run(args):
     from pathlib import Path
 
+    from flower_seg_ros.core.bloom_map.mapper import BloomMapper
     from flower_seg_ros.core.bloom_map.trees import read_trees, TreesFileError
     from flower_seg_ros.tools.lib import map_bags
     from flower_seg_ros.tools.lib.bag_chunks import plan_chunks
@@ -90,8 +92,8 @@ def run(args):
         _check_options(args)
         config = build_config(args)
         trees = read_trees(args.trees)
-        mapper = core.BloomMapper(trees, gate=args.gate, min_observations=args.min_observations,
-                                  max_tree_distance=args.max_tree_distance)
+        mapper = BloomMapper(trees, gate=args.gate, min_observations=args.min_observations,
+                             max_tree_distance=args.max_tree_distance)
         infos = []
         for bag in args.bags:
             topic = args.topic or map_bags.image_topic_of(bag, args.depth_topic)

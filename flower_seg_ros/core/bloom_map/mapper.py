@@ -15,18 +15,19 @@ import json
 import os
 from pathlib import Path
 
+from flower_seg_ros.core import defaults
 from flower_seg_ros.core.bloom_map.association import LandmarkMap
 from flower_seg_ros.core.bloom_map.geometry import OffsetPlane, RowPlanes
 from flower_seg_ros.core.bloom_map.trees import assign_to_trees
 import numpy as np
 
-#: The defaults of the mapper (the ``bloom_mapper`` node's parameters and ``flower-seg map``'s
-#: options take them from here).
-DEFAULT_GATE = 0.05               # m: a detection this close to a landmark is that flower
-DEFAULT_ROW_OFFSET = 1.5          # m: camera to canopy when no trees file gives the row
-DEFAULT_MAX_TREE_DISTANCE = 1.5   # m: a landmark farther from every trunk is on no tree
-DEFAULT_MIN_OBSERVATIONS = 1      # frames that must see a landmark before it counts
-DEFAULT_GRID_RESOLUTION = 0.25    # m: cell of the bloom-density grid
+#: The defaults of the mapper, whose home is :mod:`flower_seg_ros.core.defaults` (the
+#: ``bloom_mapper`` node's parameters and ``flower-seg map``'s options read them there).
+DEFAULT_GATE = defaults.BLOOM_MAP_GATE
+DEFAULT_ROW_OFFSET = defaults.BLOOM_MAP_ROW_OFFSET
+DEFAULT_MAX_TREE_DISTANCE = defaults.BLOOM_MAP_MAX_TREE_DISTANCE
+DEFAULT_MIN_OBSERVATIONS = defaults.BLOOM_MAP_MIN_OBSERVATIONS
+DEFAULT_GRID_RESOLUTION = defaults.BLOOM_MAP_GRID_RESOLUTION
 STATE_VERSION = 1
 
 
