@@ -9,8 +9,9 @@ millimetres, decoded by :func:`flower_seg_ros.image_codec.decode_depth`) gives e
 its depth (:func:`detection_depths`: in its bounding box, :func:`detection_boxes`). Out: the
 per-tree counts as a ``visualization_msgs/MarkerArray`` (:func:`tree_markers`), the landmarks
 as one ``POINTS`` marker, and the bloom density as a ``nav_msgs/OccupancyGrid``
-(:func:`density_grid_msg`). ``flower-seg map`` uses the same
-functions on the messages of a bag.
+(:func:`density_grid_msg`). The node and ``flower-seg map`` (on the messages of a bag) look up
+the camera with :func:`camera_pose` and turn a frame into the mapper's input with
+:func:`mapper_frame`.
 """
 
 import copy
@@ -103,6 +104,45 @@ def detection_depths(depth_msg, detections, info):
     """
     return core_depth.detection_depths(depth_image(depth_msg), detection_boxes(detections),
                                        image_shape=(info.height, info.width))
+
+
+def camera_pose(buffer, map_frame, frame_id, time, timeout=None):
+    """Return ``(TransformStamped, '')`` of ``map_frame <- frame_id`` at ``time``, else ``None``.
+
+    ``buffer`` is a ``tf2_ros.Buffer``, ``time`` an ``rclpy.time.Time``; with ``timeout`` (an
+    ``rclpy.duration.Duration``) the lookup waits that long for the transform. Every tf2
+    failure (no such frame, no path, a stamp outside the cache, a timeout) gives
+    ``(None, reason)``, the reason the first line of tf2's message.
+    """
+    import tf2_ros
+    try:
+        if timeout is None:
+            return buffer.lookup_transform(map_frame, frame_id, time), ''
+        return buffer.lookup_transform(map_frame, frame_id, time, timeout=timeout), ''
+    except tf2_ros.TransformException as error:
+        text = str(error)
+        return None, text.splitlines()[0] if text else type(error).__name__
+
+
+def mapper_frame(detections, model, info, camera, depth=None):
+    """Return what ``BloomMapper.add_frame`` takes for a frame's ``Detection2DArray``.
+
+    The node and ``flower-seg map`` both map a frame this way. ``model`` is the
+    :func:`camera_model` of ``info``, ``camera`` the frame's ``TransformStamped``
+    (:func:`camera_pose`), ``depth`` the frame's depth ``Image`` or None. Returns
+    ``(key, camera_to_map, rays, depths, depth_error)``: the frame's key (its header,
+    :func:`frame_key`), the camera's :class:`Transform`, the rays, the detections' depths (None
+    without a usable depth image) and, when ``depth`` does not decode, why (the frame then goes
+    on the canopy); else ''.
+    """
+    rays = detection_rays(model, detections)
+    depths, depth_error = None, ''
+    if depth is not None:
+        try:
+            depths = detection_depths(depth, detections, info)
+        except image_codec.ImageFormatError as error:
+            depth_error = str(error)
+    return frame_key(detections.header), transform_of(camera), rays, depths, depth_error
 
 
 def transform_of(stamped):

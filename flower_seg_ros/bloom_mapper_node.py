@@ -48,7 +48,6 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from flower_seg_ros import bloom_map_messages as messages
 from flower_seg_ros.core.bloom_map import mapper as core
 from flower_seg_ros.core.bloom_map.trees import read_trees, trees_along_row, write_trees
-from flower_seg_ros.image_codec import ImageFormatError
 from flower_seg_ros.node_process import run_node
 from nav_msgs.msg import OccupancyGrid
 from rcl_interfaces.msg import ParameterDescriptor
@@ -224,30 +223,25 @@ class BloomMapperNode(Node):
                 self._stats['skipped_bad_camera_info'] += 1
                 self._bad_info = str(error)
             return
-        try:
-            stamped = self._tf_buffer.lookup_transform(
-                self._p['map_frame'], msg.header.frame_id, Time.from_msg(msg.header.stamp),
-                timeout=Duration(seconds=float(self._p['tf_timeout'])))
-        except tf2_ros.TransformException as error:
+        stamped, reason = messages.camera_pose(
+            self._tf_buffer, self._p['map_frame'], msg.header.frame_id,
+            Time.from_msg(msg.header.stamp),
+            timeout=Duration(seconds=float(self._p['tf_timeout'])))
+        if stamped is None:
             with self._lock:
                 self._stats['skipped_no_transform'] += 1
-                self._last_tf_error = str(error).splitlines()[0] if str(error) else repr(error)
+                self._last_tf_error = reason
             return
-        rays = messages.detection_rays(model, msg)
-        depths = None
         with self._lock:
             depth_msg = self._depths.get((msg.header.stamp.sec, msg.header.stamp.nanosec))
-        if depth_msg is not None:
-            try:
-                depths = messages.detection_depths(depth_msg, msg, info)
-            except ImageFormatError as error:   # mapped on the canopy, counted
-                with self._lock:
-                    self._stats['depth_errors'] += 1
-                    self._bad_depth = str(error)
+        key, camera, rays, depths, depth_error = messages.mapper_frame(msg, model, info,
+                                                                       stamped, depth_msg)
         with self._lock:
+            if depth_error:   # mapped on the canopy, counted
+                self._stats['depth_errors'] += 1
+                self._bad_depth = depth_error
             placed = self._mapper.depth_placed
-            update = self._mapper.add_frame(messages.frame_key(msg.header),
-                                            messages.transform_of(stamped), rays, depths)
+            update = self._mapper.add_frame(key, camera, rays, depths)
             self._stats['mapped'] += 1
             self._stats['mapped_with_depth' if depths is not None else 'mapped_on_canopy'] += 1
             self._stats['detections_at_depth'] += self._mapper.depth_placed - placed

@@ -163,15 +163,15 @@ def camera_info_at(geometry, stamp):
 
 
 def lookup_camera(geometry, map_frame, frame_id, stamp):
-    """Return the ``TransformStamped`` map_frame <- frame_id at ``stamp``, or the tf2 error."""
+    """Return the ``TransformStamped`` map_frame <- frame_id at ``stamp``, or the tf2 error.
+
+    :func:`flower_seg_ros.bloom_map_messages.camera_pose` on the bag's buffer, as the node
+    looks it up (no wait: the bag's transforms are all in the buffer).
+    """
+    from flower_seg_ros.bloom_map_messages import camera_pose
     from rclpy.time import Time
-    import tf2_ros
-    try:
-        return geometry.buffer.lookup_transform(map_frame, frame_id,
-                                                Time(seconds=stamp[0], nanoseconds=stamp[1])), ''
-    except (tf2_ros.LookupException, tf2_ros.ConnectivityException,
-            tf2_ros.ExtrapolationException, tf2_ros.InvalidArgumentException) as error:
-        return None, str(error).splitlines()[0] if str(error) else type(error).__name__
+    return camera_pose(geometry.buffer, map_frame, frame_id,
+                       Time(seconds=stamp[0], nanoseconds=stamp[1]))
 
 
 class BagsMapper:
@@ -237,29 +237,15 @@ class BagsMapper:
         header.stamp.sec, header.stamp.nanosec = frame.stamp
         detections = segmenter_messages.detections_msg(
             header, [Box(box) for box in frame.boxes], frame.scores)
-        rays = messages.detection_rays(messages.camera_model(info), detections)
-        depths = self._depths(geometry, frame.stamp, detections, info)
-        self.mapper.add_frame(frame.key, messages.transform_of(stamped), rays, depths=depths)
+        depth = geometry.depths.at(frame.stamp) if geometry.depths is not None else None
+        key, camera, rays, depths, depth_error = messages.mapper_frame(
+            detections, messages.camera_model(info), info, stamped, depth)
+        self.mapper.add_frame(key, camera, rays, depths)
+        self.stats['depth_errors'] += int(bool(depth_error))
+        self.stats['with_depth'] += int(depths is not None)
         self.stats['mapped'] += 1
         if self.stats['mapped'] % self.save_every == 0:
             self.save()
-
-    def _depths(self, geometry, stamp, detections, info):
-        """Return the detections' depths from the depth image of ``stamp``, or None."""
-        from flower_seg_ros import bloom_map_messages as messages
-        from flower_seg_ros.image_codec import ImageFormatError
-        if geometry.depths is None:
-            return None
-        depth = geometry.depths.at(stamp)
-        if depth is None:
-            return None
-        try:
-            depths = messages.detection_depths(depth, detections, info)
-        except ImageFormatError:
-            self.stats['depth_errors'] += 1
-            return None
-        self.stats['with_depth'] += 1
-        return depths
 
     def map_result(self, result):
         """Map the frames of a :class:`.map_chunks.MapChunkResult`, in their order."""

@@ -32,7 +32,7 @@ class FrameDetections:
     @property
     def key(self):
         """The frame's key in the mapper: ``(sec, nanosec, frame_id)`` of its header."""
-        return (int(self.stamp[0]), int(self.stamp[1]), str(self.frame_id))
+        return frame_key(self)
 
 
 @dataclass(frozen=True)
@@ -55,7 +55,11 @@ class MapChunkResult:
 
 
 def frame_key(frame):
-    """Return the mapper key ``(sec, nanosec, frame_id)`` of a :class:`.bag_io.Frame`."""
+    """Return the mapper key ``(sec, nanosec, frame_id)`` of a frame (its stamp and frame id).
+
+    A :class:`.bag_io.Frame` or a :class:`FrameDetections`; the same key as the node's
+    (:func:`flower_seg_ros.bloom_map_messages.frame_key` of the header).
+    """
     return (int(frame.stamp[0]), int(frame.stamp[1]), str(frame.frame_id))
 
 
