@@ -34,8 +34,14 @@ Trees come from ``trees_file`` (CSV or GeoJSON, :mod:`flower_seg_ros.core.bloom_
 without one, from a row line: ``tree_count`` trees ``tree_spacing`` apart from
 (``row_start_x``, ``row_start_y``) along ``row_heading`` (radians). The service ``~/save``
 (std_srvs/Trigger) writes ``output_file`` (CSV and GeoJSON, same stem) and ``state_file``; both
-are also written at shutdown, and ``state_file`` every ``state_period`` seconds. A mapper that
-starts with an existing ``state_file`` goes on from it (a restart loses nothing saved).
+are also written at shutdown, and ``state_file`` every ``state_period`` seconds. With a
+``state_file`` every mapped frame is also appended to ``<state_file>.journal`` as it is mapped
+(flushed per frame; each save of ``state_file`` empties it), so a mapper killed outright
+(SIGKILL, out of memory) loses none of the frames it had mapped: a mapper that starts with an
+existing ``state_file`` or journal goes on from both (the diagnostics' ``frames_reloaded`` and
+``frames_from_journal``). Frames received but still queued when it died are lost; a frame
+delivered again after the restart (same header) replaces its earlier detections, so a sender
+may resend the last seconds' frames without counting anything twice.
 """
 
 import collections
@@ -89,7 +95,8 @@ PARAMETERS = {
     'tf_timeout': (0.5, "seconds to wait for a frame's transform before skipping it"),
     'output_file': ('', 'per-tree counts written by ~/save and at shutdown (.csv; .geojson '
                         'beside it)'),
-    'state_file': ('', "the map's observations: reloaded at start, saved periodically"),
+    'state_file': ('', "the map's observations: reloaded at start, saved periodically, each "
+                       'frame journaled in <state_file>.journal between saves'),
     'state_period': (10.0, 'seconds between state_file saves'),
 }
 
@@ -116,11 +123,18 @@ class BloomMapperNode(Node):
         self._mapper = core.BloomMapper(self._trees, row_offset=p['row_offset'], gate=p['gate'],
                                         min_observations=p['min_observations'],
                                         max_tree_distance=p['max_tree_distance'])
-        if p['state_file'] and os.path.exists(p['state_file']):
-            self._mapper.load(p['state_file'])
-            self.get_logger().info(f'map reloaded from {p["state_file"]}: '
-                                   f'{self._mapper.landmarks.frames} frames, '
-                                   f'{len(self._mapper.landmarks)} flowers')
+        self._reloaded = core.LoadReport(snapshot_frames=0, journal_frames=0, torn=False)
+        if p['state_file']:
+            if (os.path.exists(p['state_file'])
+                    or os.path.exists(core.journal_path(p['state_file']))):
+                self._reloaded = self._mapper.load(p['state_file'])
+                self.get_logger().info(
+                    f'map reloaded from {p["state_file"]}: {self._reloaded.snapshot_frames} '
+                    f'frames from the snapshot, {self._reloaded.journal_frames} from the '
+                    f'journal{" (its last line cut short)" if self._reloaded.torn else ""}; '
+                    f'{len(self._mapper.landmarks)} flowers')
+            # Snapshot now (the journal folded in), then journal every frame mapped.
+            self._mapper.start_journal(p['state_file'])
 
         self._lock = threading.Lock()
         self._wakeup = threading.Condition(self._lock)
@@ -339,6 +353,9 @@ class BloomMapperNode(Node):
                 'skipped_bad_camera_info': self._stats['skipped_bad_camera_info'],
                 'skipped_no_transform': self._stats['skipped_no_transform'],
                 'errors': self._stats['errors'],
+                'frames_reloaded': self._reloaded.snapshot_frames,
+                'frames_from_journal': self._reloaded.journal_frames,
+                'frames_in_map': self._mapper.landmarks.frames,
                 'detections': self._stats['detections'],
                 'detections_at_depth': self._stats['detections_at_depth'],
                 'depth_received': self._stats['depth_received'],
@@ -374,6 +391,8 @@ class BloomMapperNode(Node):
             self.save()
         except OSError as error:
             print(f'[bloom_mapper] cannot save at shutdown: {error}', file=sys.stderr)
+        with self._lock:
+            self._mapper.close_journal()
 
 
 def _keep(by_stamp, msg):

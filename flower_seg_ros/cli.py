@@ -21,11 +21,13 @@ SUBCOMMANDS = {
     'bench-stream': 'bench_stream',
     'bench-bags': 'bench_bags',
     'bench-map': 'bench_map',
+    'bench-map-node': 'bench_map_node',
     'synth': 'synth',
     'simulate-row': 'simulate_row',
     'map': 'map',
     'annotate': 'annotate',
     'bench-annotate': 'bench_annotate',
+    'fuzz': 'fuzz',
 }
 
 

@@ -7,7 +7,12 @@ depths (:mod:`.depth`, from a depth image). It places each flower at its depth a
 where it has one, else projects the ray onto the canopy (:mod:`.geometry`), matches them to
 the landmarks (:mod:`.association`) and counts the landmarks per tree (:mod:`.trees`).
 Its state (every frame's observations) is saved to and reloaded from a JSON file, so a
-restarted mapper goes on where it stopped.
+restarted mapper goes on where it stopped. With a journal (:meth:`BloomMapper.start_journal`)
+every frame added is also appended to ``<state file>.journal`` as it is mapped (one JSON line,
+flushed to the operating system at once) and the journal is emptied by each snapshot
+(:meth:`BloomMapper.save`); :meth:`BloomMapper.load` replays it on top of the snapshot, so a
+mapper killed between two snapshots (SIGKILL, an out-of-memory kill) loses no frame it had
+mapped. A power loss can still lose the lines the kernel had not written to disk (no fsync).
 """
 
 from dataclasses import dataclass
@@ -29,6 +34,22 @@ DEFAULT_MAX_TREE_DISTANCE = defaults.BLOOM_MAP_MAX_TREE_DISTANCE
 DEFAULT_MIN_OBSERVATIONS = defaults.BLOOM_MAP_MIN_OBSERVATIONS
 DEFAULT_GRID_RESOLUTION = defaults.BLOOM_MAP_GRID_RESOLUTION
 STATE_VERSION = 1
+#: The journal of a state file ``path`` is ``path`` + this (:func:`journal_path`).
+JOURNAL_SUFFIX = '.journal'
+
+
+def journal_path(state_path):
+    """Return the journal file of the state file ``state_path`` (``<state_path>.journal``)."""
+    return Path(str(state_path) + JOURNAL_SUFFIX)
+
+
+@dataclass(frozen=True)
+class LoadReport:
+    """What :meth:`BloomMapper.load` found."""
+
+    snapshot_frames: int   # frames in the state file (0 when there was none)
+    journal_frames: int    # frames replayed from the journal, on top of them
+    torn: bool             # the journal's last line was cut short (a kill while writing it)
 
 
 @dataclass(frozen=True)
@@ -70,6 +91,9 @@ class BloomMapper:
         #: Detections placed at their depth (:meth:`add_frame`'s ``depths``), not on the canopy;
         #: counted since construction (not in the state file).
         self.depth_placed = 0
+        self._journal = None        # open journal file (start_journal), or None
+        self._journal_file = None   # its path
+        self._journal_seq = 0       # sequence number of the last frame journaled
 
     def add_frame(self, key, camera_to_map, rays, depths=None):
         """Add one frame's detections; return its :class:`~.association.FrameUpdate`.
@@ -99,8 +123,24 @@ class BloomMapper:
                 points[placed] = camera_to_map.apply(camera_points)
                 hit = hit | placed
             self.depth_placed += int(np.count_nonzero(placed))
-        self.rejected += int(np.count_nonzero(~hit))
-        return self.landmarks.integrate(tuple(key), points[hit])
+        rejected = int(np.count_nonzero(~hit))
+        update = self.landmarks.integrate(tuple(key), points[hit])
+        self.rejected += rejected
+        if self._journal is not None:
+            self._append(tuple(key), points[hit], rejected)
+        return update
+
+    def _append(self, key, points, rejected):
+        """Append one mapped frame to the journal and hand it to the operating system."""
+        self._journal_seq += 1
+        # The points as integrated (json writes floats as repr: they read back exactly), so a
+        # replay puts every flower where the killed mapper had it.
+        line = json.dumps({'seq': self._journal_seq, 'key': list(key),
+                           'points': points.tolist(), 'rejected': rejected})
+        self._journal.write(line + '\n')
+        # flush, not fsync: the kernel has the line once write() returns, so a killed process
+        # loses nothing; fsync per frame would cost a disk round trip each.
+        self._journal.flush()
 
     def landmark_positions(self):
         """Return the (n, 3) positions and observation counts of the counted landmarks."""
@@ -129,26 +169,95 @@ class BloomMapper:
 
     # ----------------------------------------------------------------- state file
     def save(self, path):
-        """Write the mapper's observations to ``path`` (JSON, written beside and renamed)."""
+        """Write the mapper's observations to ``path`` (JSON, written beside and renamed).
+
+        The snapshot holds every frame added so far; when the mapper journals into
+        ``path``'s journal (:meth:`start_journal`), the journal is emptied after it. A crash
+        between the rename and the emptying is harmless: the snapshot records the sequence
+        number of the last frame journaled, and :meth:`load` skips the lines up to it.
+        """
         path = Path(path)
         state = {'version': STATE_VERSION, 'rejected': self.rejected,
-                 'map': self.landmarks.state()}
+                 'journal_seq': self._journal_seq, 'map': self.landmarks.state()}
         tmp = path.with_name(path.name + '.tmp')
         tmp.write_text(json.dumps(state), encoding='utf-8')
         os.replace(tmp, path)
+        if self._journal is not None and self._journal_file == journal_path(path):
+            self._journal.truncate(0)   # opened for appending: the next line goes at 0
+
+    def start_journal(self, path):
+        """Journal every frame added from now on for the state file ``path``.
+
+        Writes the snapshot (:meth:`save`) first, so the journal starts empty beside a state
+        file that holds everything the mapper has now (e.g. what :meth:`load` replayed: a
+        journal cut short by a kill is rewritten whole). Each :meth:`add_frame` then appends
+        its frame to :func:`journal_path` ``(path)``, flushed; each later :meth:`save` to
+        ``path`` empties it. Costs about a millisecond per frame of 200 detections.
+        """
+        self.close_journal()
+        self._journal_file = journal_path(path)
+        self._journal = open(self._journal_file, 'a', encoding='utf-8')
+        self.save(path)
+
+    def close_journal(self):
+        """Stop journaling (the journal file stays as it is)."""
+        if self._journal is not None:
+            self._journal.close()
+        self._journal = self._journal_file = None
 
     def load(self, path):
-        """Replace the observations with those saved in ``path`` by :meth:`save`.
+        """Replace the observations with those saved in ``path`` and its journal.
+
+        ``path`` (written by :meth:`save`) may be missing when its journal exists (a mapper
+        killed before its first snapshot). The journal's frames after the snapshot's are
+        integrated in their order, each under its key (a key already in the map replaces
+        that frame, as :meth:`add_frame` does: a line replayed twice counts once). A last
+        line cut short (killed while writing it) is left out. Returns a :class:`LoadReport`.
 
         Raises:
-            ValueError: the file is not a mapper state (the message names it).
+            ValueError: the file or the journal is not a mapper's (the message names it).
         """
+        path = Path(path)
+        journal = journal_path(path)
         try:
-            state = json.loads(Path(path).read_text(encoding='utf-8'))
-            if state.get('version') != STATE_VERSION:
-                raise ValueError(f'version {state.get("version")!r}, expected {STATE_VERSION}')
-            landmarks = LandmarkMap.from_state(state['map'], gate=self.landmarks.gate)
+            if path.exists() or not journal.exists():
+                state = json.loads(path.read_text(encoding='utf-8'))
+                if state.get('version') != STATE_VERSION:
+                    raise ValueError(f'version {state.get("version")!r}, expected '
+                                     f'{STATE_VERSION}')
+                landmarks = LandmarkMap.from_state(state['map'], gate=self.landmarks.gate)
+            else:
+                state, landmarks = {}, LandmarkMap(self.landmarks.gate)
         except (OSError, ValueError, KeyError, TypeError, AttributeError) as error:
             raise ValueError(f'mapper state {path}: cannot be loaded ({error})') from None
+        snapshot_frames = landmarks.frames
+        rejected = int(state.get('rejected', 0))
+        seq = int(state.get('journal_seq', 0))
+        replayed, torn = 0, False
+        if journal.exists():
+            lines = journal.read_text(encoding='utf-8').split('\n')
+            for number, line in enumerate(lines, 1):
+                if not line:
+                    continue
+                try:
+                    entry = json.loads(line)
+                    entry_seq = int(entry['seq'])
+                    key = tuple(entry['key'])
+                    points = np.asarray(entry['points'], dtype=np.float64).reshape(-1, 3)
+                    entry_rejected = int(entry['rejected'])
+                except (ValueError, KeyError, TypeError) as error:
+                    if number == len(lines):   # no newline after it: written when killed
+                        torn = True
+                        break
+                    raise ValueError(f'mapper journal {journal}: line {number} is not a '
+                                     f'frame ({error})') from None
+                if entry_seq <= seq:   # in the snapshot already (see save)
+                    continue
+                landmarks.integrate(key, points)
+                rejected += entry_rejected
+                seq = entry_seq
+                replayed += 1
         self.landmarks = landmarks
-        self.rejected = int(state.get('rejected', 0))
+        self.rejected = rejected
+        self._journal_seq = seq
+        return LoadReport(snapshot_frames=snapshot_frames, journal_frames=replayed, torn=torn)
