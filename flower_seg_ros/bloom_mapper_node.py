@@ -28,7 +28,10 @@ projected onto the canopy (the vertical planes through the rows of ``trees_file`
 ``row_offset`` metres in front of the camera) and matched to the landmarks in 3-D (``gate``
 metres). A frame is known by its header: one that comes again (the segmenter republishes its
 last frame with the same header after a parameter change) replaces its earlier detections.
-Frames may arrive out of order or not at all (dropped): nothing assumes a rate.
+Frames may arrive out of order or not at all (dropped): nothing assumes a rate. The mapper holds
+the detections of the last ``keep_frames`` frames to replace them; an older frame stays counted
+and, should it come again, is ignored (``frames_ignored_sealed``), so the map grows with the
+flowers, not with the hours of driving.
 
 Trees come from ``trees_file`` (CSV or GeoJSON, :mod:`flower_seg_ros.core.bloom_map.trees`) or,
 without one, from a row line: ``tree_count`` trees ``tree_spacing`` apart from
@@ -98,6 +101,9 @@ PARAMETERS = {
     'state_file': ('', "the map's observations: reloaded at start, saved periodically, each "
                        'frame journaled in <state_file>.journal between saves'),
     'state_period': (10.0, 'seconds between state_file saves'),
+    'keep_frames': (core.DEFAULT_KEEP_FRAMES,
+                    'frames whose detections are held to be replaced when they come again '
+                    '(older ones stay counted, a repeat of one is ignored); 0 = all'),
 }
 
 
@@ -122,7 +128,8 @@ class BloomMapperNode(Node):
             self._trees = []
         self._mapper = core.BloomMapper(self._trees, row_offset=p['row_offset'], gate=p['gate'],
                                         min_observations=p['min_observations'],
-                                        max_tree_distance=p['max_tree_distance'])
+                                        max_tree_distance=p['max_tree_distance'],
+                                        keep_frames=p['keep_frames'] or None)
         self._reloaded = core.LoadReport(snapshot_frames=0, journal_frames=0, torn=False)
         if p['state_file']:
             if (os.path.exists(p['state_file'])
@@ -260,6 +267,7 @@ class BloomMapperNode(Node):
             self._stats['mapped_with_depth' if depths is not None else 'mapped_on_canopy'] += 1
             self._stats['detections_at_depth'] += self._mapper.depth_placed - placed
             self._stats['replaced'] += int(update.replaced)
+            self._stats['sealed'] += int(update.sealed)
             self._stats['detections'] += update.observations
             self._changed = True
 
@@ -356,6 +364,8 @@ class BloomMapperNode(Node):
                 'frames_reloaded': self._reloaded.snapshot_frames,
                 'frames_from_journal': self._reloaded.journal_frames,
                 'frames_in_map': self._mapper.landmarks.frames,
+                'frames_held': self._mapper.landmarks.held_frames,
+                'frames_ignored_sealed': self._stats['sealed'],
                 'detections': self._stats['detections'],
                 'detections_at_depth': self._stats['detections_at_depth'],
                 'depth_received': self._stats['depth_received'],

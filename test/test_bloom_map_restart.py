@@ -111,6 +111,67 @@ def test_a_journal_line_broken_in_the_middle_is_a_value_error(tmp_path):
         BloomMapper(TREES).load(path)
 
 
+def test_sealed_frames_count_the_same_and_a_repeat_of_one_is_ignored(tmp_path):
+    every = BloomMapper(TREES)
+    drive(every, noise=0.002)
+    bounded = BloomMapper(TREES, keep_frames=3)
+    drive(bounded, noise=0.002)
+    assert (bounded.landmarks.frames, bounded.landmarks.held_frames) == (len(XS), 3)
+    assert bounded.tree_counts()[0].tolist() == every.tree_counts()[0].tolist() == PER_TREE
+    np.testing.assert_allclose(bounded.landmark_positions()[0], every.landmark_positions()[0],
+                               atol=1e-12)
+    # The first frame is sealed: given again it changes nothing; the last is held: replaced.
+    camera = camera_at(float(XS[0]))
+    update = bounded.add_frame((100, 0, 'camera'), camera, [[0.0, 0.0, 1.0]])
+    assert update.sealed and update.observations == 0 and (100, 0, 'camera') in bounded.landmarks
+    assert bounded.tree_counts()[0].tolist() == PER_TREE
+    last = (100 + len(XS) - 1, 0, 'camera')
+    update = bounded.add_frame(last, camera_at(float(XS[-1])), np.zeros((0, 3)))
+    assert update.replaced and not update.sealed
+    assert bounded.landmarks.frames == len(XS)
+    # The state file holds the 3 frames' observations, the sealed frames' sums and keys.
+    path = tmp_path / 'state.json'
+    bounded.save(path)
+    state = json.loads(path.read_text())
+    assert len(state['map']['frames']) == 3 and len(state['map']['sealed']['keys']) == 6
+    loaded, _ = reloaded_bounded(path, keep_frames=3)
+    assert loaded.tree_counts()[0].tolist() == bounded.tree_counts()[0].tolist()
+    np.testing.assert_allclose(loaded.landmark_positions()[0], bounded.landmark_positions()[0],
+                               atol=1e-5)
+    assert loaded.add_frame((101, 0, 'camera'), camera, [[0.0, 0.0, 1.0]]).sealed
+    assert (loaded.landmarks.frames, loaded.landmarks.held_frames) == (len(XS), 3)
+
+
+def test_a_bounded_journaling_mapper_reloads_as_it_was(tmp_path):
+    path = tmp_path / 'state.json'
+    mapper = BloomMapper(TREES, keep_frames=2)
+    mapper.start_journal(path)
+    drive(mapper, xs=XS[:5], noise=0.002)
+    mapper.save(path)                       # 2 frames held, 3 sealed in the snapshot
+    drive(mapper, xs=XS, noise=0.002)       # 0-2 sealed: ignored, 3-4 replaced, 5-8 new
+    loaded, report = reloaded_bounded(path, keep_frames=2)
+    assert report.snapshot_frames == 5 and report.journal_frames == 6
+    assert loaded.landmarks.frames == mapper.landmarks.frames == len(XS)
+    assert loaded.landmarks.held_frames == 2
+    assert loaded.tree_counts()[0].tolist() == mapper.tree_counts()[0].tolist() == PER_TREE
+    # A version 1 state (every frame held, no sealed part) still loads.
+    old = BloomMapper(TREES)
+    drive(old)
+    old.save(path)
+    state = json.loads(path.read_text())
+    state['version'] = 1
+    del state['map']['keep_frames']
+    path.write_text(json.dumps(state))
+    journal_path(path).unlink()
+    loaded, report = reloaded_bounded(path, keep_frames=None)
+    assert report.snapshot_frames == len(XS) and loaded.tree_counts()[0].tolist() == PER_TREE
+
+
+def reloaded_bounded(path, keep_frames):
+    mapper = BloomMapper(TREES, keep_frames=keep_frames)
+    return mapper, mapper.load(path)
+
+
 @pytest.mark.timing
 def test_sigkilled_mapper_restarted_mid_row_counts_as_an_uninterrupted_one(tmp_path):
     from flower_seg_ros.tools.bench_map_node import compare, RestartBench, RestartRow

@@ -84,6 +84,9 @@ def add_arguments(parser):
     parser.add_argument('--segmenter-param', action='append', default=[],
                         metavar='NAME:=VALUE',
                         help='replay: extra segmenter parameter, e.g. scale:=0.5 (repeatable)')
+    parser.add_argument('--mapper-param', action='append', default=[], metavar='NAME:=VALUE',
+                        help='replay: extra bloom_mapper parameter, e.g. keep_frames:=20 '
+                             '(repeatable)')
     parser.add_argument('--restart-trees', type=int, default=20,
                         help='restart: trees of the row (default 20)')
     parser.add_argument('--restart-width', type=int, default=1280,
@@ -347,9 +350,12 @@ def replay_phase(args, workdir, log=print):
         segmenter_parameters[name] = value
     segmenter = start_node('segmenter_node', args.domain_id, segmenter_parameters,
                            workdir / 'segmenter.log')
-    mapper = start_node('bloom_mapper_node', args.domain_id,
-                        {'trees_file': drive / 'trees.csv', 'state_file': state_file,
-                         'output_file': workdir / 'replay_counts.csv'},
+    mapper_parameters = {'trees_file': drive / 'trees.csv', 'state_file': state_file,
+                         'output_file': workdir / 'replay_counts.csv'}
+    for param in args.mapper_param:
+        name, _, value = param.partition(':=')
+        mapper_parameters[name] = value
+    mapper = start_node('bloom_mapper_node', args.domain_id, mapper_parameters,
                         workdir / 'replay_mapper.log')
     processes = {'segmenter': segmenter, 'mapper': mapper}
     try:
@@ -489,11 +495,12 @@ def _print_replay(args, f, log):
         f' dropped {_int(m, "frames_dropped")}, skipped without a transform '
         f'{_int(m, "skipped_no_transform")} / camera_info '
         f'{_int(m, "skipped_no_camera_info")}, errors {_int(m, "errors")}; detections '
-        f'{_int(m, "detections")}; frames held in the map {_int(m, "frames_in_map")}, '
-        f'flowers {_int(m, "flowers")} ({_int(m, "flowers_on_trees")} on trees)')
-    frames_in_map = max(1, _int(m, 'frames_in_map'))
+        f'{_int(m, "detections")}; frames in the map {_int(m, "frames_in_map")} (their '
+        f'detections held: {_int(m, "frames_held")}), flowers {_int(m, "flowers")} '
+        f'({_int(m, "flowers_on_trees")} on trees)')
     log(f'  state file after ~/save: {f["state_bytes"] / 1024:.0f} KiB '
-        f'({f["state_bytes"] / frames_in_map / 1024:.1f} KiB per frame held)')
+        f'({f["state_bytes"] / max(1, _int(m, "frames_in_map")) / 1024:.1f} KiB per frame '
+        'in the map)')
     if f['counts'] and f['truth']:
         counted, truth = sum(f['counts'].values()), sum(f['truth'].values())
         log(f'  per-tree counts: {counted} flowers on the trees for {truth} visible in the '
@@ -695,6 +702,44 @@ class RestartBench:
         return result
 
 
+def journal_cost(row, workdir, repeats=20):
+    """Return the median CPU seconds of a frame of 200 detections, without and with journal.
+
+    Each into the map of ``row`` (a :class:`RestartRow`: its ideal detections mapped first),
+    the association's and the journal's time (the rays are given), one core, ROS-free.
+    """
+    import numpy as np
+
+    from flower_seg_ros import bloom_map_messages
+    from flower_seg_ros.core.bloom_map.mapper import BloomMapper
+    drive = row.drive
+    c = drive.config
+    model = bloom_map_messages.camera_model(row.frames[0][2])
+    row_rays = [bloom_map_messages.detection_rays(model, f[1]) for f in row.frames]
+    rng = np.random.default_rng(0)
+    # Rays through 200 pixels spread over the image: all meet the canopy.
+    pixels = np.stack([rng.uniform(0, c.image_width, 200), rng.uniform(0, c.image_height, 200),
+                       np.ones(200)], axis=1)
+    rays = pixels @ np.linalg.inv(c.camera_matrix()).T
+    times = {}
+    for journaled in (False, True):
+        mapper = BloomMapper(row.trees)
+        for index, frame_rays in enumerate(row_rays):
+            mapper.add_frame(('row', index), drive.odometry_camera_to_map(index), frame_rays)
+        if journaled:
+            mapper.start_journal(pathlib.Path(workdir) / 'journal_cost_state.json')
+        n = len(row.frames)
+        seconds = []
+        for repeat in range(repeats):
+            pose = drive.odometry_camera_to_map(repeat % n)
+            started = time.process_time()
+            mapper.add_frame(('cost', repeat), pose, rays)
+            seconds.append(time.process_time() - started)
+        mapper.close_journal()
+        times[journaled] = float(np.median(seconds))
+    return times[False], times[True]
+
+
 def compare(a, b):
     """Return the per-tree counts ``b`` - ``a``: the largest difference and largest fraction.
 
@@ -721,7 +766,7 @@ def restart_phase(workdir, domain_id, trees=20, width=1280, seed=0, rate=10.0, r
         f'drive at {drive_rate:g} Hz)')
     bench = RestartBench(row, workdir, domain_id, startup_timeout=startup_timeout, log=log)
     figures = {'frames': n, 'detections': detections, 'rate': rate, 'drive_rate': drive_rate,
-               'runs': {}}
+               'runs': {}, 'journal_cost': journal_cost(row, workdir)}
     try:
         figures['runs']['uninterrupted'] = bench.uninterrupted(rate)
         for mode in modes:
@@ -739,6 +784,9 @@ def _print_restart(f, log):
     av = a['values']
     log(f'\nrestart: {f["frames"]} frames of ideal detections, reliable, at {f["rate"]:g} Hz '
         f'(the drop run at the drive\'s {f["drive_rate"]:g} Hz)')
+    without, journaled = f['journal_cost']
+    log(f'  mapper CPU per frame of 200 detections (association, one core): '
+        f'{1000 * without:.1f} ms, with the journal {1000 * journaled:.1f} ms')
     log(f'  uninterrupted: {a["total"]} flowers on {len(a["counts"])} trees '
         f'({_int(av, "flowers")} landmarks, {_int(av, "frames_in_map")} frames in the map, '
         f'{_int(av, "frames_mapped")} mapped of {a["sent"]} sent)')

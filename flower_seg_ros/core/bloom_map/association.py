@@ -11,6 +11,12 @@ observations under the frame's key (its stamp and frame id), so a frame given ag
 segmenter republishes a frame with the same header after a parameter change) *replaces* its
 earlier observations: nothing is counted twice, and a landmark only that frame saw goes away.
 Frames may come in any order.
+
+Holding every frame's observations makes the map grow with the frames, not with the flowers
+(a camera looking at the same trees for an hour). With ``keep_frames`` the map holds the
+observations of the last ``keep_frames`` frames only (by when they came): an older frame is
+*sealed*, its observations stay in its landmarks' sums for good and only its key is kept, so
+a sealed frame given again is ignored (it was counted; it can no longer be replaced).
 """
 
 from dataclasses import dataclass
@@ -29,26 +35,45 @@ class FrameUpdate:
     new: int            # ... that started one
     replaced: bool      # the frame's key had been integrated before: its old observations went
     removed: int        # landmarks that only the replaced observations held
+    sealed: bool = False   # the frame's key was sealed (keep_frames): ignored, nothing changed
 
 
 class LandmarkMap:
-    """Flower landmarks built from per-frame observations (3-D points in the map frame)."""
+    """Flower landmarks built from per-frame observations (3-D points in the map frame).
 
-    def __init__(self, gate=0.05):
+    Args:
+        gate: association gate, metres.
+        keep_frames: None holds every frame's observations (any frame can be replaced);
+            else only the last ``keep_frames`` frames' (see the module's doc: older frames
+            are sealed).
+    """
+
+    def __init__(self, gate=0.05, keep_frames=None):
         gate = float(gate)
         if not np.isfinite(gate) or gate <= 0:
             raise ValueError(f'gate: expected a distance > 0 m, got {gate!r}')
+        if keep_frames is not None and int(keep_frames) < 1:
+            raise ValueError(f'keep_frames: expected None or >= 1, got {keep_frames!r}')
         self.gate = gate
+        self.keep_frames = None if keep_frames is None else int(keep_frames)
         self._sums = np.zeros((0, 3))
         self._counts = np.zeros(0, dtype=np.int64)
-        self._frames = {}   # key -> (landmark indices, points)
+        self._frames = {}   # key -> (landmark indices, points), in the order they came
+        self._sealed = set()                     # keys of the sealed frames
+        self._sealed_sums = np.zeros((0, 3))     # the sealed frames' part of _sums ...
+        self._sealed_counts = np.zeros(0, dtype=np.int64)   # ... and of _counts
 
     def __contains__(self, key):
-        """Return whether frame ``key`` has been integrated."""
-        return tuple(key) in self._frames
+        """Return whether frame ``key`` has been integrated (held or sealed)."""
+        key = tuple(key)
+        return key in self._frames or key in self._sealed
 
     def frame_landmarks(self, key):
-        """Return the landmark index of each observation of frame ``key``, in its order."""
+        """Return the landmark index of each observation of held frame ``key``, in its order.
+
+        Raises:
+            KeyError: the frame is not held (never integrated, or sealed).
+        """
         return self._frames[tuple(key)][0].copy()
 
     def __len__(self):
@@ -57,7 +82,12 @@ class LandmarkMap:
 
     @property
     def frames(self):
-        """Return the number of frames integrated."""
+        """Return the number of frames integrated (held and sealed)."""
+        return len(self._frames) + len(self._sealed)
+
+    @property
+    def held_frames(self):
+        """Return the number of frames whose observations are held (replaceable)."""
         return len(self._frames)
 
     def positions(self, min_observations=1):
@@ -78,6 +108,9 @@ class LandmarkMap:
         points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         if not np.isfinite(points).all():
             raise ValueError('points: not all finite')
+        if key in self._sealed:
+            return FrameUpdate(observations=0, matched=0, new=0, replaced=False, removed=0,
+                               sealed=True)
         replaced, removed = key in self._frames, 0
         if replaced:
             removed = self._remove(key)
@@ -92,8 +125,23 @@ class LandmarkMap:
         np.add.at(self._sums, indices, points)
         np.add.at(self._counts, indices, 1)
         self._frames[key] = (indices, points)
+        if self.keep_frames is not None:
+            while len(self._frames) > self.keep_frames:
+                self._seal(next(iter(self._frames)))
         return FrameUpdate(observations=len(points), matched=len(points) - n_new, new=n_new,
                            replaced=replaced, removed=removed)
+
+    def _seal(self, key):
+        """Fold frame ``key``'s observations into its landmarks for good; keep its key."""
+        indices, points = self._frames.pop(key)
+        grow = len(self._counts) - len(self._sealed_counts)
+        if grow:
+            self._sealed_sums = np.concatenate([self._sealed_sums, np.zeros((grow, 3))])
+            self._sealed_counts = np.concatenate([self._sealed_counts,
+                                                  np.zeros(grow, dtype=np.int64)])
+        np.add.at(self._sealed_sums, indices, points)
+        np.add.at(self._sealed_counts, indices, 1)
+        self._sealed.add(key)
 
     def _remove(self, key):
         indices, points = self._frames.pop(key)
@@ -138,19 +186,47 @@ class LandmarkMap:
     # ----------------------------------------------------------------- state
     def state(self):
         """Return the map as a JSON-able dict (see :meth:`from_state`)."""
-        return {'gate': self.gate,
-                'frames': [{'key': list(key), 'landmarks': indices.tolist(),
-                            'points': points.round(6).tolist()}
-                           for key, (indices, points) in self._frames.items()],
-                'landmarks': len(self._counts)}
+        state = {'gate': self.gate, 'keep_frames': self.keep_frames,
+                 'frames': [{'key': list(key), 'landmarks': indices.tolist(),
+                             'points': points.round(6).tolist()}
+                            for key, (indices, points) in self._frames.items()],
+                 'landmarks': len(self._counts)}
+        if self._sealed:
+            # The sealed frames' part of each landmark they saw (sums and count), and their
+            # keys; the held frames' part follows from their observations.
+            seen = np.flatnonzero(self._sealed_counts)
+            state['sealed'] = {
+                'keys': [list(key) for key in self._sealed],
+                'landmarks': seen.tolist(),
+                'sums': self._sealed_sums[seen].round(6).tolist(),
+                'counts': self._sealed_counts[seen].tolist()}
+        return state
 
     @classmethod
-    def from_state(cls, state, gate=None):
-        """Rebuild a map from :meth:`state`'s dict (the landmarks follow from the frames)."""
-        landmarks = cls(gate if gate is not None else state['gate'])
+    def from_state(cls, state, gate=None, keep_frames=None):
+        """Rebuild a map from :meth:`state`'s dict (the landmarks follow from the frames).
+
+        ``gate`` None takes the state's; ``keep_frames`` is the new map's (None: hold every
+        frame), whatever the state's was: one smaller than the frames held seals the oldest.
+        """
+        landmarks = cls(gate if gate is not None else state['gate'], keep_frames=keep_frames)
         n = int(state['landmarks'])
         landmarks._sums = np.zeros((n, 3))
         landmarks._counts = np.zeros(n, dtype=np.int64)
+        landmarks._sealed_sums = np.zeros((n, 3))
+        landmarks._sealed_counts = np.zeros(n, dtype=np.int64)
+        sealed = state.get('sealed')
+        if sealed:
+            seen = np.asarray(sealed['landmarks'], dtype=np.int64)
+            sums = np.asarray(sealed['sums'], dtype=np.float64).reshape(-1, 3)
+            counts = np.asarray(sealed['counts'], dtype=np.int64)
+            if not len(seen) == len(sums) == len(counts) or (len(seen) and seen.max() >= n):
+                raise ValueError("state: the sealed frames' landmarks do not match")
+            landmarks._sealed_sums[seen] = sums
+            landmarks._sealed_counts[seen] = counts
+            landmarks._sums += landmarks._sealed_sums
+            landmarks._counts += landmarks._sealed_counts
+            landmarks._sealed = {tuple(key) for key in sealed['keys']}
         for frame in state['frames']:
             indices = np.asarray(frame['landmarks'], dtype=np.int64)
             points = np.asarray(frame['points'], dtype=np.float64).reshape(-1, 3)
@@ -159,4 +235,7 @@ class LandmarkMap:
             np.add.at(landmarks._sums, indices, points)
             np.add.at(landmarks._counts, indices, 1)
             landmarks._frames[tuple(frame['key'])] = (indices, points)
+        if landmarks.keep_frames is not None:
+            while len(landmarks._frames) > landmarks.keep_frames:
+                landmarks._seal(next(iter(landmarks._frames)))
         return landmarks

@@ -33,7 +33,14 @@ DEFAULT_ROW_OFFSET = defaults.BLOOM_MAP_ROW_OFFSET
 DEFAULT_MAX_TREE_DISTANCE = defaults.BLOOM_MAP_MAX_TREE_DISTANCE
 DEFAULT_MIN_OBSERVATIONS = defaults.BLOOM_MAP_MIN_OBSERVATIONS
 DEFAULT_GRID_RESOLUTION = defaults.BLOOM_MAP_GRID_RESOLUTION
-STATE_VERSION = 1
+#: Frames whose detections the ``bloom_mapper`` node holds to be replaced (a frame the
+#: segmenter republishes, a frame resent after a restart); older ones are sealed
+#: (:class:`~.association.LandmarkMap`'s ``keep_frames``). 200 frames = 100 s at 2 Hz.
+DEFAULT_KEEP_FRAMES = 200
+#: Version of the state file :meth:`BloomMapper.save` writes (2: sealed frames); version 1
+#: files (every frame held) load too.
+STATE_VERSION = 2
+STATE_VERSIONS = (1, 2)
 #: The journal of a state file ``path`` is ``path`` + this (:func:`journal_path`).
 JOURNAL_SUFFIX = '.journal'
 
@@ -72,11 +79,15 @@ class BloomMapper:
         gate: association gate, metres (:class:`~.association.LandmarkMap`).
         min_observations: frames that must see a landmark before it counts.
         max_tree_distance: a landmark farther than this (m, x-y) from every trunk is on no tree.
+        keep_frames: None holds every frame's detections (any frame can be replaced: memory
+            and the state file grow with the frames); else only the last ``keep_frames``
+            frames', older ones sealed (:class:`~.association.LandmarkMap`).
     """
 
     def __init__(self, trees=(), row_offset=DEFAULT_ROW_OFFSET, gate=DEFAULT_GATE,
                  min_observations=DEFAULT_MIN_OBSERVATIONS,
-                 max_tree_distance=DEFAULT_MAX_TREE_DISTANCE, use_row_planes=True):
+                 max_tree_distance=DEFAULT_MAX_TREE_DISTANCE, use_row_planes=True,
+                 keep_frames=None):
         self.trees = list(trees)
         if self.trees and use_row_planes:
             self.canopy = RowPlanes(self.trees)
@@ -86,7 +97,7 @@ class BloomMapper:
         if self.min_observations < 1:
             raise ValueError(f'min_observations: expected >= 1, got {min_observations!r}')
         self.max_tree_distance = float(max_tree_distance)
-        self.landmarks = LandmarkMap(gate)
+        self.landmarks = LandmarkMap(gate, keep_frames=keep_frames)
         self.rejected = 0     # detections whose ray met no canopy (and had no depth)
         #: Detections placed at their depth (:meth:`add_frame`'s ``depths``), not on the canopy;
         #: counted since construction (not in the state file).
@@ -125,6 +136,8 @@ class BloomMapper:
             self.depth_placed += int(np.count_nonzero(placed))
         rejected = int(np.count_nonzero(~hit))
         update = self.landmarks.integrate(tuple(key), points[hit])
+        if update.sealed:   # counted already, when it first came
+            return update
         self.rejected += rejected
         if self._journal is not None:
             self._append(tuple(key), points[hit], rejected)
@@ -222,12 +235,15 @@ class BloomMapper:
         try:
             if path.exists() or not journal.exists():
                 state = json.loads(path.read_text(encoding='utf-8'))
-                if state.get('version') != STATE_VERSION:
-                    raise ValueError(f'version {state.get("version")!r}, expected '
-                                     f'{STATE_VERSION}')
-                landmarks = LandmarkMap.from_state(state['map'], gate=self.landmarks.gate)
+                if state.get('version') not in STATE_VERSIONS:
+                    raise ValueError(f'version {state.get("version")!r}, expected one of '
+                                     f'{", ".join(map(str, STATE_VERSIONS))}')
+                landmarks = LandmarkMap.from_state(state['map'], gate=self.landmarks.gate,
+                                                   keep_frames=self.landmarks.keep_frames)
             else:
-                state, landmarks = {}, LandmarkMap(self.landmarks.gate)
+                state = {}
+                landmarks = LandmarkMap(self.landmarks.gate,
+                                        keep_frames=self.landmarks.keep_frames)
         except (OSError, ValueError, KeyError, TypeError, AttributeError) as error:
             raise ValueError(f'mapper state {path}: cannot be loaded ({error})') from None
         snapshot_frames = landmarks.frames
