@@ -13,6 +13,7 @@
     rgr_work_scale: 0.5    # RGR resolution as a fraction of the image (1.0 = full, as the paper)
     min_flower_area: 30    # image pixels; smaller components are not counted
     split_touching: false  # split touching flowers when counting
+    split_depth: 2.0       # px a distance peak must rise above its saddle to split (smaller splits more)
     # Refinement method (dynamic, re-refines): rgr (the paper's), densecrf, rgr+densecrf (the
     # default: chosen on real photographs, see docs/evaluation.md#choosing-the-refinement), or
     # none (score > tau0); the DenseCRF weights below (dynamic, re-refine)

@@ -19,7 +19,8 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange
 REFINE_PARAMETERS = ('tau0', 'tau_b', 'tau_f_factor', 'mc_sets', 'rgr_work_scale',
                      'refinement', 'crf_gaussian_sxy', 'crf_gaussian_compat',
                      'crf_bilateral_sxy', 'crf_bilateral_srgb', 'crf_bilateral_compat',
-                     'crf_iterations', 'crf_work_scale', 'min_flower_area', 'split_touching')
+                     'crf_iterations', 'crf_work_scale', 'min_flower_area', 'split_touching',
+                     'split_depth')
 
 
 def _float_range(low, high):
@@ -44,6 +45,7 @@ CONFIG_FIELDS = {
     'crf_iterations': ('densecrf', 'iterations'), 'crf_work_scale': ('densecrf', 'work_scale'),
     'portrait_size': ('', 'portrait_size'), 'overlap': ('', 'overlap'), 'scale': ('', 'scale'),
     'min_flower_area': ('', 'min_flower_area'), 'split_touching': ('', 'split_touching'),
+    'split_depth': ('', 'split_depth'),
 }
 
 #: Defaults of the parameters that are the node's own, not the pipeline's.
@@ -119,6 +121,11 @@ DESCRIPTORS = {
         'integer_range': _int_range(1, 10_000_000)},
     'split_touching': {
         'description': 'Split touching flowers (distance-transform peaks) when counting.'},
+    'split_depth': {
+        'description': 'With split_touching: pixels a distance-transform peak must rise above '
+                       'the saddle to its neighbour to count as a flower of its own, > 0 '
+                       '(smaller splits more).',
+        'floating_point_range': _float_range(0.0, 100.0)},
     'model_path': {
         'description': 'Network weights file; empty = the weights shipped with the package.',
         'read_only': True},

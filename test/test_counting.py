@@ -96,6 +96,15 @@ def test_cluster_of_three_touching_discs():
     assert count_flowers(mask, split_touching=True).count == 3
 
 
+def test_split_depth_decides_whether_a_small_blossom_on_a_large_one_is_its_own():
+    # The small disc's distance peak rises about 1.5 px above the saddle to the large one.
+    mask = disc_mask((60, 80), [(30, 25, 10), (30, 39, 5)])
+    counts = [count_flowers(mask, min_area=10, split_touching=True, split_depth=depth).count
+              for depth in (2.0, 1.0, 0.5)]
+    assert counts == [1, 2, 2]
+    assert count_flowers(mask, min_area=10, split_touching=True).count == 1   # default 2 px
+
+
 def test_split_does_not_cut_single_round_or_elongated_flowers():
     rows, cols = np.ogrid[:100, :160]
     ellipse = ((rows - 50) / 15.0) ** 2 + ((cols - 80) / 40.0) ** 2 <= 1.0

@@ -155,6 +155,16 @@ def test_split_touching_option_is_used():
     assert split.count.count == 2
 
 
+def test_split_depth_is_passed_to_the_count():
+    # A small blossom against a large one: in the refined mask its distance peak rises less
+    # than 2 px above the saddle, so the default depth keeps them whole and 0.5 px splits them.
+    image, _ = scene((120, 160), discs=[(60, 60, 20), (60, 86, 10)])
+    counts = [FlowerSegmenter(whiteness_scorer, small_config(
+        scale=1.0, split_touching=True, **depth)).segment(image).count.count
+        for depth in ({}, {'split_depth': 0.5})]
+    assert counts == [1, 2]
+
+
 @pytest.mark.parametrize('image', [np.zeros((40, 40), np.uint8),
                                    np.zeros((40, 40, 3), np.float32),
                                    np.zeros((0, 40, 3), np.uint8),
@@ -203,7 +213,8 @@ def test_bad_scorer_output_raises():
 @pytest.mark.parametrize('field,value', [
     ('portrait_size', 15), ('portrait_size', 64.0), ('overlap', 0.5), ('overlap', -0.1),
     ('scale', 0.0), ('scale', -1.0), ('batch_size', 0), ('rgr', None),
-    ('min_flower_area', 0), ('split_touching', 1), ('refinement', 'crf'),
+    ('min_flower_area', 0), ('split_touching', 1), ('split_depth', 0.0),
+    ('split_depth', float('nan')), ('refinement', 'crf'),
     ('refinement', None), ('densecrf', None), ('densecrf', RGRParams())])
 def test_config_validation_names_the_field(field, value):
     with pytest.raises(ValueError, match=f'^{field}'):

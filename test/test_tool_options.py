@@ -81,6 +81,19 @@ def test_crf_params_name_the_option():
         options.add_refinement_options(argparse.ArgumentParser(), work_scales='half')
 
 
+def test_segment_and_map_take_the_split_depth_and_name_the_option():
+    from flower_seg_ros.tools.segment import build_config
+    for module_name, argv in (('segment', ['x.png', '-o', 'out']),
+                              ('map', ['row.bag', '--trees', 't.csv', '-o', 'out'])):
+        parser = _parser(module_name)
+        assert build_config(parser.parse_args(argv)).split_depth == defaults.DEFAULT_SPLIT_DEPTH
+        config = build_config(parser.parse_args(argv + ['--split-touching', '--split-depth',
+                                                        '0.5']))
+        assert (config.split_touching, config.split_depth) == (True, 0.5), module_name
+        with pytest.raises(ValueError, match='^--split-depth: '):
+            build_config(parser.parse_args(argv + ['--split-depth', '0']))
+
+
 def test_building_the_command_line_imports_no_refinement_code():
     code = ('import sys; from flower_seg_ros import cli; cli.build_parser(); '
             "print(sorted(m for m in sys.modules if m.startswith(('torch', "

@@ -16,6 +16,7 @@ colour, and two blossoms a few pixels apart often end up in one region.
 
 from dataclasses import dataclass
 
+from flower_seg_ros.core.defaults import DEFAULT_SPLIT_DEPTH
 from flower_seg_ros.core.validation import check_binary_mask, check_int, check_range
 import numpy as np
 from scipy import ndimage
@@ -82,7 +83,8 @@ def instance_means(count, values):
     return sums[1:n + 1] / areas[1:n + 1]
 
 
-def count_flowers(mask, min_area=30, split_touching=False, split_depth=2.0, max_area=None,
+def count_flowers(mask, min_area=30, split_touching=False, split_depth=DEFAULT_SPLIT_DEPTH,
+                  max_area=None,
                   markers=None):
     """Count flowers as connected components of ``mask``.
 
@@ -94,7 +96,8 @@ def count_flowers(mask, min_area=30, split_touching=False, split_depth=2.0, max_
             their distance transform (watershed).
         split_depth: how far (pixels of distance) a distance-transform maximum must rise
             above the saddle to its neighbour to seed its own flower; larger values split
-            less. Only used with ``split_touching``.
+            less, smaller ones split blossoms that overlap more (and, below about 1, a ragged
+            single blossom now and then). Only used with ``split_touching``.
         max_area: optional largest component kept (pixels, before splitting); None keeps all.
         markers: optional H×W bool seeds of individual flowers. A component that holds two or
             more 8-connected marker regions of at least ``min_area`` pixels is divided among

@@ -18,6 +18,11 @@ DEFAULT_SCALE = 0.5
 #: ``docs/evaluation.md#choosing-the-refinement``).
 DEFAULT_REFINEMENT = 'rgr+densecrf'
 
+#: Flower counting (:func:`flower_seg_ros.core.counting.count_flowers`): a distance-transform
+#: maximum must rise this many pixels above the saddle to its neighbour to count as a flower
+#: of its own when touching flowers are split (``split_touching``).
+DEFAULT_SPLIT_DEPTH = 2.0
+
 #: RGR's and the CRF's working resolutions as factors of ``scale`` (capped at 1), see
 #: :func:`refinement_work_scales`: at the default scale 0.5, RGR at 0.5 (the network's level of
 #: detail) and the CRF at 0.25 (measured to refine the real photographs as well as at 0.5 in a

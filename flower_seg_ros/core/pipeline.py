@@ -28,15 +28,16 @@ import time
 
 from flower_seg_ros.core.counting import count_flowers, FlowerCount
 from flower_seg_ros.core.defaults import (  # noqa: F401 - the shipped defaults, from here too
-    CRF_WORK_SCALE_PER_SCALE, DEFAULT_REFINEMENT, DEFAULT_SCALE, refinement_work_scales,
-    RGR_WORK_SCALE_PER_SCALE)
+    CRF_WORK_SCALE_PER_SCALE, DEFAULT_REFINEMENT, DEFAULT_SCALE, DEFAULT_SPLIT_DEPTH,
+    refinement_work_scales, RGR_WORK_SCALE_PER_SCALE)
 from flower_seg_ros.core.normalization import softmax_scores
 from flower_seg_ros.core.portraits import (
     check_overlap, check_portrait_size, check_scale, fuse_portraits, make_layout,
     resize_image, resize_scores, score_portraits, split_portraits)
 from flower_seg_ros.core.refinement import (
     check_method, DenseCRFParams, refine, RGRDenseCRFParams, RGRParams, ThresholdParams)
-from flower_seg_ros.core.validation import check_int, check_rgb_image, check_score_map
+from flower_seg_ros.core.validation import (
+    check_int, check_range, check_rgb_image, check_score_map)
 import numpy as np
 
 
@@ -60,6 +61,9 @@ class PipelineConfig:
     detections (``S > tau0`` components) as that many flowers (see
     :func:`~flower_seg_ros.core.counting.count_flowers` ``markers``); ignored when
     ``split_touching`` is set.
+    ``split_touching`` / ``split_depth``: split touching flowers at the saddles of their
+    distance transform, where a maximum rises ``split_depth`` pixels above the saddle
+    (:func:`~flower_seg_ros.core.counting.count_flowers`).
     ``refinement``: one of :data:`~flower_seg_ros.core.refinement.METHODS`, ``'rgr'`` (the
     paper's, with ``rgr``), ``'densecrf'`` (with ``densecrf``), ``'rgr+densecrf'`` (the
     default: RGR with ``rgr``, then the CRF with ``densecrf`` on its mean vote) or ``'none'``
@@ -77,6 +81,7 @@ class PipelineConfig:
     rgr: RGRParams = field(default_factory=default_rgr)
     min_flower_area: int = 30
     split_touching: bool = False
+    split_depth: float = DEFAULT_SPLIT_DEPTH
     split_at_detections: bool = True
     refinement: str = DEFAULT_REFINEMENT
     densecrf: DenseCRFParams = field(default_factory=default_densecrf)
@@ -107,6 +112,7 @@ class PipelineConfig:
         check_int(self.min_flower_area, 'min_flower_area', 1)
         if not isinstance(self.split_touching, (bool, np.bool_)):
             raise ValueError(f'split_touching: expected a bool, got {self.split_touching!r}')
+        check_range(self.split_depth, 'split_depth', 0.0, np.inf, low_open=True)
         if not isinstance(self.split_at_detections, (bool, np.bool_)):
             raise ValueError(
                 f'split_at_detections: expected a bool, got {self.split_at_detections!r}')
@@ -265,7 +271,8 @@ class FlowerSegmenter:
         markers = (scores.fg > rgr.tau0
                    if self.config.split_at_detections and not split_touching else None)
         count = count_flowers(refined.mask, min_area=self.config.min_flower_area,
-                              split_touching=split_touching, markers=markers)
+                              split_touching=split_touching,
+                              split_depth=self.config.split_depth, markers=markers)
         timings['refine'] = mid - start
         timings['count'] = time.perf_counter() - mid
         return SegmentationResult(mask=refined.mask, count=count, scores=scores,

@@ -36,6 +36,9 @@ def add_arguments(parser):
                         help='the network runs at this scale (default 1.0)')
     parser.add_argument('--split-touching', action='store_true',
                         help="the network's count splits touching flowers (segment's option)")
+    parser.add_argument('--split-depth', type=float, default=None,
+                        help="with --split-touching: the split depth, px (segment's option; "
+                             "default the pipeline's)")
     add_model_option(parser)
     parser.add_argument('--json', default=None, metavar='FILE', help='also write the figures')
 
@@ -220,9 +223,11 @@ def run(args):
     segmenter = None
     if args.network_seeds:
         from flower_seg_ros.core.pipeline import FlowerSegmenter, PipelineConfig
+        split_depth = {} if args.split_depth is None else {'split_depth': args.split_depth}
         segmenter = FlowerSegmenter.from_model_file(
             args.model, config=PipelineConfig(scale=args.scale,
-                                              split_touching=args.split_touching))
+                                              split_touching=args.split_touching,
+                                              **split_depth))
     results = {'truth': {}, 'network': {}}
     cpu = None
     for seed in range(args.seeds):

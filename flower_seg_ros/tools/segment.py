@@ -21,7 +21,7 @@ frames are segmented instead, here or with ``--ray`` on a Ray cluster: see
 
 import sys
 
-from flower_seg_ros.core.defaults import DEFAULT_SCALE
+from flower_seg_ros.core.defaults import DEFAULT_SCALE, DEFAULT_SPLIT_DEPTH
 from flower_seg_ros.tools.options import (
     add_model_option, add_ray_options, add_refinement_options, add_scale_option,
     check_ray_options, crf_params, option_error)
@@ -73,6 +73,10 @@ def add_pipeline_arguments(parser, auto_scale=False):
                         help='smallest flower counted, in image pixels (default 30)')
     parser.add_argument('--split-touching', action='store_true',
                         help='split touching flowers when counting')
+    parser.add_argument('--split-depth', type=float, default=None,
+                        help='with --split-touching: pixels a distance peak must rise above '
+                             f'its saddle to count as a flower (default {DEFAULT_SPLIT_DEPTH:g}'
+                             '; smaller splits more)')
     parser.add_argument('--device', default='cpu', help="torch device, e.g. 'cpu' or 'cuda'")
     parser.add_argument('--batch-size', type=int, default=None,
                         help='portraits per network batch (default 8)')
@@ -142,9 +146,17 @@ def build_config(args):
         ('batch_size', args.batch_size), ('min_flower_area', args.min_area)) if value is not None}
     if args.split_touching:
         changes['split_touching'] = True
+    if args.split_depth is not None:
+        changes['split_depth'] = args.split_depth
     densecrf = crf_params(args, dataclasses.replace(shipped.densecrf, work_scale=crf_work_scale))
-    return dataclasses.replace(shipped, rgr=rgr, refinement=args.refinement, densecrf=densecrf,
-                               **changes)
+    try:
+        return dataclasses.replace(shipped, rgr=rgr, refinement=args.refinement,
+                                   densecrf=densecrf, **changes)
+    except ValueError as error:
+        options = {'portrait_size': '--portrait-size', 'overlap': '--overlap',
+                   'scale': '--scale', 'batch_size': '--batch-size',
+                   'min_flower_area': '--min-area', 'split_depth': '--split-depth'}
+        raise option_error(error, options) from None
 
 
 def _check_options(args):
