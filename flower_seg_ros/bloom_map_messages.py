@@ -35,20 +35,45 @@ def frame_key(header):
     return (int(header.stamp.sec), int(header.stamp.nanosec), str(header.frame_id))
 
 
-def camera_model(info):
-    """Return the ``PinholeCameraModel`` of a ``CameraInfo``; ValueError if it has no focal.
+#: Distortion models ``image_geometry`` rectifies (OpenCV's ``undistortPoints``, the pinhole
+#: model) -> the ``D`` lengths it takes for each. ``equidistant`` (fisheye) is not among them:
+#: ``image_geometry`` would undistort it with the pinhole formulas, wrongly.
+DISTORTION_MODELS = {'plumb_bob': (0, 4, 5), 'rational_polynomial': (0, 8, 12, 14)}
 
-    A rectification matrix ``R`` left all zero (drivers of monocular cameras do) is taken as
-    the identity, a monocular camera's ``R``: ``image_geometry`` would otherwise rectify every
-    point to NaN.
+
+def camera_model(info):
+    """Return the ``PinholeCameraModel`` of a ``CameraInfo``; ValueError if it is unusable.
+
+    Unusable (the message says which field): no focal length (``K[0]``, ``K[4]``, ``P[0]`` and
+    ``P[5]`` must be > 0), no image size, a NaN or infinite value in ``K``, ``D``, ``R`` or
+    ``P`` (every ray would be NaN), a distortion model ``image_geometry`` does not rectify
+    (:data:`DISTORTION_MODELS`; an empty model only with ``D`` all zero), or a ``D`` length
+    that model does not have (OpenCV would raise on every point). A rectification matrix ``R``
+    left all zero (drivers of monocular cameras do) is taken as the identity, a monocular
+    camera's ``R``: ``image_geometry`` would otherwise rectify every point to NaN.
     """
-    k = list(info.k)
+    k, p, r, d = list(info.k), list(info.p), list(info.r), list(info.d)
     if len(k) != 9 or not (k[0] > 0 and k[4] > 0) or info.width == 0 or info.height == 0:
         raise ValueError('camera_info: no intrinsics (K[0] and K[4] must be > 0, width and '
                          'height set)')
-    if len(list(info.p)) != 12 or not list(info.p)[0] > 0:
-        raise ValueError('camera_info: no projection matrix P (P[0] must be > 0)')
-    if not any(list(info.r)):
+    if len(p) != 12 or not (p[0] > 0 and p[5] > 0):
+        raise ValueError('camera_info: no projection matrix P (P[0] and P[5] must be > 0)')
+    for name, values in (('K', k), ('D', d), ('R', r), ('P', p)):
+        if not np.all(np.isfinite(values)):
+            raise ValueError(f'camera_info: {name} holds NaN or infinite values')
+    model_name = str(info.distortion_model)
+    if model_name == '':
+        if any(d):
+            raise ValueError('camera_info: distortion coefficients D without a '
+                             'distortion_model')
+    elif model_name not in DISTORTION_MODELS:
+        raise ValueError(f'camera_info: distortion_model {model_name!r} is not rectified here '
+                         f'(supported: {", ".join(DISTORTION_MODELS)})')
+    elif len(d) not in DISTORTION_MODELS[model_name]:
+        raise ValueError(f'camera_info: {len(d)} distortion coefficients D for '
+                         f'{model_name} (expected '
+                         f'{" or ".join(str(n) for n in DISTORTION_MODELS[model_name][1:])})')
+    if not any(r):
         info = copy.deepcopy(info)
         info.r = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
     model = PinholeCameraModel()

@@ -9,8 +9,10 @@ map frame from the images' ``frame_id``. Writes ``OUT/trees.csv`` (``tree_id``, 
 where on the canopy, along each row) and ``OUT/map_state.json`` (a rerun goes on from it).
 With ``--depth-topic`` (depth images aligned with the camera, REP 118 encodings) a frame's
 flowers sit at their depth where its depth image (same stamp) gives one, else on the canopy.
-A frame that cannot be decoded, has no camera info or no transform is skipped, counted, and
-the run goes on; a bag that cannot be opened, or the trees file, stops it with exit status 2.
+A frame that cannot be decoded, has no camera info, an unusable one (no intrinsics, NaN, a
+distortion model or ``D`` length it cannot rectify) or no transform is skipped, counted, and
+the run goes on; so are ``/tf``, camera info and depth messages that do not deserialize (left
+out, counted). A bag that cannot be opened, or the trees file, stops it with exit status 2.
 
 ``--ray [ADDRESS]`` segments the frames on Ray actors (chunks of ``--chunk-frames`` frames by
 recording time, as ``flower-seg segment --topic T --ray`` does) and maps them here in
@@ -128,7 +130,10 @@ def run(args):
     stats = bags_mapper.stats
     print(f'{int(counts.sum())} flowers on {len(trees)} trees ({unassigned} on no tree) from '
           f'{stats["mapped"]} frames; skipped: {stats["bad"]} undecodable, '
-          f'{stats["no_info"]} without camera info, {stats["no_tf"]} without a transform'
+          f'{stats["no_info"]} without camera info, {stats["no_tf"]} without a transform, '
+          f'{stats["bad_info"]} with an unusable camera info'
+          + (f'; left out {stats["bad_messages"]} /tf, camera info or depth messages that '
+             'do not deserialize' if stats['bad_messages'] else '')
           + (f'; {stats["with_depth"]} at their depth ({stats["depth_errors"]} depth images '
              'that do not decode)' if args.depth_topic else '')
           + f'; wrote {out / "trees.csv"}')

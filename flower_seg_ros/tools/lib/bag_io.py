@@ -76,8 +76,12 @@ def _open_reader(bag):
     except FileNotFoundError as error:
         raise BagInputError(f'bag {bag}: cannot be opened ({error})') from None
     except Exception as error:  # noqa: B902 - rosbags, sqlite and mcap raise many types
+        # One line: rosbags quotes a whole message definition it cannot parse.
+        detail = ' '.join(str(error).split())
+        if len(detail) > 200:
+            detail = detail[:200] + ' ...'
         raise BagInputError(f'bag {bag}: cannot be opened, not a readable rosbag2 bag '
-                            f'({type(error).__name__}: {error})') from None
+                            f'({type(error).__name__}: {detail})') from None
     return reader
 
 

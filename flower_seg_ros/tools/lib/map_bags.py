@@ -63,6 +63,9 @@ class BagGeometry:
     infos: dict = field(default_factory=dict)   # (sec, nanosec) -> CameraInfo
     transforms: int = 0
     depths: object = None                       # DepthImages of the bag, or None
+    #: /tf, /tf_static and camera info messages left out: they do not deserialize, or tf2
+    #: refuses the transform.
+    bad_messages: int = 0
 
 
 def check_depth_topic(bag, topic):
@@ -98,9 +101,20 @@ class DepthImages:
             self._reader.close()
             raise BagInputError(f'bag {bag}: no depth topic {topic} ({DEPTH_TYPE})')
         self._log_times = {}
-        for _, log_time, raw in self._reader.messages(connections=self._connections):
-            header = self._deserialize(raw).header
-            self._log_times[(header.stamp.sec, header.stamp.nanosec)] = log_time
+        #: Depth messages that do not deserialize: left out (their frames go on the canopy).
+        self.bad_messages = 0
+        try:
+            for _, log_time, raw in _messages(bag, self._reader, self._connections,
+                                              f'depth topic {topic}'):
+                try:
+                    header = self._deserialize(raw).header
+                except Exception:  # noqa: B902 - rclpy raises RMWError (and others)
+                    self.bad_messages += 1
+                    continue
+                self._log_times[(header.stamp.sec, header.stamp.nanosec)] = log_time
+        except BagInputError:
+            self._reader.close()
+            raise
 
     def at(self, stamp):
         """Return the depth ``Image`` with header stamp ``stamp`` (sec, nanosec), or None."""
@@ -119,7 +133,15 @@ class DepthImages:
 
 
 def read_geometry(bag, info_topic):
-    """Read ``/tf``, ``/tf_static`` and ``info_topic`` of ``bag`` into a :class:`BagGeometry`."""
+    """Read ``/tf``, ``/tf_static`` and ``info_topic`` of ``bag`` into a :class:`BagGeometry`.
+
+    A message that does not deserialize (a damaged recording), and a transform tf2 refuses,
+    is left out and counted in ``bad_messages``; the frames it would have placed are then
+    skipped as without a transform or camera info, and counted.
+
+    Raises:
+        BagInputError: reading stops part-way (a truncated or corrupt file), naming the bag.
+    """
     from rclpy.duration import Duration
     from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import CameraInfo
@@ -133,21 +155,45 @@ def read_geometry(bag, info_topic):
                        or (c.topic == info_topic and c.msgtype == CAMERA_INFO_TYPE)]
         span = max(1.0, (reader.end_time - reader.start_time) / 1e9 + 10.0)
         geometry = BagGeometry(tf2_ros.Buffer(cache_time=Duration(seconds=span)))
-        for connection, _, raw in reader.messages(connections=connections):
-            if connection.msgtype == CAMERA_INFO_TYPE:
-                info = deserialize_message(bytes(raw), CameraInfo)
-                geometry.infos[(info.header.stamp.sec, info.header.stamp.nanosec)] = info
+        for connection, _, raw in _messages(bag, reader, connections, 'the transforms and '
+                                            'camera infos'):
+            msg_type = CameraInfo if connection.msgtype == CAMERA_INFO_TYPE else TFMessage
+            try:
+                message = deserialize_message(bytes(raw), msg_type)
+            except Exception:  # noqa: B902 - rclpy raises RMWError (and others) for bad CDR
+                geometry.bad_messages += 1
                 continue
-            message = deserialize_message(bytes(raw), TFMessage)
+            if msg_type is CameraInfo:
+                stamp = message.header.stamp
+                geometry.infos[(stamp.sec, stamp.nanosec)] = message
+                continue
             for transform in message.transforms:
-                if connection.topic == '/tf_static':
-                    geometry.buffer.set_transform_static(transform, 'bag')
-                else:
-                    geometry.buffer.set_transform(transform, 'bag')
+                try:
+                    if connection.topic == '/tf_static':
+                        geometry.buffer.set_transform_static(transform, 'bag')
+                    else:
+                        geometry.buffer.set_transform(transform, 'bag')
+                except Exception:  # noqa: B902 - tf2 refuses e.g. an empty frame id
+                    geometry.bad_messages += 1
+                    continue
                 geometry.transforms += 1
     finally:
         reader.close()
     return geometry
+
+
+def _messages(bag, reader, connections, what):
+    """Yield (connection, log time, raw) of ``connections``; a reading error: BagInputError."""
+    messages = reader.messages(connections=connections)
+    while True:
+        try:
+            item = next(messages)
+        except StopIteration:
+            return
+        except Exception as error:  # noqa: B902 - truncated sqlite/mcap data
+            raise BagInputError(f'bag {bag}: reading {what} stopped ({type(error).__name__}: '
+                                f'{error}); the bag is truncated or corrupt') from None
+        yield item
 
 
 def camera_info_at(geometry, stamp):
@@ -174,11 +220,29 @@ def lookup_camera(geometry, map_frame, frame_id, stamp):
                        Time(seconds=stamp[0], nanoseconds=stamp[1]))
 
 
+def _camera(geometry, stamp):
+    """Return ``(camera info, PinholeCameraModel)`` of the frame at ``stamp``.
+
+    ``(None, None)`` without a camera info; ``(info, None)`` for one
+    :func:`~flower_seg_ros.bloom_map_messages.camera_model` refuses.
+    """
+    from flower_seg_ros.bloom_map_messages import camera_model
+    info = camera_info_at(geometry, stamp)
+    if info is None:
+        return None, None
+    try:
+        return info, camera_model(info)
+    except ValueError:
+        return info, None
+
+
 class BagsMapper:
     """The driver's side: geometry per bag, and each segmented frame into the mapper.
 
     ``save()`` is called every ``save_every`` mapped frames. ``stats`` counts the frames
-    ``mapped`` and those skipped as ``bad`` (undecodable), ``no_info`` and ``no_tf``.
+    ``mapped`` and those skipped as ``bad`` (undecodable), ``no_info``, ``bad_info`` (a camera
+    info :func:`~flower_seg_ros.bloom_map_messages.camera_model` refuses) and ``no_tf``, and
+    the geometry and depth messages left out as ``bad_messages`` (they do not deserialize).
     """
 
     def __init__(self, mapper, map_frame, save, save_every, depth_topic=None):
@@ -187,8 +251,8 @@ class BagsMapper:
         self.save = save
         self.save_every = save_every
         self.depth_topic = depth_topic
-        self.stats = {'mapped': 0, 'bad': 0, 'no_info': 0, 'no_tf': 0, 'with_depth': 0,
-                      'depth_errors': 0}
+        self.stats = {'mapped': 0, 'bad': 0, 'no_info': 0, 'bad_info': 0, 'no_tf': 0,
+                      'with_depth': 0, 'depth_errors': 0, 'bad_messages': 0}
         self._bag = None
         self._geometry = None
 
@@ -198,14 +262,16 @@ class BagsMapper:
             if self._geometry is not None and self._geometry.depths is not None:
                 self._geometry.depths.close()
             self._geometry = read_geometry(bag, camera_info_topic(topic))
+            self.stats['bad_messages'] += self._geometry.bad_messages
             if self.depth_topic:
                 self._geometry.depths = DepthImages(bag, self.depth_topic)
+                self.stats['bad_messages'] += self._geometry.depths.bad_messages
             self._bag = (bag, topic)
         return self._geometry
 
     def placed(self, geometry, frame):
-        """Return whether ``frame`` (stamp, frame_id) has a camera info and a camera pose."""
-        return (camera_info_at(geometry, frame.stamp) is not None
+        """Return whether ``frame`` (stamp, frame_id) has a usable camera info and a pose."""
+        return (_camera(geometry, frame.stamp)[1] is not None
                 and lookup_camera(geometry, self.map_frame_id, frame.frame_id,
                                   frame.stamp)[0] is not None)
 
@@ -223,9 +289,12 @@ class BagsMapper:
         if frame.skipped:
             self.stats['bad'] += 1
             return
-        info = camera_info_at(geometry, frame.stamp)
+        info, model = _camera(geometry, frame.stamp)
         if info is None:
             self.stats['no_info'] += 1
+            return
+        if model is None:
+            self.stats['bad_info'] += 1
             return
         stamped, _ = lookup_camera(geometry, self.map_frame_id, frame.frame_id, frame.stamp)
         if stamped is None:
@@ -239,7 +308,7 @@ class BagsMapper:
             header, [Box(box) for box in frame.boxes], frame.scores)
         depth = geometry.depths.at(frame.stamp) if geometry.depths is not None else None
         key, camera, rays, depths, depth_error = messages.mapper_frame(
-            detections, messages.camera_model(info), info, stamped, depth)
+            detections, model, info, stamped, depth)
         self.mapper.add_frame(key, camera, rays, depths)
         self.stats['depth_errors'] += int(bool(depth_error))
         self.stats['with_depth'] += int(depths is not None)
