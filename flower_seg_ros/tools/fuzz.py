@@ -33,12 +33,13 @@ Three targets, bounded by ``--count`` (messages into the nodes, all kinds togeth
    node keeps the last 50 by stamp), the next block after the node has done this one.
 3. **bags**: bit-flipped, truncated and metadata-damaged copies of a small simulated row drive
    (``flower-seg simulate-row``; MCAP, and a sqlite3 ``.db3`` copy: the format the project's
-   ``--write-bag-storage sqlite3`` writes), a copy without ``/tf`` and ``/tf_static``, and a
-   trees file that does not parse, through ``flower-seg segment BAG --topic T -o OUT`` and
-   ``flower-seg map BAG --trees F -o OUT`` as subprocesses: each must end with exit status 0, 1
-   or 2 (never a signal), never print a Python traceback, say why on stderr when it is not 0,
-   and leave nothing half-written in ``OUT`` (no ``*.tmp``; every CSV, JSON and PNG complete;
-   ``map`` with status 0 or 1 has all of its outputs).
+   ``--write-bag-storage sqlite3`` writes), also with sound containers around damaged
+   messages, a copy without ``/tf`` and ``/tf_static``, and a trees file that does not parse,
+   through ``flower-seg segment BAG --topic T -o OUT`` and ``flower-seg map BAG --trees F -o
+   OUT`` (``--bag-tools``; ``--refinement none``) as subprocesses: each must end with exit
+   status 0, 1 or 2 (never a signal), never print a Python traceback, say why on stderr when
+   it is not 0, and leave nothing half-written in ``OUT`` (no ``*.tmp``; every CSV, JSON and
+   PNG complete; ``map`` with status 0 or 1 has all of its outputs).
 
 Prints, per target, the messages sent by kind, what the node counted by reason, the
 unaccounted (must be 0), whether the node is alive and the next good frame was processed, the
@@ -122,6 +123,8 @@ def add_arguments(parser):
     parser.add_argument('--bag-runs', type=int, default=6,
                         help='corrupted bags, each through segment and map, besides the bag '
                              'without /tf and the bad trees file (default 6)')
+    parser.add_argument('--bag-tools', default='segment,map',
+                        help='the tools the bags go through (default segment,map)')
     parser.add_argument('--targets', default='segmenter,mapper,bags',
                         help='comma-separated: segmenter, mapper, bags (default all three)')
     parser.add_argument('--domain-id', type=int, default=89,
@@ -1178,6 +1181,7 @@ class BagFuzz:
     def __init__(self, args, report, work, deadline):
         self.args, self.report, self.work, self.deadline = args, report, work, deadline
         self.rng = random.Random(args.seed + 2)
+        self.tools = [t.strip() for t in args.bag_tools.split(',') if t.strip()]
         self.codes = collections.Counter()
         self.tracebacks = 0
         self.problems = []
@@ -1225,12 +1229,16 @@ class BagFuzz:
             else:
                 what = corrupt_bag(source, bag, kind, self.rng)
             print(f'  case {index}: {label} ({what})', flush=True)
-            tools = [('map', ('map', bag, '--trees', trees_file))]
-            if kind != 'bad_trees':
-                tools.insert(0, ('segment', ('segment', bag, '--topic', IMAGE_TOPIC)))
+            tools = [('segment', ('segment', bag, '--topic', IMAGE_TOPIC)),
+                     ('map', ('map', bag, '--trees', trees_file))]
             for tool, arguments in tools:
+                if tool not in self.tools or (kind == 'bad_trees' and tool == 'segment'):
+                    continue
                 out = work / f'out{index}_{tool}'
-                code, stdout, err, seconds = _tool(*arguments, '-o', out, '--no-progress')
+                # No refinement: the damage is in reading and decoding, and the CPU time
+                # goes to more runs.
+                code, stdout, err, seconds = _tool(*arguments, '-o', out, '--no-progress',
+                                                   '--refinement', 'none')
                 runs += 1
                 self._check_run(tool, code, stdout, err, out, seconds)
         self._print(runs, time.monotonic() - started)
@@ -1239,10 +1247,11 @@ class BagFuzz:
         self.codes[f'{tool} {code}'] += 1
         tracebacks = (stdout + err).count('Traceback (most recent call last)')
         self.tracebacks += tracebacks
-        # What the user reads: the tool's own line on stderr (libjpeg writes there too), else
-        # the summary.
+        # What the user reads: the tool's own line on stderr (libjpeg and tf2 write there
+        # too), else its summary.
         lines = [line.strip() for line in err.splitlines() if 'flower-seg' in line]
-        lines += [line.strip() for line in (stdout + err).splitlines() if line.strip()][-1:]
+        lines += [line.strip() for line in stdout.splitlines() if line.strip()][-1:]
+        lines += [line.strip() for line in err.splitlines() if line.strip()][-1:]
         message = lines[0][:200] if lines else ''
         problems = []
         if code not in (0, 1, 2):
@@ -1282,6 +1291,11 @@ def run(args):
         return 2
     if args.count < 20 or args.minutes <= 0 or args.bag_runs < 0:
         print('flower-seg fuzz: --count must be >= 20, --minutes > 0, --bag-runs >= 0',
+              file=sys.stderr)
+        return 2
+    tools = {t.strip() for t in args.bag_tools.split(',') if t.strip()}
+    if not tools or tools - {'segment', 'map'}:
+        print(f'flower-seg fuzz: --bag-tools: {args.bag_tools!r} (choose from segment, map)',
               file=sys.stderr)
         return 2
     report = Report()
