@@ -27,7 +27,9 @@ Every flower is counted once: detections are placed at their depth (with a depth
 projected onto the canopy (the vertical planes through the rows of ``trees_file``, else a plane
 ``row_offset`` metres in front of the camera) and matched to the landmarks in 3-D (``gate``
 metres). A frame is known by its header: one that comes again (the segmenter republishes its
-last frame with the same header after a parameter change) replaces its earlier detections.
+last frame with the same header after a parameter change) replaces its earlier detections, one
+that comes again unchanged (resent after a restart) changes nothing (both count as
+``frames_replaced``, the unchanged ones also as ``frames_repeated``).
 Frames may arrive out of order or not at all (dropped): nothing assumes a rate. The mapper holds
 the detections of the last ``keep_frames`` frames to replace them; an older frame stays counted
 and, should it come again, is ignored (``frames_ignored_sealed``), so the map grows with the
@@ -266,8 +268,10 @@ class BloomMapperNode(Node):
             self._stats['mapped'] += 1
             self._stats['mapped_with_depth' if depths is not None else 'mapped_on_canopy'] += 1
             self._stats['detections_at_depth'] += self._mapper.depth_placed - placed
-            self._stats['replaced'] += int(update.replaced)
+            # A frame that came again unchanged replaced its detections by the same ones.
+            self._stats['replaced'] += int(update.replaced or update.repeated)
             self._stats['sealed'] += int(update.sealed)
+            self._stats['repeated'] += int(update.repeated)
             self._stats['detections'] += update.observations
             self._changed = True
 
@@ -366,6 +370,7 @@ class BloomMapperNode(Node):
                 'frames_in_map': self._mapper.landmarks.frames,
                 'frames_held': self._mapper.landmarks.held_frames,
                 'frames_ignored_sealed': self._stats['sealed'],
+                'frames_repeated': self._stats['repeated'],
                 'detections': self._stats['detections'],
                 'detections_at_depth': self._stats['detections_at_depth'],
                 'depth_received': self._stats['depth_received'],

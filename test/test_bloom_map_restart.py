@@ -39,7 +39,7 @@ def test_journal_keeps_every_frame_mapped_since_the_last_snapshot(tmp_path):
     drive(mapper, xs=XS[:4], noise=0.002)
     mapper.save(path)                       # the snapshot: 4 frames, the journal emptied
     assert journal_path(path).read_text() == ''
-    drive(mapper, xs=XS, noise=0.002)       # frames 0-3 again (replaced), 4-8 new
+    drive(mapper, xs=XS, noise=0.002, seed=1)   # frames 0-3 again (replaced), 4-8 new
     mapper.add_frame((999, 0, 'camera'), camera_at(0.0), [[0, 0, -1.0]])   # one rejected
     # Killed here: no save. The snapshot has 4 frames, the journal the 10 frames since.
     assert len(journal_path(path).read_text().splitlines()) == 10
@@ -52,6 +52,26 @@ def test_journal_keeps_every_frame_mapped_since_the_last_snapshot(tmp_path):
     # the landmarks sit where the killed mapper had them, but for the order of the sums.
     np.testing.assert_allclose(np.sort(loaded.landmark_positions()[0], axis=0),
                                np.sort(mapper.landmark_positions()[0], axis=0), atol=1e-12)
+
+
+def test_a_frame_given_again_unchanged_changes_nothing_and_is_not_journaled(tmp_path):
+    path = tmp_path / 'state.json'
+    mapper = journaling(path)
+    drive(mapper, noise=0.002)
+    positions = mapper.landmark_positions()[0].copy()
+    lines = journal_path(path).read_text()
+    camera = camera_at(float(XS[3]))
+    key = (103, 0, 'camera')
+    points = mapper.landmarks._frames[key][1]
+    update = mapper.add_frame(key, camera, camera.inverse().apply(points) * 3.0)
+    assert update.repeated and not update.replaced and update.observations == len(points)
+    np.testing.assert_array_equal(mapper.landmark_positions()[0], positions)
+    assert journal_path(path).read_text() == lines
+    # A point moved by a millimetre is a change: the frame is replaced, and journaled.
+    moved = points + np.array([0.001, 0.0, 0.0])
+    update = mapper.add_frame(key, camera, camera.inverse().apply(moved))
+    assert update.replaced and not update.repeated
+    assert len(journal_path(path).read_text().splitlines()) == len(lines.splitlines()) + 1
 
 
 def test_killed_before_the_first_snapshot_and_a_torn_last_line(tmp_path):
@@ -148,7 +168,7 @@ def test_a_bounded_journaling_mapper_reloads_as_it_was(tmp_path):
     mapper.start_journal(path)
     drive(mapper, xs=XS[:5], noise=0.002)
     mapper.save(path)                       # 2 frames held, 3 sealed in the snapshot
-    drive(mapper, xs=XS, noise=0.002)       # 0-2 sealed: ignored, 3-4 replaced, 5-8 new
+    drive(mapper, xs=XS, noise=0.002, seed=1)   # 0-2 sealed: ignored, 3-4 replaced, 5-8 new
     loaded, report = reloaded_bounded(path, keep_frames=2)
     assert report.snapshot_frames == 5 and report.journal_frames == 6
     assert loaded.landmarks.frames == mapper.landmarks.frames == len(XS)
@@ -189,13 +209,13 @@ def test_sigkilled_mapper_restarted_mid_row_counts_as_an_uninterrupted_one(tmp_p
     assert int(av['frames_mapped']) == n and a['total'] > 150, av
     # The restarted mapper had the killed one's mapped frames back from its journal (no
     # snapshot since the start: state_period 10 s), got the resent ones and the rest, and
-    # replaced the resent frames it had instead of adding them.
+    # left the resent frames it had as they were (unchanged) instead of adding them.
     assert int(bv['frames_reloaded']) + int(bv['frames_from_journal']) >= n // 2 - 2, bv
     assert int(bv['frames_from_journal']) >= 1, bv
     assert int(bv['frames_in_map']) == n, bv
-    assert int(bv['frames_replaced']) >= 1, bv
+    assert int(bv['frames_repeated']) >= 1, bv
+    assert int(bv['frames_replaced']) == int(bv['frames_repeated']), bv
     assert int(bv['frames_received']) == n - b['kill_at'] + b['resent'], (bv, b)
-    worst, relative = compare(a['counts'], b['counts'])
-    assert abs(relative) <= 0.01 or abs(worst) <= 1, (a['counts'], b['counts'])
-    assert b['total'] == pytest.approx(a['total'], abs=1), (a['counts'], b['counts'])
-    assert int(bv['flowers']) == pytest.approx(int(av['flowers']), abs=1), (av, bv)
+    # The same frames in the same order, the journal's points exact: the same map.
+    assert compare(a['counts'], b['counts']) == (0, 0.0), (a['counts'], b['counts'])
+    assert b['counts'] == a['counts'] and int(bv['flowers']) == int(av['flowers']), (av, bv)

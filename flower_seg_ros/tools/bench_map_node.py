@@ -17,7 +17,8 @@ folder (``--workdir``, else a temporary one).
    the drive's ``trees.csv``. Both processes' RSS (``/proc/PID/status``) is sampled every
    ``--sample-interval`` s; after ``--warmup`` s: first, last, max, the drift (last - first) /
    first and the drift of the peaks (the last third's max against the first third's, as
-   bench-node), target within 5 %, and both nodes' frame counters from ``/diagnostics``.
+   bench-node), target: the peaks grow by at most 5 %, and both nodes' frame counters from
+   ``/diagnostics``. The samples go to ``replay_rss.csv`` in the work folder.
 2. ``restart`` (SIGKILL): a row of ``--restart-trees`` trees at ``--restart-width`` px is
    rendered here and every frame's ideal detections (each visible blossom's pixels, from the
    truth: ``bench_map.ideal_rays``' detections) are published as the segmenter's
@@ -28,12 +29,17 @@ folder (``--workdir``, else a temporary one).
    SIGKILL and started again with the same ``state_file``; the sender holds the next frames
    until the new mapper's subscriptions have matched, then resends the last ``--resend`` s of
    frames (those the killed mapper had received but not yet mapped; the ones it had mapped
-   come back from its journal and are replaced, not added, as their headers say) and goes on.
+   come back from its journal, and a frame that comes again unchanged changes nothing, as
+   its header says) and goes on.
    Run *drop* (as a camera that does not wait): frames at the drive's own rate, the sender
    going on while the mapper is down, so those frames are lost. Printed: the per-tree counts'
    largest difference to the uninterrupted run (target 1 %), the totals (a frame counted twice
-   would add flowers), the frames the restarted mapper reloaded (snapshot, journal) and
-   replaced.
+   would add flowers), the frames the restarted mapper reloaded (snapshot, journal) and got
+   again. Also printed: the mapper's CPU per frame of 200 detections with and without the
+   journal.
+3. ``mapper-soak`` (not part of ``both``): the restart phase's row looped into one mapper at
+   ``--soak-rate`` for ``--soak-minutes``, re-stamped per pass as the replay: the mapper's RSS,
+   its frames (held and sealed) and flowers at the end of the warm-up and at the end.
 """
 
 import argparse
@@ -62,8 +68,10 @@ CAMERA_FRAME = 'camera_optical_frame'
 
 def add_arguments(parser):
     """Add the bench-map-node options to ``parser``."""
-    parser.add_argument('--phase', choices=('replay', 'restart', 'both'), default='both',
-                        help='what to run (default both)')
+    parser.add_argument('--phase', choices=('replay', 'restart', 'both', 'mapper-soak'),
+                        default='both',
+                        help='what to run: both = replay then restart (default); '
+                             'mapper-soak = the mapper alone fed the restart row in a loop')
     parser.add_argument('--minutes', type=float, default=10.0,
                         help='replay: minutes of looping replay, warm-up included (default 10)')
     parser.add_argument('--warmup', type=float, default=60.0,
@@ -97,6 +105,10 @@ def add_arguments(parser):
     parser.add_argument('--resend', type=float, default=2.0,
                         help='restart, hold run: seconds of frames sent again after the '
                              'restart (default 2)')
+    parser.add_argument('--soak-minutes', type=float, default=5.0,
+                        help='mapper-soak: minutes (default 5)')
+    parser.add_argument('--soak-rate', type=float, default=10.0,
+                        help='mapper-soak: frames per second (default 10)')
     parser.add_argument('--domain-id', type=int, default=88,
                         help='ROS_DOMAIN_ID of the nodes and this process (default 88)')
     parser.add_argument('--workdir', default=None, metavar='DIR',
@@ -370,6 +382,7 @@ def replay_phase(args, workdir, log=print):
         log(f'nodes up after {time.monotonic() - started:.1f} s (segmenter pid '
             f'{segmenter.pid}, mapper pid {mapper.pid})')
         figures = _replay_loop(args, client, publishers, messages, start, span, processes)
+        _write_samples(workdir / 'replay_rss.csv', figures.pop('samples'), started)
         seg, mapped = client.values(SEGMENTER_NAME), client.values(MAPPER_NAME)
         figures['segmenter_values'], figures['mapper_values'] = seg, mapped
         response = client.call_save()
@@ -448,8 +461,20 @@ def _replay_loop(args, client, publishers, messages, start, span, processes):
             samples[name].append((time.monotonic(), rss_bytes(process.pid)))
     client.spin_for(1.5)   # one more diagnostics period of both
     return {'published': published['image'], 'passes': passes, 'publish_time': publish_time,
+            'samples': samples,
             'rss': {name: _rss_figures(s, warmup_end) for name, s in samples.items()},
             'warmup': args.warmup}
+
+
+def _write_samples(path, samples, started):
+    """Write the RSS samples as CSV: seconds since the nodes started, then MiB per node."""
+    names = sorted(samples)
+    with open(path, 'w', newline='') as handle:
+        writer = csv.writer(handle)
+        writer.writerow(['seconds'] + [f'{name}_mib' for name in names])
+        for rows in zip(*(samples[name] for name in names)):
+            writer.writerow([f'{rows[0][0] - started:.1f}']
+                            + [f'{_mb(rss):.2f}' for _, rss in rows])
 
 
 def _read_counts(path):
@@ -484,8 +509,9 @@ def _print_replay(args, f, log):
             f' MiB, min {_mb(r["min"]):.1f} MiB over {r["samples"]} samples; drift '
             f'{r["drift"]:+.2%}, peaks (last third vs first third) {r["peak_drift"]:+.2%} '
             f'(target within +-{TARGET_RSS_DRIFT:.0%})')
-        ok = ok and abs(r['peak_drift']) <= TARGET_RSS_DRIFT \
-            and abs(r['drift']) <= TARGET_RSS_DRIFT
+        # The target is on growth, read off the peaks (RSS swings within a frame with the
+        # pipeline's stage, as bench-node says): shrinking is fine.
+        ok = ok and r['peak_drift'] <= TARGET_RSS_DRIFT
     s, m = f['segmenter_values'], f['mapper_values']
     log(f'  segmenter: received {_int(s, "frames_received")}, processed '
         f'{_int(s, "frames_processed")}, dropped (replaced while busy) '
@@ -582,18 +608,19 @@ class RestartBench:
     def close(self):
         self.client.close()
 
-    def _launch(self, name, log_name=None):
+    def _launch(self, name, log_name=None, extra=None):
         """Start run ``name``'s mapper (its state file, its counts file; log ``log_name``)."""
-        return start_node('bloom_mapper_node', self.domain_id,
-                          {'trees_file': self.trees_file,
-                           'state_file': self.workdir / f'{name}_state.json',
-                           'output_file': self.workdir / f'{name}_counts.csv',
-                           'tf_timeout': 1.0, 'state_period': 10.0},
+        parameters = {'trees_file': self.trees_file,
+                      'state_file': self.workdir / f'{name}_state.json',
+                      'output_file': self.workdir / f'{name}_counts.csv',
+                      'tf_timeout': 1.0, 'state_period': 10.0}
+        parameters.update(extra or {})
+        return start_node('bloom_mapper_node', self.domain_id, parameters,
                           self.workdir / f'{log_name or name}_mapper.log')
 
-    def _start(self, name, log_name=None):
+    def _start(self, name, log_name=None, extra=None):
         matched = dict(self.client.matched)
-        process = self._launch(name, log_name)
+        process = self._launch(name, log_name, extra)
         started = time.monotonic()
         # A new mapper is there when each of its subscriptions has matched a publisher here.
         up = self.client.spin_until(
@@ -702,6 +729,92 @@ class RestartBench:
         return result
 
 
+def mapper_soak(bench, minutes, rate, warmup, sample_interval=1.0, extra=None):
+    """Loop ``bench``'s row into one mapper at ``rate`` for ``minutes``; return the figures.
+
+    Every pass re-stamps the row's frames (detections, camera_info, pose) by the pass's
+    offset, so they are new frames of the same flowers at the same places: the map's flowers
+    stay, its frames grow. The mapper's RSS is sampled every ``sample_interval`` s; the
+    diagnostics are read at the end of the warm-up and at the end.
+    """
+    row = bench.row
+    n = len(row.frames)
+    span = row.frames[-1][0] - row.frames[0][0] + int(1e9 / row.drive.config.rate)
+    process, _ = bench._start('soak', extra=extra)
+    samples, at_warmup = [], None
+    began = time.monotonic()
+    period = 1.0 / rate
+    sent = 0
+    try:
+        while time.monotonic() - began < minutes * 60.0:
+            offset = (sent // n) * span
+            stamp, detections, info, tf = row.frames[sent % n]
+            for msg in (detections, info):
+                _set_stamp(msg.header.stamp, stamp + offset)
+            _set_stamp(tf.transforms[0].header.stamp, stamp + offset)
+            due = began + sent * period
+            while time.monotonic() < due:
+                now = time.monotonic()
+                if not samples or now - samples[-1][0] >= sample_interval:
+                    samples.append((now, rss_bytes(process.pid)))
+                    if at_warmup is None and now - began >= warmup:
+                        at_warmup = dict(bench.client.values(MAPPER_NAME))
+                bench.client.executor.spin_once(timeout_sec=min(max(due - now, 0.0), 0.005))
+            if process.poll() is not None:
+                raise RuntimeError(f'the mapper exited with status {process.returncode}')
+            bench._send(sent % n)
+            sent += 1
+        publish_time = time.monotonic() - began
+        result = bench._finish('soak', process, expected=sent)
+    finally:
+        if process.poll() is None:
+            stop_node(process)
+    state = bench.workdir / 'soak_state.json'
+    result.update(sent=sent, passes=sent / n, publish_time=publish_time,
+                  at_warmup=at_warmup or {}, state_bytes=state.stat().st_size,
+                  rss=_rss_figures(samples, began + warmup), extra=dict(extra or {}))
+    _write_samples(bench.workdir / 'soak_rss.csv', {'mapper': samples}, began)
+    return result
+
+
+def mapper_soak_phase(args, workdir, log=print):
+    """Run the mapper-only soak on the restart phase's row; print and return the figures."""
+    extra = {}
+    for param in args.mapper_param:
+        name, _, value = param.partition(':=')
+        extra[name] = value
+    log(f'mapper soak: rendering a row of {args.restart_trees} trees at {args.restart_width} '
+        'px (ideal detections) ...')
+    row = RestartRow(trees=args.restart_trees, width=args.restart_width, seed=args.seed)
+    bench = RestartBench(row, workdir, args.domain_id, startup_timeout=args.startup_timeout)
+    try:
+        f = mapper_soak(bench, args.soak_minutes, args.soak_rate, args.warmup,
+                        args.sample_interval, extra)
+    finally:
+        bench.close()
+    w, v, r = f['at_warmup'], f['values'], f['rss']
+    given = ', '.join(f'{k}:={val}' for k, val in extra.items()) or 'defaults'
+    log(f'\nmapper soak ({given}): {f["sent"]} frames of {len(row.frames)} ({f["passes"]:.1f} '
+        f'passes of the row, {sum(len(x[1].detections) for x in row.frames) / len(row.frames):.0f}'
+        f' detections per frame) sent in {f["publish_time"]:.0f} s '
+        f'({f["sent"] / f["publish_time"]:.1f} Hz); figures after the {args.warmup:g} s warm-up:')
+    ok = r is not None and r['peak_drift'] <= TARGET_RSS_DRIFT
+    if r is not None:
+        log(f'  mapper RSS: at start {_mb(r["start"]):.0f} MiB; after warm-up first '
+            f'{_mb(r["first"]):.1f} MiB, last {_mb(r["last"]):.1f} MiB, max {_mb(r["max"]):.1f}'
+            f' MiB; drift {r["drift"]:+.2%}, peaks (last third vs first third) '
+            f'{r["peak_drift"]:+.2%} (target: peaks grow <= {TARGET_RSS_DRIFT:.0%})')
+    for label, values in (('at the end of the warm-up', w), ('at the end', v)):
+        log(f'  {label}: mapped {_int(values, "frames_mapped")}, frames in the map '
+            f'{_int(values, "frames_in_map")} (detections held: {_int(values, "frames_held")}),'
+            f' flowers {_int(values, "flowers")}, dropped {_int(values, "frames_dropped")}, '
+            f'skipped without a transform {_int(values, "skipped_no_transform")}')
+    log(f'  state file after ~/save: {f["state_bytes"] / 1024:.0f} KiB; per-tree total '
+        f'{f["total"]} flowers')
+    f['ok'] = ok
+    return f
+
+
 def journal_cost(row, workdir, repeats=20):
     """Return the median CPU seconds of a frame of 200 detections, without and with journal.
 
@@ -801,7 +914,8 @@ def _print_restart(f, log):
             f'{b["down_s"]:.1f} s; restarted mapper reloaded {_int(v, "frames_reloaded")} '
             f'frames from the snapshot + {_int(v, "frames_from_journal")} from the journal, '
             f'received {_int(v, "frames_received")} (resent {b["resent"]}, '
-            f'{_int(v, "frames_replaced")} of them replaced frames it had), lost while down '
+            f'{_int(v, "frames_replaced")} of them frames it had, {_int(v, "frames_repeated")} '
+            f'unchanged), lost while down '
             f'{b["lost_while_down"]}; {_int(v, "frames_in_map")} frames in the map')
         log(f'    {b["total"]} flowers on the trees vs {a["total"]} uninterrupted '
             f'({b["total"] - a["total"]:+d}, {(b["total"] - a["total"]) / max(1, a["total"]):+.2%}'
@@ -831,6 +945,8 @@ def run(args):
         ok = True
         if args.phase in ('replay', 'both'):
             ok = replay_phase(args, workdir)['ok'] and ok
+        if args.phase == 'mapper-soak':
+            ok = mapper_soak_phase(args, workdir)['ok'] and ok
         if args.phase in ('restart', 'both'):
             ok = restart_phase(workdir, args.domain_id, trees=args.restart_trees,
                                width=args.restart_width, seed=args.seed,

@@ -9,8 +9,9 @@ the assignment is one-to-one, so two flowers of a frame never merge into one lan
 A landmark's position is the mean of its observations. The map keeps each frame's
 observations under the frame's key (its stamp and frame id), so a frame given again (the
 segmenter republishes a frame with the same header after a parameter change) *replaces* its
-earlier observations: nothing is counted twice, and a landmark only that frame saw goes away.
-Frames may come in any order.
+earlier observations: nothing is counted twice, and a landmark only that frame saw goes away. A
+frame given again with the same points (resent after a restart) changes nothing. Frames may
+come in any order.
 
 Holding every frame's observations makes the map grow with the frames, not with the flowers
 (a camera looking at the same trees for an hour). With ``keep_frames`` the map holds the
@@ -36,6 +37,12 @@ class FrameUpdate:
     replaced: bool      # the frame's key had been integrated before: its old observations went
     removed: int        # landmarks that only the replaced observations held
     sealed: bool = False   # the frame's key was sealed (keep_frames): ignored, nothing changed
+    repeated: bool = False   # the frame came again with the same points: nothing changed
+
+
+#: Metres within which every point of a frame given again must be to its first delivery's
+#: for the frame to count as repeated (unchanged): the state file's rounding (1 um).
+REPEAT_TOLERANCE = 2e-6
 
 
 class LandmarkMap:
@@ -111,7 +118,15 @@ class LandmarkMap:
         if key in self._sealed:
             return FrameUpdate(observations=0, matched=0, new=0, replaced=False, removed=0,
                                sealed=True)
-        replaced, removed = key in self._frames, 0
+        held = self._frames.get(key)
+        if held is not None and held[1].shape == points.shape \
+                and np.allclose(held[1], points, rtol=0.0, atol=REPEAT_TOLERANCE):
+            # Delivered again as it was (a sender resending after a restart): replacing it
+            # would re-run its association after the frames that came since, and could move
+            # a flower; keeping it is what an uninterrupted mapper has.
+            return FrameUpdate(observations=len(points), matched=len(points), new=0,
+                               replaced=False, removed=0, repeated=True)
+        replaced, removed = held is not None, 0
         if replaced:
             removed = self._remove(key)
         indices = self._assign(points)

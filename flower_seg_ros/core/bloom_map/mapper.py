@@ -136,7 +136,7 @@ class BloomMapper:
             self.depth_placed += int(np.count_nonzero(placed))
         rejected = int(np.count_nonzero(~hit))
         update = self.landmarks.integrate(tuple(key), points[hit])
-        if update.sealed:   # counted already, when it first came
+        if update.sealed or update.repeated:   # nothing changed: nothing to journal
             return update
         self.rejected += rejected
         if self._journal is not None:
