@@ -76,6 +76,8 @@ SEGMENTER_CAP_FRAMES = 16
 SEGMENTER_WINDOW = 200
 #: Every this many payloads, one that passes the header check goes to the node while it idles.
 SEGMENTER_SYNC_EVERY = 40
+#: Messages between two progress lines.
+PROGRESS_EVERY = 1000
 #: Mapper frames per block (the node keeps the camera infos of the last 50 stamps).
 MAPPER_BLOCK = 40
 #: Camera infos published back to back (the node's camera_info history holds 5).
@@ -120,9 +122,9 @@ def add_arguments(parser):
                         help='time bound of the whole run; each target stops sending at its '
                              'share (default 15)')
     parser.add_argument('--seed', type=int, default=0, help='random seed (default 0)')
-    parser.add_argument('--bag-runs', type=int, default=6,
+    parser.add_argument('--bag-runs', type=int, default=12,
                         help='corrupted bags, each through segment and map, besides the bag '
-                             'without /tf and the bad trees file (default 6)')
+                             'without /tf and the bad trees file (default 12)')
     parser.add_argument('--bag-tools', default='segment,map',
                         help='the tools the bags go through (default segment,map)')
     parser.add_argument('--targets', default='segmenter,mapper,bags',
@@ -236,13 +238,36 @@ def _int_values(values):
 
 # ---------------------------------------------------------------------- segmenter payloads
 
-def _good_images(rng):
-    """Return a few small rendered orchard frames (RGB uint8) to encode and damage."""
-    from flower_seg_ros.core.synthetic import render_scene
+SAMPLES = pathlib.Path(__file__).resolve().parents[1] / 'data' / 'samples'
+
+
+def _good_images(rng, count=3):
+    """Return ``count`` small orchard frames (RGB uint8) with blossoms, to encode and damage.
+
+    Crops of :data:`FRAME_SIZE` from the shipped sample frames where 5-35 % of the pixels are
+    flower (the network finds blossoms there at the node's default scale); rendered scenes if
+    the samples are not there.
+    """
+    import cv2
     import numpy as np
     width, height = FRAME_SIZE
-    return [np.ascontiguousarray(render_scene('AppleB', seed, shape=(height, width)).image)
-            for seed in (rng.randrange(1000), rng.randrange(1000))]
+    crops = []
+    for path in sorted(SAMPLES.glob('appleb_sample_*_mask.png')):
+        image = cv2.imread(str(path).replace('_mask.png', '.jpg'))
+        truth = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        if image is None or truth is None:
+            continue
+        for y in range(0, image.shape[0] - height, height):
+            for x in range(0, image.shape[1] - width, width):
+                if 0.05 <= (truth[y:y + height, x:x + width] > 127).mean() <= 0.35:
+                    crops.append(np.ascontiguousarray(
+                        image[y:y + height, x:x + width, ::-1]))
+    if len(crops) >= count:
+        return rng.sample(crops, count)
+    from flower_seg_ros.core.synthetic import render_scene
+    return [np.ascontiguousarray(render_scene('AppleB', rng.randrange(1000),
+                                              shape=(height, width)).image)
+            for _ in range(count)]
 
 
 def _flip(data, rng, flips):
@@ -477,12 +502,23 @@ class SegmenterFuzz:
             report.check('segmenter came up', False, 'no subscription / not warmed up')
             return
         print(f'  node up and warmed up after {time.monotonic() - started:.1f} s', flush=True)
+        # The good frame of the end, once before the fuzz: the node must give it the same
+        # mask and detections after.
+        reference_stamp = (1_799_999_999, 0)
+        fmt, data = encoded[0][0]
+        publisher.publish(self._message(fmt, data, reference_stamp, 'fuzz_final'))
+        if not self.client.spin_until(lambda: reference_stamp in self.masks
+                                      and reference_stamp in self.detections, 60.0, node):
+            report.check('segmenter: a good frame before the fuzz came back', False)
+            return
+        self.client.spin_until(lambda: self._idle(1), 10.0, node)
         kinds = list(SEGMENTER_KINDS)
         weights = [SEGMENTER_KINDS[k] for k in kinds]
-        sent = collections.Counter()
-        expected = collections.Counter()    # ('receipt', reason), ('decode', reason), ('ok', '')
+        sent = collections.Counter({'reference_good_jpeg': 1})
+        # ('receipt', reason), ('decode', reason), ('ok', '')
+        expected = collections.Counter({('ok', ''): 1})
         findings = collections.Counter()
-        total = 0
+        total = 1
         stamp_ns = 1_800_000_000 * 10**9
         fuzz_started = time.monotonic()
         synced = collections.Counter()
@@ -517,6 +553,9 @@ class SegmenterFuzz:
                 if (self._value('frames_processed'),
                         self._value('bad_corrupt_compressed')) != want:
                     synced['not as predicted'] += 1
+            if total % PROGRESS_EVERY == 0:
+                print(f'  ... {total} sent ({time.monotonic() - fuzz_started:.0f} s)',
+                      flush=True)
             if total - self._value('frames_received') > SEGMENTER_WINDOW:
                 self.client.spin_until(
                     lambda: total - self._value('frames_received') <= SEGMENTER_WINDOW // 2,
@@ -534,10 +573,10 @@ class SegmenterFuzz:
             lambda: final_stamp in self.masks and final_stamp in self.detections, 60.0, node)
         self.client.spin_until(lambda: self._idle(total), 30.0, node)
         self._print(sent, expected, findings, total, fuzz_seconds, node, came_back, final_stamp,
-                    synced)
+                    synced, reference_stamp)
 
     def _print(self, sent, expected, findings, total, seconds, node, came_back, final_stamp,
-               synced):
+               synced, reference_stamp):
         report = self.report
         v = self._value
         print(f'  sent {total} messages in {seconds:.1f} s: {_counts_text(sent)}')
@@ -579,12 +618,17 @@ class SegmenterFuzz:
         report.check('segmenter: every payload is refused with a counted reason or decodes',
                      not findings, _counts_text(findings))
         report.check('segmenter: node alive', node.alive())
+        same = False
         if came_back:
             mask, dets = self.masks[final_stamp], self.detections[final_stamp]
-            detail = (f'mask {mask.width}x{mask.height}, {len(dets.detections)} detections')
+            before = self.masks[reference_stamp], self.detections[reference_stamp]
+            same = (bytes(mask.data) == bytes(before[0].data)
+                    and len(dets.detections) == len(before[1].detections))
+            detail = (f'mask {mask.width}x{mask.height}, {len(dets.detections)} detections, '
+                      f'{"the same as" if same else "NOT the same as"} before the fuzz')
         else:
             detail = 'no mask/detections within 60 s'
-        report.check('segmenter: next good frame processed', came_back, detail)
+        report.check('segmenter: next good frame processed', came_back and same, detail)
 
 
 # ---------------------------------------------------------------------- mapper messages
@@ -820,6 +864,7 @@ class MapperFuzz:
 
         print(f'\nmapper: 3 trees 1.5 m apart on the row y = 1.5 m, tf_timeout 0; {self.budget} '
               'messages (detections and camera infos)', flush=True)
+        self._bad_start_files()
         node = NodeProcess('flower_seg_ros.bloom_mapper_node', [
             '-p', 'tree_count:=3', '-p', 'tree_spacing:=1.5', '-p', 'row_start_y:=1.5',
             '-p', 'tf_timeout:=0.0', '-p', 'min_observations:=1',
@@ -845,6 +890,32 @@ class MapperFuzz:
                               f'exit status {code}')
             self.report.check('no traceback in the mapper log', tracebacks == 0,
                               f'{tracebacks} (log {node.log_path})' if tracebacks else '0')
+
+    def _bad_start_files(self):
+        """Start the node on a trees file, then a state file, that does not parse.
+
+        Each must end with exit status 1 and one line naming the file, no traceback.
+        """
+        trees = self.work / 'bad_trees.csv'
+        trees.write_bytes(b'tree_id,row_id,x\n1,1,zero\n\xff\xfe,2\n')
+        state = self.work / 'bad_state.json'
+        state.write_text('{"version": 1, "map": {"gate"')
+        for what, parameter in (('trees file', f'trees_file:={trees}'),
+                                ('state file', f'state_file:={state}')):
+            node = NodeProcess('flower_seg_ros.bloom_mapper_node', ['-p', parameter],
+                               self.args.domain_id, self.work / 'bloom_mapper_bad_start.log')
+            try:
+                node.process.wait(timeout=self.args.startup_timeout)
+            except subprocess.TimeoutExpired:
+                pass
+            code, log = node.stop()
+            lines = [line for line in log.splitlines() if line.strip()]
+            one_line = (len(lines) == 1 and lines[0].startswith('[bloom_mapper] error: ')
+                        and pathlib.Path(parameter.split(':=')[1]).name in lines[0])
+            print(f'  start with a {what} that does not parse: exit {code}: '
+                  f'{lines[-1][:160] if lines else "(nothing said)"}')
+            self.report.check(f'mapper: a {what} that does not parse: exit 1, one line, no '
+                              'traceback', code == 1 and one_line and 'Traceback' not in log)
 
     def _send_infos(self, infos):
         """Publish ``infos``; again (idempotent: by stamp) until the node counted them all.
@@ -962,6 +1033,9 @@ class MapperFuzz:
                 self.detections_pub.publish(msg)
                 kinds_sent[kind] += 1
                 frames += 1
+            if messages // PROGRESS_EVERY != (messages + 2 * len(block)) // PROGRESS_EVERY:
+                print(f'  ... {messages + 2 * len(block)} sent '
+                      f'({time.monotonic() - fuzz_started:.0f} s)', flush=True)
             messages += 2 * len(block)
             self.client.spin_until(lambda: self._done(frames), 60.0, node)
         fuzz_seconds = time.monotonic() - fuzz_started
@@ -1194,7 +1268,8 @@ class BagFuzz:
         code, _, err, seconds = _tool('simulate-row', '-o', row, '--trees', 2, '--width',
                                       320, '--rate', 1, '--no-progress', '--seed',
                                       self.args.seed)
-        if not self.report.check('bags: the simulated bag was written', code == 0, err[-300:]):
+        if not self.report.check('bags: the simulated bag was written', code == 0,
+                                 err[-300:] if code else ''):
             return
         sources = {'mcap': row / 'bag'}
         try:
