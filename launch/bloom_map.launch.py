@@ -3,7 +3,7 @@
 Usage: ros2 launch flower_seg_ros bloom_map.launch.py [namespace:=cam0] [image:=image]
        [camera_info:=camera_info] [depth:=depth] [use_sim_time:=false] [trees_file:=trees.csv]
        [output_file:=counts.csv] [state_file:=map_state.json] [row_offset:=1.5]
-       [params_file:=/path/to/segmenter.yaml]
+       [params_file:=/path/to/segmenter.yaml] [split_touching:=true] [split_depth:=0.5]
 
 Both nodes run in ``namespace`` (default: none). The segmenter subscribes ``image`` and the
 mapper ``camera_info`` (relative names resolve in the namespace, so ``image:=color/image_raw``
@@ -12,14 +12,18 @@ is ``/cam0/color/image_raw``; an absolute name is taken as it is); the segmenter
 played with ``ros2 bag play --clock``. The mapper's parameters default to the node's
 (``bloom_mapper_node.PARAMETERS``); the segmenter's come from ``params_file`` (default the
 installed ``config/segmenter.yaml``), which must be a readable file, as in
-``segmenter.launch.py``. When a node ends the launch ends with it; with an error (a bad
-start-up input, its one error line above) ``ros2 launch`` exits with status 1.
+``segmenter.launch.py``, except how it counts: a map needs each flower of a cluster, so
+``split_touching`` and ``split_depth`` are launch arguments with the map's defaults
+(``core.defaults.BLOOM_MAP_SPLIT_TOUCHING``, ``BLOOM_MAP_SPLIT_DEPTH``) and win over the file.
+When a node ends the launch ends with it; with an error (a bad start-up input, its one error
+line above) ``ros2 launch`` exits with status 1.
 """
 
 import os
 
 from ament_index_python.packages import get_package_share_directory
 from flower_seg_ros.bloom_mapper_node import PARAMETERS
+from flower_seg_ros.core.defaults import BLOOM_MAP_SPLIT_DEPTH, BLOOM_MAP_SPLIT_TOUCHING
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction, RegisterEventHandler, Shutdown
 from launch.event_handlers import OnProcessExit
@@ -29,6 +33,14 @@ from launch_ros.parameter_descriptions import ParameterValue
 
 #: The mapper parameters given as launch arguments, with their types.
 MAPPER_ARGUMENTS = {'trees_file': str, 'output_file': str, 'state_file': str, 'row_offset': float}
+#: The segmenter's counting for a map: launch argument -> (type, default, description).
+COUNTING_ARGUMENTS = {
+    'split_touching': (bool, BLOOM_MAP_SPLIT_TOUCHING,
+                       'segmenter: split touching flowers when counting (each flower of a '
+                       'cluster on the map).'),
+    'split_depth': (float, BLOOM_MAP_SPLIT_DEPTH,
+                    'segmenter: px a distance peak must rise above its saddle to split.'),
+}
 
 
 def _nodes(context):
@@ -39,7 +51,10 @@ def _nodes(context):
     sim_time = {'use_sim_time': ParameterValue(LaunchConfiguration('use_sim_time'),
                                                value_type=bool)}
     segmenter = Node(package='flower_seg_ros', executable='segmenter', name='segmenter',
-                     namespace=namespace, parameters=[params_file, sim_time],
+                     namespace=namespace,
+                     parameters=[params_file, sim_time, {
+                         name: ParameterValue(LaunchConfiguration(name), value_type=kind)
+                         for name, (kind, _, _) in COUNTING_ARGUMENTS.items()}],
                      remappings=[('image', LaunchConfiguration('image'))],
                      output='screen', emulate_tty=True)
     mapper = Node(package='flower_seg_ros', executable='bloom_mapper', name='bloom_mapper',
@@ -83,5 +98,7 @@ def generate_launch_description():
     ] + [DeclareLaunchArgument(name, default_value=str(PARAMETERS[name][0]),
                                description=f'bloom_mapper: {PARAMETERS[name][1]}.')
          for name in MAPPER_ARGUMENTS] + [
+        DeclareLaunchArgument(name, default_value=str(default).lower(), description=text)
+        for name, (_, default, text) in COUNTING_ARGUMENTS.items()] + [
         OpaqueFunction(function=_nodes),
     ])

@@ -71,7 +71,12 @@ def test_launch_runs_both_nodes_in_the_namespace_and_stops_cleanly(ros2_install,
                                      ('/cam0/segmenter', 'use_sim_time',
                                       'Boolean value is: False'),
                                      (MAPPER, 'row_offset', 'Double value is: 2.0'),
-                                     (MAPPER, 'output_file', f'String value is: {output}')):
+                                     (MAPPER, 'output_file', f'String value is: {output}'),
+                                     # a map counts each flower of a cluster (the yaml: not)
+                                     ('/cam0/segmenter', 'split_touching',
+                                      'Boolean value is: True'),
+                                     ('/cam0/segmenter', 'split_depth',
+                                      'Double value is: 0.5')):
             result = rh.run_ros2(ros2_install, DOMAIN_ID, ['param', 'get', node, name])
             assert result.stdout.strip() == expected, (node, name, result.stdout, result.stderr)
         elapsed, code, log = launch.stop('interrupt')

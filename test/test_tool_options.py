@@ -81,17 +81,27 @@ def test_crf_params_name_the_option():
         options.add_refinement_options(argparse.ArgumentParser(), work_scales='half')
 
 
-def test_segment_and_map_take_the_split_depth_and_name_the_option():
+def test_segment_counts_unsplit_and_map_splits_by_default_both_take_the_split_depth():
     from flower_seg_ros.tools.segment import build_config
-    for module_name, argv in (('segment', ['x.png', '-o', 'out']),
-                              ('map', ['row.bag', '--trees', 't.csv', '-o', 'out'])):
+    for module_name, argv, default in (
+            ('segment', ['x.png', '-o', 'out'], (False, defaults.DEFAULT_SPLIT_DEPTH)),
+            ('map', ['row.bag', '--trees', 't.csv', '-o', 'out'],
+             (defaults.BLOOM_MAP_SPLIT_TOUCHING, defaults.BLOOM_MAP_SPLIT_DEPTH))):
         parser = _parser(module_name)
-        assert build_config(parser.parse_args(argv)).split_depth == defaults.DEFAULT_SPLIT_DEPTH
+        config = build_config(parser.parse_args(argv))
+        assert (config.split_touching, config.split_depth) == default, module_name
         config = build_config(parser.parse_args(argv + ['--split-touching', '--split-depth',
-                                                        '0.5']))
-        assert (config.split_touching, config.split_depth) == (True, 0.5), module_name
+                                                        '1.5']))
+        assert (config.split_touching, config.split_depth) == (True, 1.5), module_name
         with pytest.raises(ValueError, match='^--split-depth: '):
             build_config(parser.parse_args(argv + ['--split-depth', '0']))
+    assert defaults.BLOOM_MAP_SPLIT_TOUCHING
+    args = _parser('map').parse_args(['row.bag', '--trees', 't.csv', '-o', 'o',
+                                      '--no-split-touching'])
+    assert not build_config(args).split_touching
+    bench = _parser('bench_map').parse_args([])
+    assert (bench.split_touching, bench.split_depth) == (
+        defaults.BLOOM_MAP_SPLIT_TOUCHING, defaults.BLOOM_MAP_SPLIT_DEPTH)
 
 
 def test_building_the_command_line_imports_no_refinement_code():

@@ -8,7 +8,8 @@ flowers. Each condition maps its frames with a fresh
 segmenter's ``detections`` message and ``image_geometry`` as in the nodes, the poses from the
 drive's odometry (noise, and a drift where named). Detections are either ideal (each visible
 blossom's pixels in the frame, from the truth: what association alone can do) or the shipped
-network's (``--network-seeds``: the pipeline at ``--scale`` on the 1 Hz frames). Printed per
+network's (``--network-seeds``: the pipeline at ``--scale`` on the 1 Hz frames, counting as a
+map counts: touching flowers split, ``--split-depth``). Printed per
 condition, means over the seeds: per-tree MAPE and R² against the visible truth, the sum of
 the per-frame counts (what summing ``bloom_count`` gives), landmarks counted twice, on the
 right tree, and their median position error. Last, the mapper's CPU time per frame of 200
@@ -25,6 +26,7 @@ BASE_RATE = 4.0      # Hz of the rendered drive at 3 km/h
 
 
 def add_arguments(parser):
+    from flower_seg_ros.core import defaults
     from flower_seg_ros.tools.options import add_model_option
     parser.add_argument('--seeds', type=int, default=3, help='rows rendered (default 3)')
     parser.add_argument('--trees', type=int, default=20, help='trees per row (default 20)')
@@ -34,11 +36,13 @@ def add_arguments(parser):
                         help='rows (of --seeds) also mapped with the network (default 0)')
     parser.add_argument('--scale', type=float, default=1.0,
                         help='the network runs at this scale (default 1.0)')
-    parser.add_argument('--split-touching', action='store_true',
-                        help="the network's count splits touching flowers (segment's option)")
-    parser.add_argument('--split-depth', type=float, default=None,
-                        help="with --split-touching: the split depth, px (segment's option; "
-                             "default the pipeline's)")
+    parser.add_argument('--no-split-touching', dest='split_touching', action='store_false',
+                        default=defaults.BLOOM_MAP_SPLIT_TOUCHING,
+                        help="the network's count keeps touching flowers whole (default: "
+                             'split, as flower-seg map and the launch file count)')
+    parser.add_argument('--split-depth', type=float, default=defaults.BLOOM_MAP_SPLIT_DEPTH,
+                        help="the network's split depth, px (default "
+                             f"{defaults.BLOOM_MAP_SPLIT_DEPTH:g}, the map's)")
     add_model_option(parser)
     parser.add_argument('--json', default=None, metavar='FILE', help='also write the figures')
 
@@ -223,11 +227,10 @@ def run(args):
     segmenter = None
     if args.network_seeds:
         from flower_seg_ros.core.pipeline import FlowerSegmenter, PipelineConfig
-        split_depth = {} if args.split_depth is None else {'split_depth': args.split_depth}
         segmenter = FlowerSegmenter.from_model_file(
             args.model, config=PipelineConfig(scale=args.scale,
                                               split_touching=args.split_touching,
-                                              **split_depth))
+                                              split_depth=args.split_depth))
     results = {'truth': {}, 'network': {}}
     cpu = None
     for seed in range(args.seeds):

@@ -61,7 +61,7 @@ def add_arguments(parser):
                         help='a flower farther (m) from every trunk is on no tree (default '
                              f'{defaults.BLOOM_MAP_MAX_TREE_DISTANCE:g})')
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
-    add_pipeline_arguments(parser)
+    add_pipeline_arguments(parser, map_counting=True)
     parser.add_argument('--chunk-frames', type=int, default=DEFAULT_CHUNK_FRAMES,
                         help='frames per unit of work, by recording time (default '
                              f'{DEFAULT_CHUNK_FRAMES})')

@@ -21,7 +21,8 @@ frames are segmented instead, here or with ``--ray`` on a Ray cluster: see
 
 import sys
 
-from flower_seg_ros.core.defaults import DEFAULT_SCALE, DEFAULT_SPLIT_DEPTH
+from flower_seg_ros.core.defaults import (
+    BLOOM_MAP_SPLIT_DEPTH, BLOOM_MAP_SPLIT_TOUCHING, DEFAULT_SCALE, DEFAULT_SPLIT_DEPTH)
 from flower_seg_ros.tools.options import (
     add_model_option, add_ray_options, add_refinement_options, add_scale_option,
     check_ray_options, crf_params, option_error)
@@ -40,11 +41,13 @@ def add_arguments(parser):
     _add_output_arguments(parser)
 
 
-def add_pipeline_arguments(parser, auto_scale=False):
+def add_pipeline_arguments(parser, auto_scale=False, map_counting=False):
     """Add the pipeline's options (model, scale, tau0, refinement, counting, device...).
 
     :func:`build_config` makes the ``PipelineConfig`` of them; ``flower-seg map`` takes them
-    too. ``auto_scale`` offers ``--scale auto`` (image files).
+    too. ``auto_scale`` offers ``--scale auto`` (image files). ``map_counting``: the counting
+    defaults are a map's (:data:`~flower_seg_ros.core.defaults.BLOOM_MAP_SPLIT_TOUCHING`,
+    ``BLOOM_MAP_SPLIT_DEPTH``), with ``--no-split-touching`` to count unsplit.
     """
     add_model_option(parser)
     parser.add_argument('--tau0', type=float, default=None,
@@ -71,11 +74,17 @@ def add_pipeline_arguments(parser, auto_scale=False):
     add_refinement_options(parser, work_scales='follow-scale')
     parser.add_argument('--min-area', type=int, default=None,
                         help='smallest flower counted, in image pixels (default 30)')
-    parser.add_argument('--split-touching', action='store_true',
-                        help='split touching flowers when counting')
-    parser.add_argument('--split-depth', type=float, default=None,
+    split_touching, split_depth = ((BLOOM_MAP_SPLIT_TOUCHING, BLOOM_MAP_SPLIT_DEPTH)
+                                   if map_counting else (False, DEFAULT_SPLIT_DEPTH))
+    parser.add_argument('--split-touching', action='store_true', default=split_touching,
+                        help='split touching flowers when counting' +
+                             (' (the default for maps)' if split_touching else ''))
+    if map_counting:
+        parser.add_argument('--no-split-touching', dest='split_touching',
+                            action='store_false', help='count touching flowers as one')
+    parser.add_argument('--split-depth', type=float, default=split_depth,
                         help='with --split-touching: pixels a distance peak must rise above '
-                             f'its saddle to count as a flower (default {DEFAULT_SPLIT_DEPTH:g}'
+                             f'its saddle to count as a flower (default {split_depth:g}'
                              '; smaller splits more)')
     parser.add_argument('--device', default='cpu', help="torch device, e.g. 'cpu' or 'cuda'")
     parser.add_argument('--batch-size', type=int, default=None,
@@ -146,8 +155,7 @@ def build_config(args):
         ('batch_size', args.batch_size), ('min_flower_area', args.min_area)) if value is not None}
     if args.split_touching:
         changes['split_touching'] = True
-    if args.split_depth is not None:
-        changes['split_depth'] = args.split_depth
+    changes['split_depth'] = args.split_depth
     densecrf = crf_params(args, dataclasses.replace(shipped.densecrf, work_scale=crf_work_scale))
     try:
         return dataclasses.replace(shipped, rgr=rgr, refinement=args.refinement,
