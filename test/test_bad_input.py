@@ -127,7 +127,7 @@ def test_map_leaves_out_tf_and_camera_info_that_do_not_deserialize(row, tmp_path
     frames = counts['/camera/image_raw/compressed']
     assert f'from {frames} frames' in captured.out, captured.out
     assert (f'left out {left_out} /tf, camera info or depth messages that do not '
-            'deserialize') in captured.out
+            'deserialize or stamps far outside the bag') in captured.out
     for name in OUTPUTS:
         assert (out / name).is_file(), name
 
@@ -168,3 +168,31 @@ def test_a_damaged_message_definition_gives_one_line(row, tmp_path, model_path, 
     assert err.startswith('flower-seg map: ') and 'cannot be opened' in err
     assert len(err.strip().splitlines()) == 1 and len(err) < 600, err
     assert not out.exists()
+
+
+def test_map_leaves_out_a_transform_stamped_far_outside_the_bag(row, tmp_path, model_path,
+                                                                capsys):
+    from flower_seg_ros.tools.lib.map_bags import read_geometry
+    store = typestore()
+
+    def change(topic, index, raw):
+        # One bit of one /tf stamp's seconds flipped: 12 days later. Inserted, it made tf2 drop
+        # every later transform as too old, so no frame after it had a pose.
+        if topic != '/tf' or index != 3:
+            return raw
+        message = store.deserialize_cdr(raw, 'tf2_msgs/msg/TFMessage')
+        message.transforms[0].header.stamp.sec ^= 1 << 20
+        return store.serialize_cdr(message, 'tf2_msgs/msg/TFMessage')
+
+    counts = rewrite(row / 'bag', tmp_path / 'bag', change)
+    sound = read_geometry(row / 'bag', INFO_TOPIC)
+    damaged = read_geometry(tmp_path / 'bag', INFO_TOPIC)
+    assert damaged.bad_messages == 1 and damaged.transforms == sound.transforms - 1
+    out = tmp_path / 'out'
+    capsys.readouterr()
+    assert run_map(tmp_path / 'bag', row / 'trees.csv', out, model_path) == 0
+    captured = capsys.readouterr()
+    frames = counts['/camera/image_raw/compressed']
+    assert (f'from {frames} frames; skipped: 0 undecodable, 0 without camera info, 0 without '
+            'a transform') in captured.out, captured.out
+    assert 'left out 1 /tf' in captured.out

@@ -11,8 +11,9 @@ With ``--depth-topic`` (depth images aligned with the camera, REP 118 encodings)
 flowers sit at their depth where its depth image (same stamp) gives one, else on the canopy.
 A frame that cannot be decoded, has no camera info, an unusable one (no intrinsics, NaN, a
 distortion model or ``D`` length it cannot rectify) or no transform is skipped, counted, and
-the run goes on; so are ``/tf``, camera info and depth messages that do not deserialize (left
-out, counted). A bag that cannot be opened, or the trees file, stops it with exit status 2.
+the run goes on; so are ``/tf``, camera info and depth messages that do not deserialize, and
+``/tf`` transforms whose stamps lie far outside the bag's time (left out, counted). A bag that
+cannot be opened, or the trees file, stops it with exit status 2.
 
 ``--ray [ADDRESS]`` segments the frames on Ray actors (chunks of ``--chunk-frames`` frames by
 recording time, as ``flower-seg segment --topic T --ray`` does) and maps them here in
@@ -133,7 +134,8 @@ def run(args):
           f'{stats["no_info"]} without camera info, {stats["no_tf"]} without a transform, '
           f'{stats["bad_info"]} with an unusable camera info'
           + (f'; left out {stats["bad_messages"]} /tf, camera info or depth messages that '
-             'do not deserialize' if stats['bad_messages'] else '')
+             'do not deserialize or stamps far outside the bag' if stats['bad_messages']
+             else '')
           + (f'; {stats["with_depth"]} at their depth ({stats["depth_errors"]} depth images '
              'that do not decode)' if args.depth_topic else '')
           + f'; wrote {out / "trees.csv"}')

@@ -135,9 +135,12 @@ class DepthImages:
 def read_geometry(bag, info_topic):
     """Read ``/tf``, ``/tf_static`` and ``info_topic`` of ``bag`` into a :class:`BagGeometry`.
 
-    A message that does not deserialize (a damaged recording), and a transform tf2 refuses,
-    is left out and counted in ``bad_messages``; the frames it would have placed are then
-    skipped as without a transform or camera info, and counted.
+    A message that does not deserialize (a damaged recording), a transform tf2 refuses, and a
+    ``/tf`` transform whose stamp lies farther from the median stamp of its frame pair than the
+    bag is long (a damaged stamp: inserted, one far-future stamp would make tf2 drop every later
+    transform as too old, ``TF_OLD_DATA``) are left out and counted in ``bad_messages``; the
+    frames they would have placed are then skipped as without a transform or camera info, and
+    counted.
 
     Raises:
         BagInputError: reading stops part-way (a truncated or corrupt file), naming the bag.
@@ -155,6 +158,7 @@ def read_geometry(bag, info_topic):
                        or (c.topic == info_topic and c.msgtype == CAMERA_INFO_TYPE)]
         span = max(1.0, (reader.end_time - reader.start_time) / 1e9 + 10.0)
         geometry = BagGeometry(tf2_ros.Buffer(cache_time=Duration(seconds=span)))
+        dynamic = []    # the /tf transforms, inserted once their stamps are checked
         for connection, _, raw in _messages(bag, reader, connections, 'the transforms and '
                                             'camera infos'):
             msg_type = CameraInfo if connection.msgtype == CAMERA_INFO_TYPE else TFMessage
@@ -167,19 +171,54 @@ def read_geometry(bag, info_topic):
                 stamp = message.header.stamp
                 geometry.infos[(stamp.sec, stamp.nanosec)] = message
                 continue
+            if connection.topic != '/tf_static':
+                dynamic.extend(message.transforms)
+                continue
             for transform in message.transforms:
-                try:
-                    if connection.topic == '/tf_static':
-                        geometry.buffer.set_transform_static(transform, 'bag')
-                    else:
-                        geometry.buffer.set_transform(transform, 'bag')
-                except Exception:  # noqa: B902 - tf2 refuses e.g. an empty frame id
-                    geometry.bad_messages += 1
-                    continue
-                geometry.transforms += 1
+                _set_transform(geometry, transform, static=True)
     finally:
         reader.close()
+    plausible, outliers = _plausible_stamps(dynamic, span)
+    geometry.bad_messages += outliers
+    for transform in plausible:
+        _set_transform(geometry, transform, static=False)
     return geometry
+
+
+def _set_transform(geometry, transform, static):
+    try:
+        if static:
+            geometry.buffer.set_transform_static(transform, 'bag')
+        else:
+            geometry.buffer.set_transform(transform, 'bag')
+    except Exception:  # noqa: B902 - tf2 refuses e.g. an empty frame id
+        geometry.bad_messages += 1
+        return
+    geometry.transforms += 1
+
+
+def _plausible_stamps(transforms, span):
+    """Return (transforms, outliers): those within ``span`` s of their pair's median stamp.
+
+    A pair is (parent, child) frame; its median stamp stands even when some stamps are
+    damaged, and every stamp recorded in a bag ``span - 10`` s long lies within ``span`` s of
+    it.
+    """
+    import numpy as np
+
+    by_pair = {}
+    for transform in transforms:
+        stamp = transform.header.stamp
+        key = (transform.header.frame_id, transform.child_frame_id)
+        by_pair.setdefault(key, []).append(stamp.sec * 10**9 + stamp.nanosec)
+    medians = {key: float(np.median(stamps)) for key, stamps in by_pair.items()}
+    kept = []
+    for transform in transforms:
+        stamp = transform.header.stamp
+        median = medians[(transform.header.frame_id, transform.child_frame_id)]
+        if abs(stamp.sec * 10**9 + stamp.nanosec - median) <= span * 1e9:
+            kept.append(transform)
+    return kept, len(transforms) - len(kept)
 
 
 def _messages(bag, reader, connections, what):
