@@ -8,16 +8,19 @@ Three targets, bounded by ``--count`` (messages into the nodes, all kinds togeth
    ``input_transport:=compressed``, a reliable subscription and ``max_input_pixels`` of
    :data:`SEGMENTER_CAP_FRAMES` good frames (so a header bit-flipped to a larger size is refused
    as ``too_large`` instead of stalling the CPU). Half the messages go to its
-   ``image/compressed``: random bytes, truncated, bit-flipped and junk-headed JPEG/PNG,
-   wrong ``format`` strings, empty data, huge and zero declared sizes, tiny, grey, RGBA and
-   16-bit images, and good frames in between (:data:`SEGMENTER_KINDS`). Each payload is
-   classified here with the node's own code (:func:`~flower_seg_ros.segmenter_messages.
-   check_frame` as its subscription callback calls it, :func:`~flower_seg_ros.
-   segmenter_messages.decode_frame` as its worker does), so its ``/diagnostics`` counters must
-   reconcile with what was sent: the bad ones by reason at receipt exactly; a payload that
-   passes the header check is processed, dropped (replaced in the mailbox while the worker was
-   busy) or, if it does not decode, bad at decoding; ``received = processed + dropped + bad +
-   pipeline errors``. A good frame sent last must come back as a ``mask`` and ``detections``.
+   ``image/compressed``: random bytes, truncated, bit-flipped and junk-headed JPEG/PNG, wrong
+   ``format`` strings, empty data, declared sizes huge, zero or larger than the data, tiny,
+   grey, RGBA and 16-bit images, and good frames (crops of the shipped samples) in between
+   (:data:`SEGMENTER_KINDS`). Each payload is classified here with the node's own code
+   (:func:`~flower_seg_ros.segmenter_messages.check_frame` as its subscription callback calls
+   it, :func:`~flower_seg_ros.segmenter_messages.decode_frame` as its worker does), so its
+   ``/diagnostics`` counters must reconcile with what was sent: the bad ones by reason at
+   receipt exactly; a payload that passes the header check is processed, dropped (replaced in
+   the mailbox while the worker was busy) or, if it does not decode, bad at decoding;
+   ``received = processed + dropped + bad + pipeline errors``. Every
+   :data:`SEGMENTER_SYNC_EVERY` payloads one goes to the idle node, its fate then certain. A
+   good frame sent last must come back as the ``mask`` and ``detections`` it gave before the
+   fuzz.
 2. **mapper**: the bloom mapper (``python -m flower_seg_ros.bloom_mapper_node``, a row of three
    trees, ``tf_timeout:=0``, diagnostics at 10 Hz) gets the other half: ``Detection2DArray``
    frames with NaN, infinite, negative, huge or inverted boxes, none or very many detections,
@@ -25,12 +28,14 @@ Three targets, bounded by ``--count`` (messages into the nodes, all kinds togeth
    camera with no transform at the stamp; each frame with a ``CameraInfo`` of its own stamp,
    good or bad (zero/NaN/infinite K, P or R, wrong ``D`` lengths, NaN ``D``, unknown or fisheye
    distortion models, zero size) (:data:`MAPPER_KINDS`); a few frames come before any camera
-   info. A replica here (the same :class:`~flower_seg_ros.core.bloom_map.mapper.BloomMapper`,
-   a ``tf2_ros.Buffer`` with the same transforms, :mod:`flower_seg_ros.bloom_map_messages`)
-   predicts each frame's fate, so the node's counters must equal the prediction reason by
-   reason, with the detections it integrated and its flower count; the last good frame must be
-   mapped. Frames go in blocks of :data:`MAPPER_BLOCK`, each block's camera infos first (the
-   node keeps the last 50 by stamp), the next block after the node has done this one.
+   info, and the node is started once on a trees file and once on a state file that do not
+   parse (exit status 1, one line). A replica here (the same
+   :class:`~flower_seg_ros.core.bloom_map.mapper.BloomMapper`, a ``tf2_ros.Buffer`` with the
+   same transforms, :mod:`flower_seg_ros.bloom_map_messages`) predicts each frame's fate, so
+   the node's counters must equal the prediction reason by reason, with the detections it
+   integrated and its flower count; the last good frame must be mapped. Frames go in blocks
+   of :data:`MAPPER_BLOCK`, each block's camera infos first (the node keeps the last 50 by
+   stamp), the next block after the node has done this one.
 3. **bags**: bit-flipped, truncated and metadata-damaged copies of a small simulated row drive
    (``flower-seg simulate-row``; MCAP, and a sqlite3 ``.db3`` copy: the format the project's
    ``--write-bag-storage sqlite3`` writes), also with sound containers around damaged
