@@ -305,17 +305,28 @@ def _restamp(msg, stamps, offset):
         _set_stamp(msg.header.stamp, stamps[0] + offset)
 
 
-def _rss_figures(samples, warmup_end):
-    """RSS figures of ``(monotonic, bytes)`` samples after ``warmup_end``: a dict."""
+def _rss_figures(samples, warmup_end, second_half=None):
+    """RSS figures of ``(monotonic, bytes)`` samples after ``warmup_end``: a dict.
+
+    ``second_half`` ``(began, duration)`` adds the same figures over the samples from
+    ``began + duration / 2`` on (key ``second_half``): whether the RSS has levelled off.
+    """
     after = [rss for t, rss in samples if t >= warmup_end]
     if len(after) < 3:
         return None
     third = max(1, len(after) // 3)
     first_peak, last_peak = max(after[:third]), max(after[-third:])
-    return {'start': samples[0][1], 'first': after[0], 'last': after[-1], 'max': max(after),
-            'min': min(after), 'samples': len(after),
-            'drift': (after[-1] - after[0]) / after[0],
-            'peak_drift': (last_peak - first_peak) / first_peak}
+    figures = {'start': samples[0][1], 'first': after[0], 'last': after[-1],
+               'max': max(after), 'min': min(after), 'samples': len(after),
+               'drift': (after[-1] - after[0]) / after[0],
+               'peak_drift': (last_peak - first_peak) / first_peak, 'second_half': None}
+    if second_half is not None:
+        began, duration = second_half
+        half = _rss_figures(samples, began + duration / 2)
+        if half is not None:
+            half['from_s'] = duration / 2
+            figures['second_half'] = half
+    return figures
 
 
 def replay_phase(args, workdir, log=print):
@@ -462,7 +473,8 @@ def _replay_loop(args, client, publishers, messages, start, span, processes):
     client.spin_for(1.5)   # one more diagnostics period of both
     return {'published': published['image'], 'passes': passes, 'publish_time': publish_time,
             'samples': samples,
-            'rss': {name: _rss_figures(s, warmup_end) for name, s in samples.items()},
+            'rss': {name: _rss_figures(s, warmup_end, second_half=(began, duration))
+                    for name, s in samples.items()},
             'warmup': args.warmup}
 
 
@@ -508,7 +520,12 @@ def _print_replay(args, f, log):
             f'{_mb(r["first"]):.1f} MiB, last {_mb(r["last"]):.1f} MiB, max {_mb(r["max"]):.1f}'
             f' MiB, min {_mb(r["min"]):.1f} MiB over {r["samples"]} samples; drift '
             f'{r["drift"]:+.2%}, peaks (last third vs first third) {r["peak_drift"]:+.2%} '
-            f'(target within +-{TARGET_RSS_DRIFT:.0%})')
+            f'(target: peaks grow <= {TARGET_RSS_DRIFT:.0%})')
+        h = r['second_half']
+        if h is not None:
+            log(f'    second half of the replay (from {h["from_s"]:.0f} s): first '
+                f'{_mb(h["first"]):.1f} MiB, last {_mb(h["last"]):.1f} MiB, max '
+                f'{_mb(h["max"]):.1f} MiB; drift {h["drift"]:+.2%}, peaks {h["peak_drift"]:+.2%}')
         # The target is on growth, read off the peaks (RSS swings within a frame with the
         # pipeline's stage, as bench-node says): shrinking is fine.
         ok = ok and r['peak_drift'] <= TARGET_RSS_DRIFT
