@@ -13,7 +13,12 @@ import re
 import subprocess
 import sys
 
-from flower_seg_ros.tools import fuzz
+from flower_seg_ros.tools.lib.fuzz_bags import check_output, corrupt_bag
+from flower_seg_ros.tools.lib.fuzz_mapper import MapperReplica
+from flower_seg_ros.tools.lib.fuzz_mapper_messages import (
+    _static_transform, camera_info, CAMERA_INFO_FAULTS, detections, STATIC_CAMERA)
+from flower_seg_ros.tools.lib.fuzz_segmenter import (
+    _with_size, classify_frame, SEGMENTER_KINDS, segmenter_payload)
 import numpy as np
 import pytest
 import ros_harness as rh
@@ -39,22 +44,22 @@ def encoded():
 def test_classify_frame_as_the_segmenter_takes_it(encoded):
     (jpeg_format, jpeg), (png_format, png) = encoded
     cap = 160 * 120 * 16
-    assert fuzz.classify_frame(_compressed(jpeg_format, jpeg), cap) == ('ok', '')
-    assert fuzz.classify_frame(_compressed(png_format, png), cap) == ('ok', '')
-    assert fuzz.classify_frame(_compressed(jpeg_format, jpeg[:len(jpeg) // 2]), cap) == (
+    assert classify_frame(_compressed(jpeg_format, jpeg), cap) == ('ok', '')
+    assert classify_frame(_compressed(png_format, png), cap) == ('ok', '')
+    assert classify_frame(_compressed(jpeg_format, jpeg[:len(jpeg) // 2]), cap) == (
         'receipt', 'corrupt_compressed')
-    assert fuzz.classify_frame(_compressed('bmp', png), cap) == ('receipt', 'unknown_format')
-    assert fuzz.classify_frame(_compressed('png', b''), cap) == ('receipt',
-                                                                 'corrupt_compressed')
-    huge = fuzz._with_size('png', png, 100_000, 100_000)
-    assert fuzz.classify_frame(_compressed(png_format, huge), cap) == ('receipt', 'too_large')
-    empty = fuzz._with_size('jpeg', jpeg, 0, 120)
-    assert fuzz.classify_frame(_compressed(jpeg_format, empty), cap) == ('receipt',
-                                                                         'zero_size')
+    assert classify_frame(_compressed('bmp', png), cap) == ('receipt', 'unknown_format')
+    assert classify_frame(_compressed('png', b''), cap) == ('receipt',
+                                                            'corrupt_compressed')
+    huge = _with_size('png', png, 100_000, 100_000)
+    assert classify_frame(_compressed(png_format, huge), cap) == ('receipt', 'too_large')
+    empty = _with_size('jpeg', jpeg, 0, 120)
+    assert classify_frame(_compressed(jpeg_format, empty), cap) == ('receipt',
+                                                                    'zero_size')
     # A flipped bit in the PNG's image data: the header passes, libpng's CRC check does not.
     middle = bytearray(png)
     middle[len(png) // 2] ^= 0x10
-    assert fuzz.classify_frame(_compressed(png_format, bytes(middle)), cap) == (
+    assert classify_frame(_compressed(png_format, bytes(middle)), cap) == (
         'decode', 'corrupt_compressed')
 
 
@@ -64,54 +69,54 @@ def test_every_segmenter_payload_kind_is_made():
     from flower_seg_ros.image_codec import encode_compressed
     images = [rh.flower_frame(120, 160)]
     encoded = [(encode_compressed(images[0], 'jpeg'), encode_compressed(images[0], 'png'))]
-    for kind in fuzz.SEGMENTER_KINDS:
-        fmt, data = fuzz.segmenter_payload(kind, rng, images, encoded)
+    for kind in SEGMENTER_KINDS:
+        fmt, data = segmenter_payload(kind, rng, images, encoded)
         assert isinstance(fmt, str) and isinstance(data, bytes), kind
     with pytest.raises(ValueError, match='kind'):
-        fuzz.segmenter_payload('nonsense', rng, images, encoded)
+        segmenter_payload('nonsense', rng, images, encoded)
 
 
 def test_mapper_replica_predicts_each_skip_reason():
     from flower_seg_ros.core.bloom_map.trees import trees_along_row
-    replica = fuzz.MapperReplica(trees_along_row((0.0, 1.5), 0.0, 1.5, 3))
+    replica = MapperReplica(trees_along_row((0.0, 1.5), 0.0, 1.5, 3))
     stamp = (1_700_000_100, 0)
-    good = fuzz.detections(stamp, fuzz.STATIC_CAMERA, [(320.0, 240.0, 10.0, 10.0)])
+    good = detections(stamp, STATIC_CAMERA, [(320.0, 240.0, 10.0, 10.0)])
     assert replica.outcome(good)[0] == 'skipped_no_camera_info'
-    replica.add_info(fuzz.camera_info(stamp))
+    replica.add_info(camera_info(stamp))
     assert replica.outcome(good)[0] == 'skipped_no_transform'
-    replica.add_transform(fuzz._static_transform(fuzz.STATIC_CAMERA, 0.75, (0, 0)), True)
+    replica.add_transform(_static_transform(STATIC_CAMERA, 0.75, (0, 0)), True)
     assert replica.outcome(good) == ('frames_mapped', '')
     assert replica.detections == 1 and len(replica.mapper.landmarks) == 1
-    for fault in fuzz.CAMERA_INFO_FAULTS:
+    for fault in CAMERA_INFO_FAULTS:
         if fault == 'huge_d':            # finite: accepted, its rays land nowhere
             continue
-        bad_stamp = (1_700_000_200, fuzz.CAMERA_INFO_FAULTS.index(fault))
-        replica.add_info(fuzz.camera_info(bad_stamp, fault))
-        frame = fuzz.detections(bad_stamp, fuzz.STATIC_CAMERA, [(320.0, 240.0, 10.0, 10.0)])
+        bad_stamp = (1_700_000_200, CAMERA_INFO_FAULTS.index(fault))
+        replica.add_info(camera_info(bad_stamp, fault))
+        frame = detections(bad_stamp, STATIC_CAMERA, [(320.0, 240.0, 10.0, 10.0)])
         assert replica.outcome(frame)[0] == 'skipped_bad_camera_info', fault
     # A stamp before 1970 makes rclpy's Time raise: the node counts a mapping error.
-    replica.add_info(fuzz.camera_info((-5, 0)))
-    negative = fuzz.detections((-5, 0), fuzz.STATIC_CAMERA, [(320.0, 240.0, 10.0, 10.0)])
+    replica.add_info(camera_info((-5, 0)))
+    negative = detections((-5, 0), STATIC_CAMERA, [(320.0, 240.0, 10.0, 10.0)])
     assert replica.outcome(negative)[0] == 'errors'
 
 
 def test_check_output_finds_what_is_half_written(tmp_path):
     out = tmp_path / 'out'
     out.mkdir()
-    assert fuzz.check_output(out, 'segment', 1) == []
+    assert check_output(out, 'segment', 1) == []
     (out / 'counts.csv').write_text('a,b,c\n1,2,3\n')
-    assert fuzz.check_output(out, 'segment', 0) == []
+    assert check_output(out, 'segment', 0) == []
     (out / 'counts.csv').write_text('a,b,c\n1,2\n')
-    assert fuzz.check_output(out, 'segment', 0) == ['counts.csv: incomplete rows']
+    assert check_output(out, 'segment', 0) == ['counts.csv: incomplete rows']
     (out / 'counts.csv').unlink()
     (out / 'counts.csv.tmp').write_text('')
-    assert fuzz.check_output(out, 'segment', 0) == ['counts.csv.tmp left behind']
+    assert check_output(out, 'segment', 0) == ['counts.csv.tmp left behind']
     (out / 'counts.csv.tmp').unlink()
     (out / 'map_state.json').write_text('{"version": 1, "map"')
-    problems = fuzz.check_output(out, 'map', 0)
+    problems = check_output(out, 'map', 0)
     assert any(p.startswith('map_state.json: ') for p in problems)
     assert 'trees.csv missing' in problems and 'bloom_map.png missing' in problems
-    assert fuzz.check_output(tmp_path / 'nowhere', 'map', 2) == []
+    assert check_output(tmp_path / 'nowhere', 'map', 2) == []
 
 
 def test_corrupt_bag_damages_what_it_says(tmp_path):
@@ -121,10 +126,10 @@ def test_corrupt_bag_damages_what_it_says(tmp_path):
     (source / 'metadata.yaml').write_text('rosbag2_bagfile_information:\n  version: 5\n')
     (source / 'bag.mcap').write_bytes(bytes(range(256)) * 400)
     rng = random.Random(0)
-    line = fuzz.corrupt_bag(source, tmp_path / 'cut', 'truncate', rng)
+    line = corrupt_bag(source, tmp_path / 'cut', 'truncate', rng)
     size = (tmp_path / 'cut' / 'bag.mcap').stat().st_size
     assert size < 102_400 and f'cut to {size} of 102400 bytes' in line
-    line = fuzz.corrupt_bag(source, tmp_path / 'flipped', 'bitflip', rng)
+    line = corrupt_bag(source, tmp_path / 'flipped', 'bitflip', rng)
     flips = int(re.search(r'(\d+) bits flipped', line).group(1))
     before = np.frombuffer((source / 'bag.mcap').read_bytes(), np.uint8)
     after = np.frombuffer((tmp_path / 'flipped' / 'bag.mcap').read_bytes(), np.uint8)

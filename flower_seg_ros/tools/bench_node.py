@@ -20,12 +20,13 @@ driver does.
 
 import argparse
 import os
-import pathlib
 import signal
 import statistics
 import subprocess
 import sys
 import time
+
+from flower_seg_ros.tools.lib.ros_domain import _ros_env
 
 HELP = 'Benchmark the ROS segmenter node: receipt-to-mask latency and RSS at 30 Hz.'
 
@@ -57,30 +58,6 @@ def add_arguments(parser):
                         help='seconds to wait for the node to subscribe (default 120)')
     parser.add_argument('--frame-timeout', type=float, default=60.0,
                         help='latency phase: seconds to wait for each mask (default 60)')
-
-
-def _loopback_profile():
-    here = pathlib.Path(__file__).resolve().parents[2] / 'config' / 'fastdds_loopback.xml'
-    if here.is_file():
-        return here
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        shared = pathlib.Path(get_package_share_directory('flower_seg_ros'))
-        return shared / 'config' / 'fastdds_loopback.xml'
-    except (ImportError, LookupError):
-        return None
-
-
-def _ros_env(domain_id):
-    env = dict(os.environ)
-    env['ROS_DOMAIN_ID'] = str(domain_id)
-    env.pop('ROS_AUTOMATIC_DISCOVERY_RANGE', None)
-    if not env.get('FASTRTPS_DEFAULT_PROFILES_FILE'):
-        profile = _loopback_profile()
-        if profile is not None:
-            env['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(profile)
-    env.setdefault('AMENT_PREFIX_PATH', sys.prefix)
-    return env
 
 
 def rss_bytes(pid):

@@ -12,5 +12,10 @@ The modules of :mod:`flower_seg_ros.tools` are the sub-commands (``HELP``, ``add
 * :mod:`.overlays`: the overlay images of ``segment`` and ``evaluate``;
 * :mod:`.evaluate_tables`, :mod:`.evaluate_sets`, :mod:`.evaluate_real`,
   :mod:`.evaluate_report`, :mod:`.evaluate_photos`: the Table 4 run, its sets, real-photo
-  measurements and report, and the before/after table of ``flower-seg evaluate``.
+  measurements and report, and the before/after table of ``flower-seg evaluate``;
+* :mod:`.fuzz_segmenter`, :mod:`.fuzz_mapper` (its messages :mod:`.fuzz_mapper_messages`),
+  :mod:`.fuzz_bags`: the three targets of ``flower-seg fuzz``, and :mod:`.fuzz_harness`, what
+  they share (checks, node processes, this process's ROS node);
+* :mod:`.ros_domain`: the environment of a ROS process on a domain of its own over loopback
+  Fast DDS (``bench-node``, ``bench-map-node``, ``fuzz``).
 """

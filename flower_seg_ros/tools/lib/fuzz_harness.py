@@ -1,0 +1,127 @@
+"""``flower-seg fuzz``'s harness, shared by its targets: checks, node processes, a ROS client.
+
+* :class:`Report`: each check printed as ``[ok]`` or ``[FAILED]``, the failed ones kept (the
+  command's exit status);
+* :class:`NodeProcess`: a node run as ``python -m MODULE --ros-args ...`` on the fuzz's own ROS
+  domain with the loopback-only Fast DDS profile (:func:`.ros_domain._ros_env`, as
+  ``bench-node``), its output to a log file, stopped by SIGINT;
+* :class:`Client`: this process's ROS node on that domain, with a spin-until loop;
+* :func:`_flip` (bits flipped in a payload or a file), :func:`_counts_text` (a counter in one
+  line), :func:`_int_values` (diagnostics values as ints) and :data:`PROGRESS_EVERY`.
+"""
+
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import time
+
+from flower_seg_ros.tools.lib.ros_domain import _ros_env
+
+#: Messages between two progress lines.
+PROGRESS_EVERY = 1000
+
+
+# ---------------------------------------------------------------------- reporting
+
+class Report:
+    """Checks and the lines printed with them; :attr:`failed` is the failed checks' names."""
+
+    def __init__(self):
+        self.failed = []
+
+    def check(self, name, ok, detail=''):
+        """Print ``name`` as passed or FAILED (with ``detail``); remember a failure."""
+        print(f'  [{"ok" if ok else "FAILED"}] {name}' + (f': {detail}' if detail else ''),
+              flush=True)
+        if not ok:
+            self.failed.append(name)
+        return ok
+
+
+def _counts_text(counter, keys=None):
+    keys = keys if keys is not None else sorted(counter)
+    return ', '.join(f'{key} {counter[key]}' for key in keys if counter[key]) or 'none'
+
+
+# ---------------------------------------------------------------------- node processes
+
+class NodeProcess:
+    """A node run as ``python -m MODULE --ros-args ARGS`` on the fuzz's domain, log to a file."""
+
+    def __init__(self, module, ros_args, domain_id, log_path):
+        self.log_path = pathlib.Path(log_path)
+        self._log = open(self.log_path, 'w')
+        command = [sys.executable, '-m', module, '--ros-args'] + list(ros_args)
+        self.process = subprocess.Popen(command, env=_ros_env(domain_id),
+                                        stdout=self._log, stderr=subprocess.STDOUT,
+                                        start_new_session=True)
+
+    def alive(self):
+        return self.process.poll() is None
+
+    def stop(self):
+        """SIGINT, wait up to 15 s (then kill); return (exit status, log text)."""
+        if self.process.poll() is None:
+            self.process.send_signal(signal.SIGINT)
+        try:
+            self.process.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+            self.process.wait()
+        self._log.close()
+        return self.process.returncode, self.log_path.read_text(errors='replace')
+
+
+class Client:
+    """This process's ROS node: publishers, subscriptions and a spin-until loop."""
+
+    def __init__(self, domain_id):
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        os.environ.update({k: v for k, v in _ros_env(domain_id).items()
+                           if k in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'AMENT_PREFIX_PATH')})
+        os.environ.pop('ROS_AUTOMATIC_DISCOVERY_RANGE', None)
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain_id,
+                   signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+        self.node = rclpy.create_node('flower_seg_fuzz', context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+
+    def spin_until(self, predicate, timeout, process=None):
+        """Spin until ``predicate()`` or ``timeout`` s; stop early if ``process`` died."""
+        deadline = time.monotonic() + timeout
+        while not predicate() and time.monotonic() < deadline:
+            if process is not None and not process.alive():
+                break
+            self.executor.spin_once(timeout_sec=0.01)
+        return predicate()
+
+    def close(self):
+        import rclpy
+        try:
+            self.executor.shutdown(timeout_sec=1.0)
+            self.node.destroy_node()
+        finally:
+            rclpy.try_shutdown(context=self.context)
+
+
+def _int_values(values):
+    out = {}
+    for key, value in values.items():
+        try:
+            out[key] = int(value)
+        except ValueError:
+            out[key] = value
+    return out
+
+
+def _flip(data, rng, flips):
+    data = bytearray(data)
+    for _ in range(flips):
+        index = rng.randrange(len(data))
+        data[index] ^= 1 << rng.randrange(8)
+    return bytes(data)

@@ -1,0 +1,35 @@
+"""The environment of a ROS process on a domain of its own, over loopback-only Fast DDS.
+
+What ``bench-node``, ``bench-map-node`` and ``fuzz`` give the nodes they start as subprocesses
+(and take for their own ROS node): ``ROS_DOMAIN_ID``, the loopback Fast DDS profile
+(``config/fastdds_loopback.xml``, from the source tree or the installed package's share) unless
+``FASTRTPS_DEFAULT_PROFILES_FILE`` names one, and ``AMENT_PREFIX_PATH``.
+"""
+
+import os
+import pathlib
+import sys
+
+
+def _loopback_profile():
+    here = pathlib.Path(__file__).resolve().parents[3] / 'config' / 'fastdds_loopback.xml'
+    if here.is_file():
+        return here
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        shared = pathlib.Path(get_package_share_directory('flower_seg_ros'))
+        return shared / 'config' / 'fastdds_loopback.xml'
+    except (ImportError, LookupError):
+        return None
+
+
+def _ros_env(domain_id):
+    env = dict(os.environ)
+    env['ROS_DOMAIN_ID'] = str(domain_id)
+    env.pop('ROS_AUTOMATIC_DISCOVERY_RANGE', None)
+    if not env.get('FASTRTPS_DEFAULT_PROFILES_FILE'):
+        profile = _loopback_profile()
+        if profile is not None:
+            env['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(profile)
+    env.setdefault('AMENT_PREFIX_PATH', sys.prefix)
+    return env
