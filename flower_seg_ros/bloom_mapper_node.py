@@ -44,9 +44,10 @@ are also written at shutdown, and ``state_file`` every ``state_period`` seconds.
 (flushed per frame; each save of ``state_file`` empties it), so a mapper killed outright
 (SIGKILL, out of memory) loses none of the frames it had mapped: a mapper that starts with an
 existing ``state_file`` or journal goes on from both (the diagnostics' ``frames_reloaded`` and
-``frames_from_journal``). Frames received but still queued when it died are lost; a frame
-delivered again after the restart (same header) replaces its earlier detections, so a sender
-may resend the last seconds' frames without counting anything twice.
+``frames_from_journal``). Frames received but still queued when it died are lost, and so are
+frames published while it is down (the subscription is volatile); a frame delivered again
+after the restart (same header) changes nothing when the map has it unchanged, so a sender may
+resend the last seconds' frames without counting anything twice.
 """
 
 import collections

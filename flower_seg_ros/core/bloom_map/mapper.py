@@ -6,7 +6,8 @@ the ROS node and ``flower-seg map`` make them with ``image_geometry``), and opti
 depths (:mod:`.depth`, from a depth image). It places each flower at its depth along its ray
 where it has one, else projects the ray onto the canopy (:mod:`.geometry`), matches them to
 the landmarks (:mod:`.association`) and counts the landmarks per tree (:mod:`.trees`).
-Its state (every frame's observations) is saved to and reloaded from a JSON file, so a
+Its state (the held frames' observations, the sealed frames' part of the landmarks and their
+keys: :class:`~.association.LandmarkMap`) is saved to and reloaded from a JSON file, so a
 restarted mapper goes on where it stopped. With a journal (:meth:`BloomMapper.start_journal`)
 every frame added is also appended to ``<state file>.journal`` as it is mapped (one JSON line,
 flushed to the operating system at once) and the journal is emptied by each snapshot
