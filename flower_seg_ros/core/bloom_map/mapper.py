@@ -194,7 +194,10 @@ class BloomMapper:
         state = {'version': STATE_VERSION, 'rejected': self.rejected,
                  'journal_seq': self._journal_seq, 'map': self.landmarks.state()}
         tmp = path.with_name(path.name + '.tmp')
-        tmp.write_text(json.dumps(state), encoding='utf-8')
+        # Streamed, not one string of the whole state per save (every state_period): that
+        # grew the node's RSS by about 1 MiB a minute (docs/bloom-map.md, Memory and restart).
+        with open(tmp, 'w', encoding='utf-8') as handle:
+            json.dump(state, handle)
         os.replace(tmp, path)
         if self._journal is not None and self._journal_file == journal_path(path):
             self._journal.truncate(0)   # opened for appending: the next line goes at 0
