@@ -54,7 +54,8 @@ import sys
 import tempfile
 import time
 
-from flower_seg_ros.tools.bench_node import _ros_env, rss_bytes
+from flower_seg_ros.tools.bench_node import rss_bytes
+from flower_seg_ros.tools.lib.ros_domain import _ros_env
 
 HELP = ('Benchmark the bloom_mapper node: RSS of segmenter + mapper over a looping replay, '
         'per-tree counts across a SIGKILL of the mapper.')
