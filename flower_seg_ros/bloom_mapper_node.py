@@ -16,7 +16,8 @@ Topics (relative names but ``/diagnostics``, ``/tf`` and ``/tf_static``):
   median valid depth in the central half of its box, the canopy plane where it has none (no
   depth there, or no depth image of that stamp, or one that does not decode: counted);
 - looks up ``map_frame <- detections' frame_id`` at each frame's stamp with tf2, waiting up to
-  ``tf_timeout`` seconds for the transform; a frame still without one is skipped and counted;
+  ``tf_timeout`` seconds for the transform; a frame still without one is skipped and counted,
+  as is one stamped before 1970 (``skipped_bad_stamp``: rclpy and tf2 take no such time);
 - publishes ``tree_counts`` (visualization_msgs/MarkerArray: a trunk cylinder and a label
   ``"<tree_id>: <flowers>"`` per tree, the flower landmarks as points), ``bloom_density``
   (nav_msgs/OccupancyGrid in ``map_frame``, 100 = the fullest cell; reliable, transient local,
@@ -235,6 +236,12 @@ class BloomMapperNode(Node):
                                         throttle_duration_sec=5.0)
 
     def _map_frame(self, msg):
+        try:
+            stamp = Time.from_msg(msg.header.stamp)
+        except ValueError:   # before 1970 (a negative sec): neither rclpy nor tf2 takes it
+            with self._lock:
+                self._stats['skipped_bad_stamp'] += 1
+            return
         info = self._camera_info_for(msg.header.stamp)
         if info is None:
             with self._lock:
@@ -248,8 +255,7 @@ class BloomMapperNode(Node):
                 self._bad_info = str(error)
             return
         stamped, reason = messages.camera_pose(
-            self._tf_buffer, self._p['map_frame'], msg.header.frame_id,
-            Time.from_msg(msg.header.stamp),
+            self._tf_buffer, self._p['map_frame'], msg.header.frame_id, stamp,
             timeout=Duration(seconds=float(self._p['tf_timeout'])))
         if stamped is None:
             with self._lock:
@@ -342,6 +348,8 @@ class BloomMapperNode(Node):
             status.summary(warn, 'no camera_info: detections are not mapped')
         elif values['skipped_bad_camera_info']:
             status.summary(warn, 'camera_info without intrinsics')
+        elif values['skipped_bad_stamp']:
+            status.summary(warn, 'frames skipped: stamps before 1970')
         elif values['skipped_no_transform']:
             status.summary(warn, 'frames skipped: no transform to ' + self._p['map_frame'])
         elif values['depth_errors']:
@@ -365,6 +373,7 @@ class BloomMapperNode(Node):
                 'skipped_no_camera_info': self._stats['skipped_no_camera_info'],
                 'skipped_bad_camera_info': self._stats['skipped_bad_camera_info'],
                 'skipped_no_transform': self._stats['skipped_no_transform'],
+                'skipped_bad_stamp': self._stats['skipped_bad_stamp'],
                 'errors': self._stats['errors'],
                 'frames_reloaded': self._reloaded.snapshot_frames,
                 'frames_from_journal': self._reloaded.journal_frames,
@@ -373,6 +382,9 @@ class BloomMapperNode(Node):
                 'frames_ignored_sealed': self._stats['sealed'],
                 'frames_repeated': self._stats['repeated'],
                 'detections': self._stats['detections'],
+                # Rays that meet no canopy (or are not finite) without a depth: in the map's
+                # state, so counted since the map began, across restarts.
+                'detections_not_placed': self._mapper.rejected,
                 'detections_at_depth': self._stats['detections_at_depth'],
                 'depth_received': self._stats['depth_received'],
                 'depth_errors': self._stats['depth_errors'],

@@ -365,6 +365,21 @@ def test_frame_without_transform_is_skipped_and_counted(client, mappers):
     mapper.wait_labels({'1': 3, '2': 0, '3': 0})
 
 
+def test_frame_stamped_before_1970_is_skipped_and_counted(client, mappers):
+    mapper = mappers('old_stamp', **ROW)
+    mapper.publish_info()
+    mapper.publish(-10**9, project(0.0))        # sec -1: rclpy's Time refuses it
+    values = mapper.wait_values(skipped_bad_stamp=1)
+    assert values['frames_mapped'] == 0 and values['errors'] == 0
+    level, message, _ = mapper.wait_diagnostics(
+        lambda level, message, values: values['skipped_bad_stamp'] == '1')
+    assert level == b'\x01' and 'before 1970' in message
+    # Detections whose rays miss the canopy are counted, not placed.
+    mapper.publish(next_stamp(client), np.vstack([[np.nan, 240.0], project(0.0)]))
+    values = mapper.wait_values(frames_mapped=1, detections_not_placed=1)
+    assert values['flowers'] == 3
+
+
 def _trees_csv(tmp_path):
     path = tmp_path / 'trees.csv'
     path.write_text('tree_id,row_id,x,y,variety\nA1,A,0.0,1.5,gala\nA2,A,1.5,1.5,gala\n'

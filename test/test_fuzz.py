@@ -94,10 +94,10 @@ def test_mapper_replica_predicts_each_skip_reason():
         replica.add_info(camera_info(bad_stamp, fault))
         frame = detections(bad_stamp, STATIC_CAMERA, [(320.0, 240.0, 10.0, 10.0)])
         assert replica.outcome(frame)[0] == 'skipped_bad_camera_info', fault
-    # A stamp before 1970 makes rclpy's Time raise: the node counts a mapping error.
+    # A stamp before 1970: rclpy's Time refuses it, the node skips and counts the frame.
     replica.add_info(camera_info((-5, 0)))
     negative = detections((-5, 0), STATIC_CAMERA, [(320.0, 240.0, 10.0, 10.0)])
-    assert replica.outcome(negative)[0] == 'errors'
+    assert replica.outcome(negative)[0] == 'skipped_bad_stamp'
 
 
 def test_check_output_finds_what_is_half_written(tmp_path):

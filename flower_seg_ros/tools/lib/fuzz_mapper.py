@@ -32,8 +32,8 @@ MAPPER_BLOCK = 40
 #: Camera infos published back to back (the node's camera_info history holds 5).
 INFO_BURST = 3
 #: Predicted / counted mapper outcomes, in the node's diagnostics names.
-MAPPER_OUTCOMES = ('frames_mapped', 'skipped_no_camera_info', 'skipped_bad_camera_info',
-                   'skipped_no_transform', 'errors', 'frames_dropped')
+MAPPER_OUTCOMES = ('frames_mapped', 'skipped_bad_stamp', 'skipped_no_camera_info',
+                   'skipped_bad_camera_info', 'skipped_no_transform', 'errors', 'frames_dropped')
 
 
 class MapperReplica:
@@ -77,6 +77,10 @@ class MapperReplica:
         from rclpy.duration import Duration
         from rclpy.time import Time
         try:
+            try:
+                stamp_time = Time.from_msg(msg.header.stamp)
+            except ValueError as error:
+                return 'skipped_bad_stamp', str(error)
             if not self.infos:
                 return 'skipped_no_camera_info', ''
             stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
@@ -86,7 +90,7 @@ class MapperReplica:
             except ValueError as error:
                 return 'skipped_bad_camera_info', str(error)
             stamped, reason = messages.camera_pose(
-                self.buffer, 'map', msg.header.frame_id, Time.from_msg(msg.header.stamp),
+                self.buffer, 'map', msg.header.frame_id, stamp_time,
                 timeout=Duration(seconds=0.0))
             if stamped is None:
                 return 'skipped_no_transform', reason
@@ -268,6 +272,9 @@ class MapperFuzz:
         base = {key: self._value(key) for key in MAPPER_OUTCOMES}
         base_detections = self._value('detections')
         replica_base = self.replica.detections
+        # Detections placed nowhere, node and replica, from here on.
+        self.not_placed_base = (self._value('detections_not_placed'),
+                                self.replica.mapper.rejected)
         predicted = collections.Counter()
         details = collections.defaultdict(collections.Counter)
         kinds = list(MAPPER_KINDS)
@@ -339,10 +346,14 @@ class MapperFuzz:
               f'({v("flowers_on_trees")} on trees)')
         unaccounted = v('frames_received') - sum(v(k) for k in MAPPER_OUTCOMES) - v('queue')
         lost = frames - (v('frames_received') - sum(base.values()))
-        rejected = self.replica.mapper.rejected
+        not_placed = v('detections_not_placed') - self.not_placed_base[0]
+        predicted_not_placed = self.replica.mapper.rejected - self.not_placed_base[1]
         print(f'  lost in transport {lost}; unaccounted {unaccounted}; detections the mapper '
-              f'placed nowhere (non-finite or off the canopy; not in its diagnostics): '
-              f'{rejected}')
+              f'placed nowhere (non-finite or off the canopy): {not_placed}, predicted '
+              f'{predicted_not_placed}')
+        report.check('mapper: detections placed nowhere as predicted',
+                     not_placed == predicted_not_placed,
+                     f'node {not_placed}, predicted {predicted_not_placed}')
         report.check('mapper: camera infos all counted by the node', in_sync)
         report.check('mapper: every frame received', lost == 0, f'{lost} lost')
         report.check('mapper: unaccounted 0', unaccounted == 0, str(unaccounted))
