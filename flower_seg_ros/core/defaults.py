@@ -49,6 +49,10 @@ BLOOM_MAP_ROW_OFFSET = 1.5          # m: camera to canopy when no trees file giv
 BLOOM_MAP_MAX_TREE_DISTANCE = 1.5   # m: a landmark farther from every trunk is on no tree
 BLOOM_MAP_MIN_OBSERVATIONS = 1      # frames that must see a landmark before it counts
 BLOOM_MAP_GRID_RESOLUTION = 0.25    # m: cell of the bloom-density grid
+#: Frames whose detections the map holds to replace them when they come again (a frame the
+#: segmenter republishes, one resent after a restart); older ones are sealed into their
+#: flowers, so memory grows with the flowers, not the frames. 200 frames = 100 s at 2 Hz.
+BLOOM_MAP_KEEP_FRAMES = 200
 #: How the segmenter counts for a map (``bloom_map.launch.py``, ``flower-seg map``,
 #: ``bench-map``): touching flowers split at 0.5 px. On a simulated 20-tree row the shipped
 #: network's per-tree R² went 0.52 -> 0.89 against 2 px (docs/bloom-map.md#measured); the

@@ -34,10 +34,7 @@ DEFAULT_ROW_OFFSET = defaults.BLOOM_MAP_ROW_OFFSET
 DEFAULT_MAX_TREE_DISTANCE = defaults.BLOOM_MAP_MAX_TREE_DISTANCE
 DEFAULT_MIN_OBSERVATIONS = defaults.BLOOM_MAP_MIN_OBSERVATIONS
 DEFAULT_GRID_RESOLUTION = defaults.BLOOM_MAP_GRID_RESOLUTION
-#: Frames whose detections the ``bloom_mapper`` node holds to be replaced (a frame the
-#: segmenter republishes, a frame resent after a restart); older ones are sealed
-#: (:class:`~.association.LandmarkMap`'s ``keep_frames``). 200 frames = 100 s at 2 Hz.
-DEFAULT_KEEP_FRAMES = 200
+DEFAULT_KEEP_FRAMES = defaults.BLOOM_MAP_KEEP_FRAMES
 #: Version of the state file :meth:`BloomMapper.save` writes (2: sealed frames); version 1
 #: files (every frame held) load too.
 STATE_VERSION = 2
@@ -80,15 +77,16 @@ class BloomMapper:
         gate: association gate, metres (:class:`~.association.LandmarkMap`).
         min_observations: frames that must see a landmark before it counts.
         max_tree_distance: a landmark farther than this (m, x-y) from every trunk is on no tree.
-        keep_frames: None holds every frame's detections (any frame can be replaced: memory
-            and the state file grow with the frames); else only the last ``keep_frames``
-            frames', older ones sealed (:class:`~.association.LandmarkMap`).
+        keep_frames: only the last ``keep_frames`` frames' detections are held (to be
+            replaced), older ones sealed (:class:`~.association.LandmarkMap`); None holds
+            every frame's (any frame can be replaced: memory and the state file grow with the
+            frames).
     """
 
     def __init__(self, trees=(), row_offset=DEFAULT_ROW_OFFSET, gate=DEFAULT_GATE,
                  min_observations=DEFAULT_MIN_OBSERVATIONS,
                  max_tree_distance=DEFAULT_MAX_TREE_DISTANCE, use_row_planes=True,
-                 keep_frames=None):
+                 keep_frames=DEFAULT_KEEP_FRAMES):
         self.trees = list(trees)
         if self.trees and use_row_planes:
             self.canopy = RowPlanes(self.trees)
