@@ -194,7 +194,7 @@ def reloaded_bounded(path, keep_frames):
 
 @pytest.mark.timing
 def test_sigkilled_mapper_restarted_mid_row_counts_as_an_uninterrupted_one(tmp_path):
-    from flower_seg_ros.tools.bench_map_node import compare, RestartBench, RestartRow
+    from flower_seg_ros.tools.lib.map_restart import compare, RestartBench, RestartRow
     row = RestartRow(trees=6, width=640, seed=0)
     n = len(row.frames)
     assert n >= 12 and all(len(f[1].detections) for f in row.frames)

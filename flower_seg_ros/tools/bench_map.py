@@ -18,6 +18,8 @@ detections.
 
 import sys
 
+from flower_seg_ros.tools.lib.map_node_harness import camera_info_of
+
 HELP = ('Measure the bloom map on simulated rows: per-tree count errors, double counts, rate '
         'and speed invariance, drift, mapper CPU per frame.')
 
@@ -62,20 +64,6 @@ def _conditions(n_frames, rng):
         ('3 km/h, 2 Hz, 50 % dropped', dropped, 0.0),
         ('3 km/h, 2 Hz, 1 % drift', half, 0.01),
     ]
-
-
-def camera_info_of(config):
-    """Return the ``sensor_msgs/CameraInfo`` of a drive's camera (as simulate-row writes it)."""
-    from sensor_msgs.msg import CameraInfo
-    info = CameraInfo()
-    info.width, info.height = config.image_width, config.image_height
-    info.distortion_model = 'plumb_bob'
-    info.d = [0.0] * 5
-    k = config.camera_matrix()
-    info.k = k.ravel().tolist()
-    info.r = [1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0]
-    info.p = [k[0, 0], 0.0, k[0, 2], 0.0, 0.0, k[1, 1], k[1, 2], 0.0, 0.0, 0.0, 1.0, 0.0]
-    return info
 
 
 def _rays(model, header, instances, scores):

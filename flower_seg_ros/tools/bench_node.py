@@ -26,7 +26,7 @@ import subprocess
 import sys
 import time
 
-from flower_seg_ros.tools.lib.ros_domain import _ros_env
+from flower_seg_ros.tools.lib.ros_domain import _ros_env, rss_bytes
 
 HELP = 'Benchmark the ROS segmenter node: receipt-to-mask latency and RSS at 30 Hz.'
 
@@ -58,15 +58,6 @@ def add_arguments(parser):
                         help='seconds to wait for the node to subscribe (default 120)')
     parser.add_argument('--frame-timeout', type=float, default=60.0,
                         help='latency phase: seconds to wait for each mask (default 60)')
-
-
-def rss_bytes(pid):
-    """Return the resident set size of process ``pid`` in bytes (Linux ``/proc``)."""
-    with open(f'/proc/{pid}/status', encoding='ascii') as status:
-        for line in status:
-            if line.startswith('VmRSS:'):
-                return int(line.split()[1]) * 1024
-    raise ValueError(f'pid: no VmRSS for process {pid}')
 
 
 def _frames(args):

@@ -16,6 +16,9 @@ The modules of :mod:`flower_seg_ros.tools` are the sub-commands (``HELP``, ``add
 * :mod:`.fuzz_segmenter`, :mod:`.fuzz_mapper` (its messages :mod:`.fuzz_mapper_messages`),
   :mod:`.fuzz_bags`: the three targets of ``flower-seg fuzz``, and :mod:`.fuzz_harness`, what
   they share (checks, node processes, this process's ROS node);
+* :mod:`.map_replay`, :mod:`.map_restart`: the phases of ``flower-seg bench-map-node`` (the
+  replay soak; the SIGKILL restart runs and the mapper soak), and :mod:`.map_node_harness`,
+  what they share (node processes, this process's ROS end, RSS figures);
 * :mod:`.ros_domain`: the environment of a ROS process on a domain of its own over loopback
-  Fast DDS (``bench-node``, ``bench-map-node``, ``fuzz``).
+  Fast DDS (``bench-node``, ``bench-map-node``, ``fuzz``), and its RSS.
 """

@@ -3,7 +3,9 @@
 What ``bench-node``, ``bench-map-node`` and ``fuzz`` give the nodes they start as subprocesses
 (and take for their own ROS node): ``ROS_DOMAIN_ID``, the loopback Fast DDS profile
 (``config/fastdds_loopback.xml``, from the source tree or the installed package's share) unless
-``FASTRTPS_DEFAULT_PROFILES_FILE`` names one, and ``AMENT_PREFIX_PATH``.
+``FASTRTPS_DEFAULT_PROFILES_FILE`` names one, and ``AMENT_PREFIX_PATH``; and
+:func:`rss_bytes`, such a process's resident set size, which ``bench-node`` and
+``bench-map-node`` sample.
 """
 
 import os
@@ -33,3 +35,12 @@ def _ros_env(domain_id):
             env['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(profile)
     env.setdefault('AMENT_PREFIX_PATH', sys.prefix)
     return env
+
+
+def rss_bytes(pid):
+    """Return the resident set size of process ``pid`` in bytes (Linux ``/proc``)."""
+    with open(f'/proc/{pid}/status', encoding='ascii') as status:
+        for line in status:
+            if line.startswith('VmRSS:'):
+                return int(line.split()[1]) * 1024
+    raise ValueError(f'pid: no VmRSS for process {pid}')
