@@ -26,7 +26,7 @@ import subprocess
 import sys
 import time
 
-from flower_seg_ros.tools.lib.ros_domain import _ros_env, rss_bytes
+from flower_seg_ros.tools.lib.ros_domain import _ros_env, RosClient, rss_bytes
 
 HELP = 'Benchmark the ROS segmenter node: receipt-to-mask latency and RSS at 30 Hz.'
 
@@ -84,9 +84,6 @@ def run(args):
     frames = _frames(args)
     print('flower pixels per scene: ' + ', '.join(f'{f:.1%}' for _, f in frames))
 
-    os.environ.update({k: v for k, v in _ros_env(args.domain_id).items()
-                       if k in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'AMENT_PREFIX_PATH')})
-    os.environ.pop('ROS_AUTOMATIC_DISCOVERY_RANGE', None)
     command = [sys.executable, '-m', 'flower_seg_ros.segmenter_node', '--ros-args']
     if args.params_file:
         command += ['--params-file', args.params_file]
@@ -121,19 +118,11 @@ def _stop(process):
     return process.returncode, time.monotonic() - started, err or ''
 
 
-class _Bench:
+class _Bench(RosClient):
 
     def __init__(self, args, frames, process):
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
+        super().__init__(args.domain_id, 'bench_node_client')
         self.args, self.process = args, process
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=args.domain_id,
-                   signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-        self.node = rclpy.create_node('bench_node_client', context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
         self.messages = [self._message(image) for image, _ in frames]
         self.mask_times = {}     # stamp ns -> monotonic receipt time of the mask
         self.node_latency = {}   # stamp ns -> node-side latency (s) from diagnostics
@@ -329,14 +318,6 @@ class _Bench:
             print(f'  node latency meanwhile: median {statistics.median(window):.3f} s, '
                   f'max {max(window):.3f} s over {len(window)} processed frames')
         return abs(peak_drift) <= TARGET_RSS_DRIFT
-
-    def close(self):
-        import rclpy
-        try:
-            self.executor.shutdown(timeout_sec=1.0)
-            self.node.destroy_node()
-        finally:
-            rclpy.try_shutdown(context=self.context)
 
 
 def main(argv=None):

@@ -10,14 +10,13 @@
   line), :func:`_int_values` (diagnostics values as ints) and :data:`PROGRESS_EVERY`.
 """
 
-import os
 import pathlib
 import signal
 import subprocess
 import sys
 import time
 
-from flower_seg_ros.tools.lib.ros_domain import _ros_env
+from flower_seg_ros.tools.lib.ros_domain import _ros_env, RosClient
 
 #: Messages between two progress lines.
 PROGRESS_EVERY = 1000
@@ -74,22 +73,11 @@ class NodeProcess:
         return self.process.returncode, self.log_path.read_text(errors='replace')
 
 
-class Client:
+class Client(RosClient):
     """This process's ROS node: publishers, subscriptions and a spin-until loop."""
 
     def __init__(self, domain_id):
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-        os.environ.update({k: v for k, v in _ros_env(domain_id).items()
-                           if k in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'AMENT_PREFIX_PATH')})
-        os.environ.pop('ROS_AUTOMATIC_DISCOVERY_RANGE', None)
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=domain_id,
-                   signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-        self.node = rclpy.create_node('flower_seg_fuzz', context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
+        super().__init__(domain_id, 'flower_seg_fuzz')
 
     def spin_until(self, predicate, timeout, process=None):
         """Spin until ``predicate()`` or ``timeout`` s; stop early if ``process`` died."""
@@ -99,14 +87,6 @@ class Client:
                 break
             self.executor.spin_once(timeout_sec=0.01)
         return predicate()
-
-    def close(self):
-        import rclpy
-        try:
-            self.executor.shutdown(timeout_sec=1.0)
-            self.node.destroy_node()
-        finally:
-            rclpy.try_shutdown(context=self.context)
 
 
 def _int_values(values):

@@ -18,14 +18,13 @@
 """
 
 import csv
-import os
 import pathlib
 import signal
 import subprocess
 import sys
 import time
 
-from flower_seg_ros.tools.lib.ros_domain import _ros_env
+from flower_seg_ros.tools.lib.ros_domain import _ros_env, RosClient
 
 TARGET_RSS_DRIFT = 0.05
 MAPPER_NAME = '/bloom_mapper'
@@ -72,22 +71,11 @@ def _log_tail(path, lines=15):
         return ''
 
 
-class Client:
+class Client(RosClient):
     """This process's ROS end: publishers, the ``/diagnostics`` of both nodes, services."""
 
     def __init__(self, domain_id, name='bench_map_node'):
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-        os.environ.update({k: v for k, v in _ros_env(domain_id).items()
-                           if k in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'AMENT_PREFIX_PATH')})
-        os.environ.pop('ROS_AUTOMATIC_DISCOVERY_RANGE', None)
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=domain_id,
-                   signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-        self.node = rclpy.create_node(name, context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
+        super().__init__(domain_id, name)
         self.diagnostics = {}   # node name -> (monotonic receipt time, key -> value)
         self.matched = {}       # topic -> publications matched so far (total_count)
         from diagnostic_msgs.msg import DiagnosticArray
@@ -145,14 +133,6 @@ class Client:
             return future.result() if future.done() else None
         finally:
             self.node.destroy_client(client)
-
-    def close(self):
-        import rclpy
-        try:
-            self.executor.shutdown(timeout_sec=1.0)
-            self.node.destroy_node()
-        finally:
-            rclpy.try_shutdown(context=self.context)
 
 
 def _int(values, key):

@@ -3,9 +3,10 @@
 What ``bench-node``, ``bench-map-node`` and ``fuzz`` give the nodes they start as subprocesses
 (and take for their own ROS node): ``ROS_DOMAIN_ID``, the loopback Fast DDS profile
 (``config/fastdds_loopback.xml``, from the source tree or the installed package's share) unless
-``FASTRTPS_DEFAULT_PROFILES_FILE`` names one, and ``AMENT_PREFIX_PATH``; and
-:func:`rss_bytes`, such a process's resident set size, which ``bench-node`` and
-``bench-map-node`` sample.
+``FASTRTPS_DEFAULT_PROFILES_FILE`` names one, and ``AMENT_PREFIX_PATH``;
+:class:`RosClient`, the tool's own ROS node on that domain (a context of its own, no signal
+handlers: the tool stops the nodes it started); and :func:`rss_bytes`, such a process's
+resident set size, which ``bench-node`` and ``bench-map-node`` sample.
 """
 
 import os
@@ -35,6 +36,36 @@ def _ros_env(domain_id):
             env['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(profile)
     env.setdefault('AMENT_PREFIX_PATH', sys.prefix)
     return env
+
+
+class RosClient:
+    """This process's ROS node ``name`` on ``domain_id``: :attr:`node`, :attr:`executor`.
+
+    The process takes the loopback profile and ament path of :func:`_ros_env` (its own
+    discovery range unset), so it sees the nodes it starts there and nothing else.
+    """
+
+    def __init__(self, domain_id, name):
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        os.environ.update({k: v for k, v in _ros_env(domain_id).items()
+                           if k in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'AMENT_PREFIX_PATH')})
+        os.environ.pop('ROS_AUTOMATIC_DISCOVERY_RANGE', None)
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain_id,
+                   signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+        self.node = rclpy.create_node(name, context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+
+    def close(self):
+        import rclpy
+        try:
+            self.executor.shutdown(timeout_sec=1.0)
+            self.node.destroy_node()
+        finally:
+            rclpy.try_shutdown(context=self.context)
 
 
 def rss_bytes(pid):
