@@ -28,8 +28,7 @@ BASE_RATE = 4.0      # Hz of the rendered drive at 3 km/h
 
 
 def add_arguments(parser):
-    from flower_seg_ros.core import defaults
-    from flower_seg_ros.tools.options import add_model_option
+    from flower_seg_ros.tools.options import add_model_option, add_split_options
     parser.add_argument('--seeds', type=int, default=3, help='rows rendered (default 3)')
     parser.add_argument('--trees', type=int, default=20, help='trees per row (default 20)')
     parser.add_argument('--width', type=int, default=1920,
@@ -38,13 +37,8 @@ def add_arguments(parser):
                         help='rows (of --seeds) also mapped with the network (default 0)')
     parser.add_argument('--scale', type=float, default=1.0,
                         help='the network runs at this scale (default 1.0)')
-    parser.add_argument('--no-split-touching', dest='split_touching', action='store_false',
-                        default=defaults.BLOOM_MAP_SPLIT_TOUCHING,
-                        help="the network's count keeps touching flowers whole (default: "
-                             'split, as flower-seg map and the launch file count)')
-    parser.add_argument('--split-depth', type=float, default=defaults.BLOOM_MAP_SPLIT_DEPTH,
-                        help="the network's split depth, px (default "
-                             f"{defaults.BLOOM_MAP_SPLIT_DEPTH:g}, the map's)")
+    # The network counts as flower-seg map and the launch file do.
+    add_split_options(parser, map_counting=True)
     add_model_option(parser)
     parser.add_argument('--json', default=None, metavar='FILE', help='also write the figures')
 

@@ -5,6 +5,7 @@
 * :func:`add_refinement_options`: ``--refinement`` (one of
   :data:`~flower_seg_ros.core.defaults.METHODS`), ``--rgr-work-scale`` and the DenseCRF
   options ``--crf-*`` (:data:`CRF_OPTIONS`, ``--crf-work-scale``);
+* :func:`add_split_options`: ``--split-touching`` / ``--split-depth``, per frame or for a map;
 * :func:`crf_params`: the ``DenseCRFParams`` those options give; :func:`option_error`: a
   parameter's ValueError worded with the option's name.
 
@@ -16,8 +17,9 @@ every sub-command's parser at each call.
 import argparse
 
 from flower_seg_ros.core.defaults import (
-    CRF_WORK_SCALE_PER_SCALE, DEFAULT_REFINEMENT, DEFAULT_SCALE, METHODS,
-    refinement_work_scales, RGR_WORK_SCALE_PER_SCALE)
+    BLOOM_MAP_SPLIT_DEPTH, BLOOM_MAP_SPLIT_TOUCHING, CRF_WORK_SCALE_PER_SCALE,
+    DEFAULT_REFINEMENT, DEFAULT_SCALE, DEFAULT_SPLIT_DEPTH, METHODS, refinement_work_scales,
+    RGR_WORK_SCALE_PER_SCALE)
 
 #: ``--crf-*`` weight options: option suffix -> (DenseCRFParams field, type, help). The defaults
 #: the helps name are DenseCRFParams's (test/test_tool_options.py checks them).
@@ -110,6 +112,27 @@ def add_refinement_options(parser, refinement=True, rgr_work_scale=True, crf_wei
         parser.add_argument('--crf-work-scale', type=float,
                             default=crf_default if work_scales == 'shipped' else None,
                             help=text)
+
+
+def add_split_options(parser, map_counting=False):
+    """Add ``--split-touching`` and ``--split-depth``: how touching flowers are counted.
+
+    The defaults are the pipeline's (unsplit, :data:`DEFAULT_SPLIT_DEPTH`) or, with
+    ``map_counting``, a map's (:data:`BLOOM_MAP_SPLIT_TOUCHING`, :data:`BLOOM_MAP_SPLIT_DEPTH`),
+    with ``--no-split-touching`` to count unsplit.
+    """
+    split_touching, split_depth = ((BLOOM_MAP_SPLIT_TOUCHING, BLOOM_MAP_SPLIT_DEPTH)
+                                   if map_counting else (False, DEFAULT_SPLIT_DEPTH))
+    parser.add_argument('--split-touching', action='store_true', default=split_touching,
+                        help='split touching flowers when counting' +
+                             (' (the default for maps)' if split_touching else ''))
+    if map_counting:
+        parser.add_argument('--no-split-touching', dest='split_touching',
+                            action='store_false', help='count touching flowers as one')
+    parser.add_argument('--split-depth', type=float, default=split_depth,
+                        help='with --split-touching: pixels a distance peak must rise above '
+                             f'its saddle to count as a flower (default {split_depth:g}'
+                             '; smaller splits more)')
 
 
 def option_error(error, options):

@@ -21,11 +21,10 @@ frames are segmented instead, here or with ``--ray`` on a Ray cluster: see
 
 import sys
 
-from flower_seg_ros.core.defaults import (
-    BLOOM_MAP_SPLIT_DEPTH, BLOOM_MAP_SPLIT_TOUCHING, DEFAULT_SCALE, DEFAULT_SPLIT_DEPTH)
+from flower_seg_ros.core.defaults import DEFAULT_SCALE
 from flower_seg_ros.tools.options import (
     add_model_option, add_ray_options, add_refinement_options, add_scale_option,
-    check_ray_options, crf_params, option_error)
+    add_split_options, check_ray_options, crf_params, option_error)
 
 HELP = ('Segment and count flowers in image files or folders, or in a camera topic of rosbag2 '
         'bags (--topic; --ray for a Ray cluster); writes masks or a result bag + CSV.')
@@ -74,18 +73,7 @@ def add_pipeline_arguments(parser, auto_scale=False, map_counting=False):
     add_refinement_options(parser, work_scales='follow-scale')
     parser.add_argument('--min-area', type=int, default=None,
                         help='smallest flower counted, in image pixels (default 30)')
-    split_touching, split_depth = ((BLOOM_MAP_SPLIT_TOUCHING, BLOOM_MAP_SPLIT_DEPTH)
-                                   if map_counting else (False, DEFAULT_SPLIT_DEPTH))
-    parser.add_argument('--split-touching', action='store_true', default=split_touching,
-                        help='split touching flowers when counting' +
-                             (' (the default for maps)' if split_touching else ''))
-    if map_counting:
-        parser.add_argument('--no-split-touching', dest='split_touching',
-                            action='store_false', help='count touching flowers as one')
-    parser.add_argument('--split-depth', type=float, default=split_depth,
-                        help='with --split-touching: pixels a distance peak must rise above '
-                             f'its saddle to count as a flower (default {split_depth:g}'
-                             '; smaller splits more)')
+    add_split_options(parser, map_counting)
     parser.add_argument('--device', default='cpu', help="torch device, e.g. 'cpu' or 'cuda'")
     parser.add_argument('--batch-size', type=int, default=None,
                         help='portraits per network batch (default 8)')
