@@ -72,6 +72,14 @@ class NodeProcess:
         self._log.close()
         return self.process.returncode, self.log_path.read_text(errors='replace')
 
+    def stopped_cleanly(self, report, name):
+        """Stop the node; check (in ``report``) that it exited 0 and logged no traceback."""
+        code, log = self.stop()
+        tracebacks = log.count('Traceback (most recent call last)')
+        report.check(f'{name} stopped cleanly by SIGINT', code == 0, f'exit status {code}')
+        report.check(f'no traceback in the {name} log', tracebacks == 0,
+                     f'{tracebacks} (log {self.log_path})' if tracebacks else '0')
+
 
 class Client(RosClient):
     """This process's ROS node: publishers, subscriptions and a spin-until loop."""

@@ -155,12 +155,7 @@ class MapperFuzz:
             c.destroy_subscription(sub)
             c.destroy_publisher(self.detections_pub)
             c.destroy_publisher(self.info_pub)
-            code, log = node.stop()
-            tracebacks = log.count('Traceback (most recent call last)')
-            self.report.check('mapper stopped cleanly by SIGINT', code == 0,
-                              f'exit status {code}')
-            self.report.check('no traceback in the mapper log', tracebacks == 0,
-                              f'{tracebacks} (log {node.log_path})' if tracebacks else '0')
+            node.stopped_cleanly(self.report, 'mapper')
 
     def _bad_start_files(self):
         """Start the node on a trees file, then a state file, that does not parse.

@@ -268,12 +268,7 @@ class SegmenterFuzz:
             for sub in subs:
                 c.destroy_subscription(sub)
             c.destroy_publisher(publisher)
-            code, log = node.stop()
-            tracebacks = log.count('Traceback (most recent call last)')
-            self.report.check('segmenter stopped cleanly by SIGINT', code == 0,
-                              f'exit status {code}')
-            self.report.check('no traceback in the segmenter log', tracebacks == 0,
-                              f'{tracebacks} (log {node.log_path})' if tracebacks else '0')
+            node.stopped_cleanly(self.report, 'segmenter')
 
     def _on_mask(self, msg):
         self.masks[(msg.header.stamp.sec, msg.header.stamp.nanosec)] = msg
