@@ -36,18 +36,19 @@ def _mb(value):
 
 
 # ----------------------------------------------------------------- processes
-def start_node(module, domain_id, parameters, log_path):
+def start_node(module, domain_id, parameters, log_path, profile=None):
     """Start ``python -m flower_seg_ros.<module>`` with ``-p NAME:=VALUE`` per parameter.
 
-    stdout and stderr go to ``log_path`` (appended): a pipe nobody reads would fill up and
-    block the node over a long run.
+    ``profile``: a Fast DDS profile of ``config/`` for this node (see :func:`_ros_env`). stdout
+    and stderr go to ``log_path`` (appended): a pipe nobody reads would fill up and block the
+    node over a long run.
     """
     command = [sys.executable, '-m', 'flower_seg_ros.' + module, '--ros-args']
     for name, value in parameters.items():
         command += ['-p', f'{name}:={value}']
     log = open(log_path, 'a')
     try:
-        return subprocess.Popen(command, env=_ros_env(domain_id), stdout=log,
+        return subprocess.Popen(command, env=_ros_env(domain_id, profile), stdout=log,
                                 stderr=subprocess.STDOUT, start_new_session=True)
     finally:
         log.close()

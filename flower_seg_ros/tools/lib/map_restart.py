@@ -120,8 +120,11 @@ class RestartBench:
                       'output_file': self.workdir / f'{name}_counts.csv',
                       'tf_timeout': 1.0, 'state_period': 10.0}
         parameters.update(extra or {})
+        # UDP only: a SIGKILLed subscriber restarted over Fast DDS's shared memory can match
+        # the publishers here and receive nothing (see config/fastdds_loopback_udp.xml).
         return start_node('bloom_mapper_node', self.domain_id, parameters,
-                          self.workdir / f'{log_name or name}_mapper.log')
+                          self.workdir / f'{log_name or name}_mapper.log',
+                          profile='fastdds_loopback_udp.xml')
 
     def _start(self, name, log_name=None, extra=None):
         matched = dict(self.client.matched)

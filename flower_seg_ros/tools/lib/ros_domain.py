@@ -3,7 +3,8 @@
 What ``bench-node``, ``bench-map-node`` and ``fuzz`` give the nodes they start as subprocesses
 (and take for their own ROS node): ``ROS_DOMAIN_ID``, the loopback Fast DDS profile
 (``config/fastdds_loopback.xml``, from the source tree or the installed package's share) unless
-``FASTRTPS_DEFAULT_PROFILES_FILE`` names one, and ``AMENT_PREFIX_PATH``;
+``FASTRTPS_DEFAULT_PROFILES_FILE`` names one, or a named profile of ``config/`` (the restart runs'
+mappers take ``fastdds_loopback_udp.xml``), and ``AMENT_PREFIX_PATH``;
 :class:`RosClient`, the tool's own ROS node on that domain (a context of its own, no signal
 handlers: the tool stops the nodes it started); and :func:`rss_bytes`, such a process's
 resident set size, which ``bench-node`` and ``bench-map-node`` sample.
@@ -14,26 +15,31 @@ import pathlib
 import sys
 
 
-def _loopback_profile():
-    here = pathlib.Path(__file__).resolve().parents[3] / 'config' / 'fastdds_loopback.xml'
+def _loopback_profile(name='fastdds_loopback.xml'):
+    here = pathlib.Path(__file__).resolve().parents[3] / 'config' / name
     if here.is_file():
         return here
     try:
         from ament_index_python.packages import get_package_share_directory
         shared = pathlib.Path(get_package_share_directory('flower_seg_ros'))
-        return shared / 'config' / 'fastdds_loopback.xml'
+        return shared / 'config' / name
     except (ImportError, LookupError):
         return None
 
 
-def _ros_env(domain_id):
+def _ros_env(domain_id, profile=None):
+    """Return the environment of a process on ``domain_id``.
+
+    ``profile`` names a Fast DDS profile of ``config/`` that replaces any other (default: the
+    caller's own profile, else the loopback one).
+    """
     env = dict(os.environ)
     env['ROS_DOMAIN_ID'] = str(domain_id)
     env.pop('ROS_AUTOMATIC_DISCOVERY_RANGE', None)
-    if not env.get('FASTRTPS_DEFAULT_PROFILES_FILE'):
-        profile = _loopback_profile()
-        if profile is not None:
-            env['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(profile)
+    if profile is not None or not env.get('FASTRTPS_DEFAULT_PROFILES_FILE'):
+        path = _loopback_profile(profile or 'fastdds_loopback.xml')
+        if path is not None:
+            env['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(path)
     env.setdefault('AMENT_PREFIX_PATH', sys.prefix)
     return env
 
