@@ -19,14 +19,14 @@ driver does.
 """
 
 import argparse
-import os
-import signal
+import pathlib
 import statistics
-import subprocess
 import sys
+import tempfile
 import time
 
-from flower_seg_ros.tools.lib.ros_domain import _ros_env, RosClient, rss_bytes
+from flower_seg_ros.tools.lib.ros_domain import (
+    RosClient, rss_bytes, start_node_process, stop_node_process)
 
 HELP = 'Benchmark the ROS segmenter node: receipt-to-mask latency and RSS at 30 Hz.'
 
@@ -84,38 +84,28 @@ def run(args):
     frames = _frames(args)
     print('flower pixels per scene: ' + ', '.join(f'{f:.1%}' for _, f in frames))
 
-    command = [sys.executable, '-m', 'flower_seg_ros.segmenter_node', '--ros-args']
-    if args.params_file:
-        command += ['--params-file', args.params_file]
+    ros_args = ['--params-file', args.params_file] if args.params_file else []
     for param in args.param:
-        command += ['-p', param]
-    node_log = open(os.devnull, 'w')
-    process = subprocess.Popen(command, env=_ros_env(args.domain_id), stdout=node_log,
-                               stderr=subprocess.PIPE, text=True, start_new_session=True)
-    bench = None
-    try:
-        bench = _Bench(args, frames, process)
-        return bench.run()
-    finally:
-        if bench is not None:
-            bench.close()
-        code, elapsed, err = _stop(process)
-        print(f'node stopped by SIGINT in {elapsed:.2f} s, exit status {code}')
-        if code != 0:
-            print(err[-2000:], file=sys.stderr)
-        node_log.close()
-
-
-def _stop(process):
-    started = time.monotonic()
-    if process.poll() is None:
-        process.send_signal(signal.SIGINT)
-    try:
-        _, err = process.communicate(timeout=10)
-    except subprocess.TimeoutExpired:
-        process.kill()
-        _, err = process.communicate()
-    return process.returncode, time.monotonic() - started, err or ''
+        ros_args += ['-p', param]
+    # The node's log goes to a file: a pipe read only at the end fills up with its warnings
+    # over a long run and blocks the node.
+    with tempfile.TemporaryDirectory(prefix='flower_seg_bench_node_') as logs:
+        log_path = pathlib.Path(logs) / 'segmenter.log'
+        process = start_node_process('flower_seg_ros.segmenter_node', ros_args, args.domain_id,
+                                     log_path)
+        bench = None
+        try:
+            bench = _Bench(args, frames, process)
+            return bench.run()
+        finally:
+            if bench is not None:
+                bench.close()
+            started = time.monotonic()
+            code = stop_node_process(process, timeout=10.0)
+            print(f'node stopped by SIGINT in {time.monotonic() - started:.2f} s, '
+                  f'exit status {code}')
+            if code != 0:
+                print(log_path.read_text(errors='replace')[-2000:], file=sys.stderr)
 
 
 class _Bench(RosClient):

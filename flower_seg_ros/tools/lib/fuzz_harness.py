@@ -3,20 +3,17 @@
 * :class:`Report`: each check printed as ``[ok]`` or ``[FAILED]``, the failed ones kept (the
   command's exit status);
 * :class:`NodeProcess`: a node run as ``python -m MODULE --ros-args ...`` on the fuzz's own ROS
-  domain with the loopback-only Fast DDS profile (:func:`.ros_domain._ros_env`, as
-  ``bench-node``), its output to a log file, stopped by SIGINT;
+  domain with the loopback-only Fast DDS profile, its output to a log file, stopped by SIGINT
+  (:func:`.ros_domain.start_node_process`, as ``bench-node`` and ``bench-map-node``);
 * :class:`Client`: this process's ROS node on that domain, with a spin-until loop;
 * :func:`_flip` (bits flipped in a payload or a file), :func:`_counts_text` (a counter in one
   line), :func:`_int_values` (diagnostics values as ints) and :data:`PROGRESS_EVERY`.
 """
 
 import pathlib
-import signal
-import subprocess
-import sys
 import time
 
-from flower_seg_ros.tools.lib.ros_domain import _ros_env, RosClient
+from flower_seg_ros.tools.lib.ros_domain import RosClient, start_node_process, stop_node_process
 
 #: Messages between two progress lines.
 PROGRESS_EVERY = 1000
@@ -51,26 +48,15 @@ class NodeProcess:
 
     def __init__(self, module, ros_args, domain_id, log_path):
         self.log_path = pathlib.Path(log_path)
-        self._log = open(self.log_path, 'w')
-        command = [sys.executable, '-m', module, '--ros-args'] + list(ros_args)
-        self.process = subprocess.Popen(command, env=_ros_env(domain_id),
-                                        stdout=self._log, stderr=subprocess.STDOUT,
-                                        start_new_session=True)
+        self.process = start_node_process(module, ros_args, domain_id, self.log_path)
 
     def alive(self):
         return self.process.poll() is None
 
     def stop(self):
         """SIGINT, wait up to 15 s (then kill); return (exit status, log text)."""
-        if self.process.poll() is None:
-            self.process.send_signal(signal.SIGINT)
-        try:
-            self.process.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            self.process.kill()
-            self.process.wait()
-        self._log.close()
-        return self.process.returncode, self.log_path.read_text(errors='replace')
+        code = stop_node_process(self.process)
+        return code, self.log_path.read_text(errors='replace')
 
     def stopped_cleanly(self, report, name):
         """Stop the node; check (in ``report``) that it exited 0 and logged no traceback."""

@@ -1,9 +1,10 @@
 """What the phases of ``flower-seg bench-map-node`` share: node processes, a ROS end, figures.
 
-- :func:`start_node`, :func:`stop_node`: ``python -m flower_seg_ros.<module>`` as a subprocess
-  on its own ROS domain with the loopback-only Fast DDS profile (:mod:`.ros_domain`), as
-  ``flower-seg bench-node`` runs the segmenter, its log appended to a file in the work folder;
-  stopped with SIGINT (the nodes save on the way out), killed when it does not stop;
+- :func:`start_node`: ``python -m flower_seg_ros.<module>`` as a subprocess on its own ROS
+  domain with the loopback-only Fast DDS profile, its parameters as ``-p``, its log appended
+  to a file in the work folder (:func:`.ros_domain.start_node_process`, as ``bench-node`` and
+  ``fuzz`` start theirs; :func:`.ros_domain.stop_node_process` stops it with SIGINT, the nodes
+  saving on the way out);
 - :class:`Client`: this process's ROS end on that domain: publishers whose matched
   subscriptions are counted (a restarted node is up when they have all matched again), the
   last ``/diagnostics`` values of each node, the mapper's ``~/save``;
@@ -19,12 +20,9 @@
 
 import csv
 import pathlib
-import signal
-import subprocess
-import sys
 import time
 
-from flower_seg_ros.tools.lib.ros_domain import _ros_env, RosClient
+from flower_seg_ros.tools.lib.ros_domain import RosClient, start_node_process
 
 TARGET_RSS_DRIFT = 0.05
 MAPPER_NAME = '/bloom_mapper'
@@ -37,32 +35,13 @@ def _mb(value):
 
 # ----------------------------------------------------------------- processes
 def start_node(module, domain_id, parameters, log_path, profile=None):
-    """Start ``python -m flower_seg_ros.<module>`` with ``-p NAME:=VALUE`` per parameter.
+    """Start node ``flower_seg_ros.<module>`` with ``-p NAME:=VALUE`` per parameter.
 
-    ``profile``: a Fast DDS profile of ``config/`` for this node (see :func:`_ros_env`). stdout
-    and stderr go to ``log_path`` (appended): a pipe nobody reads would fill up and block the
-    node over a long run.
+    Its log is appended to ``log_path``; ``profile`` as :func:`.ros_domain.start_node_process`.
     """
-    command = [sys.executable, '-m', 'flower_seg_ros.' + module, '--ros-args']
-    for name, value in parameters.items():
-        command += ['-p', f'{name}:={value}']
-    log = open(log_path, 'a')
-    try:
-        return subprocess.Popen(command, env=_ros_env(domain_id, profile), stdout=log,
-                                stderr=subprocess.STDOUT, start_new_session=True)
-    finally:
-        log.close()
-
-
-def stop_node(process, timeout=15.0):
-    """SIGINT ``process`` (the nodes save on the way out); return its exit status."""
-    if process.poll() is None:
-        process.send_signal(signal.SIGINT)
-    try:
-        return process.wait(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        process.kill()
-        return process.wait()
+    ros_args = [item for name, value in parameters.items() for item in ('-p', f'{name}:={value}')]
+    return start_node_process('flower_seg_ros.' + module, ros_args, domain_id, log_path,
+                              profile=profile, append=True)
 
 
 def _log_tail(path, lines=15):

@@ -26,8 +26,8 @@ import time
 
 from flower_seg_ros.tools.lib.map_node_harness import _int, _log_tail, _mb, _read_counts, \
     _rss_figures, _set_stamp, _write_samples, Client, MAPPER_NAME, SEGMENTER_NAME, \
-    start_node, stop_node, TARGET_RSS_DRIFT
-from flower_seg_ros.tools.lib.ros_domain import rss_bytes
+    start_node, TARGET_RSS_DRIFT
+from flower_seg_ros.tools.lib.ros_domain import rss_bytes, stop_node_process
 
 
 def read_replay(bag):
@@ -140,7 +140,7 @@ def replay_phase(args, workdir, drive, log=print):
     finally:
         logs = {'segmenter': workdir / 'segmenter.log', 'mapper': workdir / 'replay_mapper.log'}
         for name, process in processes.items():
-            code = stop_node(process)
+            code = stop_node_process(process)
             if code != 0:
                 log(f'{name} stopped with status {code}; its log ends:\n'
                     f'{_log_tail(logs[name])}')

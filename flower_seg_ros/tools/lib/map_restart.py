@@ -35,8 +35,8 @@ import time
 
 from flower_seg_ros.tools.lib.map_node_harness import _int, _mb, _read_counts, \
     _rss_figures, _set_stamp, _write_samples, camera_info_of, Client, MAPPER_NAME, \
-    start_node, stop_node, TARGET_RSS_DRIFT
-from flower_seg_ros.tools.lib.ros_domain import rss_bytes
+    start_node, TARGET_RSS_DRIFT
+from flower_seg_ros.tools.lib.ros_domain import rss_bytes, stop_node_process
 
 TARGET_COUNT_DIFFERENCE = 0.01
 CAMERA_FRAME = 'camera_optical_frame'
@@ -135,7 +135,7 @@ class RestartBench:
             lambda: all(self.client.matched[t] > matched[t] for t in self.TOPICS),
             self.startup_timeout, [process])
         if not up:
-            stop_node(process)
+            stop_node_process(process)
             raise RuntimeError(f'the mapper did not subscribe in time (log: '
                                f'{self.workdir / f"{log_name or name}_mapper.log"})')
         self.client.spin_for(0.3)   # the reader's side of the match, too
@@ -177,7 +177,7 @@ class RestartBench:
             self.log(f'  {name}: the mapper had not mapped everything after 30 s')
         values = dict(self.client.values(MAPPER_NAME))
         response = self.client.call_save()
-        code = stop_node(process)
+        code = stop_node_process(process)
         counts = _read_counts(self.workdir / f'{name}_counts.csv')
         return {'values': values, 'saved': bool(response and response.success),
                 'exit': code, 'counts': counts, 'total': sum(counts.values())}
@@ -276,7 +276,7 @@ def mapper_soak(bench, minutes, rate, warmup, sample_interval=1.0, extra=None):
         result = bench._finish('soak', process, expected=sent)
     finally:
         if process.poll() is None:
-            stop_node(process)
+            stop_node_process(process)
     state = bench.workdir / 'soak_state.json'
     result.update(sent=sent, passes=sent / n, publish_time=publish_time,
                   at_warmup=at_warmup or {}, state_bytes=state.stat().st_size,

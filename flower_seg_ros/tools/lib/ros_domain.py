@@ -5,13 +5,17 @@ What ``bench-node``, ``bench-map-node`` and ``fuzz`` give the nodes they start a
 (``config/fastdds_loopback.xml``, from the source tree or the installed package's share) unless
 ``FASTRTPS_DEFAULT_PROFILES_FILE`` names one, or a named profile of ``config/`` (the restart runs'
 mappers take ``fastdds_loopback_udp.xml``), and ``AMENT_PREFIX_PATH``;
-:class:`RosClient`, the tool's own ROS node on that domain (a context of its own, no signal
+:func:`start_node_process` and :func:`stop_node_process`, a node run as ``python -m MODULE
+--ros-args ...`` in that environment and stopped with SIGINT; :class:`RosClient`, the tool's
+own ROS node on that domain (a context of its own, no signal
 handlers: the tool stops the nodes it started); and :func:`rss_bytes`, such a process's
 resident set size, which ``bench-node`` and ``bench-map-node`` sample.
 """
 
 import os
 import pathlib
+import signal
+import subprocess
 import sys
 
 
@@ -42,6 +46,35 @@ def _ros_env(domain_id, profile=None):
             env['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(path)
     env.setdefault('AMENT_PREFIX_PATH', sys.prefix)
     return env
+
+
+def start_node_process(module, ros_args, domain_id, log_path, profile=None, append=False):
+    """Start ``python -m MODULE --ros-args ROS_ARGS`` on ``domain_id``; return its ``Popen``.
+
+    stdout and stderr go to ``log_path`` (``append``: after what is there): a pipe nobody
+    reads would fill up and block the node over a long run. The node gets a session of its
+    own, so a Ctrl-C at the tool's terminal reaches the tool, which stops the node.
+    ``profile``: a Fast DDS profile of ``config/`` for this node (see :func:`_ros_env`).
+    """
+    command = [sys.executable, '-m', module, '--ros-args'] + [str(a) for a in ros_args]
+    with open(log_path, 'a' if append else 'w') as log:
+        return subprocess.Popen(command, env=_ros_env(domain_id, profile), stdout=log,
+                                stderr=subprocess.STDOUT, start_new_session=True)
+
+
+def stop_node_process(process, timeout=15.0):
+    """SIGINT ``process`` (the nodes save on the way out), kill it after ``timeout`` s.
+
+    Returns:
+        Its exit status.
+    """
+    if process.poll() is None:
+        process.send_signal(signal.SIGINT)
+    try:
+        return process.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        return process.wait()
 
 
 class RosClient:
