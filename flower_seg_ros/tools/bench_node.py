@@ -248,6 +248,10 @@ class _Bench(RosClient):
         # Warm-up stream: until the node has processed two frames under the 30 Hz load, so
         # the working set (network activations, score maps, RGR buffers) is established.
         self.spin_until(lambda: False, 1.0)
+        # The node is idle here and its last diagnostics are current: the baseline of the
+        # frames it receives from both streams. (Its diagnostics come about once a second, so
+        # those at the end of the warm-up lag the frames then on the wire.)
+        idle_before = dict(self.diagnostics)
         processed0 = int(self.diagnostics.get('frames_processed', 0))
         warm_samples = []
         warm_frames, warm_time = self._stream(
@@ -280,6 +284,9 @@ class _Bench(RosClient):
         def delta(key):
             return int(after.get(key, 0)) - int(before.get(key, 0))
 
+        received = (int(after.get('frames_received', 0))
+                    - int(idle_before.get('frames_received', 0)))
+
         rss = [value for _, value in samples]
         first, last, peak = rss[0], rss[-1], max(rss)
         drift = (last - first) / first
@@ -303,7 +310,8 @@ class _Bench(RosClient):
         print(f'  node counters: received {delta("frames_received")}, processed '
               f'{delta("frames_processed")}, dropped (replaced while busy) '
               f'{delta("frames_dropped")}, bad {delta("frames_bad")}; lost in transport '
-              f'{published - delta("frames_received")}')
+              f'{warm_frames + published - received} of the {warm_frames + published} '
+              f'published in both streams')
         if window:
             print(f'  node latency meanwhile: median {statistics.median(window):.3f} s, '
                   f'max {max(window):.3f} s over {len(window)} processed frames')
