@@ -16,19 +16,18 @@ the centroid's convention (the mean of the pixels' indices) and that of OpenCV a
 the instance's pixel bounding box, half-open rows ``y0 .. y1 - 1`` and columns
 ``x0 .. x1 - 1``; its edges lie at ``x0 - 0.5`` and ``x1 - 0.5`` (``y`` alike), so
 ``center.position`` = ``((x0 + x1) / 2 - 0.5, (y0 + y1) / 2 - 0.5)``, ``size_x`` = ``x1 - x0``
-and ``size_y`` = ``y1 - y0`` (whole pixels), ``center.theta`` = 0. A one-pixel flower at
+and ``size_y`` = ``y1 - y0`` (whole pixels; :meth:`.FlowerInstance.pixel_box`, which
+``flower-seg segment --write-bag`` uses too), ``center.theta`` = 0. A one-pixel flower at
 (r, c) has its centre at (c, r) and size 1 × 1. vision_msgs has no area field: a flower's
 area (its pixel count) is in the ``mask``; the bbox gives its extent only.
 """
 import array
 
 from flower_seg_ros import image_codec
+from flower_seg_ros.core.counting import FLOWER_CLASS
 from geometry_msgs.msg import Pose, PoseArray
 from sensor_msgs.msg import CompressedImage, Image
 from vision_msgs.msg import Detection2D, Detection2DArray, ObjectHypothesisWithPose
-
-# The class_id of every detection.
-FLOWER_CLASS = 'flower'
 
 
 def check_frame(msg, max_pixels):
@@ -91,13 +90,13 @@ def detections_msg(header, instances, scores):
         raise ValueError(f'scores: expected {len(instances)}, got {len(scores)}')
     detections = Detection2DArray(header=header)
     for instance, score in zip(instances, scores):
-        y0, x0, y1, x1 = (int(v) for v in instance.bbox)
+        (x, y), (size_x, size_y) = instance.pixel_box()
         detection = Detection2D(header=header)
-        detection.bbox.center.position.x = (x0 + x1) / 2.0 - 0.5
-        detection.bbox.center.position.y = (y0 + y1) / 2.0 - 0.5
+        detection.bbox.center.position.x = x
+        detection.bbox.center.position.y = y
         detection.bbox.center.theta = 0.0
-        detection.bbox.size_x = float(x1 - x0)
-        detection.bbox.size_y = float(y1 - y0)
+        detection.bbox.size_x = size_x
+        detection.bbox.size_y = size_y
         hypothesis = ObjectHypothesisWithPose()
         hypothesis.hypothesis.class_id = FLOWER_CLASS
         hypothesis.hypothesis.score = float(score)

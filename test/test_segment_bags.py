@@ -64,8 +64,21 @@ def test_sqlite_and_mcap_raw_and_compressed_bags_give_counts_and_result_bags(
         # The result bag: mask and flowers beside the camera, on the input headers and times.
         masks = bh.read_topic(results / name, '/cam/mask')
         flowers = bh.read_topic(results / name, '/cam/flowers')
+        detections = bh.read_topic(results / name, '/cam/detections')
         assert [t for t, _ in masks] == [bh.log_time_of(i) for i in range(3)]
-        for (t, mask), (_, poses), row in zip(masks, flowers, mine):
+        assert [t for t, _ in detections] == [t for t, _ in flowers] == [t for t, _ in masks]
+        for (t, mask), (_, poses), (_, found), row in zip(masks, flowers, detections, mine):
+            # The node's Detection2DArray: one flower per pose, its bbox around the centroid.
+            assert found.header.stamp == mask.header.stamp
+            assert len(found.detections) == len(poses.poses)
+            for detection, pose in zip(found.detections, poses.poses):
+                (hypothesis,) = detection.results
+                assert hypothesis.hypothesis.class_id == 'flower'
+                assert 0.0 < hypothesis.hypothesis.score <= 1.0
+                box = detection.bbox
+                assert box.size_x >= 1 and box.size_y >= 1
+                assert abs(pose.position.x - box.center.position.x) <= box.size_x / 2
+                assert abs(pose.position.y - box.center.position.y) <= box.size_y / 2
             assert (mask.header.stamp.sec, mask.header.stamp.nanosec) == tuple(
                 int(x) for x in row['stamp'].split('.'))
             assert mask.header.frame_id == poses.header.frame_id == 'orchard_cam'
@@ -237,3 +250,17 @@ def test_chunks_cover_every_frame_once(tmp_path, frames, chunk_frames):
 ])
 def test_result_topics_sit_beside_the_camera(topic, namespace):
     assert bag_io.output_namespace(topic) == namespace
+
+
+def test_without_vision_msgs_the_result_bag_has_mask_and_flowers(
+        tmp_path, frames, model_path, capsys, monkeypatch):
+    monkeypatch.setattr(bag_io, 'vision_msgs_types', lambda: None)
+    bag = bh.record(tmp_path / 'bag', frames[:1], storage='mcap')
+    rc = main([str(bag), '-o', str(tmp_path / 'out'), '--topic', TOPIC, '--model',
+               str(model_path), '--write-bag', str(tmp_path / 'results')] + FAST)
+    assert rc == 0
+    assert 'no detections: vision_msgs' in capsys.readouterr().err
+    from rosbags.highlevel import AnyReader
+    with AnyReader([tmp_path / 'results' / 'bag'], default_typestore=bag_io.typestore()) as r:
+        assert sorted((c.topic, c.msgcount) for c in r.connections) == [
+            ('/cam/flowers', 1), ('/cam/mask', 1)]

@@ -55,6 +55,7 @@ def test_ray_two_workers_give_the_single_process_csv_and_ordered_result_bags(
     masks = bh.read_topic(tmp_path / 'res' / 'row1', '/cam/mask')
     assert [t for t, _ in masks] == [bh.log_time_of(i) for i in range(6)]
     assert len(bh.read_topic(tmp_path / 'res' / 'row2', '/cam/flowers')) == 3
+    assert len(bh.read_topic(tmp_path / 'res' / 'row2', '/cam/detections')) == 3
 
 
 def test_ray_on_an_image_folder_gives_the_single_process_csv_and_files(tmp_path, local_ray,

@@ -24,6 +24,11 @@ from scipy import ndimage
 _EIGHT = np.ones((3, 3), dtype=bool)
 
 
+#: The class of every flower detection (``vision_msgs`` ``class_id``): the node's ``detections``
+#: and those of ``flower-seg segment --write-bag``.
+FLOWER_CLASS = 'flower'
+
+
 @dataclass(frozen=True)
 class FlowerInstance:
     """One counted flower."""
@@ -31,6 +36,18 @@ class FlowerInstance:
     area: int  # pixels
     centroid: tuple  # (row, col) float
     bbox: tuple  # (y0, x0, y1, x1), half-open
+
+    def pixel_box(self):
+        """Return the bbox as ``((x, y) centre, (size_x, size_y))`` in image pixels.
+
+        Pixel-centre convention (x = column, y = row, pixel (r, c) centred at (c, r)): the
+        half-open rows ``y0 .. y1 - 1`` and columns ``x0 .. x1 - 1`` have their edges at
+        ``x0 - 0.5`` and ``x1 - 0.5`` (``y`` alike), so the centre is
+        ``((x0 + x1) / 2 - 0.5, (y0 + y1) / 2 - 0.5)`` and the size ``(x1 - x0, y1 - y0)``.
+        A one-pixel flower at (r, c): centre (c, r), size (1, 1).
+        """
+        y0, x0, y1, x1 = (int(v) for v in self.bbox)
+        return ((x0 + x1) / 2.0 - 0.5, (y0 + y1) / 2.0 - 0.5), (float(x1 - x0), float(y1 - y0))
 
 
 @dataclass(frozen=True)

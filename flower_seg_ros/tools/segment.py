@@ -95,8 +95,10 @@ def _add_output_arguments(parser):
                            'e.g. /cam/image_raw; OUT/counts.csv gets one row per frame and a '
                            'rerun skips the frames it holds')
     bags.add_argument('--write-bag', default=None, metavar='DIR',
-                      help='also write DIR/<bag name>, a bag with <ns>/mask (mono8) and '
-                           '<ns>/flowers (PoseArray) on the input headers and times')
+                      help='also write DIR/<bag name>, a bag with <ns>/mask (mono8), '
+                           '<ns>/flowers (PoseArray) and <ns>/detections '
+                           '(vision_msgs/Detection2DArray, where vision_msgs is installed) on '
+                           'the input headers and times')
     bags.add_argument('--write-bag-storage', default='mcap', choices=('mcap', 'sqlite3'),
                       help='storage format of the result bags (default mcap)')
     bags.add_argument('--chunk-frames', type=int, default=None,

@@ -38,7 +38,8 @@ class FrameOutput:
     stamp: tuple
     frame_id: str
     mask: object                  # H×W bool array, or PNG bytes when packed for transport
-    centroids: list               # (row, col) per counted flower
+    instances: tuple              # the counted flowers (core.counting.FlowerInstance)
+    scores: list                  # each one's mean flower probability, as the node's detections
 
 
 @dataclass
@@ -97,6 +98,8 @@ def process_chunk(segmenter, chunk, done=(), write_masks=False, pack_masks=False
     """
     import numpy as np
 
+    from flower_seg_ros.core.counting import instance_means
+
     result = ChunkResult(chunk)
     started = time.perf_counter()
     done = set(done)
@@ -122,11 +125,10 @@ def process_chunk(segmenter, chunk, done=(), write_masks=False, pack_masks=False
                                flower_pixel_fraction=f'{mask.mean():.6f}',
                                seconds=f'{seconds:.3f}', status='ok', error='')
                     if write_masks:
-                        centroids = [(float(i.centroid[0]), float(i.centroid[1]))
-                                     for i in segmented.count.instances]
+                        scores = instance_means(segmented.count, segmented.scores.fg)
                         output = FrameOutput(frame.log_time, frame.stamp, frame.frame_id,
                                              pack_mask(mask) if pack_masks else mask,
-                                             centroids)
+                                             segmented.count.instances, scores.tolist())
                 except Exception as error:  # noqa: B902 - report the frame, go on
                     row.update(status='error', error=str(error) or type(error).__name__)
             result.rows.append(row)

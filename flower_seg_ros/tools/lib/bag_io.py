@@ -2,9 +2,10 @@
 
 :func:`open_image_topic` checks that a bag can be opened and holds the camera topic with an
 image type; :func:`read_frames` yields the topic's frames in recording order, each decoded to
-RGB or carrying the reason it cannot be; :class:`ResultBagWriter` writes ``mask`` (mono8) and
-``flowers`` (geometry_msgs/PoseArray) with the input headers and recording times, so a player
-shows them beside the camera. Every error names the bag and the topic.
+RGB or carrying the reason it cannot be; :class:`ResultBagWriter` writes ``mask`` (mono8),
+``flowers`` (geometry_msgs/PoseArray) and ``detections`` (vision_msgs/Detection2DArray, where
+vision_msgs is installed) with the input headers and recording times, so a player shows them
+beside the camera and a mapping node can take them. Every error names the bag and the topic.
 
 A bag is a rosbag2 folder (``metadata.yaml`` beside its ``.db3`` or ``.mcap`` files) or a
 single ``.db3`` / ``.mcap`` file.
@@ -201,13 +202,46 @@ def output_namespace(topic):
     return ''.join('/' + part for part in parts[:-1])
 
 
-class ResultBagWriter:
-    """Write ``<ns>/mask`` (mono8) and ``<ns>/flowers`` (PoseArray) to a new rosbag2 bag.
+#: The vision_msgs messages of a ``Detection2DArray``, dependencies first.
+VISION_MSGS = ('Point2D', 'Pose2D', 'BoundingBox2D', 'ObjectHypothesis',
+               'ObjectHypothesisWithPose', 'Detection2D', 'Detection2DArray')
+DETECTIONS_TYPE = 'vision_msgs/msg/Detection2DArray'
 
+
+def vision_msgs_types():
+    """Return the rosbags types of vision_msgs' detections, or None where it is not installed.
+
+    rosbags' stores lack vision_msgs; its definitions are read from the installed package's
+    ``share/vision_msgs/msg/*.msg`` (found through the ament index), so the result bag's
+    detections are those of the vision_msgs the nodes use.
+    """
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        share = Path(get_package_share_directory('vision_msgs')) / 'msg'
+    except (ImportError, LookupError, ValueError):
+        return None
+    from rosbags.typesys import get_types_from_msg
+    types = {}
+    for name in VISION_MSGS:
+        try:
+            text = (share / f'{name}.msg').read_text(encoding='utf-8')
+        except OSError:
+            return None
+        types.update(get_types_from_msg(text, f'vision_msgs/msg/{name}'))
+    return types
+
+
+class ResultBagWriter:
+    """Write a segmenter's outputs of each frame to a new rosbag2 bag.
+
+    ``<ns>/mask`` (mono8), ``<ns>/flowers`` (PoseArray: flower centroids in pixel coordinates,
+    x = column, y = row, as the node publishes them) and, where vision_msgs is installed
+    (:func:`vision_msgs_types`; :attr:`detections_topic` None without), ``<ns>/detections``
+    (``vision_msgs/Detection2DArray`` as the node's: a pixel bbox, class ``flower`` and the
+    mean flower probability per counted flower), so a mapping node can run on the result bag.
     Each message gets the input frame's header and is stored at the input's recording time,
-    so the result bag replays in step with the camera bag. Poses are flower centroids in pixel
-    coordinates (x = column, y = row), as the node publishes them. Use as a context manager;
-    the bag is closed (and readable) whatever ends the run.
+    so the result bag replays in step with the camera bag. Use as a context manager; the bag
+    is closed (and readable) whatever ends the run.
     """
 
     def __init__(self, path, topic, storage='mcap'):
@@ -216,19 +250,34 @@ class ResultBagWriter:
             raise ValueError(f'storage: expected one of {STORAGE_FORMATS}, got {storage!r}')
         self.path = Path(path)
         self._store = typestore()
+        vision = vision_msgs_types()
+        if vision is not None:
+            self._store.register(vision)
         plugin = StoragePlugin.MCAP if storage == 'mcap' else StoragePlugin.SQLITE3
         self._writer = Writer(self.path, version=Writer.VERSION_LATEST, storage_plugin=plugin)
         namespace = output_namespace(topic)
         self.mask_topic, self.flowers_topic = namespace + '/mask', namespace + '/flowers'
+        self.detections_topic = namespace + '/detections' if vision is not None else None
         self._writer.open()
         self._mask = self._writer.add_connection(self.mask_topic, IMAGE_TYPE,
                                                  typestore=self._store)
         self._flowers = self._writer.add_connection(
             self.flowers_topic, 'geometry_msgs/msg/PoseArray', typestore=self._store)
+        self._detections = None
+        if self.detections_topic is not None:
+            self._detections = self._writer.add_connection(
+                self.detections_topic, DETECTIONS_TYPE, typestore=self._store)
         self.written = 0
 
-    def write(self, log_time, stamp, frame_id, mask, centroids):
-        """Write one frame's mask (H×W bool or 0/255) and flower centroids (row, col)."""
+    def write(self, log_time, stamp, frame_id, mask, instances, scores):
+        """Write one frame: its mask (H×W bool or 0/255) and counted flowers.
+
+        ``instances``: the :class:`~flower_seg_ros.core.counting.FlowerInstance` of the count;
+        ``scores``: one mean flower probability per instance.
+        """
+        from flower_seg_ros.core.counting import FLOWER_CLASS
+        if len(scores) != len(instances):
+            raise ValueError(f'scores: expected {len(instances)}, got {len(scores)}')
         types = self._store.types
         header = types['std_msgs/msg/Header'](
             stamp=types['builtin_interfaces/msg/Time'](sec=int(stamp[0]),
@@ -241,14 +290,36 @@ class ResultBagWriter:
             data=np.frombuffer(fields['data'], dtype=np.uint8))
         pose_type, point_type = types['geometry_msgs/msg/Pose'], types['geometry_msgs/msg/Point']
         quaternion = types['geometry_msgs/msg/Quaternion']
-        poses = [pose_type(position=point_type(x=float(col), y=float(row), z=0.0),
-                           orientation=quaternion(x=0.0, y=0.0, z=0.0, w=1.0))
-                 for row, col in centroids]
+
+        def pose(x=0.0, y=0.0):
+            return pose_type(position=point_type(x=float(x), y=float(y), z=0.0),
+                             orientation=quaternion(x=0.0, y=0.0, z=0.0, w=1.0))
+
+        poses = [pose(instance.centroid[1], instance.centroid[0]) for instance in instances]
         flowers = types['geometry_msgs/msg/PoseArray'](header=header, poses=poses)
         self._writer.write(self._mask, int(log_time),
                            self._store.serialize_cdr(image, IMAGE_TYPE))
         self._writer.write(self._flowers, int(log_time),
                            self._store.serialize_cdr(flowers, 'geometry_msgs/msg/PoseArray'))
+        if self._detections is not None:
+            detections = []
+            for instance, score in zip(instances, scores):
+                (x, y), (size_x, size_y) = instance.pixel_box()
+                box = types['vision_msgs/msg/BoundingBox2D'](
+                    center=types['vision_msgs/msg/Pose2D'](
+                        position=types['vision_msgs/msg/Point2D'](x=x, y=y), theta=0.0),
+                    size_x=size_x, size_y=size_y)
+                # No 3-D pose: a zero one, as the node's.
+                hypothesis = types['vision_msgs/msg/ObjectHypothesisWithPose'](
+                    hypothesis=types['vision_msgs/msg/ObjectHypothesis'](
+                        class_id=FLOWER_CLASS, score=float(score)),
+                    pose=types['geometry_msgs/msg/PoseWithCovariance'](
+                        pose=pose(), covariance=np.zeros(36)))
+                detections.append(types['vision_msgs/msg/Detection2D'](
+                    header=header, results=[hypothesis], bbox=box, id=''))
+            array = types[DETECTIONS_TYPE](header=header, detections=detections)
+            self._writer.write(self._detections, int(log_time),
+                               self._store.serialize_cdr(array, DETECTIONS_TYPE))
         self.written += 1
 
     def close(self):

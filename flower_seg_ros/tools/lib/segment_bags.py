@@ -147,7 +147,7 @@ class ResultBags:
             self.paths[chunk.bag] = writer.path
         for output in result.outputs:
             writer.write(output.log_time, output.stamp, output.frame_id,
-                         unpack_mask(output.mask), output.centroids)
+                         unpack_mask(output.mask), output.instances, output.scores)
 
     def _new_path(self, bag):
         self.folder.mkdir(parents=True, exist_ok=True)
@@ -158,6 +158,11 @@ class ResultBags:
             n += 1
             path = self.folder / f'{name}-{n}'
         return path
+
+    @property
+    def without_detections(self):
+        """Return whether a result bag was written without ``detections`` (no vision_msgs)."""
+        return any(w.detections_topic is None for w in self._writers.values())
 
     def close(self):
         for writer in self._writers.values():
@@ -289,6 +294,9 @@ def _summary(rows, bags, topic, problems, failed_chunks, results, csv_path, new_
     if results is not None:
         for bag, path in results.paths.items():
             print(f'  result bag for {bag}: {path}', file=sys.stderr)
+        if results.without_detections:
+            print('  the result bags have mask and flowers but no detections: vision_msgs '
+                  '(its message definitions) is not installed', file=sys.stderr)
     for item, reason in problems:
         print(f'  failed: {item}: {reason}', file=sys.stderr)
     for chunk, reason in failed_chunks:
