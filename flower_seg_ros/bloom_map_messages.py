@@ -35,6 +35,24 @@ def frame_key(header):
     return (int(header.stamp.sec), int(header.stamp.nanosec), str(header.frame_id))
 
 
+def camera_info_at(infos, stamp):
+    """Return a frame's camera info: the one of its ``stamp``, else the nearest in time.
+
+    ``infos``: camera infos keyed by their stamps ``(sec, nanosec)``; ``stamp``: the frame's
+    ``(sec, nanosec)``. None when ``infos`` is empty. The node (the last few received) and
+    ``flower-seg map`` (a bag's) choose the same way; intrinsics rarely change, and where
+    they do (a zoom) the nearest is the likeliest.
+    """
+    if not infos:
+        return None
+    stamp = (int(stamp[0]), int(stamp[1]))
+    info = infos.get(stamp)
+    if info is not None:
+        return info
+    target = stamp[0] * 10 ** 9 + stamp[1]
+    return infos[min(infos, key=lambda s: abs(s[0] * 10 ** 9 + s[1] - target))]
+
+
 #: Distortion models ``image_geometry`` rectifies (OpenCV's ``undistortPoints``, the pinhole
 #: model) -> the ``D`` lengths it takes for each. ``equidistant`` (fisheye) is not among them:
 #: ``image_geometry`` would undistort it with the pinhole formulas, wrongly.

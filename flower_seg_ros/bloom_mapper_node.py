@@ -7,8 +7,8 @@ Topics (relative names but ``/diagnostics``, ``/tf`` and ``/tf_static``):
 - subscribes ``detections`` (vision_msgs/Detection2DArray, the segmenter's) and
   ``camera_info`` (sensor_msgs/CameraInfo, beside the image as cameras publish it: remap both
   with the camera's namespace). A frame's camera info is the one with the same stamp, else
-  the latest (intrinsics rarely change); without any, frames are not mapped and the
-  diagnostics say so;
+  the nearest in time of the last few (intrinsics rarely change); without any, frames are not
+  mapped and the diagnostics say so;
 - subscribes ``depth`` (sensor_msgs/Image, REP 118's ``32FC1`` metres or ``16UC1``
   millimetres: a depth camera's ``<camera>/depth/image_raw`` remapped to ``depth``, aligned
   with the image: the same view, at its size or another), sensor-data QoS. A frame uses the
@@ -213,10 +213,7 @@ class BloomMapperNode(Node):
 
     def _camera_info_for(self, stamp):
         with self._lock:
-            if not self._infos:
-                return None
-            latest = next(reversed(self._infos.values()))
-            return self._infos.get((stamp.sec, stamp.nanosec), latest)
+            return messages.camera_info_at(self._infos, (stamp.sec, stamp.nanosec))
 
     # ----------------------------------------------------------------- worker
     def _run_worker(self):

@@ -16,7 +16,7 @@ the centroid's convention (the mean of the pixels' indices) and that of OpenCV a
 the instance's pixel bounding box, half-open rows ``y0 .. y1 - 1`` and columns
 ``x0 .. x1 - 1``; its edges lie at ``x0 - 0.5`` and ``x1 - 0.5`` (``y`` alike), so
 ``center.position`` = ``((x0 + x1) / 2 - 0.5, (y0 + y1) / 2 - 0.5)``, ``size_x`` = ``x1 - x0``
-and ``size_y`` = ``y1 - y0`` (whole pixels; :meth:`.FlowerInstance.pixel_box`, which
+and ``size_y`` = ``y1 - y0`` (whole pixels; :func:`.counting.pixel_box`, which
 ``flower-seg segment --write-bag`` uses too), ``center.theta`` = 0. A one-pixel flower at
 (r, c) has its centre at (c, r) and size 1 × 1. vision_msgs has no area field: a flower's
 area (its pixel count) is in the ``mask``; the bbox gives its extent only.
@@ -24,7 +24,7 @@ area (its pixel count) is in the ``mask``; the bbox gives its extent only.
 import array
 
 from flower_seg_ros import image_codec
-from flower_seg_ros.core.counting import FLOWER_CLASS
+from flower_seg_ros.core.counting import FLOWER_CLASS, pixel_box
 from geometry_msgs.msg import Pose, PoseArray
 from sensor_msgs.msg import CompressedImage, Image
 from vision_msgs.msg import Detection2D, Detection2DArray, ObjectHypothesisWithPose
@@ -90,7 +90,7 @@ def detections_msg(header, instances, scores):
         raise ValueError(f'scores: expected {len(instances)}, got {len(scores)}')
     detections = Detection2DArray(header=header)
     for instance, score in zip(instances, scores):
-        (x, y), (size_x, size_y) = instance.pixel_box()
+        (x, y), (size_x, size_y) = pixel_box(instance.bbox)
         detection = Detection2D(header=header)
         detection.bbox.center.position.x = x
         detection.bbox.center.position.y = y

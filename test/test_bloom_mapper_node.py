@@ -528,3 +528,14 @@ def test_detection_boxes_are_the_segmenters_pixel_boxes():
     msg.detections[1].bbox.size_x = msg.detections[1].bbox.size_y = 1.0
     np.testing.assert_allclose(messages.detection_boxes(msg), [(1, 2, 5, 8), (3, 7, 4, 8)])
     assert messages.detection_boxes(detections_msg(0, [])).shape == (0, 4)
+
+
+def test_a_frame_takes_the_camera_info_of_its_stamp_else_the_nearest():
+    from flower_seg_ros import bloom_map_messages as messages
+    infos = {(10, 0): 'a', (11, 0): 'b', (12, 500_000_000): 'c'}
+    assert messages.camera_info_at(infos, (11, 0)) == 'b'
+    assert messages.camera_info_at(infos, (11, 400_000_000)) == 'b'   # 0.4 s from b
+    assert messages.camera_info_at(infos, (11, 900_000_000)) == 'c'   # 0.6 s from c, 0.9 from b
+    assert messages.camera_info_at(infos, (99, 0)) == 'c'             # after the last
+    assert messages.camera_info_at(infos, (0, 0)) == 'a'              # before the first
+    assert messages.camera_info_at({}, (11, 0)) is None

@@ -1,7 +1,7 @@
 """Tests for flower counting on known instance layouts."""
 
-from flower_seg_ros.core.counting import count_flowers, FlowerCount, FlowerInstance, \
-    instance_means
+from flower_seg_ros.core.counting import count_flowers, FlowerCount, instance_means, \
+    pixel_box
 import numpy as np
 import pytest
 
@@ -53,12 +53,12 @@ def test_labels_match_instances():
 
 def test_pixel_box_is_centred_on_the_pixels_it_covers():
     # A one-pixel flower at (row 3, col 5) is centred on that pixel, 1 x 1.
-    assert FlowerInstance(1, (3.0, 5.0), (3, 5, 4, 6)).pixel_box() == ((5.0, 3.0), (1.0, 1.0))
+    assert pixel_box((3, 5, 4, 6)) == ((5.0, 3.0), (1.0, 1.0))
     # A 2-row x 3-column block at rows 0-1, columns 0-2: its centroid is the box centre.
     mask = np.zeros((6, 8), bool)
     mask[0:2, 0:3] = True
     (inst,) = count_flowers(mask, min_area=1).instances
-    assert inst.pixel_box() == ((inst.centroid[1], inst.centroid[0]), (3.0, 2.0))
+    assert pixel_box(inst.bbox) == ((inst.centroid[1], inst.centroid[0]), (3.0, 2.0))
 
 
 def test_hand_computed_small_components():

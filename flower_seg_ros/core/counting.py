@@ -37,17 +37,18 @@ class FlowerInstance:
     centroid: tuple  # (row, col) float
     bbox: tuple  # (y0, x0, y1, x1), half-open
 
-    def pixel_box(self):
-        """Return the bbox as ``((x, y) centre, (size_x, size_y))`` in image pixels.
 
-        Pixel-centre convention (x = column, y = row, pixel (r, c) centred at (c, r)): the
-        half-open rows ``y0 .. y1 - 1`` and columns ``x0 .. x1 - 1`` have their edges at
-        ``x0 - 0.5`` and ``x1 - 0.5`` (``y`` alike), so the centre is
-        ``((x0 + x1) / 2 - 0.5, (y0 + y1) / 2 - 0.5)`` and the size ``(x1 - x0, y1 - y0)``.
-        A one-pixel flower at (r, c): centre (c, r), size (1, 1).
-        """
-        y0, x0, y1, x1 = (int(v) for v in self.bbox)
-        return ((x0 + x1) / 2.0 - 0.5, (y0 + y1) / 2.0 - 0.5), (float(x1 - x0), float(y1 - y0))
+def pixel_box(bbox):
+    """Return a flower's half-open ``bbox`` as ``((x, y) centre, (size_x, size_y))`` in pixels.
+
+    ``bbox`` is a :class:`FlowerInstance`'s ``(y0, x0, y1, x1)``. Pixel-centre convention (x =
+    column, y = row, pixel (r, c) centred at (c, r)): rows ``y0 .. y1 - 1`` and columns
+    ``x0 .. x1 - 1`` have their edges at ``x0 - 0.5`` and ``x1 - 0.5`` (``y`` alike), so the
+    centre is ``((x0 + x1) / 2 - 0.5, (y0 + y1) / 2 - 0.5)`` and the size
+    ``(x1 - x0, y1 - y0)``. A one-pixel flower at (r, c): centre (c, r), size (1, 1).
+    """
+    y0, x0, y1, x1 = (int(v) for v in bbox)
+    return ((x0 + x1) / 2.0 - 0.5, (y0 + y1) / 2.0 - 0.5), (float(x1 - x0), float(y1 - y0))
 
 
 @dataclass(frozen=True)

@@ -275,7 +275,7 @@ class ResultBagWriter:
         ``instances``: the :class:`~flower_seg_ros.core.counting.FlowerInstance` of the count;
         ``scores``: one mean flower probability per instance.
         """
-        from flower_seg_ros.core.counting import FLOWER_CLASS
+        from flower_seg_ros.core.counting import FLOWER_CLASS, pixel_box
         if len(scores) != len(instances):
             raise ValueError(f'scores: expected {len(instances)}, got {len(scores)}')
         types = self._store.types
@@ -304,7 +304,7 @@ class ResultBagWriter:
         if self._detections is not None:
             detections = []
             for instance, score in zip(instances, scores):
-                (x, y), (size_x, size_y) = instance.pixel_box()
+                (x, y), (size_x, size_y) = pixel_box(instance.bbox)
                 box = types['vision_msgs/msg/BoundingBox2D'](
                     center=types['vision_msgs/msg/Pose2D'](
                         position=types['vision_msgs/msg/Point2D'](x=x, y=y), theta=0.0),

@@ -235,18 +235,6 @@ def _messages(bag, reader, connections, what):
         yield item
 
 
-def camera_info_at(geometry, stamp):
-    """Return the camera info of ``stamp`` (sec, nanosec), else the nearest one; None if none."""
-    if not geometry.infos:
-        return None
-    info = geometry.infos.get(tuple(stamp))
-    if info is not None:
-        return info
-    target = stamp[0] * 10 ** 9 + stamp[1]
-    nearest = min(geometry.infos, key=lambda s: abs(s[0] * 10 ** 9 + s[1] - target))
-    return geometry.infos[nearest]
-
-
 def lookup_camera(geometry, map_frame, frame_id, stamp):
     """Return the ``TransformStamped`` map_frame <- frame_id at ``stamp``, or the tf2 error.
 
@@ -265,8 +253,8 @@ def _camera(geometry, stamp):
     ``(None, None)`` without a camera info; ``(info, None)`` for one
     :func:`~flower_seg_ros.bloom_map_messages.camera_model` refuses.
     """
-    from flower_seg_ros.bloom_map_messages import camera_model
-    info = camera_info_at(geometry, stamp)
+    from flower_seg_ros.bloom_map_messages import camera_info_at, camera_model
+    info = camera_info_at(geometry.infos, stamp)
     if info is None:
         return None, None
     try:
