@@ -204,3 +204,81 @@ def test_map_places_flowers_at_the_depth_images_depth(tmp_path, model_path, caps
         ys[name] = sorted(p[1] for p in points)[len(points) // 2]
     assert ys['plane'] == pytest.approx(1.8, abs=0.01)
     assert ys['depth'] == pytest.approx(1.5, abs=0.03)
+
+
+def write_live_recording(row_bag, path, model_path):
+    """Write what ``ros2 bag record`` of the live nodes would hold of the row's drive.
+
+    The row's /tf, /tf_static and camera info as recorded, and the segmenter's detections of
+    each frame (those ``flower-seg map`` makes of it, as the node's ``Detection2DArray``) on
+    /camera/detections; no images.
+    """
+    from flower_seg_ros import segmenter_messages
+    from flower_seg_ros.core.pipeline import FlowerSegmenter
+    from flower_seg_ros.tools import map as map_tool
+    from flower_seg_ros.tools.lib import bag_io
+    from flower_seg_ros.tools.lib.map_chunks import Box, detect_frame
+    from flower_seg_ros.tools.segment import build_config
+    from rclpy.serialization import serialize_message
+    from rosbags.highlevel import AnyReader
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from std_msgs.msg import Header
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    map_tool.add_arguments(parser)
+    config = build_config(parser.parse_args([str(row_bag), '--trees', 't', '-o', 'o',
+                                             '--scale', '1.0']))
+    segmenter = FlowerSegmenter.from_model_file(model_path, config=config)
+    store = typestore()
+    store.register(bag_io.vision_msgs_types())
+    writer = Writer(path, version=Writer.VERSION_LATEST, storage_plugin=StoragePlugin.MCAP)
+    writer.open()
+    try:
+        with AnyReader([Path(row_bag)], default_typestore=typestore()) as reader:
+            keep = [c for c in reader.connections if 'image' not in c.topic]
+            out = {c.topic: writer.add_connection(c.topic, c.msgtype, typestore=store)
+                   for c in keep}
+            for connection, t, raw in reader.messages(connections=keep):
+                writer.write(out[connection.topic], t, bytes(raw))
+        detections = writer.add_connection('/camera/detections', bag_io.DETECTIONS_TYPE,
+                                           typestore=store)
+        for frame in bag_io.read_frames(row_bag, '/camera/image_raw/compressed'):
+            found = detect_frame(segmenter, frame)
+            header = Header(frame_id=found.frame_id)
+            header.stamp.sec, header.stamp.nanosec = found.stamp
+            msg = segmenter_messages.detections_msg(header, [Box(b) for b in found.boxes],
+                                                    found.scores)
+            writer.write(detections, frame.log_time, serialize_message(msg))
+    finally:
+        writer.close()
+    return path
+
+
+def test_map_of_recorded_detections_gives_the_trees_of_the_images(
+        row, tmp_path, model_path, capsys):
+    trees = row / 'trees.csv'
+    assert run_map(row / 'bag', trees, tmp_path / 'images', model_path) == 0
+    from_images = capsys.readouterr().out
+    live = write_live_recording(row / 'bag', tmp_path / 'live', model_path)
+    rc = run_map(live, trees, tmp_path / 'detections', model_path,
+                 '--detections-topic', '/camera/detections')
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    frames = image_count(row / 'bag')
+    assert f'from {frames} frames' in captured.out
+    assert captured.out.replace('/detections/', '/images/') == from_images
+    assert (tmp_path / 'detections' / 'trees.csv').read_text() == (
+        tmp_path / 'images' / 'trees.csv').read_text()
+    # A rerun maps nothing again; a topic the bag lacks, or --ray, is refused.
+    assert run_map(live, trees, tmp_path / 'detections', model_path,
+                   '--detections-topic', '/camera/detections') == 0
+    assert 'from 0 frames' in capsys.readouterr().out
+    for extra, match in ((['--detections-topic', '/cam/nothing'],
+                          'detections topic /cam/nothing: no such topic'),
+                         (['--detections-topic', '/camera/detections', '--ray'],
+                          '--ray: not with --detections-topic')):
+        assert run_map(live, trees, tmp_path / 'refused', model_path, *extra) == 2
+        err = capsys.readouterr().err
+        assert match in err and len(err.strip().splitlines()) == 1, err
+        assert not (tmp_path / 'refused').exists()

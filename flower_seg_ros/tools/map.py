@@ -7,6 +7,10 @@ Runs the segmenter's pipeline and the bloom mapper over the bags, offline
 map frame from the images' ``frame_id``. Writes ``OUT/trees.csv`` (``tree_id``, ``row_id``,
 ``x``, ``y``, ``flowers``), ``OUT/trees.geojson``, ``OUT/bloom_map.png`` (flowers per tree and
 where on the canopy, along each row) and ``OUT/map_state.json`` (a rerun goes on from it).
+With ``--detections-topic T`` the bags' recorded ``vision_msgs/Detection2DArray`` on ``T``
+(the segmenter node's, recorded live with its ``camera_info`` and ``/tf``) are mapped instead,
+without segmenting (:func:`~flower_seg_ros.tools.lib.map_bags.run_detections`): a mapping
+parameter tried again costs seconds, not the network's minutes.
 With ``--depth-topic`` (depth images aligned with the camera, REP 118 encodings) a frame's
 flowers sit at their depth where its depth image (same stamp) gives one, else on the canopy.
 A frame that cannot be decoded, has no camera info, an unusable one (no intrinsics, NaN, a
@@ -45,6 +49,11 @@ def add_arguments(parser):
                         help='output folder (created if needed)')
     parser.add_argument('--topic', default=None,
                         help="camera topic (default: the bag's one image topic)")
+    parser.add_argument('--detections-topic', default=None, metavar='TOPIC',
+                        help='map the vision_msgs/Detection2DArray recorded on TOPIC (e.g. '
+                             "the segmenter node's /cam/detections, with its camera_info "
+                             'and /tf, by ros2 bag record) instead of segmenting images: '
+                             'no network, so the pipeline options and --ray do not apply')
     parser.add_argument('--depth-topic', default=None,
                         help='depth images aligned with the camera (sensor_msgs/Image 32FC1 m '
                              'or 16UC1 mm, e.g. /camera/depth/image_raw): flowers at their '
@@ -75,10 +84,19 @@ def add_arguments(parser):
 
 
 def _check_options(args):
-    """Refuse Ray options out of range, or without ``--ray``, and a bad ``--chunk-frames``."""
+    """Refuse Ray options out of range, or without ``--ray``, and a bad ``--chunk-frames``.
+
+    ``--detections-topic`` maps recorded detections: no camera topic, no Ray.
+    """
     check_ray_options(args)
     if args.chunk_frames < 1:
         raise ValueError(f'--chunk-frames: must be >= 1, got {args.chunk_frames}')
+    if args.detections_topic is not None:
+        for option, given in (('--topic', args.topic is not None),
+                              ('--ray', args.ray is not None)):
+            if given:
+                raise ValueError(f'{option}: not with --detections-topic (recorded detections '
+                                 'are mapped here, without segmenting)')
 
 
 def run(args):
@@ -97,10 +115,14 @@ def run(args):
         trees = read_trees(args.trees)
         mapper = BloomMapper(trees, gate=args.gate, min_observations=args.min_observations,
                              max_tree_distance=args.max_tree_distance)
-        infos = []
+        infos, total = [], 0
         for bag in args.bags:
-            topic = args.topic or map_bags.image_topic_of(bag, args.depth_topic)
-            infos.append(open_image_topic(bag, topic))
+            if args.detections_topic:
+                total += map_bags.check_detections_topic(bag, args.detections_topic)
+            else:
+                topic = args.topic or map_bags.image_topic_of(bag, args.depth_topic)
+                infos.append(open_image_topic(bag, topic))
+                total += infos[-1].count
             if args.depth_topic:
                 map_bags.check_depth_topic(bag, args.depth_topic)
         chunks = plan_chunks(infos, args.chunk_frames)
@@ -121,8 +143,8 @@ def run(args):
     bags_mapper = map_bags.BagsMapper(mapper, args.map_frame, lambda: mapper.save(state),
                                       SAVE_EVERY, depth_topic=args.depth_topic)
     try:
-        failed = _map_chunks(args, config, chunks, bags_mapper, sum(i.count for i in infos))
-    except ValueError as error:          # the model file, the Ray address
+        failed = _map_chunks(args, config, chunks, bags_mapper, total)
+    except (ValueError, BagInputError) as error:   # the model file, the Ray address, a bag
         print(f'flower-seg map: {error}', file=sys.stderr)
         return 2
     mapper.save(state)
@@ -157,6 +179,9 @@ def _map_chunks(args, config, chunks, bags_mapper, total):
         tqdm.write(text.replace('flower-seg segment:', 'flower-seg map:', 1), file=sys.stderr)
 
     try:
+        if args.detections_topic:
+            map_bags.run_detections(args.bags, args.detections_topic, bags_mapper, bar)
+            return []
         if args.ray is not None:
             return map_bags.run_on_ray(args, config, chunks, bags_mapper, bar, log)
         from flower_seg_ros.core.pipeline import FlowerSegmenter

@@ -27,6 +27,7 @@ from flower_seg_ros.tools.lib.bag_io import _open_reader, BagInputError, IMAGE_T
 CAMERA_INFO_TYPE = 'sensor_msgs/msg/CameraInfo'
 TF_TYPE = 'tf2_msgs/msg/TFMessage'
 DEPTH_TYPE = 'sensor_msgs/msg/Image'
+DETECTIONS_TYPE = 'vision_msgs/msg/Detection2DArray'
 
 
 def camera_info_topic(image_topic):
@@ -70,14 +71,29 @@ class BagGeometry:
 
 def check_depth_topic(bag, topic):
     """Raise :class:`BagInputError` unless ``bag`` records ``topic`` as a ``sensor_msgs/Image``."""
+    _check_topic(bag, topic, DEPTH_TYPE, 'depth')
+
+
+def check_detections_topic(bag, topic):
+    """Return the messages ``bag`` records on detections ``topic`` (``Detection2DArray``).
+
+    Raises:
+        BagInputError: the bag has no such topic, or it holds another type.
+    """
+    return _check_topic(bag, topic, DETECTIONS_TYPE, 'detections')
+
+
+def _check_topic(bag, topic, msgtype, what):
     reader = _open_reader(bag)
     try:
-        types = {c.msgtype for c in reader.connections if c.topic == topic}
+        found = [c for c in reader.connections if c.topic == topic]
     finally:
         reader.close()
-    if types != {DEPTH_TYPE}:
-        found = ', '.join(sorted(types)) or 'no such topic'
-        raise BagInputError(f'bag {bag}: depth topic {topic}: {found} (expected {DEPTH_TYPE})')
+    types = {c.msgtype for c in found}
+    if types != {msgtype}:
+        listed = ', '.join(sorted(types)) or 'no such topic'
+        raise BagInputError(f'bag {bag}: {what} topic {topic}: {listed} (expected {msgtype})')
+    return sum(c.msgcount for c in found)
 
 
 class DepthImages:
@@ -307,7 +323,7 @@ class BagsMapper:
 
         Skips a frame the mapper holds already; counts one it cannot place.
         """
-        from flower_seg_ros import bloom_map_messages as messages, segmenter_messages
+        from flower_seg_ros import segmenter_messages
         from flower_seg_ros.tools.lib.map_chunks import Box
         from std_msgs.msg import Header
 
@@ -316,24 +332,38 @@ class BagsMapper:
         if frame.skipped:
             self.stats['bad'] += 1
             return
-        info, model = _camera(geometry, frame.stamp)
+
+        def message():
+            if frame.boxes is None:
+                raise RuntimeError(f'frame {frame.key}: placed but not segmented')
+            header = Header(frame_id=frame.frame_id)
+            header.stamp.sec, header.stamp.nanosec = frame.stamp
+            return segmenter_messages.detections_msg(
+                header, [Box(box) for box in frame.boxes], frame.scores)
+
+        self.map_detections(geometry, frame.stamp, frame.frame_id, message)
+
+    def map_detections(self, geometry, stamp, frame_id, message):
+        """Map the ``Detection2DArray`` that ``message()`` gives, for a frame it can place.
+
+        The camera info and pose at ``stamp`` are looked up first; a frame without them is
+        counted and ``message`` is not called.
+        """
+        from flower_seg_ros import bloom_map_messages as messages
+
+        info, model = _camera(geometry, stamp)
         if info is None:
             self.stats['no_info'] += 1
             return
         if model is None:
             self.stats['bad_info'] += 1
             return
-        stamped, _ = lookup_camera(geometry, self.map_frame_id, frame.frame_id, frame.stamp)
+        stamped, _ = lookup_camera(geometry, self.map_frame_id, frame_id, stamp)
         if stamped is None:
             self.stats['no_tf'] += 1
             return
-        if frame.boxes is None:
-            raise RuntimeError(f'frame {frame.key}: placed but not segmented')
-        header = Header(frame_id=frame.frame_id)
-        header.stamp.sec, header.stamp.nanosec = frame.stamp
-        detections = segmenter_messages.detections_msg(
-            header, [Box(box) for box in frame.boxes], frame.scores)
-        depth = geometry.depths.at(frame.stamp) if geometry.depths is not None else None
+        detections = message()
+        depth = geometry.depths.at(stamp) if geometry.depths is not None else None
         key, camera, rays, depths, depth_error = messages.mapper_frame(
             detections, model, info, stamped, depth)
         self.mapper.add_frame(key, camera, rays, depths)
@@ -376,6 +406,42 @@ def run_here(segmenter, chunks, bags_mapper, bar=None):
         if result.error:
             failed.append((chunk, result.error))
     return failed
+
+
+def run_detections(bags, topic, bags_mapper, bar=None):
+    """Map the ``Detection2DArray`` messages recorded on ``topic`` in ``bags``, in order.
+
+    No segmenting: the detections a segmenter made live (``ros2 bag record``) are mapped as
+    the mapper node maps them, with the bag's camera infos and transforms (the camera info
+    beside ``topic``: ``/cam/detections`` -> ``/cam/camera_info``). A frame the mapper holds
+    already is left out (resumable); one that does not deserialize is counted as ``bad``.
+
+    Raises:
+        BagInputError: reading stops part-way (a truncated or corrupt file), naming the bag.
+    """
+    from flower_seg_ros import bloom_map_messages as messages
+    from rclpy.serialization import deserialize_message
+    from vision_msgs.msg import Detection2DArray
+
+    for bag in bags:
+        geometry = bags_mapper.geometry(bag, topic)
+        reader = _open_reader(bag)
+        try:
+            connections = [c for c in reader.connections if c.topic == topic]
+            for _, _, raw in _messages(bag, reader, connections, topic):
+                if bar is not None:
+                    bar.update(1)
+                try:
+                    msg = deserialize_message(bytes(raw), Detection2DArray)
+                except Exception:  # noqa: B902 - rclpy raises RMWError (and others)
+                    bags_mapper.stats['bad'] += 1
+                    continue
+                key = messages.frame_key(msg.header)
+                if key in bags_mapper.mapper.landmarks:
+                    continue
+                bags_mapper.map_detections(geometry, key[:2], key[2], lambda msg=msg: msg)
+        finally:
+            reader.close()
 
 
 class InOrder:
