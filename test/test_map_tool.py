@@ -206,12 +206,14 @@ def test_map_places_flowers_at_the_depth_images_depth(tmp_path, model_path, caps
     assert ys['depth'] == pytest.approx(1.5, abs=0.03)
 
 
-def write_live_recording(row_bag, path, model_path):
+def write_live_recording(row_bag, path, model_path, republish_empty=False):
     """Write what ``ros2 bag record`` of the live nodes would hold of the row's drive.
 
     The row's /tf, /tf_static and camera info as recorded, and the segmenter's detections of
     each frame (those ``flower-seg map`` makes of it, as the node's ``Detection2DArray``) on
-    /camera/detections; no images.
+    /camera/detections; no images. ``republish_empty``: the header of the frame with the most
+    flowers comes again at the end with no detections, as the node republishes a frame after a
+    parameter change; its key ``[sec, nanosec, frame_id]`` is returned.
     """
     from flower_seg_ros import segmenter_messages
     from flower_seg_ros.core.pipeline import FlowerSegmenter
@@ -243,6 +245,7 @@ def write_live_recording(row_bag, path, model_path):
                 writer.write(out[connection.topic], t, bytes(raw))
         detections = writer.add_connection('/camera/detections', bag_io.DETECTIONS_TYPE,
                                            typestore=store)
+        fullest = None
         for frame in bag_io.read_frames(row_bag, '/camera/image_raw/compressed'):
             found = detect_frame(segmenter, frame)
             header = Header(frame_id=found.frame_id)
@@ -250,6 +253,15 @@ def write_live_recording(row_bag, path, model_path):
             msg = segmenter_messages.detections_msg(header, [Box(b) for b in found.boxes],
                                                     found.scores)
             writer.write(detections, frame.log_time, serialize_message(msg))
+            if fullest is None or len(msg.detections) > len(fullest.detections):
+                fullest = msg
+            last_time = frame.log_time
+        if republish_empty:
+            assert fullest.detections   # the test needs a frame with flowers
+            fullest.detections = []
+            writer.write(detections, last_time + 1, serialize_message(fullest))
+            stamp = fullest.header.stamp
+            return [stamp.sec, stamp.nanosec, fullest.header.frame_id]
     finally:
         writer.close()
     return path
@@ -282,3 +294,20 @@ def test_map_of_recorded_detections_gives_the_trees_of_the_images(
         err = capsys.readouterr().err
         assert match in err and len(err.strip().splitlines()) == 1, err
         assert not (tmp_path / 'refused').exists()
+
+
+def test_a_recorded_frame_republished_replaces_the_first(row, tmp_path, model_path, capsys):
+    trees = row / 'trees.csv'
+    assert run_map(row / 'bag', trees, tmp_path / 'images', model_path) == 0
+    live = tmp_path / 'live'
+    key = write_live_recording(row / 'bag', live, model_path, republish_empty=True)
+    assert run_map(live, trees, tmp_path / 'map', model_path,
+                   '--detections-topic', '/camera/detections') == 0
+    states = [{tuple(f['key']): f['points'] for f in json.loads(
+        (tmp_path / name / 'map_state.json').read_text())['map']['frames']}
+        for name in ('images', 'map')]
+    # The republished frame holds its second (empty) detections; every other frame is as the
+    # images gave it, and the map holds each frame once.
+    assert states[0][tuple(key)] and states[1][tuple(key)] == []
+    del states[0][tuple(key)], states[1][tuple(key)]
+    assert states[0] == states[1]

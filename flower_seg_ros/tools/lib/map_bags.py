@@ -413,8 +413,10 @@ def run_detections(bags, topic, bags_mapper, bar=None):
 
     No segmenting: the detections a segmenter made live (``ros2 bag record``) are mapped as
     the mapper node maps them, with the bag's camera infos and transforms (the camera info
-    beside ``topic``: ``/cam/detections`` -> ``/cam/camera_info``). A frame the mapper holds
-    already is left out (resumable); one that does not deserialize is counted as ``bad``.
+    beside ``topic``: ``/cam/detections`` -> ``/cam/camera_info``). A frame recorded again
+    with the same header (the segmenter republishes its last frame after a parameter change)
+    replaces the earlier one, as in the node; a frame the mapper held before this run (its
+    state) is left out (resumable). One that does not deserialize is counted as ``bad``.
 
     Raises:
         BagInputError: reading stops part-way (a truncated or corrupt file), naming the bag.
@@ -423,6 +425,7 @@ def run_detections(bags, topic, bags_mapper, bar=None):
     from rclpy.serialization import deserialize_message
     from vision_msgs.msg import Detection2DArray
 
+    held_before, mapped = set(), set()   # keys from the state; keys mapped by this run
     for bag in bags:
         geometry = bags_mapper.geometry(bag, topic)
         reader = _open_reader(bag)
@@ -437,8 +440,12 @@ def run_detections(bags, topic, bags_mapper, bar=None):
                     bags_mapper.stats['bad'] += 1
                     continue
                 key = messages.frame_key(msg.header)
-                if key in bags_mapper.mapper.landmarks:
+                if key in held_before:
                     continue
+                if key in bags_mapper.mapper.landmarks and key not in mapped:
+                    held_before.add(key)
+                    continue
+                mapped.add(key)
                 bags_mapper.map_detections(geometry, key[:2], key[2], lambda msg=msg: msg)
         finally:
             reader.close()
