@@ -19,6 +19,7 @@ import subprocess
 import sys
 import time
 
+from flower_seg_ros.tools.lib.ros_domain import RosClient
 import numpy as np
 import pytest
 from time_limits import limit
@@ -140,20 +141,12 @@ def stop_process(process, sig=signal.SIGTERM, timeout=10.0):
     return time.monotonic() - started, process.returncode, out, err
 
 
-class Client:
-    """A node in the test process with an executor spun on demand."""
+class Client(RosClient):
+    """A node in the test process with an executor spun on demand (the tools' RosClient)."""
 
     def __init__(self, domain_id, name='test_client'):
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-        configure_this_process(domain_id)
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=domain_id,
-                   signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-        self.node = rclpy.create_node(name, context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
+        configure_this_process(domain_id)    # the loopback profile, whatever the shell set
+        super().__init__(domain_id, name)
 
     def spin_until(self, predicate, timeout):
         """Spin until ``predicate()`` is true or ``timeout`` (scaled); return its final value."""
