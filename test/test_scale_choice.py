@@ -91,3 +91,20 @@ def test_specks_and_clusters_keep_the_blossom_diameter():
         mask[380:384, x:x + 4] = 1                   # specks
     assert typical_diameter([mask > 0]) == pytest.approx(56.0, rel=0.12)
     assert typical_diameter([np.zeros((5, 5), bool)]) is None
+
+
+def test_scale_for_diameter_shows_blossoms_forty_network_pixels_across():
+    from flower_seg_ros.core.scale_choice import scale_for_diameter
+
+    assert scale_for_diameter(80) == 0.5
+    assert scale_for_diameter(53) == 0.75            # 0.755 rounded to 0.05
+    assert scale_for_diameter(10) == 1.5 and scale_for_diameter(400) == 0.25   # clipped
+    with pytest.raises(ValueError, match='diameter'):
+        scale_for_diameter(0)
+
+
+def test_probe_indices_spread_over_the_inputs_with_first_and_last():
+    from flower_seg_ros.core.scale_choice import probe_indices
+
+    assert probe_indices(10) == [0, 4, 9]        # round(4.5) is 4: Python rounds to even
+    assert probe_indices(2) == [0, 1] and probe_indices(1) == [0] and probe_indices(0) == []

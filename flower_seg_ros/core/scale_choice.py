@@ -23,6 +23,10 @@ What it chose on the bundled samples and the FruitCount tiles, full size and hal
 
 A probe counts only when it finds at least ``min_flowers`` flowers over the probe images;
 when none does, :func:`choose_scale` says so (``scale`` None) and the caller keeps its own.
+
+Where the blossoms are labelled (fine-tuning on a user's photographs, scoring them), their
+size is known and :func:`scale_for_diameter` of the labels' :func:`typical_diameter` gives
+the scale by the same rule without a probe.
 """
 
 from dataclasses import dataclass, replace
@@ -36,6 +40,8 @@ MAX_TRUSTED = 80.0
 PROBE_SCALES = (0.25, 0.5, 1.0)
 SCALE_RANGE = (0.25, 1.5)
 MIN_FLOWERS = 5
+#: Images a tool probes: spread over its inputs, the first and the last included.
+PROBE_IMAGES = 3
 
 
 @dataclass(frozen=True)
@@ -82,6 +88,34 @@ def typical_diameter(masks):
     return 6.0 * total / pixels if pixels else None
 
 
+def scale_for_diameter(diameter, target=TARGET_DIAMETER, scale_range=SCALE_RANGE):
+    """Return the scale showing blossoms ``diameter`` image px across at ``target`` network px.
+
+    Clipped to ``scale_range`` and rounded to 0.05: ``scale_for_diameter(80) == 0.5``.
+    """
+    if not diameter > 0:
+        raise ValueError(f'diameter: must be positive, got {diameter}')
+    scale = float(np.clip(target / diameter, *scale_range))
+    return round(round(scale / 0.05) * 0.05, 2)
+
+
+def probe_indices(count, probes=PROBE_IMAGES):
+    """Return up to ``probes`` indices of ``count`` images, evenly spread, first and last."""
+    n = min(probes, count)
+    return sorted({round(i * (count - 1) / max(1, n - 1)) for i in range(n)})
+
+
+def describe(choice, images):
+    """One line on what :func:`choose_scale` saw on ``images`` probe images and chose."""
+    seen = ', '.join(f'{p["scale"]:g}: {p["flowers"]} flowers'
+                     + (f' {p["diameter"]:.0f} px' if p['flowers'] else '')
+                     for p in choice.probes)
+    if choice.scale is None:
+        return f'no flowers in {images} probe images ({seen})'
+    return (f'{choice.scale:g} (blossoms {choice.diameter:.0f} px at probe '
+            f'{choice.trusted:g}; probes {seen}; {images} images)')
+
+
 def choose_scale(segmenter, images, probe_scales=PROBE_SCALES, min_flowers=MIN_FLOWERS,
                  target=TARGET_DIAMETER, scale_range=SCALE_RANGE):
     """Return the :class:`ScaleChoice` for ``images`` (uint8 RGB), probing with ``segmenter``.
@@ -110,6 +144,5 @@ def choose_scale(segmenter, images, probe_scales=PROBE_SCALES, min_flowers=MIN_F
     fitting = [p for p in usable if p['diameter'] * p['scale'] <= MAX_TRUSTED]
     trusted = (max(fitting, key=lambda p: p['scale']) if fitting
                else min(usable, key=lambda p: p['scale']))
-    scale = float(np.clip(target / trusted['diameter'], *scale_range))
-    scale = round(round(scale / 0.05) * 0.05, 2)
+    scale = scale_for_diameter(trusted['diameter'], target, scale_range)
     return ScaleChoice(scale, trusted['scale'], trusted['diameter'], tuple(probes))

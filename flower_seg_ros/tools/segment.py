@@ -179,15 +179,13 @@ def _check_options(args):
         raise ValueError('--overlay is for image files; with --topic use --write-bag')
 
 
-AUTO_PROBE_IMAGES = 3
-
-
 def choose_scale(args):
     """For ``--scale auto``: set ``args.scale`` from a first pass over a few of the images.
 
-    Probes up to :data:`AUTO_PROBE_IMAGES` images spread over the inputs with the shipped
-    pipeline (:func:`flower_seg_ros.core.scale_choice.choose_scale`) and says on stderr what
-    it saw; without flowers at any probe scale the default scale is kept.
+    Probes up to :data:`~flower_seg_ros.core.scale_choice.PROBE_IMAGES` images spread over
+    the inputs with the shipped pipeline
+    (:func:`flower_seg_ros.core.scale_choice.choose_scale`) and says on stderr what it saw;
+    without flowers at any probe scale the default scale is kept.
     """
     from flower_seg_ros.core.pipeline import FlowerSegmenter, PipelineConfig
     from flower_seg_ros.core import scale_choice
@@ -196,10 +194,8 @@ def choose_scale(args):
     if args.topic is not None:
         raise ValueError('--scale auto: for image files and folders; give bags their scale')
     files, _ = collect_inputs(args.inputs, args.recursive)
-    picks = sorted({round(i * (len(files) - 1) / max(1, AUTO_PROBE_IMAGES - 1))
-                    for i in range(min(AUTO_PROBE_IMAGES, len(files)))})
     images = []
-    for index in picks:
+    for index in scale_choice.probe_indices(len(files)):
         try:
             images.append(read_image(files[index])[0])
         except (OSError, ValueError):
@@ -209,18 +205,14 @@ def choose_scale(args):
     segmenter = FlowerSegmenter.from_model_file(args.model, device=args.device,
                                                 config=PipelineConfig())
     choice = scale_choice.choose_scale(segmenter, images)
-    seen = ', '.join(f'{p["scale"]:g}: {p["flowers"]} flowers'
-                     + (f' {p["diameter"]:.0f} px' if p['flowers'] else '')
-                     for p in choice.probes)
+    seen = scale_choice.describe(choice, len(images))
     if choice.scale is None:
         args.scale = DEFAULT_SCALE
-        print(f'flower-seg segment: --scale auto: no flowers in {len(images)} probe images '
-              f'({seen}); keeping {DEFAULT_SCALE:g}', file=sys.stderr)
+        print(f'flower-seg segment: --scale auto: {seen}; keeping {DEFAULT_SCALE:g}',
+              file=sys.stderr)
     else:
         args.scale = choice.scale
-        print(f'flower-seg segment: --scale auto: {choice.scale:g} (blossoms '
-              f'{choice.diameter:.0f} px at probe {choice.trusted:g}; probes {seen}; '
-              f'{len(images)} images)', file=sys.stderr)
+        print(f'flower-seg segment: --scale auto: {seen}', file=sys.stderr)
 
 
 def run(args):
