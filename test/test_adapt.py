@@ -226,39 +226,3 @@ def test_the_marked_share_is_capped_by_lowering_the_flower_bias(init_weights):
     assert capped['after'] <= free['before'] / 2 + 1e-3
     assert adaptation._marked_fraction(model, images, 0.3) == pytest.approx(
         capped['after'], abs=0.02)
-
-
-def test_the_scale_shrinks_with_the_square_root_of_the_labelling_time():
-    assert adaptation.scale_within_budget(1.0, 100.0, 100.0) == 1.0
-    assert adaptation.scale_within_budget(1.0, 400.0, 100.0) == 0.5   # 4 x the time: half
-    assert adaptation.scale_within_budget(1.2, 300.0, 100.0) == 0.65  # 0.693 rounded down
-    assert adaptation.scale_within_budget(1.0, 1e6, 1.0) == 0.25      # the floor
-
-
-def test_adapt_scale_auto_is_segment_s_choice_lowered_to_fit_the_budget():
-    """The shipped weights on the bundled vehicle frame halved: blossoms ~28 px, scale ~1.4."""
-    from pathlib import Path
-
-    import cv2
-    import flower_seg_ros
-    from flower_seg_ros.core.label_files import load_image
-
-    sample = Path(flower_seg_ros.__file__).parent / 'data' / 'samples' / 'appleb_sample_0.jpg'
-    image = cv2.resize(load_image(sample), None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
-    free, how = adaptation.choose_adapt_scale([image], minutes=0)
-    assert free == pytest.approx(1.4, abs=0.2) and how.startswith(f'{free:g} (blossoms')
-    budgeted, how = adaptation.choose_adapt_scale([image] * 30, minutes=0.01)
-    assert budgeted == 0.25 and how.startswith(f'{free:g} (blossoms')
-    assert f'lowered to 0.25: labelling at {free:g} would take about' in how
-
-
-def test_a_resumed_adapt_run_keeps_the_scale_it_chose(tmp_path):
-    import argparse
-
-    from flower_seg_ros.tools.adapt import _auto_scale
-
-    (tmp_path / 'scale.json').write_text(json.dumps({'scale': 0.8, 'how': '0.8 (blossoms)'}))
-    args = argparse.Namespace(out=str(tmp_path), no_resume=False, model=None, minutes=20.0,
-                              rounds=2)
-    scale, how, seconds = _auto_scale(args, [photo(0)[0]])     # no first pass: no flowers
-    assert (scale, seconds) == (0.8, 0.0) and 'kept from the run resumed' in how

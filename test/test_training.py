@@ -110,9 +110,13 @@ def test_checkpoint_and_resume_continue_the_schedule(tmp_path):
     ckpt = torch.load(tmp_path / 'r.ckpt', weights_only=True)
     assert ckpt['step'] == 2 and ckpt['steps'] == 4
     model_b, opt_b, batch_fn = _tiny_setup()   # a fresh process would start like this
+    seen = []
     resumed = training.run_phase('p', model_b, opt_b, batch_fn, 4, 1e-3, tmp_path / 'r.ckpt',
-                                 logger, checkpoint_every=2, progress=False)
+                                 logger, checkpoint_every=2, progress=False,
+                                 on_step=lambda step, m: seen.append(step))
     assert len(resumed) == 4
+    # the checkpoint's step gets its on_step again (the stopped run may not have reached it)
+    assert seen == [2, 3, 4]
     np.testing.assert_allclose(resumed, full, rtol=1e-4, atol=1e-5)
     # the learning rate continued the polynomial schedule (step 3 of 4)
     assert opt_b.param_groups[1]['lr'] == pytest.approx(training.poly_lr(1e-3, 3, 4))
@@ -247,3 +251,28 @@ def test_random_crop_contains_the_requested_pixel():
         img, tgt = training.random_crop(image, target, rng, 40, center=(90, 140))
         assert img.shape == (40, 40, 3) and tgt.shape == (40, 40)
         assert (tgt == 5).any()
+
+
+def test_a_mining_round_done_before_a_stop_is_not_repeated_on_resume(tmp_path):
+    """The recipe's mining hook leaves a step it has mined alone (run_phase calls it again)."""
+    from types import SimpleNamespace
+
+    from flower_seg_ros.core.training.recipe import _miner_rounds
+
+    class Miner:
+        calls = []
+
+        def mine(self, model, step):
+            self.calls.append(step)
+            return {'step': step, 'fp_fraction': 0.0, 'tiles_with_fp': 0}
+
+        def state(self):
+            return {}
+
+    run = SimpleNamespace(report={}, out=tmp_path, resume=False, save=lambda: None,
+                          logger=training.Logger(tmp_path, echo=False))
+    mine = _miner_rounds(run, Miner(), None)
+    mine(300, None)
+    mine(300, None)                     # the resumed run's call for the checkpoint's step
+    mine(600, None)
+    assert Miner.calls == [300, 600] and [r['step'] for r in run.report['mining']] == [300, 600]

@@ -15,8 +15,8 @@ its reason; no weights are written unless the adaptation ran to its end.
 import json
 from pathlib import Path
 import sys
-import time
 
+from flower_seg_ros.core.defaults import DEFAULT_SCALE
 from flower_seg_ros.tools import options
 
 HELP = ('Adapt the flower network to an orchard from its unlabelled photographs or bags '
@@ -29,12 +29,8 @@ def add_arguments(parser):
     parser.add_argument('--out', required=True, metavar='DIR',
                         help='run folder: labels, checkpoints, flower_net.pt and its card')
     options.add_scale_option(
-        parser, auto=True,
-        text='image-to-network scale of the photographs, or auto (the default): the one '
-             '`flower-seg segment` chooses for them (blossoms about 40 network px across, '
-             'from a first pass of the base weights on three of them), lowered if labelling '
-             'at it would take more than half of --minutes; segment them at the scale the '
-             'model card gives')
+        parser, text='image-to-network scale of the photographs; use the one you segment '
+                     f"them at (default {DEFAULT_SCALE:g}, the pipeline's)")
     parser.add_argument('--minutes', type=float, default=20.0, metavar='M',
                         help='budget of the whole run; steps are chosen to fit '
                              '(0: no budget, --steps per round; default: %(default)s)')
@@ -131,25 +127,6 @@ def photos_from_bags(bags, topic, max_photos):
     return names, images
 
 
-def _auto_scale(args, images):
-    """``(scale, how, seconds)`` of ``--scale auto``; a run resumed in ``--out`` keeps its own.
-
-    The choice is stored in ``OUT/scale.json``: the budget's part of it depends on timing,
-    and a resumed run must label and train at the scale its checkpoints were made at.
-    """
-    from flower_seg_ros.core.training.adaptation import choose_adapt_scale
-
-    stored = Path(args.out) / 'scale.json'
-    if not args.no_resume and stored.is_file():
-        kept = json.loads(stored.read_text())
-        return float(kept['scale']), kept['how'] + ' (kept from the run resumed)', 0.0
-    started = time.time()
-    scale, how = choose_adapt_scale(images, args.model, args.minutes, args.rounds)
-    stored.parent.mkdir(parents=True, exist_ok=True)
-    stored.write_text(json.dumps({'scale': scale, 'how': how}))
-    return scale, how, time.time() - started
-
-
 def _command():
     import shlex
     return 'flower-seg ' + ' '.join(shlex.quote(a) for a in sys.argv[1:])
@@ -166,8 +143,9 @@ def run(args):
         if args.max_growth < 0 or 0 < args.max_growth < 1:
             raise ValueError(f'--max-growth: must be 0 (no cap) or at least 1, '
                              f'got {args.max_growth}')
-        auto = args.scale in (None, 'auto')
-        if not auto and not 0.0 < args.scale <= 4.0:
+        if args.scale is None:
+            args.scale = DEFAULT_SCALE
+        if not 0.0 < args.scale <= 4.0:
             raise ValueError(f'--scale: must lie in (0, 4], got {args.scale}')
         if args.model is not None and not Path(args.model).is_file():
             raise ValueError(f'--model: no such file: {args.model}')
@@ -176,25 +154,18 @@ def run(args):
         else:
             names, images = photos_from_files(args.inputs, args.max_photos, args.recursive)
         print(f'flower-seg adapt: {len(images)} photographs', file=sys.stderr)
-        minutes, how = args.minutes, ''
-        if auto:
-            args.scale, how, spent = _auto_scale(args, images)
-            print(f'flower-seg adapt: --scale auto: {how}', file=sys.stderr)
-            if minutes:                  # the first pass counts against the budget
-                minutes = max(1e-3, minutes - spent / 60.0)
         recipe = training.few_shot_config(
             out_dir=args.out, mix=training.ADAPT_MIX, seed=args.seed, threads=args.threads,
             progress=not args.no_progress, init=args.model or '', cutouts=args.cutouts)
-        cfg = AdaptConfig(scale=args.scale, scale_chosen=how, minutes=minutes,
-                          rounds=args.rounds, steps=args.steps,
-                          max_growth=args.max_growth or None)
+        cfg = AdaptConfig(scale=args.scale, minutes=args.minutes, rounds=args.rounds,
+                          steps=args.steps, max_growth=args.max_growth or None)
         card = adapt_to_orchard(images, args.out, cfg, recipe, resume=not args.no_resume,
                                 command=_command(), progress=not args.no_progress,
                                 names=names)
     except (ValueError, BagInputError, network.ModelFileError) as error:
         print(f'flower-seg adapt: error: {error}', file=sys.stderr)
         return 2
-    summary = {k: card[k] for k in ('scale', 'minutes', 'marked_before', 'marked_after',
+    summary = {k: card[k] for k in ('minutes', 'marked_before', 'marked_after',
                                     'operating_point')}
     summary['rounds'] = [{k: r[k] for k in ('steps', 'steps_done')} for r in card['rounds']]
     summary['weights'] = str(Path(args.out) / 'flower_net.pt')

@@ -29,11 +29,8 @@ ECCV 2018; consistency under flips and colour changes, FixMatch, Sohn et al. 202
 5. **Rounds**: the adapted weights become the next round's teacher (``rounds``), so the
    blossoms the student learnt to see become labels in turn.
 
-The photographs' network scale is the one ``flower-seg segment`` would choose for them
-(:func:`choose_adapt_scale`: the blossoms about 40 network px across), lowered if labelling
-at it would take more than half of ``minutes``. ``minutes`` bounds the whole call: the
-first round's labelling is timed, and each round's number of steps is chosen from a timed
-probe to fit its share. Every round checkpoints
+``minutes`` bounds the whole call: the first round's labelling is timed, and each round's
+number of steps is chosen from a timed probe to fit its share. Every round checkpoints
 (labels, optimiser steps, weights), so a stopped run resumes where it was.
 """
 
@@ -67,9 +64,6 @@ import torch
 ADAPT_MIX = (0.25, 0.125, 0.125, 0.5)
 #: Seconds kept after a round's last step for its calibration on the flowerless tiles.
 CALIBRATION_S = 40.0
-#: Share of the budget the rounds' labelling may take at the scale :func:`choose_adapt_scale`
-#: chooses; the rest trains.
-LABELLING_SHARE = 0.5
 
 
 @dataclass
@@ -77,7 +71,6 @@ class AdaptConfig:
     """Settings of :func:`adapt_to_orchard` beyond the recipe's (``recipe``)."""
 
     scale: float = DEFAULT_SCALE     # image-to-network scale of the photographs
-    scale_chosen: str = ''           # how the scale was chosen, for the card
     minutes: float = 20.0            # budget of the whole call (0: none, ``steps`` per round)
     rounds: int = 2                  # teacher -> student rounds
     steps: int = 400                 # at most this many optimiser steps per round
@@ -132,60 +125,6 @@ def _label_round(model, photos, cfg, folder, logger, progress):
         'views': list(cfg.views), 'seconds': time.time() - t}
     summary_path.write_text(json.dumps(summary, indent=1))
     return labels, summary
-
-
-def scale_within_budget(scale, label_seconds, budget_seconds, floor=0.25):
-    """Return the largest scale up to ``scale`` whose labelling fits ``budget_seconds``.
-
-    ``label_seconds`` is the labelling's time at ``scale``; it grows with the pixels, as the
-    square of the scale. Rounded down to 0.05, not below ``floor``.
-    """
-    if label_seconds <= budget_seconds:
-        return scale
-    fitting = scale * (budget_seconds / label_seconds) ** 0.5
-    return max(floor, round(int(fitting / 0.05 + 1e-9) * 0.05, 2))
-
-
-def choose_adapt_scale(photos, model_path=None, minutes=0.0, rounds=2, views=VIEWS):
-    """Return ``(scale, how)``: the network scale to adapt ``photos`` (uint8 RGB) at.
-
-    ``flower-seg segment``'s ``--scale auto`` rule with the base weights
-    (:func:`~flower_seg_ros.core.scale_choice.choose_scale` on up to three of the
-    photographs), so the adapted weights learn the blossoms at the size they will be
-    segmented at; without flowers at any probe, :data:`DEFAULT_SCALE`. With a budget
-    (``minutes``), lowered so that the ``rounds`` labelling passes of every photograph in
-    every view, estimated from one timed teacher pass, take at most :data:`LABELLING_SHARE`
-    of it. ``how`` says what was seen and chosen.
-    """
-    from flower_seg_ros.core import scale_choice
-
-    photos = list(photos)
-    if not photos:
-        raise ValueError('photos: no photograph to choose the scale from')
-    probes = [photos[k] for k in scale_choice.probe_indices(len(photos))]
-    segmenter = FlowerSegmenter.from_model_file(model_path, config=PipelineConfig())
-    choice = scale_choice.choose_scale(segmenter, probes)
-    how = scale_choice.describe(choice, len(probes))
-    scale = choice.scale
-    if scale is None:
-        scale = DEFAULT_SCALE
-        how = f'{scale:g}: {how}'
-    if minutes:
-        # as the rounds label: the resized photograph scored at network scale
-        teacher = FlowerSegmenter(segmenter.scorer, PipelineConfig(scale=1.0))
-        probe = resize_image(probes[0], scale)
-        started = time.perf_counter()
-        teacher.score(probe)
-        view_s = time.perf_counter() - started
-        pixels = sum(p.shape[0] * p.shape[1] for p in photos) / float(
-            probes[0].shape[0] * probes[0].shape[1])
-        label_s = view_s * pixels * len(views) * rounds
-        fitting = scale_within_budget(scale, label_s, LABELLING_SHARE * 60.0 * minutes)
-        if fitting < scale:
-            how += (f'; lowered to {fitting:g}: labelling at {scale:g} would take about '
-                    f'{label_s / 60:.1f} of the {minutes:g} minutes')
-            scale = fitting
-    return scale, how
 
 
 def adapt_to_orchard(photos, out_dir, cfg=None, recipe=None, final_path=None, resume=True,
@@ -404,7 +343,7 @@ def _card(cfg, recipe, base_path, base, names, rounds, after, target_fp, started
         'command': command,
         'base_weights': {'path': str(base_path), 'sha256': net_mod.model_file_sha256(base_path),
                          'recipe': base.training_info.get('recipe', '')},
-        'photos': list(names), 'scale': cfg.scale, 'scale_chosen': cfg.scale_chosen,
+        'photos': list(names), 'scale': cfg.scale,
         'minutes_budget': cfg.minutes or None, 'minutes': (time.time() - started) / 60.0,
         'rounds': [{k: r[k] for k in ('steps', 'steps_done', 'stopped_early', 'first10',
                                       'last10', 'labels', 'calibration', 'teacher')}
@@ -436,9 +375,7 @@ def write_adapt_card(card, weights):
              f'- Command: `{card["command"]}`' if card['command'] else '- Command: (API call)',
              f'- Base weights: `{card["base_weights"]["path"]}` '
              f'(sha256 {card["base_weights"]["sha256"][:12]}…)',
-             f'- Photographs: {len(card["photos"])} at scale {card["scale"]:g}, no labels'
-             + (f' (`--scale auto`: {card["scale_chosen"]})' if card.get('scale_chosen')
-                else ''),
+             f'- Photographs: {len(card["photos"])} at scale {card["scale"]:g}, no labels',
              f'- Minutes: {card["minutes"]:.1f}'
              + (f' (budget {card["minutes_budget"]:g})' if card['minutes_budget'] else ''),
              f'- Teacher views: {", ".join(card["views"])}',

@@ -100,8 +100,11 @@ def run_phase(name, model, opt, batch_fn, steps, base_lr, ckpt_path, logger, pow
     run sees the same data). Checkpoints (model, optimiser, step, losses) go to ``ckpt_path``
     every ``checkpoint_every`` steps; ``resume`` continues from it. ``stop_at`` ends early
     (the schedule still runs to ``steps``). ``on_step(step, model)`` is called after each step
-    (1-based). ``deadline`` (a ``time.time()`` value) stops the phase after the step that
-    passes it (``model.stopped_early`` is then the step). Returns the list of per-step losses.
+    (1-based), and on resuming once more for the step the checkpoint holds: a run stopped
+    between a checkpoint and that step's ``on_step`` (a mining round, an evaluation) would
+    otherwise skip it, so ``on_step`` must leave a step it has already done alone.
+    ``deadline`` (a ``time.time()`` value) stops the phase after the step that passes it
+    (``model.stopped_early`` is then the step). Returns the list of per-step losses.
     """
     from tqdm import tqdm
     ckpt_path = pathlib.Path(ckpt_path)
@@ -115,6 +118,8 @@ def run_phase(name, model, opt, batch_fn, steps, base_lr, ckpt_path, logger, pow
         opt.load_state_dict(ckpt['optimizer'])
         start, losses, elapsed = int(ckpt['step']), list(ckpt['losses']), ckpt['elapsed']
         logger.line(f'{name}: resumed at step {start}/{steps}')
+        if on_step is not None and start:
+            on_step(start, model)
     end = steps if stop_at is None else min(steps, stop_at)
 
     def save(step):

@@ -335,6 +335,8 @@ def _miner_rounds(run, miner, negatives_val):
         mining[:] = miner.history
 
     def mine(step, m):
+        if any(r.get('step') == step for r in mining):
+            return                          # done before the run was stopped and resumed
         record = miner.mine(m, step)
         if negatives_val is not None:
             val = negative_scores(m, negatives_val, miner.scale, miner.threshold)
