@@ -260,7 +260,7 @@ def test_a_mining_round_done_before_a_stop_is_not_repeated_on_resume(tmp_path):
     from flower_seg_ros.core.training.recipe import _miner_rounds
 
     class Miner:
-        calls = []
+        calls, bank = [], ['tile']
 
         def mine(self, model, step):
             self.calls.append(step)
