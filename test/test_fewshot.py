@@ -107,28 +107,6 @@ def test_bad_photographs_and_labels_are_skipped_with_the_reason(tmp_path):
         training.load_labelled_bank(datasets.find_dataset(root), scale=1.0, progress=False)
 
 
-def test_the_scale_of_labelled_photographs_comes_from_their_blossoms(tmp_path):
-    """Discs of radius 20 in the masks (41.7 px thick to pixel centres): 40 / 41.7 -> 0.95."""
-    root = tmp_path / 'dir'
-    for i in range(3):
-        image = np.full((300, 400, 3), (40, 110, 40), np.uint8)
-        mask = np.zeros((300, 400), np.uint8)
-        for centre in ((60 + 20 * i, 80), (200, 150), (320, 220 - 10 * i)):
-            cv2.circle(image, centre, 20, (245, 240, 235), -1)
-            cv2.circle(mask, centre, 20, 1, -1)
-        _write(root / f'p{i}.png', image)
-        _write(root / 'masks' / (f'p{i}.png' if i < 2 else f'p{i}.traces.png'),
-               mask * 255 if i < 2 else _traces_from(mask))
-    scale, how = training.labelled_scale(datasets.find_dataset(root))
-    assert scale == 0.95 and 'from the labelled blossoms (42 px across in 2 masks)' in how
-    bank = training.load_labelled_bank(datasets.find_dataset(root), progress=False)
-    assert bank.images[0].shape[:2] == (285, 380)          # loaded at that scale
-    for name in ('p0.png', 'p1.png'):
-        (root / 'masks' / name).unlink()
-    scale, how = training.labelled_scale(datasets.find_dataset(root))
-    assert scale == 0.5 and 'image size' in how            # below 4000 px: 0.5
-
-
 def test_untraced_pixels_are_left_out_of_the_loss(tmp_path):
     """The loss of a batch of traced crops is the loss over the traced pixels alone."""
     root = _annotated(tmp_path / 'dir', n_full=0, n_partly=2, n_unlabelled=0)
@@ -193,10 +171,8 @@ def test_minutes_budget_stops_cleanly_and_still_writes_weights(
         tmp_path, usda_masks, init_weights):
     root = _annotated(tmp_path / 'dir', n_full=2, n_partly=0, n_unlabelled=0)
     cfg = _config(tmp_path, init_weights, finetune_steps=500)
-    card = training.finetune_few_shot(datasets.find_dataset(root), cfg, minutes=0.01,
-                                      check_runs=1)
-    # no scale given: the labelled blossoms' (17 px across: 40 / 17 clipped to 1.5)
-    assert card['scale'] == 1.5 and 'from the labelled blossoms' in card['scale_chosen']
+    card = training.finetune_few_shot(datasets.find_dataset(root), cfg, scale=1.0,
+                                      minutes=0.01, check_runs=1)
     assert card['steps'] == 100                 # the floor of a budgeted schedule
     assert 1 <= card['steps_done'] < 100 and card['stopped_early'] == card['steps_done']
     assert card['minutes_budget'] == 0.01 and len(card['checks']) == 1
@@ -250,7 +226,6 @@ def test_evaluate_before_after_on_the_labelled_photographs(tmp_path, usda_masks,
     # the baseline is the weights the model was fine-tuned from (its model card)
     assert results['weights'] == {'before': str(init_weights), 'after': str(tmp_path / 'tuned.pt')}
     assert results['taus'] == [0.2, 0.3, 0.5]
-    assert results['scale'] == 1.0 and results['scale_chosen'] == '1, given (--scale)'
     for name in ('before', 'after'):
         photos = results['models'][name]['photos']
         assert [p['name'] for p in photos] == ['p0', 'p1', 'p2']     # p3 is unlabelled

@@ -23,10 +23,6 @@ What it chose on the bundled samples and the FruitCount tiles, full size and hal
 
 A probe counts only when it finds at least ``min_flowers`` flowers over the probe images;
 when none does, :func:`choose_scale` says so (``scale`` None) and the caller keeps its own.
-
-Where the blossoms are labelled (fine-tuning on a user's photographs, scoring them), their
-size is known and :func:`scale_for_diameter` of the labels' :func:`typical_diameter` gives
-the scale by the same rule without a probe.
 """
 
 from dataclasses import dataclass, replace

@@ -78,9 +78,7 @@ def add_arguments(parser):
                              'pixels); stated in the report (default 1.0)')
     add_scale_option(parser, text='image-to-network scale for every set, overriding the default '
                                   '(AppleA 0.25, the 2704×1520 sets 0.5, divided by the '
-                                  'resolution scale; a plain images/+masks/ --data set 0.5; '
-                                  'before/after on labelled photographs: the scale their '
-                                  'labelled blossoms call for, as train --data)')
+                                  'resolution scale; a plain images/+masks/ --data set 0.5)')
     parser.add_argument('--portrait-size', type=int, default=None,
                         help='portrait side in network pixels (default 321)')
     parser.add_argument('--tau0', type=float, default=0.3, help='τ0 of the main table (0.3)')

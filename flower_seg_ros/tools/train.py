@@ -42,10 +42,8 @@ def add_arguments(parser):
                         help='synthetic recipe: the encoder to pretrain from ImageNet '
                              '(default: efficientnet-lite0); --data and --init take the '
                              "weights' own encoder")
-    add_scale_option(parser, text='with --data: image-to-network scale (default: the one the '
-                                  'labelled blossoms call for, about 40 network px across, as '
-                                  "segment's --scale auto; without masks 0.25 for ≥4000 px "
-                                  'wide photos, else 0.5)')
+    add_scale_option(parser, text='with --data: image-to-network scale (default 0.25 for '
+                                  '≥4000 px wide photos, else 0.5)')
     parser.add_argument('--steps', type=int, default=None,
                         help='fine-tuning steps (default: 1700 synthetic, 500 with --data; '
                              'with --minutes at most this many)')

@@ -44,8 +44,8 @@ from flower_seg_ros.core.training.scenes import (
     APPLEA_NET_SHAPE, default_scale_for, GOPRO_NET_SCALE, read_scene, render_cache,
     scene_net_shape, SceneBank)
 from flower_seg_ros.core.training.sources import (
-    Cutout, fruitcount_cutouts, labelled_scale, load_labelled_bank, load_target, NegativeBank,
-    partial_label_bank, synthetic_cutouts)
+    Cutout, fruitcount_cutouts, load_labelled_bank, load_target, NegativeBank, partial_label_bank,
+    synthetic_cutouts)
 
 __all__ = [
     'ADAPT_MIX', 'adapt_to_orchard', 'AdaptConfig', 'PseudoLabelParams', 'APPLEA_NET_SHAPE',
@@ -53,7 +53,7 @@ __all__ = [
     'composite_blossoms', 'Cutout', 'default_scale_for', 'extract_portrait',
     'FEW_SHOT_MIX', 'few_shot_config', 'finetune_few_shot', 'FINETUNE_SEED_BASE',
     '_finetune_steps', 'fresh_head', 'fruitcount_cutouts', 'GOPRO_NET_SCALE',
-    'HardNegativeMiner', 'holdout_folds', 'IGNORE', 'labelled_photo_scores', 'labelled_scale',
+    'HardNegativeMiner', 'holdout_folds', 'IGNORE', 'labelled_photo_scores',
     'load_labelled_bank', 'load_target', 'Logger',
     'make_optimizer', 'MIN_FLOWER_PIXELS', 'mixed_batches', 'negative_scores', 'NegativeBank',
     'network_segmenter', 'partial_label_bank', 'placement_map', 'poly_lr', 'portrait_batches',

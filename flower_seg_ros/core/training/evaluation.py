@@ -9,7 +9,7 @@ from flower_seg_ros.core import network as net_mod
 from flower_seg_ros.core.metrics import confusion, segmentation_scores
 from flower_seg_ros.core.pipeline import FlowerSegmenter, PipelineConfig
 from flower_seg_ros.core.training.crops import PORTRAIT_SIZE
-from flower_seg_ros.core.training.scenes import read_scene
+from flower_seg_ros.core.training.scenes import default_scale_for, read_scene
 import numpy as np
 import torch
 
@@ -114,8 +114,7 @@ def labelled_photo_scores(model, samples, scale, taus=(0.3,), refine=True, progr
     """F1 of ``model`` on a user's labelled photographs, at each τ0, over the labelled pixels.
 
     Each photograph of ``samples`` (``datasets.Sample`` with a mask or traces) is scored once
-    by the pipeline at ``scale`` (None: the one their labelled blossoms call for,
-    :func:`~flower_seg_ros.core.training.sources.labelled_scale`; portraits, fusion,
+    by the pipeline at ``scale`` (None: 0.25 from 4000 px, else 0.5; portraits, fusion,
     softmax); the CNN row thresholds the flower score at each τ0 of ``taus``, the CNN + RGR
     row refines it with the pipeline's RGR at that τ0 (``refine``). Only labelled pixels
     count: every pixel of a fully labelled photograph, the traced ones of a partly labelled
@@ -132,15 +131,13 @@ def labelled_photo_scores(model, samples, scale, taus=(0.3,), refine=True, progr
     from flower_seg_ros.core.label_files import load_photo
     from flower_seg_ros.core.refinement import RGRParams
     from flower_seg_ros.core.training.loop import IGNORE
-    from flower_seg_ros.core.training.sources import labelled_scale, load_target
+    from flower_seg_ros.core.training.sources import load_target
 
     samples = list(samples)
     if not samples:
         raise ValueError('samples: no labelled photograph to score')
-    if scale is None:
-        scale = labelled_scale(samples)[0]
     was_training = model.training
-    segmenter = network_segmenter(model, scale=scale)
+    segmenters = {}
     methods = ('cnn', 'rgr') if refine else ('cnn',)
     taus = [float(t) for t in taus]
     totals = {(m, t): [] for m in methods for t in taus}
@@ -157,6 +154,10 @@ def labelled_photo_scores(model, samples, scale, taus=(0.3,), refine=True, progr
             skipped.append((str(sample.image_path), 'its traces mark no pixel'))
             continue
         truth = target == 1
+        s = scale if scale is not None else default_scale_for(image.shape)
+        if s not in segmenters:
+            segmenters[s] = network_segmenter(model, scale=s)
+        segmenter = segmenters[s]
         scores = segmenter.score(image)
         entry = {'name': sample.name, 'status': sample.status,
                  'labelled_fraction': float(valid.mean())}

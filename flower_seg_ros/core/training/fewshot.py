@@ -40,7 +40,7 @@ from flower_seg_ros.core.training.real_data import real_sources
 from flower_seg_ros.core.training.recipe import (
     _finetune_steps, _freeze_blocks, _scene_jobs, RecipeConfig)
 from flower_seg_ros.core.training.scenes import render_cache, SceneBank
-from flower_seg_ros.core.training.sources import labelled_scale, load_labelled_bank
+from flower_seg_ros.core.training.sources import load_labelled_bank
 from flower_seg_ros.core.validation import check_int
 import numpy as np
 import torch
@@ -114,9 +114,7 @@ def finetune_few_shot(samples, cfg, scale=None, minutes=0.0, check_runs=1, holdo
             skipped and listed in the report).
         cfg: a :class:`RecipeConfig` (see :func:`few_shot_config`): ``init``, steps, LR,
             batch, mix, rendered scenes, real tiles, calibration, ``out_dir``.
-        scale: image-to-network scale of the photographs (None: the one their labelled
-            blossoms call for, :func:`~flower_seg_ros.core.training.sources.labelled_scale`;
-            the check scores at it too).
+        scale: image-to-network scale of the photographs (None: 0.25 from 4000 px, else 0.5).
         minutes: budget of the whole call (0: none); see the module docstring.
         check_runs, holdout: the held-out check (0 runs: none).
         tau0: threshold of the check's F1 (the pipeline's default 0.3).
@@ -143,11 +141,6 @@ def finetune_few_shot(samples, cfg, scale=None, minutes=0.0, check_runs=1, holdo
                          'fine-tuning needs a two-branch network')
     if cfg.finetune_scenes < 1:
         raise ValueError('finetune_scenes: few-shot batches need at least one rendered scene')
-    samples = list(samples)
-    scale_how = f'{scale:g}, given' if scale is not None else None
-    if scale is None:
-        scale, scale_how = labelled_scale(samples)
-    _say(logger, f'network scale of the photographs: {scale_how}')
     bank = load_labelled_bank(samples, scale, cfg.progress)
     for path, reason in bank.skipped:
         _say(logger, f'skipped {path}: {reason}')
@@ -238,8 +231,8 @@ def finetune_few_shot(samples, cfg, scale=None, minutes=0.0, check_runs=1, holdo
                      f'{c["f1_after"]["cnn"]:.3f}')
     final = out / 'flower_net.pt'
     final.write_bytes((out / 'final' / 'flower_net.pt').read_bytes())
-    card = _card(report, info, cfg, init_path, base, bank, photos, (scale, scale_how), steps,
-                 minutes, started, final, real, command)
+    card = _card(report, info, cfg, init_path, base, bank, photos, scale, steps, minutes,
+                 started, final, real, command)
     written = copy_weights(final, final_path)
     for path in written:
         write_card(card, path)
@@ -292,8 +285,8 @@ def _train_run(name, run_dir, init_path, batch_fn, steps, cfg, deadline, real, l
     return net_mod.load_flower_net(weights), info
 
 
-def _card(report, info, cfg, init_path, base, bank, photos, scale, steps, minutes,
-          started, final, real, command):
+def _card(report, info, cfg, init_path, base, bank, photos, scale, steps, minutes, started,
+          final, real, command):
     """Return the model card of the final weights (also stored in their ``training`` entry)."""
     card = {
         'kind': 'few-shot fine-tuning on labelled photographs (flower-seg train --data)',
@@ -304,7 +297,7 @@ def _card(report, info, cfg, init_path, base, bank, photos, scale, steps, minute
         'photos': [{'name': p.name, 'path': str(p.image_path), 'status': p.status}
                    for p in photos],
         'skipped': [{'path': p, 'reason': r} for p, r in bank.skipped],
-        'scale': scale[0], 'scale_chosen': scale[1],
+        'scale': scale if scale is not None else 'auto (0.25 from 4000 px wide, else 0.5)',
         'steps': steps, 'steps_done': info['steps_done'],
         'stopped_early': info['stopped_early'],
         'minutes_budget': minutes or None, 'minutes': (time.time() - started) / 60.0,
@@ -346,7 +339,6 @@ def write_card(card, weights):
              f'(sha256 {card["base_weights"]["sha256"][:12]}…)',
              f'- Photographs: {len(card["photos"])} ('
              + ', '.join(f'{p["name"]} {p["status"]}' for p in card['photos']) + ')',
-             f'- Network scale: {card["scale_chosen"]}',
              f'- Skipped: {len(card["skipped"])}' + ''.join(
                  f'\n  - `{s["path"]}`: {s["reason"]}' for s in card['skipped']),
              f'- Steps: {card["steps_done"]} of {card["steps"]}'

@@ -11,8 +11,7 @@
   being told that the unlabelled blossoms beside them are background.
 * :func:`load_labelled_bank`: a user's labelled photographs at network resolution, fully
   labelled (a mask) or partly (freehand traces, the untraced pixels ``IGNORE``), their
-  targets from :func:`load_target`, at the scale their blossoms call for
-  (:func:`labelled_scale`) unless told.
+  targets from :func:`load_target`.
 
 A file that cannot serve (corrupt, grey-scale, CMYK, tiny, a mask of another size) is skipped
 and listed in the bank's ``skipped`` with its path and the reason; loading goes on.
@@ -270,68 +269,17 @@ def load_target(sample, shape):
     return target
 
 
-#: Fully labelled photographs whose masks :func:`labelled_scale` measures, at most.
-LABELLED_SCALE_PHOTOS = 10
-
-
-def labelled_scale(samples, max_photos=LABELLED_SCALE_PHOTOS):
-    """Return ``(scale, how)``: the network scale the labelled blossoms of ``samples`` call for.
-
-    The rule of ``--scale auto`` (:mod:`flower_seg_ros.core.scale_choice`: blossoms about 40
-    network px across) applied to the labels instead of a first pass: the typical diameter
-    of the flower pixels of up to ``max_photos`` fully labelled photographs (masks) spread
-    over ``samples``. Freehand traces are left out: a stroke inside a blossom is thinner than
-    the blossom. Without a mask that marks a flower, the image-size rule
-    (:func:`~flower_seg_ros.core.training.scenes.default_scale_for`) of the first readable
-    photograph. ``how`` says which, for logs and model cards.
-    """
-    from flower_seg_ros.core import scale_choice
-
-    samples = list(samples)
-    masked = [s for s in samples if s.mask_path is not None]
-    picks = np.unique(np.linspace(0, len(masked) - 1, min(max_photos, len(masked)))
-                      .round().astype(int)) if masked else []
-    flowers, shape = [], None
-    for index in picks:
-        sample = masked[index]
-        try:
-            image = label_files.load_photo(sample.image_path)
-            mask = load_target(sample, image.shape)
-        except ValueError:
-            continue                        # skipped, with the reason, where it is loaded
-        shape = shape or image.shape
-        if mask.any():
-            flowers.append(mask == 1)
-    diameter = scale_choice.typical_diameter(flowers) if flowers else None
-    if diameter:
-        scale = scale_choice.scale_for_diameter(diameter)
-        return scale, (f'{scale:g}, from the labelled blossoms ({diameter:.0f} px across in '
-                       f'{len(flowers)} masks)')
-    for sample in samples if shape is None else ():
-        try:
-            shape = label_files.load_photo(sample.image_path).shape
-            break
-        except ValueError:
-            continue
-    scale = default_scale_for(shape or (0, 0))
-    return scale, f'{scale:g}, from the image size (no mask marks a blossom)'
-
-
 def load_labelled_bank(samples, scale=None, progress=True):
     """Load labelled samples (``datasets.Sample``) resized to network resolution.
 
-    At ``scale`` (None: :func:`labelled_scale`). Targets come from :func:`load_target`
-    (``IGNORE`` where a partly labelled photograph is not traced). Samples without labels,
-    whose image or label file cannot be read, or whose label file is of another size, are
-    skipped and listed in the bank's ``skipped``; ValueError when none is left. The bank's
-    ``samples`` are the loaded ones, in order.
+    Targets come from :func:`load_target` (``IGNORE`` where a partly labelled photograph is
+    not traced). Samples without labels, whose image or label file cannot be read, or whose
+    label file is of another size, are skipped and listed in the bank's ``skipped``;
+    ValueError when none is left. The bank's ``samples`` are the loaded ones, in order.
     """
     from tqdm import tqdm
 
     from flower_seg_ros.core.portraits import resize_image
-    samples = list(samples)
-    if scale is None:
-        scale = labelled_scale(samples)[0]
     images, targets, skipped, loaded = [], [], [], []
     for sample in tqdm(samples, desc='load', disable=not progress, dynamic_ncols=True):
         if sample.mask_path is None and sample.traces_path is None:
@@ -346,7 +294,8 @@ def load_labelled_bank(samples, scale=None, progress=True):
         if not np.any(target != IGNORE):
             skipped.append((str(sample.image_path), 'its traces mark no pixel'))
             continue
-        image = resize_image(image, scale)
+        s = scale if scale is not None else default_scale_for(image.shape)
+        image = resize_image(image, s)
         target = cv2.resize(target, (image.shape[1], image.shape[0]),
                             interpolation=cv2.INTER_NEAREST)
         images.append(image)

@@ -77,7 +77,6 @@ def run(args):
     from flower_seg_ros.core import datasets
     from flower_seg_ros.core.network import default_model_path, load_flower_net
     from flower_seg_ros.core.training.evaluation import labelled_photo_scores
-    from flower_seg_ros.core.training.sources import labelled_scale
 
     try:
         taus = sorted({float(t) for t in args.sweep} | {float(args.tau0)})
@@ -97,12 +96,7 @@ def run(args):
         if paths['before'].resolve() == paths['after'].resolve():
             paths = {'model': model_path}
         models = {name: load_flower_net(path, device=args.device) for name, path in paths.items()}
-        if args.scale is not None:
-            scale, scale_how = args.scale, f'{args.scale:g}, given (--scale)'
-        else:
-            scale, scale_how = labelled_scale(samples)
         results = {'taus': taus, 'tau0': args.tau0, 'data': str(args.data),
-                   'scale': scale, 'scale_chosen': scale_how,
                    'weights': {n: str(p) for n, p in paths.items()},
                    'trained_on': {n: [p['name'] for p in (m.training_info.get('few_shot') or {})
                                       .get('photos', [])] for n, m in models.items()},
@@ -111,7 +105,7 @@ def run(args):
             print(f'flower-seg evaluate: scoring {len(samples)} photographs with {paths[name]}',
                   file=sys.stderr)
             results['models'][name] = labelled_photo_scores(
-                model, samples, scale, taus, progress=not args.no_progress)
+                model, samples, args.scale, taus, progress=not args.no_progress)
     except ValueError as error:                      # ModelFileError is a ValueError
         print(f'flower-seg evaluate: {error}', file=sys.stderr)
         return 2
@@ -127,8 +121,7 @@ def run(args):
     lines = ['# Before and after fine-tuning, on the labelled photographs', '',
              f'Date {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC; data '
              f'`{args.data}` ({len(scored)} photographs: ' + ', '.join(scored) + '); '
-             + '; '.join(f'{n} `{p}`' for n, p in results['weights'].items())
-             + f'; network scale {scale_how}.', '',
+             + '; '.join(f'{n} `{p}`' for n, p in results['weights'].items()) + '.', '',
              'F1 % (precision / recall) over the labelled pixels (every pixel of a photograph '
              'with a mask, the traced ones otherwise), TP/FP/FN summed over the photographs; '
              'best τ0 of each column in bold.', '', table, '']
