@@ -101,17 +101,6 @@ def probe_indices(count, probes=PROBE_IMAGES):
     return sorted({round(i * (count - 1) / max(1, n - 1)) for i in range(n)})
 
 
-def describe(choice, images):
-    """One line on what :func:`choose_scale` saw on ``images`` probe images and chose."""
-    seen = ', '.join(f'{p["scale"]:g}: {p["flowers"]} flowers'
-                     + (f' {p["diameter"]:.0f} px' if p['flowers'] else '')
-                     for p in choice.probes)
-    if choice.scale is None:
-        return f'no flowers in {images} probe images ({seen})'
-    return (f'{choice.scale:g} (blossoms {choice.diameter:.0f} px at probe '
-            f'{choice.trusted:g}; probes {seen}; {images} images)')
-
-
 def choose_scale(segmenter, images, probe_scales=PROBE_SCALES, min_flowers=MIN_FLOWERS,
                  target=TARGET_DIAMETER, scale_range=SCALE_RANGE):
     """Return the :class:`ScaleChoice` for ``images`` (uint8 RGB), probing with ``segmenter``.

@@ -205,14 +205,18 @@ def choose_scale(args):
     segmenter = FlowerSegmenter.from_model_file(args.model, device=args.device,
                                                 config=PipelineConfig())
     choice = scale_choice.choose_scale(segmenter, images)
-    seen = scale_choice.describe(choice, len(images))
+    seen = ', '.join(f'{p["scale"]:g}: {p["flowers"]} flowers'
+                     + (f' {p["diameter"]:.0f} px' if p['flowers'] else '')
+                     for p in choice.probes)
     if choice.scale is None:
         args.scale = DEFAULT_SCALE
-        print(f'flower-seg segment: --scale auto: {seen}; keeping {DEFAULT_SCALE:g}',
-              file=sys.stderr)
+        print(f'flower-seg segment: --scale auto: no flowers in {len(images)} probe images '
+              f'({seen}); keeping {DEFAULT_SCALE:g}', file=sys.stderr)
     else:
         args.scale = choice.scale
-        print(f'flower-seg segment: --scale auto: {seen}', file=sys.stderr)
+        print(f'flower-seg segment: --scale auto: {choice.scale:g} (blossoms '
+              f'{choice.diameter:.0f} px at probe {choice.trusted:g}; probes {seen}; '
+              f'{len(images)} images)', file=sys.stderr)
 
 
 def run(args):
