@@ -5,11 +5,14 @@ worker's chunks retried, and chunks that keep failing reported (and done by a re
 folders: the same CSV, masks and overlays as the single-process run.
 """
 
+import os
+from pathlib import Path
+import re
+import signal
 import threading
 import time
 
 import bag_harness as bh
-from flower_seg_ros.tools.lib import ray_pool
 import numpy as np
 import pytest
 
@@ -83,30 +86,41 @@ def test_ray_on_an_image_folder_gives_the_single_process_csv_and_files(tmp_path,
                               cv2.imread(str(tmp_path / 'here' / name))), name
 
 
-def _kill_first_worker_when_busy(stop, csv_path, kills=2):
-    """Kill the run's first actor (Ray restarts it) each time a chunk is back, ``kills`` times.
+def _busy_worker_pids():
+    """Return the pids of the Ray actors now running a unit (Ray titles them by the method)."""
+    pids = []
+    for path in Path('/proc').glob('[0-9]*/cmdline'):
+        try:
+            title = path.read_bytes().split(b'\0')[0].decode(errors='replace')
+        except OSError:
+            continue
+        if title.strip().startswith('ray::SegmentWorker.process'):
+            pids.append(int(path.parent.name))
+    return pids
 
-    A kill lands on a chunk only if the actor is working at that moment; a second one, after
-    the next chunk, makes a run that never sees a failure unlikely. Each kill fails at most the
-    one chunk the actor holds, so ``--retries 2`` still brings every chunk home.
+
+def _kill_a_busy_worker(stop):
+    """SIGKILL one actor process while it runs a unit, as a crash would; Ray restarts it.
+
+    Only an actor that is running a unit is killed: one killed while it still loads the
+    network (``__init__``) would be restarted with its queued units intact, and the run would
+    see no failure at all.
     """
-    seen = 1
-    while not stop.is_set() and kills:
-        rows = len(csv_path.read_text().splitlines()) if csv_path.is_file() else 0
-        if rows > seen:
-            seen = rows
-            names = sorted(n for n in ray.util.list_named_actors()
-                           if n.startswith(ray_pool.ACTOR_PREFIX))
-            ray.kill(ray.get_actor(names[0]), no_restart=False)
-            kills -= 1
+    while not stop.is_set():
+        pids = _busy_worker_pids()
+        if pids:
+            try:
+                os.kill(pids[0], signal.SIGKILL)
+                return
+            except ProcessLookupError:    # it finished that unit just now; look again
+                pass
         time.sleep(0.05)
 
 
 def test_killed_worker_chunks_are_retried_and_nothing_is_lost(tmp_path, local_ray, bags,
                                                               model_path, capsys):
     stop = threading.Event()
-    killer = threading.Thread(target=_kill_first_worker_when_busy,
-                              args=(stop, tmp_path / 'out' / 'counts.csv'))
+    killer = threading.Thread(target=_kill_a_busy_worker, args=(stop,))
     killer.start()
     try:
         rc = main([str(bags[0]), '-o', str(tmp_path / 'out'), '--topic', TOPIC, '--model',
@@ -117,7 +131,7 @@ def test_killed_worker_chunks_are_retried_and_nothing_is_lost(tmp_path, local_ra
         killer.join()
     err = capsys.readouterr().err
     assert rc == 0, err
-    assert 'failed on worker 0' in err and 'retrying (1/2)' in err
+    assert re.search(r'failed on worker [01]: .*; retrying \(1/2\)', err), err
     rows = rows_of(tmp_path / 'out' / 'counts.csv')
     assert [r['log_time_ns'] for r in rows] == [str(bh.log_time_of(i)) for i in range(6)]
     assert all(r['status'] == 'ok' for r in rows)
@@ -126,8 +140,7 @@ def test_killed_worker_chunks_are_retried_and_nothing_is_lost(tmp_path, local_ra
 def test_chunks_failing_after_the_retries_are_reported_and_a_rerun_does_them(
         tmp_path, local_ray, bags, model_path, capsys):
     stop = threading.Event()
-    killer = threading.Thread(target=_kill_first_worker_when_busy,
-                              args=(stop, tmp_path / 'out' / 'counts.csv'))
+    killer = threading.Thread(target=_kill_a_busy_worker, args=(stop,))
     argv = [str(bags[0]), '-o', str(tmp_path / 'out'), '--topic', TOPIC, '--model',
             str(model_path), '--chunk-frames', '1', '--ray', '--workers', '2'] + FAST
     killer.start()
