@@ -29,8 +29,10 @@ def add_arguments(parser):
     parser.add_argument('--out', required=True, metavar='DIR',
                         help='run folder: labels, checkpoints, flower_net.pt and its card')
     options.add_scale_option(
-        parser, text='image-to-network scale of the photographs; use the one you segment '
-                     f"them at (default {DEFAULT_SCALE:g}, the pipeline's)")
+        parser, text='image-to-network scale the photographs are labelled and trained at '
+                     f"(default {DEFAULT_SCALE:g}, the pipeline's; rendered phone photos adapted "
+                     'best at it even where segment chose a finer scale: '
+                     'docs/fine-tuning.md)')
     parser.add_argument('--minutes', type=float, default=20.0, metavar='M',
                         help='budget of the whole run; steps are chosen to fit '
                              '(0: no budget, --steps per round; default: %(default)s)')
