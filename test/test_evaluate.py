@@ -137,7 +137,7 @@ def test_evaluate_tiny_synthetic_set_plumbing(tmp_path, model_path, monkeypatch)
             '--sets', '2', '--sweep', '0.2', '0.4', '--sweep-images', '1',
             '--hsv-train-images', '1', '--overlays', '1', '--real-photos', str(photos),
             '--real-overlays', '1', '--no-progress', '--cache-dir', str(tmp_path / 'cache'),
-            '--real-traces', str(traces_dir)]
+            '--real-traces', str(traces_dir), '--real-looks']
     assert _run(['-o', str(out), *argv]) == 0
     with open(out / 'per_image.csv', newline='') as stream:
         rows = list(csv.DictReader(stream))
@@ -175,6 +175,12 @@ def test_evaluate_tiny_synthetic_set_plumbing(tmp_path, model_path, monkeypatch)
     assert traced['recall'] == pytest.approx(real['pixel_recall'])
     assert 'F1 on traced pixels' in real_section
     assert (out / 'real_photos.csv').is_file() and (out / 'real_p.png').is_file()
+    looks = results['real_photos']['looks']
+    assert looks['refinement'] == 'rgr' and looks['scale'] == 0.5
+    assert looks['looks']['as photographed']['labelled'] == 2
+    assert looks['looks']['as photographed']['pixel_recall'] == pytest.approx(
+        real['pixel_recall'])                            # the same photographs, the same net
+    assert '| warm light | channel gains 1.12' in real_section
     assert (out / 'tau0_sweep.png').read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
     overlays = sorted(out.glob('overlay_*.png'))
     assert [p.name for p in overlays] == ['overlay_AppleB_00.png', 'overlay_Pear_00.png']
@@ -342,6 +348,8 @@ def test_evaluate_bad_arguments(tmp_path, model_path, capsys):
     assert _run(['-o', str(tmp_path), '--model', str(model_path), '--data',
                  str(tmp_path / 'empty')]) == 2
     assert 'empty' in capsys.readouterr().err
+    assert _run(['-o', str(tmp_path), '--model', str(model_path), '--real-looks']) == 2
+    assert 'real_looks: needs --real-photos' in capsys.readouterr().err
 
 
 def test_evaluation_seeds_are_not_training_seeds():
@@ -361,7 +369,7 @@ def test_evaluate_modules_import_one_way():
     from pathlib import Path
 
     tools = Path(evaluate.__file__).parent / 'lib'
-    helpers = ('evaluate_sets', 'evaluate_report', 'evaluate_real')
+    helpers = ('evaluate_sets', 'evaluate_report', 'evaluate_real', 'evaluate_looks')
     for name in helpers:
         imported = set()
         for node in ast.walk(ast.parse((tools / f'{name}.py').read_text())):

@@ -126,6 +126,11 @@ def add_arguments(parser):
                              'annotate) whose background traces give precision and F1 on the '
                              "traced pixels (default: the repository's data/fruitcount_traces/"
                              'masks when present; "none" to skip)')
+    parser.add_argument('--real-looks', action='store_true',
+                        help='with --real-photos: score the labelled photographs again under '
+                             'each camera look (warm and cool light, over-exposure, hard sun, '
+                             'phone sharpening and tone mapping, JPEG q50, half size) with the '
+                             'first refinement: which looks the network misses blossoms in')
     parser.add_argument('--real-scale', type=float, default=0.5,
                         help='network scale for the real photos (default 0.5: their labelled '
                              'blossoms are ~55 px across, AppleA flowers ~117 px at 0.25)')

@@ -386,6 +386,8 @@ def _real_photos_section(real):
         lines.append('')
     if real.get('traced_images'):
         lines += _traced_table(real)
+    if real.get('looks'):
+        lines += _looks_table(real['looks'])
     for overlay in real['overlays']:
         lines += [f'![{overlay}]({overlay})', '']
     return lines
@@ -414,6 +416,25 @@ def _traced_table(real):
                 lines.append(f'| {method} ({label}) | {t["images"]} | {_pct(t["f1"])} '
                              f'| {_pct(t["precision"])} | {_pct(t["recall"])} | '
                              f'{100 * t["background_marked"]:.2f} % |')
+    lines.append('')
+    return lines
+
+
+def _looks_table(looks):
+    """Return the recall and traced precision of the real photographs under each look."""
+    refinement = METHOD_NAMES['cnn' if looks['refinement'] == 'none' else looks['refinement']]
+    lines = [f'The same photographs under camera looks (`--real-looks`; {refinement}, '
+             f'network scale {looks["scale"]:g}): where recall falls, the network has not '
+             'learned that look.', '',
+             '| look | what | pixel recall in polygons | blossoms detected | F1 on traced '
+             'pixels | precision | predicted flower fraction of image |',
+             '|---|---|---:|---:|---:|---:|---:|']
+    for name, s in looks['looks'].items():
+        traced = s['traced'] or {}
+        lines.append(f'| {name} | {s["what"]} | {_pct(s["pixel_recall"])} | '
+                     f'{s["detected"]}/{s["labelled"]} | {_pct(traced.get("f1"))} | '
+                     f'{_pct(traced.get("precision"))} | '
+                     f'{_pct(s["mean_marked_fraction"])} |')
     lines.append('')
     return lines
 

@@ -129,6 +129,8 @@ def _check_run_numbers(args):
         check_open_interval(tau, 'sweep')
     if args.images is not None and args.images < 1:
         raise ValueError(f'images: must be at least 1, got {args.images}')
+    if args.real_looks and args.real_photos is None:
+        raise ValueError('real_looks: needs --real-photos (the photographs it re-lights)')
     if args.hsv_train_images < 1:
         raise ValueError(f'hsv_train_images: must be at least 1, got '
                          f'{args.hsv_train_images}')
@@ -302,11 +304,20 @@ def _real_photo_scores(args, options, segmenter_for, hsv, out_dir, timer, progre
     """Return ``(summary, rows)`` of the labelled real photographs, (None, None) without them."""
     if args.real_photos is None:
         return None, None
-    return evaluate_real_photos(
-        args.real_photos, segmenter_for(args.real_scale, options.min_area),
+    segmenter = segmenter_for(args.real_scale, options.min_area)
+    real, rows = evaluate_real_photos(
+        args.real_photos, segmenter,
         lambda image: apply_hsv(image, hsv.thresholds, min(1.0, args.real_scale)),
         args.tau0, args.real_overlays, out_dir, timer, progress,
         refinements=options.refinements, traces_dir=real_traces(args.real_traces))
+    if args.real_looks:
+        from flower_seg_ros.tools.lib.evaluate_looks import evaluate_looks
+        start = time.perf_counter()
+        real['looks'] = evaluate_looks(
+            args.real_photos, segmenter, (options.refinements or ['none'])[0],
+            traces_dir=real_traces(args.real_traces), progress=progress)
+        timer.add('real photos: camera looks', time.perf_counter() - start)
+    return real, rows
 
 
 def real_traces(value):
