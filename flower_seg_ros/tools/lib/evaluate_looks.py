@@ -12,12 +12,11 @@ the photographs' own is a look the network has not learned; the table says which
 The looks are fixed (no randomness), so two weights files are compared on the same pixels.
 """
 
-from pathlib import Path
 import sys
 
 import cv2
 from flower_seg_ros.tools.lib.evaluate_real import (
-    background_marked, labelled_recall, traced_confusion)
+    background_marked, labelled_recall, LabelledPhotos, traced_confusion)
 import numpy as np
 
 
@@ -113,32 +112,18 @@ def evaluate_looks(folder, segmenter, refinement, traces_dir=None, looks=None,
     """
     from tqdm import tqdm
 
-    from flower_seg_ros.core.datasets import parse_via, shape_mask
-    from flower_seg_ros.core.label_files import labels_by_stem, load_image, load_traces
     from flower_seg_ros.core.metrics import Confusion, segmentation_scores
 
     looks = list(LOOKS) if looks is None else list(looks)
     unknown = [name for name in looks if name not in LOOKS]
     if unknown:
         raise ValueError(f'looks: unknown {unknown}; expected some of {list(LOOKS)}')
-    folder = Path(folder)
-    via_files = sorted(folder.glob('via_*.json'))
-    if not via_files:
-        raise ValueError(f'real_photos: no via_*.json annotation files in {folder}')
-    shapes = parse_via(via_files)
-    names = sorted(name for name, s in shapes.items() if s)
-    traced = {}
-    if traces_dir is not None:
-        by_stem = labels_by_stem(Path(traces_dir))[1]
-        traced = {name: by_stem[Path(name).stem] for name in names if Path(name).stem in by_stem}
+    photos = LabelledPhotos(folder, traces_dir)
     totals = {name: {'label_pixels': 0, 'hit_pixels': 0, 'labelled': 0, 'detected': 0,
                      'marked': [], 'traced': Confusion()} for name in looks}
-    for name in tqdm(names, desc='real photos, looks', disable=not progress, file=sys.stderr):
-        path = folder / name
-        photo = load_image(path)
-        labels0 = [shape_mask(s, photo.shape) for s in shapes[name]]
-        traces0 = (load_traces(traced[name], shape=photo.shape[:2], image_path=path)
-                   if name in traced else None)
+    for name in tqdm(photos.names, desc='real photos, looks', disable=not progress,
+                     file=sys.stderr):
+        photo, labels0, traces0 = photos.load(name)
         for look in looks:
             image = np.ascontiguousarray(LOOKS[look][1](photo))
             labels, traces = labels0, traces0
@@ -161,11 +146,11 @@ def evaluate_looks(folder, segmenter, refinement, traces_dir=None, looks=None,
                  'labelled': t['labelled'], 'detected': t['detected'],
                  'mean_marked_fraction': float(np.mean(t['marked'])) if t['marked'] else None,
                  'traced': None}
-        if traced:
+        if photos.traced:
             scores = segmentation_scores(t['traced'])
             entry['traced'] = {'precision': scores['precision'], 'recall': scores['recall'],
                                'f1': scores['f1'],
                                'background_marked': background_marked(t['traced'])}
         summary[look] = entry
-    return {'refinement': refinement, 'scale': segmenter.config.scale, 'images': names,
-            'traced_images': sorted(traced), 'looks': summary}
+    return {'refinement': refinement, 'scale': segmenter.config.scale, 'images': photos.names,
+            'traced_images': sorted(photos.traced), 'looks': summary}

@@ -124,6 +124,49 @@ def background_marked(conf):
     return conf.fp / max(1, conf.fp + conf.tn)
 
 
+class LabelledPhotos:
+    """The photographs of a folder that carry VIA blossom polygons, and their traces.
+
+    ``via_files``: the folder's ``via_*.json``; ``shapes``: their regions per file name;
+    ``names``: the photographs with at least one region, sorted; ``traced``: name -> its
+    ``<stem>.traces.png`` in ``traces_dir``, for the photographs traced there.
+
+    Raises:
+        ValueError: no annotation files in ``folder``, or ``traces_dir`` is no folder.
+    """
+
+    def __init__(self, folder, traces_dir=None):
+        from flower_seg_ros.core.datasets import parse_via
+        from flower_seg_ros.core.label_files import labels_by_stem
+
+        self.folder = Path(folder)
+        self.via_files = sorted(self.folder.glob('via_*.json'))
+        if not self.via_files:
+            raise ValueError(f'real_photos: no via_*.json annotation files in {self.folder}')
+        self.shapes = parse_via(self.via_files)
+        self.names = sorted(name for name, s in self.shapes.items() if s)
+        self.traces_dir = None if traces_dir is None else Path(traces_dir)
+        self.traced = {}
+        if self.traces_dir is not None:
+            if not self.traces_dir.is_dir():
+                raise ValueError(f'real_traces: no such folder {self.traces_dir}')
+            by_stem = labels_by_stem(self.traces_dir)[1]
+            self.traced = {name: by_stem[Path(name).stem] for name in self.names
+                           if Path(name).stem in by_stem}
+
+    def load(self, name):
+        """Return ``(image, blossom masks, traces or None)`` of the photograph ``name``."""
+        from flower_seg_ros.core.datasets import shape_mask
+        from flower_seg_ros.core.label_files import load_image, load_traces
+
+        path = self.folder / name
+        image = load_image(path)
+        labels = [shape_mask(s, image.shape) for s in self.shapes[name]]
+        traces = (load_traces(self.traced[name], shape=image.shape[:2], image_path=path)
+                  if name in self.traced else None)
+        return image, labels, traces
+
+
 def evaluate_real_photos(folder, segmenter, hsv_mask, tau0, overlay_count, out_dir, timer,
                          progress=True, held_out_via='via_val.json', refinements=('rgr',),
                          traces_dir=None):
@@ -145,8 +188,7 @@ def evaluate_real_photos(folder, segmenter, hsv_mask, tau0, overlay_count, out_d
 
     from flower_seg_ros.core.blossom_recall import BlossomRecall
     from flower_seg_ros.core.counting import count_flowers
-    from flower_seg_ros.core.datasets import parse_via, shape_mask
-    from flower_seg_ros.core.label_files import labels_by_stem, load_image, load_traces
+    from flower_seg_ros.core.datasets import parse_via
     from flower_seg_ros.core.metrics import Confusion, segmentation_scores
     from flower_seg_ros.tools.lib.overlays import add_caption, detection_overlay, outline
     from flower_seg_ros.tools.lib.overlays import write_small_png
@@ -154,11 +196,8 @@ def evaluate_real_photos(folder, segmenter, hsv_mask, tau0, overlay_count, out_d
     refinements = refinement_keys(refinements)
     methods = method_keys(refinements)
     primary = refinements[0] if refinements else 'cnn'
-    folder = Path(folder)
-    via_files = sorted(folder.glob('via_*.json'))
-    if not via_files:
-        raise ValueError(f'real_photos: no via_*.json annotation files in {folder}')
-    shapes = parse_via(via_files)
+    photos = LabelledPhotos(folder, traces_dir)
+    folder, via_files, names, traced = photos.folder, photos.via_files, photos.names, photos.traced
     held_out = set()
     if (folder / held_out_via).is_file():
         held_out = {n for n, s in parse_via(folder / held_out_via).items() if s}
@@ -168,20 +207,8 @@ def evaluate_real_photos(folder, segmenter, hsv_mask, tau0, overlay_count, out_d
                        'flower_fraction': [], 'traced': Confusion(), 'traced_images': 0}
               for g in groups for m in methods}
     blossoms = {group: BlossomRecall(min_cover=REAL_MIN_COVER) for group in groups}
-    names = sorted(name for name, s in shapes.items() if s)
-    traced = {}
-    if traces_dir is not None:
-        traces_dir = Path(traces_dir)
-        if not traces_dir.is_dir():
-            raise ValueError(f'real_traces: no such folder {traces_dir}')
-        by_stem = labels_by_stem(traces_dir)[1]
-        traced = {name: by_stem[Path(name).stem] for name in names if Path(name).stem in by_stem}
     for name in tqdm(names, desc='real photos', disable=not progress, file=sys.stderr):
-        path = folder / name
-        image = load_image(path)
-        labels = [shape_mask(s, image.shape) for s in shapes[name]]
-        traces = (load_traces(traced[name], shape=image.shape[:2], image_path=path)
-                  if name in traced else None)
+        image, labels, traces = photos.load(name)
         masks, refined = _method_masks(segmenter, image, hsv_mask, tau0, refinements, timer,
                                        'real photos')
         for group in groups if name in held_out else groups[:1]:
@@ -242,7 +269,7 @@ def evaluate_real_photos(folder, segmenter, hsv_mask, tau0, overlay_count, out_d
                 'flower_pixels': conf.tp + conf.fn, 'background_pixels': conf.fp + conf.tn}
     return {'folder': str(folder.resolve()), 'images': names, 'held_out': sorted(held_out),
             'held_out_via': held_out_via,
-            'traces_dir': str(traces_dir.resolve()) if traced else None,
+            'traces_dir': str(photos.traces_dir.resolve()) if traced else None,
             'traced_images': sorted(traced),
             'via_files': [p.name for p in via_files], 'min_cover': REAL_MIN_COVER,
             'scale': segmenter.config.scale, 'summary': summary['all'],
