@@ -108,7 +108,8 @@ def evaluate_looks(folder, segmenter, refinement, traces_dir=None, looks=None,
         None}}}``.
 
     Raises:
-        ValueError: no annotation files in ``folder``, or an unknown look.
+        ValueError: no annotation files in ``folder``, ``traces_dir`` is no folder, or an
+            unknown look.
     """
     from tqdm import tqdm
 
