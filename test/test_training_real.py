@@ -211,6 +211,24 @@ def test_sunlit_flowers_brighten_only_the_flowers_and_never_overflow():
     np.testing.assert_array_equal(out[:5], img[:5])         # the rest untouched
 
 
+def test_white_balance_turns_grey_warm_or_cool_and_never_overflows():
+    from flower_seg_ros.core.training.augmentation import white_balance
+    grey = np.full((8, 8, 3), 0.5, np.float32)
+    warm = cool = 0
+    for seed in range(40):
+        out = white_balance(grey, np.random.default_rng(seed))
+        red, green, blue = out[0, 0]
+        assert (out == out[0, 0]).all()                     # one gain per channel
+        assert 0.97 * 0.5 <= green <= 1.03 * 0.5
+        assert (red - 0.5) * (blue - 0.5) <= 0              # red and blue move apart
+        assert 0.43 <= red <= 0.57 and 0.4 <= blue <= 0.6  # by at most 14 and 20 %
+        warm += red > blue
+        cool += red < blue
+    assert warm > 10 and cool > 10
+    white = np.ones((4, 4, 3), np.float32)
+    assert white_balance(white, np.random.default_rng(1)).max() <= 1.0
+
+
 def test_replace_background_takes_the_region_from_the_real_tile():
     image = np.zeros((40, 40, 3), np.uint8)
     background = np.full((40, 40, 3), 200, np.uint8)

@@ -5,13 +5,14 @@ Two parts, applied in this order by :func:`augment_photometric`:
 1. **Flower and sky looks** written here, because no library knows which pixels are flowers:
    a pink/cream (often dimmer) tint inside the flower mask, sunlit flowers (brighter than
    anything else, the highlights clipping to white, warmer) and an overcast look (colours
-   washed out, blacks lifted). The AppleA training scenes hold bright white flowers in
-   sunlight; the tint and the overcast look show the network pink and dimmer flowers under a
-   grey sky (Table 3 puts the peach blossoms at V 50 %, S 21 %).
-2. **The camera**, from albumentations (:data:`CAMERA`): colour temperature (white balance),
-   hue/saturation, brightness/contrast, gamma, a lower-resolution sensor or lens (downscale),
-   defocus, Gaussian or motion blur, sensor noise and JPEG, so that phone and vehicle
-   cameras at 1-6 m look like something the network has seen.
+   washed out, blacks lifted); then a white balance that missed (:func:`white_balance`).
+   The AppleA training scenes hold bright white flowers in sunlight; the tint and the
+   overcast look show the network pink and dimmer flowers under a grey sky (Table 3 puts
+   the peach blossoms at V 50 %, S 21 %).
+2. **The camera**, from albumentations (:data:`CAMERA`): colour temperature, hue/saturation,
+   brightness/contrast, gamma, a lower-resolution sensor or lens (downscale), defocus,
+   Gaussian or motion blur, a phone's sharpening (unsharp mask), sensor noise and JPEG, so
+   that phone and vehicle cameras at 1-6 m look like something the network has seen.
 
 Every random choice comes from the ``numpy.random.Generator`` passed in (albumentations is
 seeded from it per call), so a batch is the same whenever its step is replayed.
@@ -40,6 +41,10 @@ CAMERA = A.Compose([
         A.GaussianBlur(sigma_limit=(0.4, 1.6), blur_limit=0, p=1.0),
         A.MotionBlur(blur_limit=(3, 7), p=1.0),
     ], p=0.4),
+    # A phone sharpens every photograph; the halo it leaves around petals cost the shipped
+    # network 13 points of recall on the labelled photographs (evaluate --real-looks).
+    A.UnsharpMask(blur_limit=(7, 15), sigma_limit=(1.0, 2.5), alpha=(0.3, 0.9), threshold=5,
+                  p=0.3),
     A.OneOf([
         A.GaussNoise(std_range=(0.004, 0.03), p=1.0),
         A.ISONoise(color_shift=(0.01, 0.04), intensity=(0.1, 0.4), p=1.0),
@@ -80,14 +85,28 @@ def overcast(img, rng):
     return lift + (1.0 - lift) * img
 
 
+def white_balance(img, rng):
+    """Apply a white balance that missed to a float RGB image: warm or cool channel gains.
+
+    Red and blue move against each other by up to about 20 % (warm: red up, blue down, as a
+    low sun or an auto white balance fooled by green leaves leaves it), with a slight
+    green/magenta tint. Petals turn cream or bluish; the labels stay what they were.
+    """
+    warmth = rng.uniform(-1.0, 1.0)
+    gains = np.array([1.0 + 0.14 * warmth, rng.uniform(0.97, 1.03), 1.0 - 0.2 * warmth],
+                     np.float32)
+    return np.minimum(img * gains, 1.0)
+
+
 def augment_photometric(image, flower_mask, rng, flower_tint=0.5, overcast_p=0.3,
-                        sunlit_p=0.0):
+                        sunlit_p=0.0, white_balance_p=0.3):
     """Return a photometrically augmented copy of a uint8 RGB portrait.
 
     ``flower_mask`` (bool, or None) marks the flower pixels the tint may change, with
     probability ``flower_tint``, and that the sun lights (:func:`sunlit_flowers`) with
     probability ``sunlit_p``; the overcast look applies with probability ``overcast_p``
-    (never to a sunlit portrait); then :data:`CAMERA`. The labels of the portrait stay
+    (never to a sunlit portrait), a missed white balance (:func:`white_balance`) with
+    probability ``white_balance_p``; then :data:`CAMERA`. The labels of the portrait stay
     valid: nothing moves.
     """
     img = image.astype(np.float32) * (1.0 / 255.0)
@@ -99,6 +118,8 @@ def augment_photometric(image, flower_mask, rng, flower_tint=0.5, overcast_p=0.3
         img = sunlit_flowers(img, flower_mask, rng)
     if not sunlit and rng.random() < overcast_p:
         img = overcast(img, rng)
+    if rng.random() < white_balance_p:
+        img = white_balance(img, rng)
     out = np.clip(img * 255.0 + 0.5, 0, 255).astype(np.uint8)
     CAMERA.set_random_seed(int(rng.integers(0, 2 ** 31 - 1)))
     return np.ascontiguousarray(CAMERA(image=out)['image'])
