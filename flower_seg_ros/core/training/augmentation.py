@@ -41,8 +41,8 @@ CAMERA = A.Compose([
         A.GaussianBlur(sigma_limit=(0.4, 1.6), blur_limit=0, p=1.0),
         A.MotionBlur(blur_limit=(3, 7), p=1.0),
     ], p=0.4),
-    # A phone sharpens every photograph; the halo it leaves around petals cost the shipped
-    # network 13 points of recall on the labelled photographs (evaluate --real-looks).
+    # A phone sharpens every photograph; the halo it leaves around petals cost the weights
+    # trained without it 13 points of recall on the labelled photographs (--real-looks).
     A.UnsharpMask(blur_limit=(7, 15), sigma_limit=(1.0, 2.5), alpha=(0.3, 0.9), threshold=5,
                   p=0.3),
     A.OneOf([
@@ -88,9 +88,10 @@ def overcast(img, rng):
 def white_balance(img, rng):
     """Apply a white balance that missed to a float RGB image: warm or cool channel gains.
 
-    Red and blue move against each other by up to about 20 % (warm: red up, blue down, as a
-    low sun or an auto white balance fooled by green leaves leaves it), with a slight
-    green/magenta tint. Petals turn cream or bluish; the labels stay what they were.
+    Red (up to 14 %) and blue (up to 20 %) move against each other: warm, red up and blue
+    down, as under a low sun or from an auto white balance fooled by green leaves; or cool.
+    Green moves by up to 3 % (a slight green/magenta tint). Petals turn cream or bluish; the
+    labels stay what they were.
     """
     warmth = rng.uniform(-1.0, 1.0)
     gains = np.array([1.0 + 0.14 * warmth, rng.uniform(0.97, 1.03), 1.0 - 0.2 * warmth],
