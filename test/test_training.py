@@ -23,51 +23,6 @@ def test_poly_lr_matches_paper_formula():
         training.poly_lr(1e-4, 0, 0)
 
 
-def _discs(shape, *discs):
-    """Return a (1, H, W) int64 target with flower discs ``(row, col, diameter)``."""
-    target = np.zeros(shape, np.uint8)
-    for row, col, diameter in discs:
-        cv2.circle(target, (col, row), diameter // 2, 1, -1)
-    return torch.from_numpy(target.astype(np.int64))[None]
-
-
-def test_small_blossom_weights_grow_as_the_diameter_shrinks():
-    y = _discs((200, 200), (30, 30, 10), (30, 120, 20), (130, 100, 80))
-    y[0, 190:, :] = training.IGNORE
-    w = training.blossom_size_weights(y, max_weight=3.0)
-    assert w.shape == y.shape and w.dtype == torch.float32
-    assert w[0, 30, 30] == pytest.approx(3.0)          # 40 / ~10 = 4, clipped to 3
-    assert w[0, 30, 120] == pytest.approx(2.0, rel=0.1)  # 40 / ~20
-    assert w[0, 130, 100] == 1.0                        # wider than 40 px: no change
-    assert w[0, 5, 5] == 1.0 and w[0, 195, 5] == 1.0     # background, ignored pixels
-    # the whole small disc shares one weight: it is one blossom
-    disc = y[0] == 1
-    assert set(w[0][disc & (torch.arange(200)[None, :] < 60)].tolist()) == {3.0}
-    assert torch.equal(training.blossom_size_weights(y, max_weight=1.0), torch.ones(y.shape))
-
-
-def test_size_weighted_loss_charges_a_missed_small_blossom_more():
-    y = _discs((120, 120), (30, 30, 10), (80, 80, 60))
-    y[0, :, 115:] = training.IGNORE
-    # a network that calls everything background, equally sure everywhere
-    logits = torch.zeros(1, 2, 120, 120)
-    logits[:, 0] = 2.0
-    plain = training.segmentation_loss(logits, y)
-    assert torch.allclose(plain, torch.nn.functional.cross_entropy(
-        logits, y, ignore_index=training.IGNORE))
-    assert torch.allclose(training.segmentation_loss(logits, y, small_blossom_weight=1.0), plain)
-    weighted = training.segmentation_loss(logits, y, small_blossom_weight=4.0)
-    # only the small disc's pixels weigh more: 40 / its equivalent diameter (about 10 px)
-    per_pixel = torch.nn.functional.cross_entropy(logits, y, ignore_index=training.IGNORE,
-                                                  reduction='none')
-    labelled = int((y != training.IGNORE).sum())
-    small = (y[0] == 1) & (torch.arange(120)[:, None] < 50)
-    weight = 40.0 / (2.0 * np.sqrt(int(small.sum()) / np.pi))
-    assert 3.5 < weight < 4.0
-    expected = plain + (weight - 1.0) * float(per_pixel[0][small].sum()) / labelled
-    assert float(weighted) == pytest.approx(float(expected), rel=1e-4)
-
-
 def test_portrait_index_tiles_scales_and_mirrors_flower_portraits():
     mask = np.zeros((400, 700), np.uint8)
     mask[10:30, 10:30] = 1          # flowers only in the top-left corner

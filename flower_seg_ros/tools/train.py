@@ -114,11 +114,6 @@ def add_arguments(parser):
                         help='probability that a fine-tuning crop gets real-orchard flower '
                              'look-alikes (stones, sky gaps, hail nets, posts, buildings, weeds, '
                              'pale fruit) painted on its background (default: %(default)s)')
-    parser.add_argument('--small-blossom-weight', type=float, default=None, metavar='W',
-                        help='fine-tuning loss: a flower pixel of a blossom d network px '
-                             'across weighs 40 / d, clipped to [1, W], so small blossoms are '
-                             'not traded away for their few pixels (1: plain cross-entropy; '
-                             "default: the recipe's)")
     parser.add_argument('--mine-every', type=int, default=300,
                         help='steps between hard-negative mining rounds (default: %(default)s)')
     parser.add_argument('--checkpoint-every', type=int, default=50)
@@ -131,16 +126,6 @@ def add_arguments(parser):
     parser.add_argument('--output', default=None, metavar='PATH',
                         help='also copy the resulting weights to PATH')
     parser.add_argument('--no-progress', action='store_true', help='no progress bars')
-
-
-def _loss_changes(args):
-    """Return the loss settings given on the command line, as RecipeConfig fields."""
-    if args.small_blossom_weight is None:
-        return {}
-    if not args.small_blossom_weight >= 1.0:
-        raise ValueError(f'--small-blossom-weight: must be at least 1, got '
-                         f'{args.small_blossom_weight}')
-    return {'small_blossom_weight': args.small_blossom_weight}
 
 
 def _positive(value, name):
@@ -191,7 +176,6 @@ def _few_shot(args, final):
         changes['finetune_scenes'] = args.finetune_scenes
     if args.negatives_per_source is not None:
         changes['negatives_per_source'] = args.negatives_per_source
-    changes.update(_loss_changes(args))
     cfg = training.few_shot_config(
         out_dir=args.out, seed=args.seed, batch_size=args.batch_size,
         finetune_steps=args.steps or 500, finetune_lr=args.lr,
@@ -256,7 +240,7 @@ def run(args):
                 mine_every=args.mine_every, calibrate_fp=args.calibrate_fp,
                 distractors=args.distractors,
                 scene_shape=tuple(args.scene_size) if args.scene_size
-                else training.APPLEA_NET_SHAPE, **_loss_changes(args))
+                else training.APPLEA_NET_SHAPE)
             report = training.run_recipe(cfg, resume=not args.no_resume, final_path=final)
             if args.install and args.output:
                 network.default_model_path().write_bytes(pathlib.Path(args.output).read_bytes())

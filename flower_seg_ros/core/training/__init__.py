@@ -10,8 +10,7 @@ Modules, in the order the data flows through them:
 * :mod:`.augmentation` -- flower tint, overcast light and the camera (albumentations);
 * :mod:`.batches` -- deterministic ``batch_fn(step)`` for pretraining and the mixed
   fine-tuning batches;
-* :mod:`.loop` -- optimiser groups, polynomial LR, the loss (small blossoms weighted up),
-  checkpointed training phases;
+* :mod:`.loop` -- optimiser groups, polynomial LR, checkpointed training phases;
 * :mod:`.evaluation`, :mod:`.mining` -- measurements while training, hard-negative mining;
 * :mod:`.recipe` -- :func:`run_recipe` (pretrain, surgery, fine-tune);
 * :mod:`.fewshot` -- :func:`finetune_few_shot`: the recipe's fine-tuning continued on a
@@ -35,8 +34,7 @@ from flower_seg_ros.core.training.evaluation import (
 from flower_seg_ros.core.training.fewshot import (
     card_paths, few_shot_config, FEW_SHOT_MIX, finetune_few_shot, holdout_folds, write_card)
 from flower_seg_ros.core.training.loop import (
-    blossom_size_weights, IGNORE, Logger, make_optimizer, poly_lr, run_phase,
-    segmentation_loss, set_trainable, to_batch, train_mode)
+    IGNORE, Logger, make_optimizer, poly_lr, run_phase, set_trainable, to_batch, train_mode)
 from flower_seg_ros.core.training.mining import HardNegativeMiner
 from flower_seg_ros.core.training.pseudo_labels import PseudoLabelParams
 from flower_seg_ros.core.training.recipe import (

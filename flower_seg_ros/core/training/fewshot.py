@@ -271,8 +271,7 @@ def _train_run(name, run_dir, init_path, batch_fn, steps, cfg, deadline, real, l
     t = time.time()
     losses = run_phase(name, model, opt, batch_fn, steps, cfg.finetune_lr,
                        run_dir / 'finetune.ckpt', logger, cfg.power, cfg.checkpoint_every,
-                       resume, progress=cfg.progress, deadline=deadline,
-                       small_blossom_weight=cfg.small_blossom_weight)
+                       resume, progress=cfg.progress, deadline=deadline)
     info = {'steps': steps, 'steps_done': len(losses), 'stopped_early': model.stopped_early,
             'first10': float(np.mean(losses[:10])), 'last10': float(np.mean(losses[-10:])),
             'train_s': time.time() - t, 'elapsed_s': model.phase_elapsed}

@@ -5,7 +5,6 @@ import os
 import pathlib
 import time
 
-import cv2
 from flower_seg_ros.core import network as net_mod
 import numpy as np
 import torch
@@ -13,55 +12,6 @@ import torch.nn.functional as F
 
 #: Target value left out of the loss (pixels of a partly labelled photograph nobody marked).
 IGNORE = 255
-#: Blossoms narrower than this (network px) weigh more in the fine-tuning loss
-#: (:func:`blossom_size_weights`): the size the network segments best (``core/scale_choice.py``).
-REFERENCE_DIAMETER = 40.0
-
-
-def blossom_size_weights(y, max_weight, reference_diameter=REFERENCE_DIAMETER):
-    """Return per-pixel loss weights (float32, the shape of ``y``) that favour small blossoms.
-
-    A per-pixel loss gives a blossom a say in proportion to its area, so a 10 px blossom
-    counts 16 times less than a 40 px one, and a network trained so learns to let small ones
-    go (real blossoms pasted on real tiles: a fifth of those under 15 network px found, nine
-    tenths of those over 30). Here every pixel of a flower region (an 8-connected
-    component of ``y == 1``, a blossom or a cluster of touching ones) of equivalent diameter
-    ``d`` weighs ``reference_diameter / d``, clipped to ``[1, max_weight]``, so its total
-    weight grows with its diameter, not its area; background and ignored pixels weigh 1.
-    ``y`` is an integer tensor (B, H, W) of class indices (1 = flower); ``max_weight`` 1
-    gives all ones.
-    """
-    weights = np.ones(tuple(y.shape), np.float32)
-    if max_weight <= 1.0:
-        return torch.from_numpy(weights)
-    flower = (y == 1).cpu().numpy().astype(np.uint8)
-    for k in range(flower.shape[0]):
-        count, labels, stats, _ = cv2.connectedComponentsWithStats(flower[k], connectivity=8)
-        if count < 2:
-            continue
-        diameter = 2.0 * np.sqrt(stats[:, cv2.CC_STAT_AREA] / np.pi)
-        per_region = np.clip(reference_diameter / np.maximum(diameter, 1.0), 1.0, max_weight)
-        per_region[0] = 1.0  # label 0 is the background
-        weights[k] = per_region[labels].astype(np.float32)
-    return torch.from_numpy(weights)
-
-
-def segmentation_loss(logits, y, class_weights=None, small_blossom_weight=1.0):
-    """Return the cross-entropy of ``logits`` (B, C, H, W) against ``y``, IGNORE left out.
-
-    ``small_blossom_weight`` above 1 weighs each flower pixel by :func:`blossom_size_weights`
-    (two-class fine-tuning only: class 1 must be the flower); the loss is then the weighted
-    sum over the labelled pixels divided by their number, so background keeps its weight.
-    """
-    weight = None if class_weights is None else torch.as_tensor(class_weights,
-                                                                dtype=torch.float32)
-    if small_blossom_weight <= 1.0:
-        return F.cross_entropy(logits, y, weight=weight, ignore_index=IGNORE)
-    per_pixel = F.cross_entropy(logits, y, weight=weight, ignore_index=IGNORE,
-                                reduction='none')
-    labelled = (y != IGNORE)
-    sizes = blossom_size_weights(y, small_blossom_weight).to(per_pixel.device)
-    return (per_pixel * sizes).sum() / labelled.sum().clamp(min=1)
 
 
 def poly_lr(base_lr, step, total, power=0.9):
@@ -143,7 +93,7 @@ class Logger:
 
 def run_phase(name, model, opt, batch_fn, steps, base_lr, ckpt_path, logger, power=0.9,
               checkpoint_every=50, resume=True, stop_at=None, on_step=None, progress=True,
-              class_weights=None, deadline=None, small_blossom_weight=1.0):
+              class_weights=None, deadline=None):
     """Train ``model`` for ``steps`` optimiser steps with the polynomial LR schedule.
 
     ``batch_fn(step)`` returns ``(x, y)`` for that step (deterministic per step, so a resumed
@@ -154,8 +104,7 @@ def run_phase(name, model, opt, batch_fn, steps, base_lr, ckpt_path, logger, pow
     between a checkpoint and that step's ``on_step`` (a mining round, an evaluation) would
     otherwise skip it, so ``on_step`` must leave a step it has already done alone.
     ``deadline`` (a ``time.time()`` value) stops the phase after the step that passes it
-    (``model.stopped_early`` is then the step). The loss is :func:`segmentation_loss` with
-    ``class_weights`` and ``small_blossom_weight``. Returns the list of per-step losses.
+    (``model.stopped_early`` is then the step). Returns the list of per-step losses.
     """
     from tqdm import tqdm
     ckpt_path = pathlib.Path(ckpt_path)
@@ -179,6 +128,7 @@ def run_phase(name, model, opt, batch_fn, steps, base_lr, ckpt_path, logger, pow
                     'optimizer': opt.state_dict(), 'losses': losses, 'elapsed': elapsed}, tmp)
         os.replace(tmp, ckpt_path)
 
+    weight = None if class_weights is None else torch.tensor(class_weights, dtype=torch.float32)
     bar = tqdm(total=end, initial=start, desc=name, disable=not progress, dynamic_ncols=True)
     model.stopped_early = None
     t_last = time.time()
@@ -188,7 +138,7 @@ def run_phase(name, model, opt, batch_fn, steps, base_lr, ckpt_path, logger, pow
         _set_lr(opt, lr)
         x, y = batch_fn(step)
         logits = model(x)
-        loss = segmentation_loss(logits, y, class_weights, small_blossom_weight)
+        loss = F.cross_entropy(logits, y, weight=weight, ignore_index=IGNORE)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()

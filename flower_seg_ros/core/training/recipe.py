@@ -41,12 +41,13 @@ from flower_seg_ros.core.training.crops import portrait_index, PORTRAIT_SIZE
 from flower_seg_ros.core.training.evaluation import (
     calibrate_flower_bias, negative_scores, thresholded_f1)
 from flower_seg_ros.core.training.loop import (
-    Logger, make_optimizer, run_phase, segmentation_loss, train_mode)
+    IGNORE, Logger, make_optimizer, run_phase, train_mode)
 from flower_seg_ros.core.training.real_data import real_sources
 from flower_seg_ros.core.training.scenes import (
     APPLEA_NET_SHAPE, read_scene, render_cache, scene_net_shape, SceneBank)
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 SURGERY_KEEP = ('leaf', 'flower')
 
@@ -102,7 +103,6 @@ class RecipeConfig:
     looks: tuple = (0.55, 0.35, 0.10)  # composites' clusters lit diffuse, sunlit, backlit
     sky_clusters: float = 0.2          # composites' clusters centred on sky-like pixels
     sunlit: float = 0.2                # crops whose flowers the sun lights (augmentation)
-    small_blossom_weight: float = 1.0  # fine-tuning loss: most a small blossom's pixel weighs
     extra: dict = field(default_factory=dict)
 
 
@@ -310,8 +310,7 @@ def _finetune(cfg, run, model, batch_fn, val_sets, real, init_model, final_run):
     losses = run_phase('finetune', model, opt, batch_fn, steps,
                        cfg.finetune_lr, run.out / 'finetune.ckpt', run.logger, cfg.power,
                        cfg.checkpoint_every, run.resume, on_step=on_step,
-                       progress=cfg.progress, deadline=run.deadline,
-                       small_blossom_weight=cfg.small_blossom_weight)
+                       progress=cfg.progress, deadline=run.deadline)
     m_steps = min(cfg.compare_steps, len(losses))
     if m_steps and 'surgery' in run.compare:
         run.compare['surgery']['losses_every_10'] = _every(losses[:m_steps], 10)
@@ -457,7 +456,7 @@ def _finetune_steps(cfg, ckpt_path, model, batch_fn, val_sets, deadline, logger,
         t = time.time()
         train_mode(probe)
         x, y = batch_fn(step)
-        loss = segmentation_loss(probe(x), y, None, cfg.small_blossom_weight)
+        loss = F.cross_entropy(probe(x), y, ignore_index=IGNORE)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
