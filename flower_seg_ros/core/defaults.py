@@ -10,8 +10,8 @@ its options from them (``flower_seg_ros/tools/options.py``) without importing th
 #: fully connected CRF on the softmax, the CRF on RGR's mean vote, plain ``S > tau0``.
 METHODS = ('rgr', 'densecrf', 'rgr+densecrf', 'none')
 
-#: Image -> network pixels (2704x1520 vehicle frames; 0.75 for phone photos, 0.25 for
-#: 5184x3456 photographs).
+#: Image -> network pixels (2704x1520 vehicle frames; 0.75-1.5 for phone photos, by their
+#: blossoms' size; 0.25 for 5184x3456 photographs).
 DEFAULT_SCALE = 0.5
 
 #: The shipped refinement: RGR, then the CRF on its mean vote (chosen on real photographs:
