@@ -1,0 +1,50 @@
+#!/usr/bin/env python3
+"""The validation mix scored at several network scales: how much the scale is worth.
+
+Usage: ``python scripts/check_mix_scales.py [WEIGHTS [SCALE ...]]`` (default: the shipped
+weights, also for an empty ``WEIGHTS``, at 0.5 0.75 1.0 1.5; about 30 min for all four).
+The mix is the one ``flower-seg calibrate`` chooses the operating point on: FruitCount's
+held-out blossoms pasted on the flowerless ``real_negatives/val`` tiles, built for scale 0.5,
+so the same composites at every scale. It is scored by the whole pipeline at each scale with
+the node's other defaults (RGR and the CRF at their fixed work scales, the weights' own
+operating point), beside the flowerless tiles at the same scale. It prints pixel precision,
+recall and F1, the blossoms found per size and the flowerless pixels marked: the table of
+``docs/evaluation.md#cameras-and-scale``.
+"""
+
+import sys
+
+from flower_seg_ros.core import datasets
+from flower_seg_ros.core.pipeline import FlowerSegmenter, PipelineConfig
+from flower_seg_ros.core.scale_choice import typical_diameter
+from flower_seg_ros.core.training import fruitcount_cutouts, NegativeBank
+from flower_seg_ros.core.training import operating_point as op
+
+MIX_SCALE = 0.5
+SCALES = (0.5, 0.75, 1.0, 1.5)
+
+
+def main(argv):
+    weights = argv[1] if len(argv) > 1 and argv[1] else None
+    scales = [float(s) for s in argv[2:]] or list(SCALES)
+    tiles = NegativeBank.load(datasets.REAL_NEGATIVES / 'val')
+    cutouts, _ = fruitcount_cutouts(datasets.FRUITCOUNT, via_names=('via_val.json',))
+    images, masks = op.validation_mix(tiles.images, cutouts, scale=MIX_SCALE)
+    print(f'validation mix: {len(images)} composites, blossoms {typical_diameter(masks):.0f} px '
+          f'typical; {len(tiles)} flowerless tiles')
+    scorer = FlowerSegmenter.from_model_file(weights).scorer
+    print('scale  precision  recall   F1      found by diameter (image px)          '
+          'flowerless  flowers/tile')
+    for scale in scales:
+        segmenter = FlowerSegmenter(scorer, PipelineConfig(scale=scale))
+        row, = op.pipeline_operating_points(segmenter, images, masks, tiles.images, [0.0])
+        found = ' '.join(f'{r["bin"]}: {100 * r["object_recall"]:.0f} %'
+                         for r in row['blossoms'].table('diameter') if r['blossoms'])
+        print(f'{scale:5g}  {100 * row["precision"]:6.1f} %  {100 * row["recall"]:5.1f} %  '
+              f'{100 * row["f1"]:5.1f} %  {found}  {100 * row["flowerless"]:.3f} %  '
+              f'{row["flowers_per_flowerless"]:.2f}', flush=True)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main(sys.argv))
