@@ -1,13 +1,15 @@
 #!/usr/bin/env python3
 """The validation mix scored at several network scales: how much the scale is worth.
 
-Usage: ``python scripts/check_mix_scales.py [WEIGHTS [SCALE ...]]`` (default: the shipped
-weights, also for an empty ``WEIGHTS``, at 0.5 0.75 1.0 1.5; about 30 min for all four).
+Usage: ``python scripts/check_mix_scales.py [--follow] [WEIGHTS [SCALE ...]]`` (default: the
+shipped weights, also for an empty ``WEIGHTS``, at 0.5 0.75 1.0 1.5; about 30 min for all four).
 The mix is the one ``flower-seg calibrate`` chooses the operating point on: FruitCount's
 held-out blossoms pasted on the flowerless ``real_negatives/val`` tiles, built for scale 0.5,
 so the same composites at every scale. It is scored by the whole pipeline at each scale with
 the node's other defaults (RGR and the CRF at their fixed work scales, the weights' own
-operating point), beside the flowerless tiles at the same scale. It prints pixel precision,
+operating point), beside the flowerless tiles at the same scale; with ``--follow`` the work
+scales follow the scale as ``flower-seg segment --scale`` has them
+(:func:`~flower_seg_ros.core.scale_choice.scaled_config`). It prints pixel precision,
 recall and F1, the blossoms found per size and the flowerless pixels marked: the table of
 ``docs/evaluation.md#cameras-and-scale``.
 """
@@ -16,7 +18,7 @@ import sys
 
 from flower_seg_ros.core import datasets
 from flower_seg_ros.core.pipeline import FlowerSegmenter, PipelineConfig
-from flower_seg_ros.core.scale_choice import typical_diameter
+from flower_seg_ros.core.scale_choice import scaled_config, typical_diameter
 from flower_seg_ros.core.training import fruitcount_cutouts, NegativeBank
 from flower_seg_ros.core.training import operating_point as op
 
@@ -25,6 +27,8 @@ SCALES = (0.5, 0.75, 1.0, 1.5)
 
 
 def main(argv):
+    follow = '--follow' in argv
+    argv = [a for a in argv if a != '--follow']
     weights = argv[1] if len(argv) > 1 and argv[1] else None
     scales = [float(s) for s in argv[2:]] or list(SCALES)
     tiles = NegativeBank.load(datasets.REAL_NEGATIVES / 'val')
@@ -33,10 +37,14 @@ def main(argv):
     print(f'validation mix: {len(images)} composites, blossoms {typical_diameter(masks):.0f} px '
           f'typical; {len(tiles)} flowerless tiles')
     scorer = FlowerSegmenter.from_model_file(weights).scorer
+    print('work scales follow the scale (as segment)' if follow
+          else "work scales fixed (the node's defaults)")
     print('scale  precision  recall   F1      found by diameter (image px)          '
           'flowerless  flowers/tile')
     for scale in scales:
-        segmenter = FlowerSegmenter(scorer, PipelineConfig(scale=scale))
+        config = (scaled_config(PipelineConfig(), scale) if follow
+                  else PipelineConfig(scale=scale))
+        segmenter = FlowerSegmenter(scorer, config)
         row, = op.pipeline_operating_points(segmenter, images, masks, tiles.images, [0.0])
         found = ' '.join(f'{r["bin"]}: {100 * r["object_recall"]:.0f} %'
                          for r in row['blossoms'].table('diameter') if r['blossoms'])

@@ -622,3 +622,46 @@ def test_mapper_invalid_depth_falls_back_to_the_canopy():
     assert update.observations == 1 and placed.rejected == 0
     with pytest.raises(ValueError, match='depths'):
         placed.add_frame((2, 0, 'camera'), camera, rays, [1.0])
+
+
+# ----------------------------------------------------------------- scoring against the truth
+def test_region_blossoms_majority_and_merges_on_known_squares():
+    from flower_seg_ros.core.bloom_map.scoring import region_blossoms
+    instances = np.zeros((40, 40), np.int32)
+    instances[0:10, 0:10] = 1      # blossom 0, 100 px
+    instances[0:10, 10:20] = 2     # blossom 1, 100 px
+    instances[20:30, 0:10] = 3     # blossom 2, 100 px
+    labels = np.zeros_like(instances)
+    labels[0:10, 0:14] = 1         # all of blossom 0 and 40 px of blossom 1: merged
+    labels[0:10, 14:20] = 2        # the other 60 px of blossom 1
+    labels[30:40, 30:40] = 3       # no blossom
+    labels[20:22, 0:10] = 4        # 20 px of blossom 2: below min_pixels
+    blossom, covers = region_blossoms(labels, instances, min_pixels=30)
+    assert blossom.tolist() == [0, 1, -1, 2]
+    assert covers.tolist() == [2, 1, 0, 0]
+    empty, none = region_blossoms(np.zeros((5, 5), int), np.ones((5, 5), int))
+    assert empty.shape == none.shape == (0,)
+    with pytest.raises(ValueError, match='^labels'):
+        region_blossoms(labels, instances[:10])
+
+
+def test_identity_matches_twice_lost_and_found():
+    from flower_seg_ros.core.bloom_map.scoring import identity_matches
+    blossoms = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 1.0], [2.0, 0.0, 1.0], [3.0, 0.0, 1.0]])
+    blossom_tree = np.array([0, 0, 1, 1])
+    # Blossom 0 has two landmarks (0 and 1); blossom 2 one (2), on the wrong tree; blossom 3
+    # was detected once, into blossom 2's landmark, so it has none.
+    observations = [(0, 0), (0, 0), (1, 0), (2, 2), (2, 2), (2, 3)]
+    landmarks = {0: blossoms[0] + [0.01, 0, 0], 1: blossoms[0] - 0.03, 2: blossoms[2]}
+    landmark_tree = {0: 0, 1: 0, 2: 0}
+    out = identity_matches(observations, landmarks, landmark_tree, blossoms, blossom_tree,
+                           visible=[True, True, True, False])
+    assert out['claimed'] == 2
+    assert out['twice'] == pytest.approx(50.0)
+    assert out['lost'] == pytest.approx(100 / 3)      # 3 of the detected 0, 2, 3
+    assert out['swapped'] == pytest.approx(100 / 6)
+    assert out['right_tree'] == pytest.approx(50.0)
+    assert out['median_error'] == pytest.approx(0.005)
+    assert out['found'] == pytest.approx(200 / 3)     # 0 and 2 of the visible 0, 1, 2
+    assert 'found' not in identity_matches(observations, landmarks, landmark_tree, blossoms,
+                                           blossom_tree)

@@ -11,9 +11,12 @@ blossom's pixels in the frame, from the truth: what association alone can do) or
 network's (``--network-seeds``: the pipeline at ``--scale`` on the 1 Hz frames, counting as a
 map counts: touching flowers split, ``--split-depth``). Printed per
 condition, means over the seeds: per-tree MAPE and R² against the visible truth, the sum of
-the per-frame counts (what summing ``bloom_count`` gives), landmarks counted twice, on the
-right tree, and their median position error. Last, the mapper's CPU time per frame of 200
-detections.
+the per-frame counts (what summing ``bloom_count`` gives), and by identity (each detection is
+the true blossom most of its pixels show, a landmark the blossom most of its detections are):
+the visible blossoms that have a landmark (found), those with a second one (twice), detected
+blossoms left without one (lost), on the right tree, and the landmarks' median position
+error. For the network, how its regions go wrong: merged, split, empty. Last, the mapper's
+CPU time per frame of 200 detections.
 """
 
 import sys
@@ -97,12 +100,16 @@ def _network_rays(drive, model, segmenter, indices):
 
     import numpy as np
 
+    from flower_seg_ros.core.bloom_map.scoring import region_blossoms
     from flower_seg_ros.core.counting import instance_means
     from flower_seg_ros.core.synthetic.row import frame_detections
-    rays, counts, seconds = {}, {}, []
+    rays, counts, ids, seconds = {}, {}, {}, []
     # Where the counts go: regions counted against visible blossoms in the frame, the mask's
-    # pixels against the blossoms' pixels, blossoms whose centre the mask covers.
-    tally = dict.fromkeys(('regions', 'blossoms', 'touched', 'tp', 'marked', 'truth'), 0)
+    # pixels against the blossoms' pixels, blossoms whose centre the mask covers; regions that
+    # cover two or more blossoms (merged), show no blossom (empty), or show a blossom another
+    # region of the frame shows more of (split).
+    tally = dict.fromkeys(('regions', 'blossoms', 'touched', 'tp', 'marked', 'truth', 'merged',
+                           'empty', 'split'), 0)
     for frame in drive.frames(indices):
         started = time.perf_counter()
         result = segmenter.segment(frame.image)
@@ -116,23 +123,29 @@ def _network_rays(drive, model, segmenter, indices):
         tally['tp'] += int(np.count_nonzero(result.mask & truth))
         tally['marked'] += int(np.count_nonzero(result.mask))
         tally['truth'] += int(np.count_nonzero(truth))
+        blossom, covers = region_blossoms(result.count.labels, frame.instances)
+        shown = blossom[blossom >= 0]
+        tally['merged'] += int(np.count_nonzero(covers >= 2))
+        tally['empty'] += int(np.count_nonzero(blossom < 0))
+        tally['split'] += len(shown) - len(np.unique(shown))
+        ids[frame.index] = blossom.tolist()
         rays[frame.index] = _rays(model, _header(frame.stamp_ns), result.count.instances,
                                   instance_means(result.count, result.scores.fg))
         counts[frame.index] = result.count.count
         print(f'  network: frame {frame.index}: {result.count.count} flowers, '
               f'{seconds[-1]:.1f} s', file=sys.stderr)
-    return rays, counts, seconds, tally
+    return rays, counts, ids, seconds, tally
 
 
-def map_drive(drive, trees, rays, counts, indices, drift, ids=None):
+def map_drive(drive, trees, rays, counts, indices, drift, ids):
     """Map frames ``indices`` of ``drive`` with a fresh mapper; return the figures (a dict).
 
     ``rays``/``counts`` per frame (:func:`ideal_rays` or the network's), the poses from the
-    drive's odometry with scale ``drift``; ``ids`` (ideal detections) scores by identity.
+    drive's odometry with scale ``drift``; ``ids``: the true blossom of each detection of each
+    frame (-1: none), which the landmarks are scored by.
     """
     from flower_seg_ros.core.bloom_map.mapper import BloomMapper
-    from flower_seg_ros.core.bloom_map.scoring import (count_errors, identity_matches,
-                                                       landmark_matches)
+    from flower_seg_ros.core.bloom_map.scoring import count_errors, identity_matches
     from flower_seg_ros.core.bloom_map.trees import assign_to_trees
 
     odometry = drive.odometry_path(drift)
@@ -146,16 +159,13 @@ def map_drive(drive, trees, rays, counts, indices, drift, ids=None):
     figures['summed'] = 100.0 * summed / max(1, int(visible.sum()))
     positions, _ = mapper.landmark_positions()
     owner = assign_to_trees(positions[:, :2], trees, mapper.max_tree_distance)
-    if ids is None:     # the network's detections: match landmarks to blossoms by position
-        figures.update(landmark_matches(positions, owner, drive.blossom_xyz, drive.blossom_tree))
-    else:
-        live = mapper.landmarks.indices(mapper.min_observations)
-        observations = [(int(landmark), blossom) for index in indices
-                        for landmark, blossom in zip(mapper.landmarks.frame_landmarks((index,)),
-                                                     ids[index])]
-        figures.update(identity_matches(
-            observations, dict(zip(live.tolist(), positions)), dict(zip(live.tolist(), owner)),
-            drive.blossom_xyz, drive.blossom_tree))
+    live = mapper.landmarks.indices(mapper.min_observations)
+    observations = [(int(landmark), blossom) for index in indices
+                    for landmark, blossom in zip(mapper.landmarks.frame_landmarks((index,)),
+                                                 ids[index]) if blossom >= 0]
+    figures.update(identity_matches(
+        observations, dict(zip(live.tolist(), positions)), dict(zip(live.tolist(), owner)),
+        drive.blossom_xyz, drive.blossom_tree, visible=drive.visible))
     figures['per_tree'] = per_tree.tolist()
     return figures
 
@@ -234,13 +244,14 @@ def run(args):
             cpu = _mapper_cpu(drive, trees, rays, model)
         if seed < args.network_seeds:
             one_hz = sorted(set(conditions[1][1]))
-            net_rays, net_counts, seconds, tally = _network_rays(drive, model, segmenter,
-                                                                 one_hz)
+            net_rays, net_counts, net_ids, seconds, tally = _network_rays(
+                drive, model, segmenter, one_hz)
             results['network_frames'] = tally
             for name, indices, drift in conditions:
                 if set(indices) <= set(one_hz):
                     results['network'].setdefault(name, []).append(
-                        map_drive(drive, trees, net_rays, net_counts, indices, drift))
+                        map_drive(drive, trees, net_rays, net_counts, indices, drift,
+                                  net_ids))
             results['network_seconds_per_frame'] = float(np.median(seconds))
     results['mapper_cpu_s_per_200'] = cpu
     _print(results, args)
@@ -256,19 +267,17 @@ def _print(results, args):
     print(f'bloom map on simulated rows: {args.trees} trees, {args.seeds} seeds, '
           f'{args.width} px; per-tree counts against the visible truth')
     header = ('| detections | condition | MAPE % | R² | counted % of truth | summed bloom_count '
-              '% | twice % | lost % | right tree % | median error cm |')
+              '% | found % | twice % | lost % | right tree % | median error cm |')
     print(header)
-    print('|' + '---|' * 10)
+    print('|' + '---|' * 11)
     for kind in ('truth', 'network'):
         for name, runs in results[kind].items():
             def mean(key, runs=runs):
                 return float(np.nanmean([r[key] for r in runs]))
-            twice = 'twice' if kind == 'truth' else 'duplicates'
-            merged = f'{mean("lost"):.1f}' if kind == 'truth' else '-'
             print(f'| {"ideal" if kind == "truth" else "network"} | {name} | {mean("mape"):.1f} '
                   f'| {mean("r2"):.3f} | {mean("total"):.1f} | {mean("summed"):.0f} '
-                  f'| {mean(twice):.1f} | {merged} | {mean("right_tree"):.1f} '
-                  f'| {100 * mean("median_error"):.1f} |')
+                  f'| {mean("found"):.1f} | {mean("twice"):.1f} | {mean("lost"):.1f} '
+                  f'| {mean("right_tree"):.1f} | {100 * mean("median_error"):.1f} |')
     print(f'mapper CPU per frame of 200 detections (rays + association, one core): '
           f'{1000 * results["mapper_cpu_s_per_200"]:.1f} ms')
     if 'network_frames' in results:
@@ -281,6 +290,10 @@ def _print(results, args):
               f'{100 * t["tp"] / max(1, t["truth"]):.1f} %; '
               f'{100 * t["touched"] / blossoms:.0f} % of the visible blossoms have their '
               'centre in the mask')
+        regions = max(1, t['regions'])
+        print(f'network regions: {100 * t["merged"] / regions:.0f} % cover two or more '
+              f'blossoms, {100 * t["split"] / regions:.0f} % show a blossom another region of the '
+              f'frame shows more of, {100 * t["empty"] / regions:.0f} % show none')
     if 'network_seconds_per_frame' in results:
         print(f'network: {results["network_seconds_per_frame"]:.1f} s per frame at scale '
               f'{args.scale:g} (median)')

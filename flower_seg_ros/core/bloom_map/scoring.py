@@ -1,11 +1,10 @@
-"""How well a bloom map counts: per-tree errors and landmark-to-blossom matches.
+"""How well a bloom map counts: per-tree errors, and landmarks scored by the true blossoms.
 
 Used by ``flower-seg bench-map`` against the truth of a simulated row
 (:mod:`flower_seg_ros.core.synthetic.row`).
 """
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 
 def count_errors(counts, truth):
@@ -29,40 +28,43 @@ def count_errors(counts, truth):
     return {'mape': mape, 'r2': r2, 'total': total}
 
 
-def landmark_matches(landmarks, landmark_tree, blossoms, blossom_tree, radius=0.1):
-    """Match landmarks to the true blossoms; return the rates a user cares about.
+def region_blossoms(labels, instances, min_pixels=30):
+    """Return the true blossom each counted region shows, and how many blossoms it covers.
 
-    Each landmark goes to its nearest blossom within ``radius`` metres. ``duplicates``: the
-    landmarks that claim a blossom another landmark (nearer to it) claims already, as a
-    percentage of the blossoms claimed: flowers counted twice. ``unmatched``: landmarks near
-    no blossom (percent of the landmarks). ``right_tree``: of the claimed blossoms, the
-    percentage whose landmark is on the blossom's tree. ``median_error``: the median distance
-    (m) from a claimed blossom to its nearest landmark.
+    ``labels``: int H×W, 0 = background, ``k`` = the pixels of counted region ``k`` (``1..n``,
+    :func:`~flower_seg_ros.core.counting.count_flowers`' labels); ``instances``: int H×W truth
+    of the same shape, 0 = no blossom, ``b + 1`` = blossom ``b`` (a simulated row's frame).
+    Returns ``(blossom, covers)``, two (n,) int arrays: the blossom most of region ``k``'s
+    pixels show (-1 where they show none), and the number of blossoms with at least
+    ``min_pixels`` pixels in it (2 or more: touching blossoms counted as one).
     """
-    landmarks = np.asarray(landmarks, dtype=np.float64).reshape(-1, 3)
-    blossoms = np.asarray(blossoms, dtype=np.float64).reshape(-1, 3)
-    out = {'landmarks': len(landmarks), 'claimed': 0, 'duplicates': float('nan'),
-           'unmatched': float('nan'), 'right_tree': float('nan'),
-           'median_error': float('nan')}
-    if len(landmarks) == 0 or len(blossoms) == 0:
-        return out
-    distance, nearest = cKDTree(blossoms).query(landmarks, distance_upper_bound=radius)
-    near = np.isfinite(distance)
-    claims = nearest[near]
-    order = np.argsort(distance[near], kind='stable')
-    claimed, first = np.unique(claims[order], return_index=True)
-    best = np.flatnonzero(near)[order[first]]        # the nearest landmark of each blossom
-    out['claimed'] = int(len(claimed))
-    out['duplicates'] = 100.0 * (int(near.sum()) - len(claimed)) / max(1, len(claimed))
-    out['unmatched'] = 100.0 * int((~near).sum()) / len(landmarks)
-    out['right_tree'] = 100.0 * float(np.mean(np.asarray(landmark_tree)[best]
-                                              == np.asarray(blossom_tree)[claimed]))
-    out['median_error'] = float(np.median(distance[best]))
-    return out
+    labels = np.asarray(labels)
+    instances = np.asarray(instances)
+    if labels.shape != instances.shape:
+        raise ValueError(f'labels: shape {labels.shape}, instances {instances.shape}')
+    n = int(labels.max()) if labels.size else 0
+    blossom = np.full(n, -1, dtype=np.int64)
+    covers = np.zeros(n, dtype=np.int64)
+    both = (labels > 0) & (instances > 0)
+    if n == 0 or not both.any():
+        return blossom, covers
+    pairs, pixels = np.unique(np.stack([labels[both], instances[both]]).astype(np.int64),
+                              axis=1, return_counts=True)
+    region, shown = pairs[0] - 1, pairs[1] - 1
+    np.add.at(covers, region[pixels >= min_pixels], 1)
+    # The pair with the most pixels of each region last: its blossom is the region's.
+    order = np.lexsort((pixels, region))
+    last = np.r_[region[order][1:] != region[order][:-1], True]
+    blossom[region[order][last]] = shown[order][last]
+    return blossom, covers
 
 
-def identity_matches(observations, landmarks, landmark_tree, blossoms, blossom_tree):
-    """Score a map whose detections' true blossoms are known (ideal detections).
+def identity_matches(observations, landmarks, landmark_tree, blossoms, blossom_tree,
+                     visible=None):
+    """Score a map whose detections' true blossoms are known.
+
+    The detections are ideal ones, or the network's with each region's blossom
+    (:func:`region_blossoms`).
 
     ``observations``: (landmark index, blossom id) of every detection the map took;
     ``landmarks``: index -> (3,) position and ``landmark_tree``: index -> tree, for the
@@ -72,7 +74,9 @@ def identity_matches(observations, landmarks, landmark_tree, blossoms, blossom_t
     percent of the blossoms detected (flowers merged into a neighbour's landmark);
     ``swapped``: detections that went to a landmark of another blossom, percent of all.
     ``right_tree``: of the blossoms with a landmark, the percentage whose (first) landmark is
-    on their tree; ``median_error``: the median distance (m) from them to it.
+    on their tree; ``median_error``: the median distance (m) from them to it. With
+    ``visible`` (bool, one per blossom), ``found``: the percentage of the visible blossoms that
+    have a landmark.
     """
     held = {}
     detected = set()
@@ -82,6 +86,8 @@ def identity_matches(observations, landmarks, landmark_tree, blossoms, blossom_t
             held.setdefault(landmark, []).append(blossom)
     out = {'claimed': 0, 'twice': float('nan'), 'lost': float('nan'),
            'swapped': float('nan'), 'right_tree': float('nan'), 'median_error': float('nan')}
+    if visible is not None:
+        out['found'] = 0.0
     if not held:
         return out
     own, swapped, total = {}, 0, 0
@@ -102,4 +108,9 @@ def identity_matches(observations, landmarks, landmark_tree, blossoms, blossom_t
         errors.append(float(np.linalg.norm(np.asarray(landmarks[first]) - blossoms[blossom])))
     out['right_tree'] = 100.0 * float(np.mean(right))
     out['median_error'] = float(np.median(errors))
+    if visible is not None:
+        visible = np.asarray(visible, dtype=bool)
+        owned = np.fromiter(own, dtype=np.int64)
+        out['found'] = 100.0 * int(np.count_nonzero(visible[owned])) / max(
+            1, int(np.count_nonzero(visible)))
     return out
