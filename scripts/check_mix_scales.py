@@ -1,22 +1,26 @@
 #!/usr/bin/env python3
 """The validation mix scored at several network scales: how much the scale is worth.
 
-Usage: ``python scripts/check_mix_scales.py [--follow] [WEIGHTS [SCALE ...]]`` (default: the
-shipped weights, also for an empty ``WEIGHTS``, at 0.5 0.75 1.0 1.5; about 30 min for all four).
+Usage: ``python scripts/check_mix_scales.py [--follow] [--refinement METHOD] [WEIGHTS [SCALE
+...]]`` (default: the shipped weights, also for an empty ``WEIGHTS``, at 0.5 0.75 1.0 1.5; about
+30 min for all four).
 The mix is the one ``flower-seg calibrate`` chooses the operating point on: FruitCount's
 held-out blossoms pasted on the flowerless ``real_negatives/val`` tiles, built for scale 0.5,
 so the same composites at every scale. It is scored by the whole pipeline at each scale with
 the node's other defaults (RGR and the CRF at their fixed work scales, the weights' own
 operating point), beside the flowerless tiles at the same scale; with ``--follow`` the work
 scales follow the scale as ``flower-seg segment --scale`` has them
-(:func:`~flower_seg_ros.core.scale_choice.scaled_config`). It prints pixel precision,
+(:func:`~flower_seg_ros.core.scale_choice.scaled_config`); ``--refinement none`` scores the
+network alone (``S > tau0``). It prints pixel precision,
 recall and F1, the blossoms found per size and the flowerless pixels marked: the table of
 ``docs/evaluation.md#cameras-and-scale``.
 """
 
+import argparse
 import sys
 
 from flower_seg_ros.core import datasets
+from flower_seg_ros.core.defaults import DEFAULT_REFINEMENT, METHODS
 from flower_seg_ros.core.pipeline import FlowerSegmenter, PipelineConfig
 from flower_seg_ros.core.scale_choice import scaled_config, typical_diameter
 from flower_seg_ros.core.training import fruitcount_cutouts, NegativeBank
@@ -27,23 +31,31 @@ SCALES = (0.5, 0.75, 1.0, 1.5)
 
 
 def main(argv):
-    follow = '--follow' in argv
-    argv = [a for a in argv if a != '--follow']
-    weights = argv[1] if len(argv) > 1 and argv[1] else None
-    scales = [float(s) for s in argv[2:]] or list(SCALES)
+    parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    parser.add_argument('weights', nargs='?', default='',
+                        help='network weights (default, or empty: the shipped ones)')
+    parser.add_argument('scales', nargs='*', type=float, default=list(SCALES),
+                        help='network scales (default: %(default)s)')
+    parser.add_argument('--follow', action='store_true',
+                        help='work scales follow the scale, as flower-seg segment has them')
+    parser.add_argument('--refinement', choices=METHODS, default=DEFAULT_REFINEMENT,
+                        help='refinement (default %(default)s)')
+    args = parser.parse_args(argv[1:])
+    weights, scales, follow = args.weights or None, args.scales, args.follow
     tiles = NegativeBank.load(datasets.REAL_NEGATIVES / 'val')
     cutouts, _ = fruitcount_cutouts(datasets.FRUITCOUNT, via_names=('via_val.json',))
     images, masks = op.validation_mix(tiles.images, cutouts, scale=MIX_SCALE)
     print(f'validation mix: {len(images)} composites, blossoms {typical_diameter(masks):.0f} px '
           f'typical; {len(tiles)} flowerless tiles')
     scorer = FlowerSegmenter.from_model_file(weights).scorer
-    print('work scales follow the scale (as segment)' if follow
-          else "work scales fixed (the node's defaults)")
+    work = ('work scales follow the scale (as segment)' if follow
+            else "work scales fixed (the node's defaults)")
+    print(f'refinement {args.refinement}; {work}')
     print('scale  precision  recall   F1      found by diameter (image px)          '
           'flowerless  flowers/tile')
     for scale in scales:
-        config = (scaled_config(PipelineConfig(), scale) if follow
-                  else PipelineConfig(scale=scale))
+        config = (scaled_config(PipelineConfig(refinement=args.refinement), scale) if follow
+                  else PipelineConfig(scale=scale, refinement=args.refinement))
         segmenter = FlowerSegmenter(scorer, config)
         row, = op.pipeline_operating_points(segmenter, images, masks, tiles.images, [0.0])
         found = ' '.join(f'{r["bin"]}: {100 * r["object_recall"]:.0f} %'
