@@ -29,6 +29,7 @@ def test_every_visible_flower_is_counted_once_on_its_tree(row):
     _, visible = drive.truth_per_tree()
     assert visible.sum() > 200 and (visible > 0).all()
     assert figures['mape'] <= 3.0, figures
+    assert figures['found'] >= 98.0, figures    # nearly every visible flower has a landmark
     assert figures['twice'] <= 2.0 and figures['right_tree'] >= 95.0, figures
     assert figures['median_error'] <= 0.05, figures
     # The sum of the per-frame counts counts a flower once per frame that sees it.
