@@ -160,6 +160,11 @@ def map_drive(drive, trees, rays, counts, indices, drift, ids):
     positions, _ = mapper.landmark_positions()
     owner = assign_to_trees(positions[:, :2], trees, mapper.max_tree_distance)
     live = mapper.landmarks.indices(mapper.min_observations)
+    if mapper.rejected:
+        # The map holds only the detections whose ray met the canopy, so they would no longer
+        # line up with ``ids``.
+        raise RuntimeError(f'{mapper.rejected} detections missed the canopy: the landmarks '
+                           'cannot be scored by identity')
     observations = [(int(landmark), blossom) for index in indices
                     for landmark, blossom in zip(mapper.landmarks.frame_landmarks((index,)),
                                                  ids[index]) if blossom >= 0]
