@@ -41,20 +41,19 @@ def main(argv):
     parser.add_argument('--refinement', choices=METHODS, default=DEFAULT_REFINEMENT,
                         help='refinement (default %(default)s)')
     args = parser.parse_args(argv[1:])
-    weights, scales, follow = args.weights or None, args.scales, args.follow
     tiles = NegativeBank.load(datasets.REAL_NEGATIVES / 'val')
     cutouts, _ = fruitcount_cutouts(datasets.FRUITCOUNT, via_names=('via_val.json',))
     images, masks = op.validation_mix(tiles.images, cutouts, scale=MIX_SCALE)
     print(f'validation mix: {len(images)} composites, blossoms {typical_diameter(masks):.0f} px '
           f'typical; {len(tiles)} flowerless tiles')
-    scorer = FlowerSegmenter.from_model_file(weights).scorer
-    work = ('work scales follow the scale (as segment)' if follow
+    scorer = FlowerSegmenter.from_model_file(args.weights or None).scorer
+    work = ('work scales follow the scale (as segment)' if args.follow
             else "work scales fixed (the node's defaults)")
     print(f'refinement {args.refinement}; {work}')
     print('scale  precision  recall   F1      found by diameter (image px)          '
           'flowerless  flowers/tile')
-    for scale in scales:
-        config = (scaled_config(PipelineConfig(refinement=args.refinement), scale) if follow
+    for scale in args.scales:
+        config = (scaled_config(PipelineConfig(refinement=args.refinement), scale) if args.follow
                   else PipelineConfig(scale=scale, refinement=args.refinement))
         segmenter = FlowerSegmenter(scorer, config)
         row, = op.pipeline_operating_points(segmenter, images, masks, tiles.images, [0.0])
