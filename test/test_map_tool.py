@@ -80,6 +80,21 @@ def test_map_writes_counts_heatmap_and_state_then_resumes(row, tmp_path, model_p
     assert json.loads((out / 'map_state.json').read_text()) == json.loads(before)
 
 
+def test_map_chooses_the_scale_from_the_frames_and_again_when_it_goes_on(
+        row, tmp_path, model_path, capsys):
+    def map_auto():
+        rc = cli.main(['map', str(row / 'bag'), '--trees', str(row / 'trees.csv'), '-o',
+                       str(tmp_path / 'map'), '--model', str(model_path), '--no-progress'])
+        err = capsys.readouterr().err
+        assert rc == 0, err
+        found = re.search(r'flower-seg map: --scale auto: (.*)', err)
+        assert found and 'probes 0.25: ' in found.group(1) and '3 images' in found.group(1), err
+        return found.group(1)
+
+    first = map_auto()
+    assert map_auto() == first           # the rerun goes on at the scale the first run had
+
+
 def test_map_corrupt_state_exit_2(row, tmp_path, model_path, capsys):
     out = tmp_path / 'map'
     out.mkdir()

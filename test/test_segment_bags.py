@@ -264,3 +264,44 @@ def test_without_vision_msgs_the_result_bag_has_mask_and_flowers(
     with AnyReader([tmp_path / 'results' / 'bag'], default_typestore=bag_io.typestore()) as r:
         assert sorted((c.topic, c.msgcount) for c in r.connections) == [
             ('/cam/flowers', 1), ('/cam/mask', 1)]
+
+
+def test_scale_auto_probes_the_bag_frames_as_it_probes_image_files(
+        tmp_path, model_path, capsys):
+    """The same frame as a file and in a bag gives the same choice; bad bags are passed over."""
+    import re
+
+    import cv2
+
+    image = cv2.cvtColor(cv2.imread(str(bh.SAMPLES / 'appleb_sample_0.jpg')),
+                         cv2.COLOR_BGR2RGB)[380:1140, 676:2028]     # the middle, blossoms whole
+    path = tmp_path / 'frame.png'
+    cv2.imwrite(str(path), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+    bag = bh.record(tmp_path / 'bag', [image], compressed='jpeg', storage='mcap')
+    not_a_bag = tmp_path / 'notes'
+    not_a_bag.mkdir()
+    chosen = {}
+    for name, inputs, extra in (('file', [path], []),
+                                ('bag', [not_a_bag, bag], ['--topic', TOPIC])):
+        rc = main([str(p) for p in inputs] + ['-o', str(tmp_path / name), '--model',
+                                              str(model_path), '--scale', 'auto',
+                                              '--no-progress', *extra])
+        err = capsys.readouterr().err
+        found = re.search(r'--scale auto: ([0-9.]+) \(blossoms .* 1 images\)', err)
+        assert found, err
+        chosen[name] = float(found.group(1))
+        assert rc == (1 if name == 'bag' else 0), err      # the folder that is no bag: failed
+    assert chosen['bag'] == chosen['file']
+    assert chosen['bag'] > 0.5          # these blossoms want a finer scale than the node's
+    assert [r['status'] for r in rows_of(tmp_path / 'bag' / 'counts.csv')] == ['ok']
+
+
+def test_scale_auto_on_bags_without_a_readable_frame_keeps_the_default(
+        tmp_path, model_path, capsys):
+    bag = bh.record(tmp_path / 'bag', [np.zeros((8, 8, 3), np.uint8)],
+                    extra=[(0, b'\x00\x01\x00\x00 not a message')])
+    rc = main([str(bag), '-o', str(tmp_path / 'out'), '--topic', TOPIC, '--model',
+               str(model_path), '--scale', 'auto', '--no-progress'])
+    err = capsys.readouterr().err
+    assert 'no readable image to choose the scale from; keeping 0.5' in err
+    assert rc == 1, err                  # the frame is reported as the run's own failure

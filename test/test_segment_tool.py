@@ -197,10 +197,7 @@ def test_segment_scale_auto_probes_the_images_and_says_what_it_chose(tmp_path, c
     assert chosen['half'] == pytest.approx(2 * chosen['full'], rel=0.3)
 
 
-def test_segment_scale_auto_is_refused_for_bags_and_bad_values(tmp_path, capsys):
+def test_segment_scale_refuses_what_is_no_scale(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(['segment', str(tmp_path), '-o', str(tmp_path / 'o'), '--scale', 'large'])
     assert "expected a number or 'auto'" in capsys.readouterr().err
-    rc = main(['segment', str(tmp_path), '-o', str(tmp_path / 'o'), '--scale', 'auto',
-               '--topic', '/camera/image'])
-    assert rc == 2 and 'give bags their scale' in capsys.readouterr().err

@@ -11,6 +11,10 @@ With ``--detections-topic T`` the bags' recorded ``vision_msgs/Detection2DArray`
 (the segmenter node's, recorded live with its ``camera_info`` and ``/tf``) are mapped instead,
 without segmenting (:func:`~flower_seg_ros.tools.lib.map_bags.run_detections`): a mapping
 parameter tried again costs seconds, not the network's minutes.
+The scale is chosen from a few of the frames (``--scale auto``, the default:
+:func:`~flower_seg_ros.tools.segment.choose_scale`): a row camera's blossoms are as large as
+its range and lens make them, not as the node's 0.5 for vehicle frames assumes. A rerun
+that goes on from ``map_state.json`` probes the same frames and so chooses the same scale.
 With ``--depth-topic`` (depth images aligned with the camera, REP 118 encodings) a frame's
 flowers sit at their depth where its depth image (same stamp) gives one, else on the canopy.
 A frame that cannot be decoded, has no camera info, an unusable one (no intrinsics, NaN, a
@@ -71,7 +75,7 @@ def add_arguments(parser):
                         help='a flower farther (m) from every trunk is on no tree (default '
                              f'{defaults.BLOOM_MAP_MAX_TREE_DISTANCE:g})')
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
-    add_pipeline_arguments(parser, map_counting=True)
+    add_pipeline_arguments(parser, auto_scale='always', map_counting=True)
     parser.add_argument('--chunk-frames', type=int, default=DEFAULT_CHUNK_FRAMES,
                         help='frames per unit of work, by recording time (default '
                              f'{DEFAULT_CHUNK_FRAMES})')
@@ -107,10 +111,13 @@ def run(args):
     from flower_seg_ros.tools.lib import map_bags
     from flower_seg_ros.tools.lib.bag_chunks import plan_chunks
     from flower_seg_ros.tools.lib.bag_io import BagInputError, open_image_topic
-    from flower_seg_ros.tools.segment import build_config
+    from flower_seg_ros.tools.segment import build_config, choose_scale
 
     try:
         _check_options(args)
+        auto = args.scale in (None, 'auto')
+        if auto:
+            args.scale = None             # every other option is checked before the probes
         config = build_config(args)
         trees = read_trees(args.trees)
         mapper = BloomMapper(trees, gate=args.gate, min_observations=args.min_observations,
@@ -126,6 +133,9 @@ def run(args):
             if args.depth_topic:
                 map_bags.check_depth_topic(bag, args.depth_topic)
         chunks = plan_chunks(infos, args.chunk_frames)
+        if auto and not args.detections_topic:
+            choose_scale(args, 'map', infos)
+            config = build_config(args)
     except (ValueError, TreesFileError, BagInputError) as error:
         print(f'flower-seg map: {error}', file=sys.stderr)
         return 2

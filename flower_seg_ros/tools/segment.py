@@ -1,7 +1,8 @@
 """``flower-seg segment INPUT... -o OUT``: segment and count flowers in image files or folders.
 
 The scale is chosen from the images themselves unless ``--scale`` gives it (``auto``, the
-default for image files: :func:`choose_scale`; bags take the node's default).
+default for image files: :func:`choose_scale`; bags take the node's default unless given
+``--scale auto``, which probes a few of their frames).
 
 For every image the full pipeline runs (portraits -> network -> fusion -> softmax ->
 refinement (``--refinement``: RGR then a DenseCRF by default, RGR, DenseCRF or none) ->
@@ -36,28 +37,35 @@ def add_arguments(parser):
                              'bags (folders with metadata.yaml, or .db3 / .mcap files)')
     parser.add_argument('-o', '--output', required=True, metavar='OUT',
                         help='output folder (created if needed)')
-    add_pipeline_arguments(parser, auto_scale=True)
+    add_pipeline_arguments(parser, auto_scale='files')
     _add_output_arguments(parser)
 
 
-def add_pipeline_arguments(parser, auto_scale=False, map_counting=False):
+def add_pipeline_arguments(parser, auto_scale=None, map_counting=False):
     """Add the pipeline's options (model, scale, tau0, refinement, counting, device...).
 
     :func:`build_config` makes the ``PipelineConfig`` of them; ``flower-seg map`` takes them
-    too. ``auto_scale`` offers ``--scale auto`` (image files). ``map_counting``: the counting
-    defaults are a map's (:data:`~flower_seg_ros.core.defaults.BLOOM_MAP_SPLIT_TOUCHING`,
+    too. ``auto_scale`` offers ``--scale auto`` (:func:`choose_scale`): ``'files'``, the
+    default for image files, bags at the node's scale (``segment``); ``'always'``, the default
+    for every input (``map``). ``map_counting``: the counting defaults are a map's
+    (:data:`~flower_seg_ros.core.defaults.BLOOM_MAP_SPLIT_TOUCHING`,
     ``BLOOM_MAP_SPLIT_DEPTH``), with ``--no-split-touching`` to count unsplit.
     """
+    if auto_scale not in (None, 'files', 'always'):
+        raise ValueError(f"auto_scale: expected None, 'files' or 'always', got {auto_scale!r}")
     add_model_option(parser)
     parser.add_argument('--tau0', type=float, default=None,
                         help='RGR vote threshold tau0 in (0, 1) (default 0.3, as in the paper); '
                              'tau_F = 1.25 tau0')
     if auto_scale:
+        default = ('the default for image files; bags: '
+                   f'{DEFAULT_SCALE:g}, the node default, unless auto' if auto_scale == 'files'
+                   else 'the default')
         add_scale_option(parser, auto=True, text=(
-            'image-to-network scale factor, or auto (the default for image files: chosen so '
-            'that the blossoms a first pass finds on a few of the images are about 40 network '
-            f'px across; bags: {DEFAULT_SCALE:g}, the node default). 0.5 suits 2704x1520 '
-            'vehicle frames, 0.75 phone photos, 0.25 5184x3456 photographs'))
+            f'image-to-network scale factor, or auto ({default}: chosen so that the blossoms '
+            'a first pass finds on a few of the images or frames are about 40 network px '
+            'across). 0.5 suits 2704x1520 vehicle frames, 0.75 phone photos, 0.25 5184x3456 '
+            'photographs'))
     else:
         add_scale_option(parser, text=(
             f'image-to-network scale factor (default {DEFAULT_SCALE:g}, the node default); '
@@ -179,29 +187,26 @@ def _check_options(args):
         raise ValueError('--overlay is for image files; with --topic use --write-bag')
 
 
-def choose_scale(args):
-    """For ``--scale auto``: set ``args.scale`` from a first pass over a few of the images.
+def choose_scale(args, tool='segment', topics=None):
+    """For ``--scale auto``: set ``args.scale`` from a first pass over a few of the inputs.
 
     Probes up to :data:`~flower_seg_ros.core.scale_choice.PROBE_IMAGES` images spread over
-    the inputs with the shipped pipeline
-    (:func:`flower_seg_ros.core.scale_choice.choose_scale`) and says on stderr what it saw;
-    without flowers at any probe scale the default scale is kept.
+    the inputs (the image files ``args.inputs``, or the frames of ``topics``, the
+    :class:`~flower_seg_ros.tools.lib.bag_io.TopicInfo` of the bags' camera topics) with the
+    shipped pipeline (:func:`flower_seg_ros.core.scale_choice.choose_scale`) and says on
+    stderr what it saw. Inputs that cannot be read are passed over here (the run itself
+    reports them); without a readable one, or without flowers at any probe scale, the default
+    scale is kept.
     """
     from flower_seg_ros.core.pipeline import FlowerSegmenter, PipelineConfig
     from flower_seg_ros.core import scale_choice
-    from flower_seg_ros.tools.lib.segment_images import collect_inputs, read_image
 
-    if args.topic is not None:
-        raise ValueError('--scale auto: for image files and folders; give bags their scale')
-    files, _ = collect_inputs(args.inputs, args.recursive)
-    images = []
-    for index in scale_choice.probe_indices(len(files)):
-        try:
-            images.append(read_image(files[index])[0])
-        except (OSError, ValueError):
-            continue                        # reported with its row by the run itself
+    images = _probe_image_files(args) if topics is None else _probe_bag_frames(topics)
+    args.scale = DEFAULT_SCALE
     if not images:
-        raise ValueError('--scale auto: no readable image to choose the scale from')
+        print(f'flower-seg {tool}: --scale auto: no readable image to choose the scale from; '
+              f'keeping {DEFAULT_SCALE:g}', file=sys.stderr)
+        return
     segmenter = FlowerSegmenter.from_model_file(args.model, device=args.device,
                                                 config=PipelineConfig())
     choice = scale_choice.choose_scale(segmenter, images)
@@ -209,14 +214,54 @@ def choose_scale(args):
                      + (f' {p["diameter"]:.0f} px' if p['flowers'] else '')
                      for p in choice.probes)
     if choice.scale is None:
-        args.scale = DEFAULT_SCALE
-        print(f'flower-seg segment: --scale auto: no flowers in {len(images)} probe images '
+        print(f'flower-seg {tool}: --scale auto: no flowers in {len(images)} probe images '
               f'({seen}); keeping {DEFAULT_SCALE:g}', file=sys.stderr)
     else:
         args.scale = choice.scale
-        print(f'flower-seg segment: --scale auto: {choice.scale:g} (blossoms '
+        print(f'flower-seg {tool}: --scale auto: {choice.scale:g} (blossoms '
               f'{choice.diameter:.0f} px at probe {choice.trusted:g}; probes {seen}; '
               f'{len(images)} images)', file=sys.stderr)
+
+
+def _probe_image_files(args):
+    from flower_seg_ros.core import scale_choice
+    from flower_seg_ros.tools.lib.segment_images import collect_inputs, read_image
+
+    files, _ = collect_inputs(args.inputs, args.recursive)
+    images = []
+    for index in scale_choice.probe_indices(len(files)):
+        try:
+            images.append(read_image(files[index])[0])
+        except (OSError, ValueError):
+            continue
+    return images
+
+
+def _probe_bag_frames(topics):
+    from flower_seg_ros.core import scale_choice
+    from flower_seg_ros.tools.lib.bag_io import BagInputError, probe_frames
+
+    images = []
+    try:
+        for image in probe_frames(topics, scale_choice.probe_indices(
+                sum(info.count for info in topics))):
+            images.append(image)
+    except BagInputError:
+        pass                    # a damaged bag: the frames read before the damage still count
+    return images
+
+
+def _bag_topics(args):
+    """Return the camera topics of the bags that open and hold ``args.topic``."""
+    from flower_seg_ros.tools.lib.bag_io import BagInputError, open_image_topic
+
+    topics = []
+    for bag in args.inputs:
+        try:
+            topics.append(open_image_topic(bag, args.topic))
+        except BagInputError:
+            continue
+    return topics
 
 
 def run(args):
@@ -227,7 +272,7 @@ def run(args):
         config = build_config(args)
         _check_options(args)
         if auto:
-            choose_scale(args)
+            choose_scale(args, topics=None if args.topic is None else _bag_topics(args))
             config = build_config(args)
     except ValueError as error:
         print(f'flower-seg segment: {error}', file=sys.stderr)

@@ -2,7 +2,8 @@
 
 :func:`open_image_topic` checks that a bag can be opened and holds the camera topic with an
 image type; :func:`read_frames` yields the topic's frames in recording order, each decoded to
-RGB or carrying the reason it cannot be; :class:`ResultBagWriter` writes ``mask`` (mono8),
+RGB or carrying the reason it cannot be; :func:`probe_frames` decodes a few chosen ones
+(what ``--scale auto`` looks at); :class:`ResultBagWriter` writes ``mask`` (mono8),
 ``flowers`` (geometry_msgs/PoseArray) and ``detections`` (vision_msgs/Detection2DArray, where
 vision_msgs is installed) with the input headers and recording times, so a player shows them
 beside the camera and a mapping node can take them. Every error names the bag and the topic.
@@ -170,6 +171,36 @@ def read_frames(bag, topic, start=None, stop=None, skip=None):
                 yield frame
     finally:
         reader.close()
+
+
+def probe_frames(infos, indices):
+    """Yield the RGB frames at positions ``indices`` of the camera topics of ``infos``.
+
+    ``infos`` are :class:`TopicInfo` of one or more bags, their frames counted one after the
+    other in that order (as a run reads them); only the wanted frames are decoded. A frame
+    that does not decode is left out, so fewer frames may come. Raises
+    :class:`BagInputError` as :func:`read_frames` does, after the frames read before it.
+    """
+    wanted = sorted({int(i) for i in indices})
+    first = 0
+    for info in infos:
+        local = {i - first for i in wanted if first <= i < first + info.count}
+        first += info.count
+        if not local:
+            continue
+        read = [0]                  # frames read so far; the ones not wanted are not decoded
+
+        def skip(*_, read=read, local=local):
+            read[0] += 1
+            return read[0] - 1 not in local
+
+        frames = read_frames(info.bag, info.topic, skip=skip)
+        for frame in frames:
+            if frame.image is not None:
+                yield frame.image
+            if read[0] > max(local):
+                frames.close()      # the last wanted frame is read: the rest is not
+                break
 
 
 def _frame(reader, msgtype, log_time, raw, skip):
