@@ -415,6 +415,14 @@ def test_mapper_frame_given_again_and_rays_that_miss():
     # A ray looking backwards or far beyond the row meets no canopy.
     update = mapper.add_frame((2, 0, 'camera'), camera, [[0, 0, -1.0], [1.0, 0, 0.01]])
     assert update.observations == 0 and mapper.rejected == 2
+    # Among rays that meet it, the update says which detections are in the map: the frame's
+    # landmarks are theirs, in order (the first flower's, then a new one for the third).
+    update = mapper.add_frame((3, 0, 'camera'), camera, [rays[0], [0, 0, -1.0], rays[2]])
+    assert update.placed.tolist() == [True, False, True] and mapper.rejected == 3
+    assert (update.matched, update.new) == (1, 1)
+    landmarks = mapper.landmarks.frame_landmarks((3, 0, 'camera'))
+    assert len(landmarks) == 2
+    assert landmarks[0] == mapper.landmarks.frame_landmarks((1, 0, 'camera'))[0]
 
 
 def test_mapper_min_observations_and_max_tree_distance():

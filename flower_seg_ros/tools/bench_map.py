@@ -142,7 +142,8 @@ def map_drive(drive, trees, rays, counts, indices, drift, ids):
 
     ``rays``/``counts`` per frame (:func:`ideal_rays` or the network's), the poses from the
     drive's odometry with scale ``drift``; ``ids``: the true blossom of each detection of each
-    frame (-1: none), which the landmarks are scored by.
+    frame (-1: none), which the landmarks are scored by (a detection whose ray missed the
+    canopy is not in the map, and is left out).
     """
     from flower_seg_ros.core.bloom_map.mapper import BloomMapper
     from flower_seg_ros.core.bloom_map.scoring import count_errors, identity_matches
@@ -150,8 +151,11 @@ def map_drive(drive, trees, rays, counts, indices, drift, ids):
 
     odometry = drive.odometry_path(drift)
     mapper = BloomMapper(trees)
+    placed = {}                    # frame -> the true blossom of each detection in the map
     for index in indices:
-        mapper.add_frame((index,), drive.odometry_camera_to_map(index, odometry), rays[index])
+        update = mapper.add_frame((index,), drive.odometry_camera_to_map(index, odometry),
+                                  rays[index])
+        placed[index] = [blossom for blossom, kept in zip(ids[index], update.placed) if kept]
     per_tree, _ = mapper.tree_counts()
     _, visible = drive.truth_per_tree()
     figures = count_errors(per_tree, visible)
@@ -160,14 +164,9 @@ def map_drive(drive, trees, rays, counts, indices, drift, ids):
     positions, _ = mapper.landmark_positions()
     owner = assign_to_trees(positions[:, :2], trees, mapper.max_tree_distance)
     live = mapper.landmarks.indices(mapper.min_observations)
-    if mapper.rejected:
-        # The map holds only the detections whose ray met the canopy, so they would no longer
-        # line up with ``ids``.
-        raise RuntimeError(f'{mapper.rejected} detections missed the canopy: the landmarks '
-                           'cannot be scored by identity')
     observations = [(int(landmark), blossom) for index in indices
                     for landmark, blossom in zip(mapper.landmarks.frame_landmarks((index,)),
-                                                 ids[index]) if blossom >= 0]
+                                                 placed[index]) if blossom >= 0]
     figures.update(identity_matches(
         observations, dict(zip(live.tolist(), positions)), dict(zip(live.tolist(), owner)),
         drive.blossom_xyz, drive.blossom_tree, visible=drive.visible))

@@ -38,6 +38,10 @@ class FrameUpdate:
     removed: int        # landmarks that only the replaced observations held
     sealed: bool = False   # the frame's key was sealed (keep_frames): ignored, nothing changed
     repeated: bool = False   # the frame came again with the same points: nothing changed
+    #: Per detection of the frame, in its order: placed in the map (its ray met the canopy, or
+    #: it had a depth); :meth:`frame_landmarks` holds the placed ones only. Set by
+    #: :meth:`~.mapper.BloomMapper.add_frame` (None from :meth:`LandmarkMap.integrate`).
+    placed: np.ndarray = None
 
 
 #: Metres within which every point of a frame given again must be to its first delivery's

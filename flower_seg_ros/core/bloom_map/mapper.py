@@ -16,7 +16,7 @@ mapper killed between two snapshots (SIGKILL, an out-of-memory kill) loses no fr
 mapped. A power loss can still lose the lines the kernel had not written to disk (no fsync).
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import json
 import os
 from pathlib import Path
@@ -108,6 +108,9 @@ class BloomMapper:
     def add_frame(self, key, camera_to_map, rays, depths=None):
         """Add one frame's detections; return its :class:`~.association.FrameUpdate`.
 
+        Its ``placed`` says which detections are in the map; the others' rays met no canopy
+        (counted in :attr:`rejected`).
+
         Args:
             key: hashable id of the frame, e.g. ``(sec, nanosec, frame_id)``; a key given again
                 replaces that frame's earlier detections.
@@ -134,7 +137,7 @@ class BloomMapper:
                 hit = hit | placed
             self.depth_placed += int(np.count_nonzero(placed))
         rejected = int(np.count_nonzero(~hit))
-        update = self.landmarks.integrate(tuple(key), points[hit])
+        update = replace(self.landmarks.integrate(tuple(key), points[hit]), placed=hit)
         if update.sealed or update.repeated:   # nothing changed: nothing to journal
             return update
         self.rejected += rejected
