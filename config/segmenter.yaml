@@ -29,6 +29,7 @@
     portrait_size: 321     # portrait side r, network pixels
     overlap: 0.1           # portrait overlap s, in [0, 0.5)
     scale: 0.5             # image -> network pixels; 0.5 for 2704x1520 vehicle frames
+    auto_scale: false      # true: choose scale from the next frames with flowers (probes)
     max_input_pixels: 20000000  # larger frames are skipped and counted as bad
     # Read-only (start-up only)
     model_path: ''         # empty = weights shipped with the package

@@ -43,6 +43,10 @@ worker thread and republishes it (mask, detections, count, ...) with the same he
 consumer of ``detections`` must replace the detections it holds for that stamp, not add to them
 (the bloom mapper does).
 
+With ``auto_scale`` the worker probes frames for their scale (``choose_scale``, as
+``segment --scale auto``) until one shows flowers and sets its own ``scale`` parameter to the
+choice, or keeps it after :data:`AUTO_SCALE_FRAMES` frames without (diagnostics ``auto_scale``).
+
 ``refinement`` selects the method (``rgr``, the paper's; ``densecrf``; ``rgr+densecrf``, the
 default; ``none`` = ``S > tau0``, see :func:`flower_seg_ros.core.refinement.refine`).
 With ``densecrf`` and ``none`` the ``uncertainty`` image is all zeros (no Monte Carlo sets).
@@ -65,6 +69,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from flower_seg_ros import diagnostics, image_codec, segmenter_messages
 from flower_seg_ros.core.counting import instance_means
 from flower_seg_ros.core.pipeline import FlowerSegmenter
+from flower_seg_ros.core.scale_choice import choose_scale
 from flower_seg_ros.node_process import run_node
 from flower_seg_ros.segmenter_parameters import (CONFIG_FIELDS, DESCRIPTORS, make_config,
                                                  NODE_DEFAULTS, parameter_defaults, PARAMETERS,
@@ -73,6 +78,7 @@ from geometry_msgs.msg import PoseArray
 import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import (HistoryPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy)
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import CompressedImage, Image
@@ -81,6 +87,9 @@ from vision_msgs.msg import Detection2DArray
 
 
 NODE_NAME = 'segmenter'
+
+#: With ``auto_scale``: frames probed without enough flowers before the node keeps its scale.
+AUTO_SCALE_FRAMES = 10
 
 # input_transport -> (message type, relative topic), image_transport's naming.
 INPUT_TRANSPORTS = {'raw': (Image, 'image'), 'compressed': (CompressedImage, 'image/compressed')}
@@ -130,6 +139,9 @@ class SegmenterNode(Node):
         self._latencies = collections.deque(maxlen=100)
         self._last_frame = {}
         self._warming_up = True       # until the worker's warm-up pass has ended
+        # auto_scale: 'probing' (frames probed so far), then 'chosen' or 'kept'; 'off'
+        self._auto_scale = {'state': 'probing' if self._values['auto_scale'] else 'off',
+                            'frames': 0, 'choice': ''}
         self._warm_up_error = None
         self._warm_up_seconds = None
 
@@ -216,6 +228,9 @@ class SegmenterNode(Node):
                     self._values[parameter.name] = parameter.value
             self._config = self._make_config(self._values)
             self._segmenter = self._make_segmenter(self._config)
+            if 'auto_scale' in changed:
+                self._auto_scale = {'state': 'probing' if self._values['auto_scale'] else 'off',
+                                    'frames': 0, 'choice': ''}
             if changed & set(REFINE_PARAMETERS):
                 self._refine_requested = True
                 self._wakeup.notify()
@@ -292,6 +307,10 @@ class SegmenterNode(Node):
         msg = frame.msg
         started = time.monotonic()
         image = segmenter_messages.decode_frame(msg)
+        with self._lock:
+            probing = self._auto_scale['state'] == 'probing'
+        if probing:
+            segmenter = self._choose_scale(image, segmenter, msg.header)
         scores = segmenter.score(image)
         result = segmenter.refine(image, scores)
         if self._stop:
@@ -311,6 +330,42 @@ class SegmenterNode(Node):
             for stage, seconds in result.timings.items():
                 self._last_frame[f'stage_{stage}_s'] = seconds
         self._publish_diagnostics()
+
+    def _choose_scale(self, image, segmenter, header):
+        """Probe ``image`` for the scale (``auto_scale``); return the segmenter to use.
+
+        On a choice the node sets its own ``scale`` parameter (so ``ros2 param get`` and the
+        parameter events show it) and the frame is segmented at it.
+        """
+        choice = choose_scale(segmenter, [image])
+        stamp = f'{header.stamp.sec}.{header.stamp.nanosec:09d}'
+        with self._lock:
+            if self._auto_scale['state'] != 'probing':      # switched off meanwhile
+                return self._segmenter
+            self._auto_scale['frames'] += 1
+            frames = self._auto_scale['frames']
+        if choice.scale is None:
+            if frames >= AUTO_SCALE_FRAMES:
+                with self._lock:
+                    self._auto_scale.update(state='kept', choice=(
+                        f'no flowers in {frames} frames; scale kept'))
+                self.get_logger().warning(
+                    f'auto_scale: too few flowers in {frames} frames at any probe scale; '
+                    f'keeping scale {self._values["scale"]}')
+            return segmenter
+        text = (f'{choice.scale:g} from the frame of {stamp} (blossoms {choice.diameter:.0f} px '
+                f'at probe {choice.trusted:g})')
+        result = self.set_parameters([Parameter('scale', Parameter.Type.DOUBLE,
+                                                float(choice.scale))])[0]
+        with self._lock:
+            if result.successful:
+                self._auto_scale.update(state='chosen', choice=text)
+            else:
+                self._auto_scale.update(state='kept', choice=f'{text} refused: {result.reason}')
+            segmenter = self._segmenter
+        self.get_logger().info(f'auto_scale: scale {text}' if result.successful
+                               else f'auto_scale: {self._auto_scale["choice"]}')
+        return segmenter
 
     def _refine_last(self, segmenter):
         with self._lock:
@@ -372,6 +427,12 @@ class SegmenterNode(Node):
                 values['warm_up_s'] = self._warm_up_seconds
             values['tau0'] = self._values['tau0']
             values['refinement'] = self._values['refinement']
+            values['scale'] = self._values['scale']
+            auto = self._auto_scale
+            values['auto_scale'] = (f'probing ({auto["frames"]} frames so far)'
+                                    if auto['state'] == 'probing'
+                                    else f'{auto["state"]}: {auto["choice"]}'
+                                    if auto['choice'] else auto['state'])
         if latencies:
             values['latency_mean_s'] = sum(latencies) / len(latencies)
             values['latency_max_s'] = max(latencies)

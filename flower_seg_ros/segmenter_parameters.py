@@ -1,12 +1,12 @@
 """The ``segmenter`` node's parameters: their defaults, descriptors and the config they make.
 
 Each parameter but the node's own (``NODE_DEFAULTS``: weights file, device, input transport,
-input size cap) sets one field of :class:`~flower_seg_ros.core.pipeline.PipelineConfig`
-(``CONFIG_FIELDS``); its default is that field of ``PipelineConfig()``
-(:func:`parameter_defaults`), and :func:`make_config` turns the parameter values back into a
-config. ``DESCRIPTORS`` holds the keyword arguments of each parameter's
-``rcl_interfaces/ParameterDescriptor`` (description, range, read-only). A change of one of
-``REFINE_PARAMETERS`` only re-refines the last frame.
+input size cap, choosing the scale from the frames) sets one field of
+:class:`~flower_seg_ros.core.pipeline.PipelineConfig` (``CONFIG_FIELDS``); its default is
+that field of ``PipelineConfig()`` (:func:`parameter_defaults`), and :func:`make_config` turns
+the parameter values back into a config. ``DESCRIPTORS`` holds the keyword arguments of each
+parameter's ``rcl_interfaces/ParameterDescriptor`` (description, range, read-only). A change of
+one of ``REFINE_PARAMETERS`` only re-refines the last frame.
 """
 
 import dataclasses
@@ -50,7 +50,7 @@ CONFIG_FIELDS = {
 
 #: Defaults of the parameters that are the node's own, not the pipeline's.
 NODE_DEFAULTS = {'model_path': '', 'device': 'cpu', 'input_transport': 'raw',
-                 'max_input_pixels': 20_000_000}
+                 'max_input_pixels': 20_000_000, 'auto_scale': False}
 
 # name -> descriptor keyword arguments.
 DESCRIPTORS = {
@@ -116,6 +116,12 @@ DESCRIPTORS = {
         'description': 'Linear factor from image pixels to network pixels (0.5 for 2704x1520 '
                        'vehicle frames, 0.25 for 5184x3456).',
         'floating_point_range': _float_range(0.01, 4.0)},
+    'auto_scale': {
+        'description': 'Choose scale from the frames, as flower-seg segment --scale auto does: '
+                       'the next frames are segmented at probe scales 0.25, 0.5 and 1.0 until '
+                       'one shows enough flowers; scale is then set so that their blossoms are '
+                       'about 40 network px across (ros2 param get shows it). Setting it true '
+                       'again probes again; false keeps the scale as it is.'},
     'min_flower_area': {
         'description': 'Minimum connected-component area (image pixels) counted as a flower.',
         'integer_range': _int_range(1, 10_000_000)},

@@ -4,6 +4,7 @@ Usage: ros2 launch flower_seg_ros bloom_map.launch.py [namespace:=cam0] [image:=
        [camera_info:=camera_info] [depth:=depth] [use_sim_time:=false] [trees_file:=trees.csv]
        [output_file:=counts.csv] [state_file:=map_state.json] [row_offset:=1.5]
        [params_file:=/path/to/segmenter.yaml] [split_touching:=true] [split_depth:=0.5]
+       [auto_scale:=true]
 
 Both nodes run in ``namespace`` (default: none). The segmenter subscribes ``image`` and the
 mapper ``camera_info`` (relative names resolve in the namespace, so ``image:=color/image_raw``
@@ -14,7 +15,10 @@ played with ``ros2 bag play --clock``. The mapper's parameters default to the no
 installed ``config/segmenter.yaml``), which must be a readable file, as in
 ``segmenter.launch.py``, except how it counts: a map needs each flower of a cluster, so
 ``split_touching`` and ``split_depth`` are launch arguments with the map's defaults
-(``core.defaults.BLOOM_MAP_SPLIT_TOUCHING``, ``BLOOM_MAP_SPLIT_DEPTH``) and win over the file.
+(``core.defaults.BLOOM_MAP_SPLIT_TOUCHING``, ``BLOOM_MAP_SPLIT_DEPTH``) and win over the file;
+and a row camera's blossoms are as large as its range and lens make them, so ``auto_scale``
+(true: the segmenter chooses ``scale`` from the first frames with flowers, as ``flower-seg
+map`` does) wins over it too.
 When a node ends the launch ends with it; with an error (a bad start-up input, its one error
 line above) ``ros2 launch`` exits with status 1.
 """
@@ -33,13 +37,15 @@ from launch_ros.parameter_descriptions import ParameterValue
 
 #: The mapper parameters given as launch arguments, with their types.
 MAPPER_ARGUMENTS = {'trees_file': str, 'output_file': str, 'state_file': str, 'row_offset': float}
-#: The segmenter's counting for a map: launch argument -> (type, default, description).
-COUNTING_ARGUMENTS = {
+#: The segmenter as a map needs it: launch argument -> (type, default, description).
+MAP_SEGMENTER_ARGUMENTS = {
     'split_touching': (bool, BLOOM_MAP_SPLIT_TOUCHING,
                        'segmenter: split touching flowers when counting (each flower of a '
                        'cluster on the map).'),
     'split_depth': (float, BLOOM_MAP_SPLIT_DEPTH,
                     'segmenter: px a distance peak must rise above its saddle to split.'),
+    'auto_scale': (bool, True, 'segmenter: choose scale from the first frames with flowers '
+                               '(false: the scale of params_file).'),
 }
 
 
@@ -54,7 +60,7 @@ def _nodes(context):
                      namespace=namespace,
                      parameters=[params_file, sim_time, {
                          name: ParameterValue(LaunchConfiguration(name), value_type=kind)
-                         for name, (kind, _, _) in COUNTING_ARGUMENTS.items()}],
+                         for name, (kind, _, _) in MAP_SEGMENTER_ARGUMENTS.items()}],
                      remappings=[('image', LaunchConfiguration('image'))],
                      output='screen', emulate_tty=True)
     mapper = Node(package='flower_seg_ros', executable='bloom_mapper', name='bloom_mapper',
@@ -99,6 +105,6 @@ def generate_launch_description():
                                description=f'bloom_mapper: {PARAMETERS[name][1]}.')
          for name in MAPPER_ARGUMENTS] + [
         DeclareLaunchArgument(name, default_value=str(default).lower(), description=text)
-        for name, (_, default, text) in COUNTING_ARGUMENTS.items()] + [
+        for name, (_, default, text) in MAP_SEGMENTER_ARGUMENTS.items()] + [
         OpaqueFunction(function=_nodes),
     ])

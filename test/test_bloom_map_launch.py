@@ -76,7 +76,10 @@ def test_launch_runs_both_nodes_in_the_namespace_and_stops_cleanly(ros2_install,
                                      ('/cam0/segmenter', 'split_touching',
                                       'Boolean value is: True'),
                                      ('/cam0/segmenter', 'split_depth',
-                                      'Double value is: 0.5')):
+                                      'Double value is: 0.5'),
+                                     # and chooses its scale from the frames
+                                     ('/cam0/segmenter', 'auto_scale',
+                                      'Boolean value is: True')):
             result = rh.run_ros2(ros2_install, DOMAIN_ID, ['param', 'get', node, name])
             assert result.stdout.strip() == expected, (node, name, result.stdout, result.stderr)
         elapsed, code, log = launch.stop('interrupt')

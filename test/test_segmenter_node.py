@@ -235,6 +235,62 @@ def test_detections_republished_with_the_same_header_after_tau0(fake):
         fake.client.set_parameter('/fake/segmenter', 'tau0', 0.3)
 
 
+def test_auto_scale_chooses_the_scale_from_the_first_frame_with_flowers(ros):
+    """Blossoms 51 px across ask for scale 40 / 51: the node sets its own ``scale`` to 0.8."""
+    from flower_seg_ros.segmenter_node import SegmenterNode
+    from rclpy.parameter import Parameter
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import Image
+    client = ros.client
+    node = SegmenterNode(scorer=disc_scorer, context=client.context, namespace='auto',
+                         parameter_overrides=[
+                             Parameter('auto_scale', value=True),
+                             Parameter('refinement', value='none'),
+                             Parameter('qos_overrides./auto/image.subscription.reliability',
+                                       value='reliable')])
+    client.executor.add_node(node)
+    publisher = client.node.create_publisher(
+        Image, 'auto/image', QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+    auto = _Ros(None, client, publisher,
+                rh.Outputs(client, prefix='auto/', node_name='/auto/segmenter'))
+    try:
+        assert client.spin_until(
+            lambda: publisher.get_subscription_count() > 0
+            and auto.outputs.subs[3].get_publisher_count() > 0, 20.0), 'node not matched'
+        # A frame without flowers: probed, nothing chosen, segmented at the scale it has.
+        empty = auto.publish(np.full((240, 320, 3), (60, 110, 45), np.uint8))
+        auto.wait_mask(rh.stamp_ns(empty.header))
+        diag = auto.wait_diag(lambda d: d.get('auto_scale') == 'probing (1 frames so far)')
+        assert float(diag['scale']) == 0.5
+        image = np.full((240, 320, 3), (60, 110, 45), np.uint8)
+        rows, cols = np.ogrid[:240, :320]
+        for r in (55, 175):
+            for c in (55, 160, 265):
+                image[(rows - r) ** 2 + (cols - c) ** 2 <= 25 ** 2] = 255
+        sent = auto.publish(image)
+        stamp = rh.stamp_ns(sent.header)
+        auto.wait_mask(stamp)
+        assert client.get_parameter('/auto/segmenter', 'scale') == 0.8
+        diag = auto.wait_diag(lambda d: d.get('auto_scale', '').startswith('chosen'))
+        assert diag['auto_scale'].startswith(f'chosen: 0.8 from the frame of {_fmt(stamp)}')
+        assert float(diag['scale']) == 0.8
+        detections = auto.detections_for(stamp)
+        assert detections is not None and len(detections.detections) == 6
+        # Chosen once: the next frames keep it; asked again, the next frame is probed again.
+        assert client.set_parameter('/auto/segmenter', 'auto_scale', True).successful
+        assert auto.wait_diag(lambda d: d.get('auto_scale', '').startswith('chosen'))
+        assert client.set_parameter('/auto/segmenter', 'auto_scale', False).successful
+        assert client.set_parameter('/auto/segmenter', 'auto_scale', True).successful
+        again = auto.publish(np.full((240, 320, 3), (60, 110, 45), np.uint8))
+        auto.wait_mask(rh.stamp_ns(again.header))
+        auto.wait_diag(lambda d: d.get('auto_scale') == 'probing (1 frames so far)')
+        assert client.get_parameter('/auto/segmenter', 'scale') == 0.8
+    finally:
+        node.stop()
+        client.executor.remove_node(node)
+        node.destroy_node()
+
+
 @pytest.mark.timing
 def test_encodings_through_the_node_give_the_same_mask(ros):
     frame = rh.flower_frame(seed=5)
