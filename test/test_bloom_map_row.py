@@ -42,3 +42,23 @@ def test_half_the_frames_give_the_same_counts(row):
     half = map_drive(drive, trees, rays, counts, range(0, len(rays), 2), 0.0, ids)
     assert half['total'] == pytest.approx(every['total'], abs=5.0)
     assert half['summed'] == pytest.approx(every['summed'] / 2, rel=0.1)
+
+
+def test_bench_map_maps_the_network_at_the_scale_map_would_choose(tmp_path, capsys):
+    import json
+    import re
+
+    from flower_seg_ros import cli
+    # A short row of small frames: the bench's whole path, ideal and network, in seconds.
+    rc = cli.main(['bench-map', '--seeds', '1', '--trees', '2', '--width', '320',
+                   '--network-seeds', '1', '--scale', 'auto', '--json', str(tmp_path / 'r.json')])
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    chosen = re.search(r'network: --scale auto: ([0-9.]+) ', captured.err)
+    assert chosen, captured.err
+    assert f'per frame at scale {chosen.group(1)} (median)' in captured.out
+    results = json.loads((tmp_path / 'r.json').read_text())
+    assert set(results['network']) == {'3 km/h, 1 Hz', '3 km/h, 0.5 Hz', '6 km/h, 2 Hz',
+                                       '6 km/h, 1 Hz', '6 km/h, 0.5 Hz'}
+    for figures in results['network'].values():
+        assert 0.0 <= figures[0]['found'] <= 100.0

@@ -8,8 +8,9 @@ flowers. Each condition maps its frames with a fresh
 segmenter's ``detections`` message and ``image_geometry`` as in the nodes, the poses from the
 drive's odometry (noise, and a drift where named). Detections are either ideal (each visible
 blossom's pixels in the frame, from the truth: what association alone can do) or the shipped
-network's (``--network-seeds``: the pipeline at ``--scale`` on the 1 Hz frames, counting as a
-map counts: touching flowers split, ``--split-depth``). Printed per
+network's (``--network-seeds``: the pipeline at ``--scale`` on the 1 Hz frames, built as
+``flower-seg map`` builds it: the refinement's resolutions follow the scale, touching flowers
+split, ``--split-depth``; ``--scale auto`` chooses the scale as ``map`` does). Printed per
 condition, means over the seeds: per-tree MAPE and R² against the visible truth, the sum of
 the per-frame counts (what summing ``bloom_count`` gives), and by identity (each detection is
 the true blossom most of its pixels show, a landmark the blossom most of its detections are):
@@ -38,8 +39,10 @@ def add_arguments(parser):
                         help='image width, px (default 1920; height 3/4)')
     parser.add_argument('--network-seeds', type=int, default=0,
                         help='rows (of --seeds) also mapped with the network (default 0)')
-    parser.add_argument('--scale', type=float, default=1.0,
-                        help='the network runs at this scale (default 1.0)')
+    from flower_seg_ros.tools.options import scale_or_auto
+    parser.add_argument('--scale', type=scale_or_auto, default=1.0,
+                        help='the network runs at this scale, or auto: chosen from three of '
+                             "the first row's frames, as flower-seg map does (default 1.0)")
     # The network counts as flower-seg map and the launch file do.
     add_split_options(parser, map_counting=True)
     add_model_option(parser)
@@ -137,6 +140,18 @@ def _network_rays(drive, model, segmenter, indices):
     return rays, counts, ids, seconds, tally
 
 
+def _auto_segmenter(drive, segmenter, indices, args):
+    """Choose the scale from three of the frames ``indices``, as ``flower-seg map`` does."""
+    from flower_seg_ros.core.pipeline import FlowerSegmenter
+    from flower_seg_ros.core.scale_choice import choose_scale, probe_indices, scaled_config
+    probes = [indices[i] for i in probe_indices(len(indices))]
+    choice = choose_scale(segmenter, [frame.image for frame in drive.frames(probes)])
+    args.scale = choice.scale if choice.scale is not None else segmenter.config.scale
+    print(f'  network: --scale auto: {args.scale:g} (blossoms {choice.diameter or 0:.0f} px at '
+          f'probe {choice.trusted})', file=sys.stderr)
+    return FlowerSegmenter(segmenter.scorer, scaled_config(segmenter.config, args.scale))
+
+
 def map_drive(drive, trees, rays, counts, indices, drift, ids):
     """Map frames ``indices`` of ``drive`` with a fresh mapper; return the figures (a dict).
 
@@ -222,11 +237,13 @@ def run(args):
         return 2
     segmenter = None
     if args.network_seeds:
+        from flower_seg_ros.core.defaults import DEFAULT_SCALE
         from flower_seg_ros.core.pipeline import FlowerSegmenter, PipelineConfig
-        segmenter = FlowerSegmenter.from_model_file(
-            args.model, config=PipelineConfig(scale=args.scale,
-                                              split_touching=args.split_touching,
-                                              split_depth=args.split_depth))
+        from flower_seg_ros.core.scale_choice import scaled_config
+        # As flower-seg map builds it: the refinement's resolutions follow the scale.
+        segmenter = FlowerSegmenter.from_model_file(args.model, config=scaled_config(
+            PipelineConfig(split_touching=args.split_touching, split_depth=args.split_depth),
+            DEFAULT_SCALE if args.scale == 'auto' else args.scale))
     results = {'truth': {}, 'network': {}}
     cpu = None
     for seed in range(args.seeds):
@@ -248,6 +265,8 @@ def run(args):
             cpu = _mapper_cpu(drive, trees, rays, model)
         if seed < args.network_seeds:
             one_hz = sorted(set(conditions[1][1]))
+            if args.scale == 'auto':
+                segmenter = _auto_segmenter(drive, segmenter, one_hz, args)
             net_rays, net_counts, net_ids, seconds, tally = _network_rays(
                 drive, model, segmenter, one_hz)
             results['network_frames'] = tally
