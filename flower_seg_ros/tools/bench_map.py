@@ -8,9 +8,10 @@ flowers. Each condition maps its frames with a fresh
 segmenter's ``detections`` message and ``image_geometry`` as in the nodes, the poses from the
 drive's odometry (noise, and a drift where named). Detections are either ideal (each visible
 blossom's pixels in the frame, from the truth: what association alone can do) or the shipped
-network's (``--network-seeds``: the pipeline at ``--scale`` on the 1 Hz frames, built as
-``flower-seg map`` builds it: the refinement's resolutions follow the scale, touching flowers
-split, ``--split-depth``; ``--scale auto`` chooses the scale as ``map`` does). Printed per
+network's (``--network-seeds``: the pipeline at ``--scale`` on the 1 Hz frames, as
+``flower-seg map`` and the launch file's segmenter run it: the node's refinement work scales,
+touching flowers split, ``--split-depth``; ``--scale auto`` chooses the scale as ``map``
+does). Printed per
 condition, means over the seeds: per-tree MAPE and R² against the visible truth, the sum of
 the per-frame counts (what summing ``bloom_count`` gives), and by identity (each detection is
 the true blossom most of its pixels show, a landmark the blossom most of its detections are):
@@ -142,14 +143,16 @@ def _network_rays(drive, model, segmenter, indices):
 
 def _auto_segmenter(drive, segmenter, indices, args):
     """Choose the scale from three of the frames ``indices``, as ``flower-seg map`` does."""
+    from dataclasses import replace
+
     from flower_seg_ros.core.pipeline import FlowerSegmenter
-    from flower_seg_ros.core.scale_choice import choose_scale, probe_indices, scaled_config
+    from flower_seg_ros.core.scale_choice import choose_scale, probe_indices
     probes = [indices[i] for i in probe_indices(len(indices))]
     choice = choose_scale(segmenter, [frame.image for frame in drive.frames(probes)])
     args.scale = choice.scale if choice.scale is not None else segmenter.config.scale
     print(f'  network: --scale auto: {args.scale:g} (blossoms {choice.diameter or 0:.0f} px at '
           f'probe {choice.trusted})', file=sys.stderr)
-    return FlowerSegmenter(segmenter.scorer, scaled_config(segmenter.config, args.scale))
+    return FlowerSegmenter(segmenter.scorer, replace(segmenter.config, scale=args.scale))
 
 
 def map_drive(drive, trees, rays, counts, indices, drift, ids):
@@ -239,11 +242,10 @@ def run(args):
     if args.network_seeds:
         from flower_seg_ros.core.defaults import DEFAULT_SCALE
         from flower_seg_ros.core.pipeline import FlowerSegmenter, PipelineConfig
-        from flower_seg_ros.core.scale_choice import scaled_config
-        # As flower-seg map builds it: the refinement's resolutions follow the scale.
-        segmenter = FlowerSegmenter.from_model_file(args.model, config=scaled_config(
-            PipelineConfig(split_touching=args.split_touching, split_depth=args.split_depth),
-            DEFAULT_SCALE if args.scale == 'auto' else args.scale))
+        # As flower-seg map and the launch file's segmenter have it: the node's work scales.
+        segmenter = FlowerSegmenter.from_model_file(args.model, config=PipelineConfig(
+            scale=DEFAULT_SCALE if args.scale == 'auto' else args.scale,
+            split_touching=args.split_touching, split_depth=args.split_depth))
     results = {'truth': {}, 'network': {}}
     cpu = None
     for seed in range(args.seeds):
