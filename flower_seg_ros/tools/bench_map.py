@@ -298,7 +298,10 @@ def _print(results, args):
     for kind in ('truth', 'network'):
         for name, runs in results[kind].items():
             def mean(key, runs=runs):
-                return float(np.nanmean([r[key] for r in runs]))
+                # A figure with nothing to measure in every run (R² of a row of trees with
+                # equal counts) is NaN, printed as such.
+                values = [r[key] for r in runs if not np.isnan(r[key])]
+                return float(np.mean(values)) if values else float('nan')
             print(f'| {"ideal" if kind == "truth" else "network"} | {name} | {mean("mape"):.1f} '
                   f'| {mean("r2"):.3f} | {mean("total"):.1f} | {mean("summed"):.0f} '
                   f'| {mean("found"):.1f} | {mean("twice"):.1f} | {mean("lost"):.1f} '
