@@ -82,17 +82,30 @@ def test_map_writes_counts_heatmap_and_state_then_resumes(row, tmp_path, model_p
 
 def test_map_chooses_the_scale_from_the_frames_and_again_when_it_goes_on(
         row, tmp_path, model_path, capsys):
-    def map_auto():
-        rc = cli.main(['map', str(row / 'bag'), '--trees', str(row / 'trees.csv'), '-o',
-                       str(tmp_path / 'map'), '--model', str(model_path), '--no-progress'])
+    def map_auto(*more_bags):
+        rc = cli.main(['map', str(row / 'bag'), *more_bags, '--trees', str(row / 'trees.csv'),
+                       '-o', str(tmp_path / 'map'), '--model', str(model_path), '--no-progress'])
         err = capsys.readouterr().err
         assert rc == 0, err
         found = re.search(r'flower-seg map: --scale auto: (.*)', err)
-        assert found and 'probes 0.25: ' in found.group(1) and '3 images' in found.group(1), err
+        assert found, err
         return found.group(1)
 
     first = map_auto()
-    assert map_auto() == first           # the rerun goes on at the scale the first run had
+    scale = json.loads((tmp_path / 'map' / 'map_run.json').read_text())['scale']
+    assert first.startswith(f'{scale:g} ') or first.startswith('no flowers'), first
+    # The rerun goes on at the scale the first run had, without probing again, even given more
+    # input (the bag twice: the probes would fall on other frames).
+    again = map_auto(str(row / 'bag'))
+    assert again.startswith(f'going on at {scale:g}, the scale the run chose first'), again
+    # A recorded scale that does not read: a clear message, nothing changed.
+    (tmp_path / 'map' / 'map_run.json').write_text('{"scale": "large"}')
+    before = (tmp_path / 'map' / 'map_state.json').read_text()
+    rc = cli.main(['map', str(row / 'bag'), '--trees', str(row / 'trees.csv'), '-o',
+                   str(tmp_path / 'map'), '--model', str(model_path), '--no-progress'])
+    err = capsys.readouterr().err
+    assert rc == 2 and 'map_run.json: no scale to go on at' in err, err
+    assert (tmp_path / 'map' / 'map_state.json').read_text() == before
 
 
 def test_map_corrupt_state_exit_2(row, tmp_path, model_path, capsys):

@@ -13,8 +13,9 @@ without segmenting (:func:`~flower_seg_ros.tools.lib.map_bags.run_detections`): 
 parameter tried again costs seconds, not the network's minutes.
 The scale is chosen from a few of the frames (``--scale auto``, the default:
 :func:`~flower_seg_ros.tools.segment.choose_scale`): a row camera's blossoms are as large as
-its range and lens make them, not as the node's 0.5 for vehicle frames assumes. A rerun
-that goes on from ``map_state.json`` probes the same frames and so chooses the same scale.
+its range and lens make them, not as the node's 0.5 for vehicle frames assumes. The scale
+used is recorded in ``OUT/map_run.json``; a rerun that goes on from ``map_state.json`` keeps
+it (more bags would otherwise probe other frames).
 With ``--depth-topic`` (depth images aligned with the camera, REP 118 encodings) a frame's
 flowers sit at their depth where its depth image (same stamp) gives one, else on the canopy.
 A frame that cannot be decoded, has no camera info, an unusable one (no intrinsics, NaN, a
@@ -40,6 +41,8 @@ HELP = ('Count the flowers per tree of row drives recorded as rosbag2 bags (segm
 
 #: Frames between two saves of OUT/map_state.json.
 SAVE_EVERY = 10
+#: The scale the run segments at, for a rerun that goes on from the state.
+RUN_FILE = 'map_run.json'
 
 
 def add_arguments(parser):
@@ -111,7 +114,7 @@ def run(args):
     from flower_seg_ros.tools.lib import map_bags
     from flower_seg_ros.tools.lib.bag_chunks import plan_chunks
     from flower_seg_ros.tools.lib.bag_io import BagInputError, open_image_topic
-    from flower_seg_ros.tools.segment import build_config, choose_scale
+    from flower_seg_ros.tools.segment import build_config
 
     try:
         _check_options(args)
@@ -133,16 +136,14 @@ def run(args):
             if args.depth_topic:
                 map_bags.check_depth_topic(bag, args.depth_topic)
         chunks = plan_chunks(infos, args.chunk_frames)
-        if auto and not args.detections_topic:
-            choose_scale(args, 'map', infos)
-            config = build_config(args)
     except (ValueError, TreesFileError, BagInputError) as error:
         print(f'flower-seg map: {error}', file=sys.stderr)
         return 2
     out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
     state = out / 'map_state.json'
-    if state.exists():
+    going_on = state.exists()
+    if going_on:
         try:
             mapper.load(state)
         except ValueError as error:
@@ -150,6 +151,12 @@ def run(args):
             return 2
         print(f'flower-seg map: going on from {state} ({mapper.landmarks.frames} frames done)',
               file=sys.stderr)
+    if not args.detections_topic:
+        try:
+            config = _run_scale(args, out / RUN_FILE, auto, going_on, infos) or config
+        except ValueError as error:     # the run file, or the model file of the probes
+            print(f'flower-seg map: {error}', file=sys.stderr)
+            return 2
     bags_mapper = map_bags.BagsMapper(mapper, args.map_frame, lambda: mapper.save(state),
                                       SAVE_EVERY, depth_topic=args.depth_topic)
     try:
@@ -174,6 +181,35 @@ def run(args):
     for chunk, reason in failed:
         print(f'  failed: {chunk.describe()}: {reason}', file=sys.stderr)
     return 1 if failed else 0
+
+
+def _run_scale(args, run_file, auto, going_on, infos):
+    """Settle the scale of the run; return its config (None: the one built already).
+
+    ``--scale auto`` probes the frames (:func:`~flower_seg_ros.tools.segment.choose_scale`),
+    except in a run that goes on from its state: that one keeps the scale ``run_file``
+    recorded, so frames mapped before and after a rerun (with more bags, say) are segmented
+    alike. The scale used is recorded in ``run_file``.
+    """
+    import json
+
+    from flower_seg_ros.tools.segment import build_config, choose_scale
+
+    if auto and going_on and run_file.exists():
+        try:
+            args.scale = float(json.loads(run_file.read_text())['scale'])
+        except (ValueError, KeyError, TypeError) as error:
+            raise ValueError(f'{run_file}: no scale to go on at ({error}); remove it, or give '
+                             '--scale') from None
+        print(f'flower-seg map: --scale auto: going on at {args.scale:g}, the scale the run '
+              f'chose first ({run_file.name})', file=sys.stderr)
+    elif auto:
+        choose_scale(args, 'map', infos)
+    config = build_config(args) if auto else None
+    tmp = run_file.with_name(run_file.name + '.tmp')
+    tmp.write_text(json.dumps({'scale': float(args.scale)}) + '\n')
+    tmp.replace(run_file)
+    return config
 
 
 def _map_chunks(args, config, chunks, bags_mapper, total):
