@@ -305,3 +305,14 @@ def test_scale_auto_on_bags_without_a_readable_frame_keeps_the_default(
     err = capsys.readouterr().err
     assert 'no readable image to choose the scale from; keeping 0.5' in err
     assert rc == 1, err                  # the frame is reported as the run's own failure
+
+
+def test_probe_frames_reads_the_wanted_frames_of_several_bags_in_order(tmp_path):
+    # Frame k is filled with grey level 10 k: which frames came back is read off the pixels.
+    frames = [np.full((6, 8, 3), 10 * k, np.uint8) for k in range(7)]
+    first = bh.record(tmp_path / 'first', frames[:3], compressed='png')
+    second = bh.record(tmp_path / 'second', frames[3:], storage='mcap')
+    topics = [bag_io.open_image_topic(bag, TOPIC) for bag in (first, second)]
+    levels = [int(image[0, 0, 0]) for image in bag_io.probe_frames(topics, [6, 0, 3, 3])]
+    assert levels == [0, 30, 60]            # positions counted over both bags, each once
+    assert list(bag_io.probe_frames(topics, [])) == []
