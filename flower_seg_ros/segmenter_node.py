@@ -231,6 +231,10 @@ class SegmenterNode(Node):
             if 'auto_scale' in changed:
                 self._auto_scale = {'state': 'probing' if self._values['auto_scale'] else 'off',
                                     'frames': 0, 'choice': ''}
+            elif ('scale' in changed and self._auto_scale['state'] == 'probing'
+                    and not self._auto_scale.get('choosing')):
+                # A scale given by hand while probing is the user's choice: the probes stop.
+                self._auto_scale.update(state='kept', choice='scale set by hand')
             if changed & set(REFINE_PARAMETERS):
                 self._refine_requested = True
                 self._wakeup.notify()
@@ -355,9 +359,12 @@ class SegmenterNode(Node):
             return segmenter
         text = (f'{choice.scale:g} from the frame of {stamp} (blossoms {choice.diameter:.0f} px '
                 f'at probe {choice.trusted:g})')
+        with self._lock:
+            self._auto_scale['choosing'] = True       # not a scale set by hand
         result = self.set_parameters([Parameter('scale', Parameter.Type.DOUBLE,
                                                 float(choice.scale))])[0]
         with self._lock:
+            self._auto_scale.pop('choosing', None)
             if result.successful:
                 self._auto_scale.update(state='chosen', choice=text)
             else:

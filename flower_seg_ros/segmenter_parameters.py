@@ -121,7 +121,7 @@ DESCRIPTORS = {
                        'the next frames are segmented at probe scales 0.25, 0.5 and 1.0 until '
                        'one shows enough flowers; scale is then set so that their blossoms are '
                        'about 40 network px across (ros2 param get shows it). Setting it true '
-                       'again probes again; false keeps the scale as it is.'},
+                       'again probes again; false, or a scale set meanwhile, keeps the scale.'},
     'min_flower_area': {
         'description': 'Minimum connected-component area (image pixels) counted as a flower.',
         'integer_range': _int_range(1, 10_000_000)},

@@ -285,6 +285,12 @@ def test_auto_scale_chooses_the_scale_from_the_first_frame_with_flowers(ros):
         auto.wait_mask(rh.stamp_ns(again.header))
         auto.wait_diag(lambda d: d.get('auto_scale') == 'probing (1 frames so far)')
         assert client.get_parameter('/auto/segmenter', 'scale') == 0.8
+        # A scale set by hand while probing ends the probes: the flowers are not probed.
+        assert client.set_parameter('/auto/segmenter', 'scale', 0.6).successful
+        auto.wait_diag(lambda d: d.get('auto_scale') == 'kept: scale set by hand')
+        sent = auto.publish(image)
+        auto.wait_mask(rh.stamp_ns(sent.header))
+        assert client.get_parameter('/auto/segmenter', 'scale') == 0.6
     finally:
         node.stop()
         client.executor.remove_node(node)
