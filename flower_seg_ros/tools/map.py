@@ -153,7 +153,7 @@ def run(args):
               file=sys.stderr)
     if not args.detections_topic:
         try:
-            config = _run_scale(args, out / RUN_FILE, auto, going_on, infos) or config
+            config = _run_scale(args, out / RUN_FILE, auto, going_on, infos)
         except ValueError as error:     # the run file, or the model file of the probes
             print(f'flower-seg map: {error}', file=sys.stderr)
             return 2
@@ -184,7 +184,7 @@ def run(args):
 
 
 def _run_scale(args, run_file, auto, going_on, infos):
-    """Settle the scale of the run; return its config (None: the one built already).
+    """Settle the scale of the run; return its config.
 
     ``--scale auto`` probes the frames (:func:`~flower_seg_ros.tools.segment.choose_scale`),
     except in a run that goes on from its state: that one keeps the scale ``run_file``
@@ -205,9 +205,9 @@ def _run_scale(args, run_file, auto, going_on, infos):
               f'chose first ({run_file.name})', file=sys.stderr)
     elif auto:
         choose_scale(args, 'map', infos)
-    config = build_config(args) if auto else None
+    config = build_config(args)
     tmp = run_file.with_name(run_file.name + '.tmp')
-    tmp.write_text(json.dumps({'scale': float(args.scale)}) + '\n')
+    tmp.write_text(json.dumps({'scale': config.scale}) + '\n')
     tmp.replace(run_file)
     return config
 
