@@ -99,6 +99,15 @@ __all__ = ['CONFIG_FIELDS', 'DESCRIPTORS', 'INPUT_TRANSPORTS', 'main', 'NODE_DEF
            'NODE_NAME', 'parameter_defaults', 'PARAMETERS', 'REFINE_PARAMETERS', 'SegmenterNode']
 
 
+def _auto_scale_state(on):
+    """Return ``auto_scale``'s state as it starts: probing when ``on``, else off.
+
+    ``state`` is 'probing' (``frames`` probed so far), then 'chosen' or 'kept' (``choice``
+    says what), or 'off'.
+    """
+    return {'state': 'probing' if on else 'off', 'frames': 0, 'choice': ''}
+
+
 class _Frame:
     __slots__ = ('msg', 'received')
 
@@ -139,9 +148,8 @@ class SegmenterNode(Node):
         self._latencies = collections.deque(maxlen=100)
         self._last_frame = {}
         self._warming_up = True       # until the worker's warm-up pass has ended
-        # auto_scale: 'probing' (frames probed so far), then 'chosen' or 'kept'; 'off'
-        self._auto_scale = {'state': 'probing' if self._values['auto_scale'] else 'off',
-                            'frames': 0, 'choice': ''}
+        self._auto_scale = _auto_scale_state(self._values['auto_scale'])
+        self._choosing_scale = False  # the worker is setting the scale auto_scale chose
         self._warm_up_error = None
         self._warm_up_seconds = None
 
@@ -229,10 +237,9 @@ class SegmenterNode(Node):
             self._config = self._make_config(self._values)
             self._segmenter = self._make_segmenter(self._config)
             if 'auto_scale' in changed:
-                self._auto_scale = {'state': 'probing' if self._values['auto_scale'] else 'off',
-                                    'frames': 0, 'choice': ''}
+                self._auto_scale = _auto_scale_state(self._values['auto_scale'])
             elif ('scale' in changed and self._auto_scale['state'] == 'probing'
-                    and not self._auto_scale.get('choosing')):
+                    and not self._choosing_scale):
                 # A scale given by hand while probing is the user's choice: the probes stop.
                 self._auto_scale.update(state='kept', choice='scale set by hand')
             if changed & set(REFINE_PARAMETERS):
@@ -360,11 +367,11 @@ class SegmenterNode(Node):
         text = (f'{choice.scale:g} from the frame of {stamp} (blossoms {choice.diameter:.0f} px '
                 f'at probe {choice.trusted:g})')
         with self._lock:
-            self._auto_scale['choosing'] = True       # not a scale set by hand
+            self._choosing_scale = True       # not a scale set by hand
         result = self.set_parameters([Parameter('scale', Parameter.Type.DOUBLE,
                                                 float(choice.scale))])[0]
         with self._lock:
-            self._auto_scale.pop('choosing', None)
+            self._choosing_scale = False
             if result.successful:
                 self._auto_scale.update(state='chosen', choice=text)
             else:
