@@ -11,14 +11,16 @@ per-tree counts as a ``visualization_msgs/MarkerArray`` (:func:`tree_markers`), 
 as one ``POINTS`` marker, and the bloom density as a ``nav_msgs/OccupancyGrid``
 (:func:`density_grid_msg`). The node and ``flower-seg map`` (on the messages of a bag) look up
 the camera with :func:`camera_pose` and turn a frame into the mapper's input with
-:func:`mapper_frame`.
+:func:`mapper_frame` (its rays, pose and :func:`camera_view`: what the image shows).
 """
 
 import copy
+from dataclasses import dataclass
 
 from flower_seg_ros import image_codec
+from flower_seg_ros.core import defaults
 from flower_seg_ros.core.bloom_map import depth as core_depth
-from flower_seg_ros.core.bloom_map.geometry import Transform
+from flower_seg_ros.core.bloom_map.geometry import CameraView, Transform
 from geometry_msgs.msg import Point
 from image_geometry import PinholeCameraModel
 from nav_msgs.msg import OccupancyGrid
@@ -167,16 +169,74 @@ def camera_pose(buffer, map_frame, frame_id, time, timeout=None):
         return None, text.splitlines()[0] if text else type(error).__name__
 
 
+@dataclass(frozen=True)
+class MapperFrame:
+    """One frame as ``BloomMapper.add_frame`` takes it (:func:`mapper_frame`)."""
+
+    key: tuple                  # the frame's header (frame_key)
+    camera_to_map: Transform    # the camera's pose at the frame's stamp
+    rays: np.ndarray            # (n, 3) optical-frame rays of the detections
+    depths: np.ndarray          # (n,) their depths, or None without a usable depth image
+    view: CameraView            # what the image shows (camera_view)
+    depth_error: str = ''       # why the depth image did not decode ('' when it did or none)
+
+    def add_to(self, mapper):
+        """Add the frame to ``mapper``; return its ``FrameUpdate``."""
+        return mapper.add_frame(self.key, self.camera_to_map, self.rays, self.depths,
+                                view=self.view)
+
+
+def camera_view(model, info, margin=defaults.BLOOM_MAP_VIEW_MARGIN):
+    """Return the :class:`CameraView` of a camera: its rectified image less ``margin`` px.
+
+    The image's edges are rectified (``model``, the :func:`camera_model` of ``info``) at 17
+    points each and the largest rectangle of normalised coordinates within them is kept, so a
+    distorted image's bulging or pinched edges never count a point outside it as in view. The
+    margin is at most a quarter of the image's smaller side.
+    """
+    width, height = int(info.width), int(info.height)
+    margin = min(float(margin), (min(width, height) - 1) / 4.0)
+    key = (width, height, str(info.distortion_model), tuple(info.k), tuple(info.d),
+           tuple(info.r), tuple(info.p), margin)
+    view = _VIEWS.get(key)
+    if view is None:
+        if len(_VIEWS) >= 16:   # a camera's calibration rarely changes: a few are enough
+            _VIEWS.clear()
+        view = _VIEWS[key] = _rectified_view(model, width, height, margin)
+    return view
+
+
+#: The views :func:`camera_view` made, by the calibration (68 rectified points each: 1.6 ms).
+_VIEWS = {}
+
+
+def _rectified_view(model, width, height, margin):
+    """Return the view inside the rectified edges of a ``width`` x ``height`` image."""
+    steps = np.linspace(0.0, 1.0, 17)   # odd: the middle of each edge is one
+    low_x, high_x = margin - 0.5, width - 0.5 - margin
+    low_y, high_y = margin - 0.5, height - 0.5 - margin
+    along_x = low_x + steps * (high_x - low_x)
+    along_y = low_y + steps * (high_y - low_y)
+
+    def normalised(u, v):
+        ray = model.projectPixelTo3dRay(model.rectifyPoint((float(u), float(v))))
+        return ray[0] / ray[2], ray[1] / ray[2]
+
+    left = max(normalised(low_x, v)[0] for v in along_y)
+    right = min(normalised(high_x, v)[0] for v in along_y)
+    top = max(normalised(u, low_y)[1] for u in along_x)
+    bottom = min(normalised(u, high_y)[1] for u in along_x)
+    return CameraView((left, right), (top, bottom))
+
+
 def mapper_frame(detections, model, info, camera, depth=None):
-    """Return what ``BloomMapper.add_frame`` takes for a frame's ``Detection2DArray``.
+    """Return the :class:`MapperFrame` of a frame's ``Detection2DArray``.
 
     The node and ``flower-seg map`` both map a frame this way. ``model`` is the
     :func:`camera_model` of ``info``, ``camera`` the frame's ``TransformStamped``
-    (:func:`camera_pose`), ``depth`` the frame's depth ``Image`` or None. Returns
-    ``(key, camera_to_map, rays, depths, depth_error)``: the frame's key (its header,
-    :func:`frame_key`), the camera's :class:`Transform`, the rays, the detections' depths (None
-    without a usable depth image) and, when ``depth`` does not decode, why (the frame then goes
-    on the canopy); else ''.
+    (:func:`camera_pose`), ``depth`` the frame's depth ``Image`` or None. The frame's key is
+    its header (:func:`frame_key`), its view the camera's :func:`camera_view`; when ``depth``
+    does not decode, ``depth_error`` says why and the frame goes on the canopy.
     """
     rays = detection_rays(model, detections)
     depths, depth_error = None, ''
@@ -185,7 +245,8 @@ def mapper_frame(detections, model, info, camera, depth=None):
             depths = detection_depths(depth, detections, info)
         except image_codec.ImageFormatError as error:
             depth_error = str(error)
-    return frame_key(detections.header), transform_of(camera), rays, depths, depth_error
+    return MapperFrame(frame_key(detections.header), transform_of(camera), rays, depths,
+                       camera_view(model, info), depth_error)
 
 
 def transform_of(stamped):

@@ -98,6 +98,10 @@ PARAMETERS = {
                          'frames that must see a flower before it counts'),
     'max_tree_distance': (core.DEFAULT_MAX_TREE_DISTANCE,
                           'a flower farther (m) from every trunk is on no tree'),
+    'min_support': (core.DEFAULT_MIN_SUPPORT,
+                    'a flower seen in fewer than this share of the frames that had it in view '
+                    'counts as that share (a piece of a flower other frames saw whole); 0 = '
+                    'every flower counts as one'),
     'grid_resolution': (core.DEFAULT_GRID_RESOLUTION, 'bloom_density cell size (m)'),
     'tf_timeout': (0.5, "seconds to wait for a frame's transform before skipping it"),
     'output_file': ('', 'per-tree counts written by ~/save and at shutdown (.csv; .geojson '
@@ -133,7 +137,8 @@ class BloomMapperNode(Node):
         self._mapper = core.BloomMapper(self._trees, row_offset=p['row_offset'], gate=p['gate'],
                                         min_observations=p['min_observations'],
                                         max_tree_distance=p['max_tree_distance'],
-                                        keep_frames=p['keep_frames'] or None)
+                                        keep_frames=p['keep_frames'] or None,
+                                        min_support=p['min_support'])
         self._reloaded = core.LoadReport(snapshot_frames=0, journal_frames=0, torn=False)
         if p['state_file']:
             if (os.path.exists(p['state_file'])
@@ -261,16 +266,16 @@ class BloomMapperNode(Node):
             return
         with self._lock:
             depth_msg = self._depths.get((msg.header.stamp.sec, msg.header.stamp.nanosec))
-        key, camera, rays, depths, depth_error = messages.mapper_frame(msg, model, info,
-                                                                       stamped, depth_msg)
+        frame = messages.mapper_frame(msg, model, info, stamped, depth_msg)
         with self._lock:
-            if depth_error:   # mapped on the canopy, counted
+            if frame.depth_error:   # mapped on the canopy, counted
                 self._stats['depth_errors'] += 1
-                self._bad_depth = depth_error
+                self._bad_depth = frame.depth_error
             placed = self._mapper.depth_placed
-            update = self._mapper.add_frame(key, camera, rays, depths)
+            update = frame.add_to(self._mapper)
             self._stats['mapped'] += 1
-            self._stats['mapped_with_depth' if depths is not None else 'mapped_on_canopy'] += 1
+            self._stats['mapped_with_depth' if frame.depths is not None
+                        else 'mapped_on_canopy'] += 1
             self._stats['detections_at_depth'] += self._mapper.depth_placed - placed
             # A frame that came again unchanged replaced its detections by the same ones.
             self._stats['replaced'] += int(update.replaced or update.repeated)
@@ -385,7 +390,10 @@ class BloomMapperNode(Node):
                 'detections_at_depth': self._stats['detections_at_depth'],
                 'depth_received': self._stats['depth_received'],
                 'depth_errors': self._stats['depth_errors'],
-                'flowers': len(self._mapper.landmarks),
+                # What the map counts (landmarks by their weight, min_support), and the
+                # landmarks themselves (a piece of a flower is one landmark, a share of one).
+                'flowers': int(counts.sum()) + unassigned,
+                'landmarks': len(self._mapper.landmarks),
                 'flowers_on_trees': int(counts.sum()),
                 'flowers_on_no_tree': unassigned,
                 'trees': len(self._trees),

@@ -6,8 +6,8 @@ import math
 
 from flower_seg_ros.core.bloom_map.association import LandmarkMap
 from flower_seg_ros.core.bloom_map.depth import detection_depths
-from flower_seg_ros.core.bloom_map.geometry import (OffsetPlane, ray_plane, RowPlanes,
-                                                    Transform)
+from flower_seg_ros.core.bloom_map.geometry import (CameraView, FrameView, OffsetPlane,
+                                                    ray_plane, RowPlanes, Transform)
 from flower_seg_ros.core.bloom_map.mapper import BloomMapper
 from flower_seg_ros.core.bloom_map.trees import (assign_to_trees, read_trees, Tree,
                                                  trees_along_row, TreesFileError, write_trees)
@@ -472,6 +472,123 @@ def test_density_grid_cell_counts():
     assert grid.counts[:, columns].sum() == 4
     empty = BloomMapper().density_grid()
     assert empty.counts.sum() == 0 and empty.counts.size >= 1
+
+
+#: What the cameras of :func:`drive` see of the canopy 1.5 m in front: x within 0.75 m.
+VIEW = CameraView((-0.5, 0.5), (-1.0, 1.0))
+
+
+def test_camera_view_sees_what_is_in_front_within_its_ranges():
+    camera = camera_at(0.0)
+    view = CameraView((-0.5, 0.5), (-0.4, 0.3))
+    points = [[0.0, 1.5, 1.5],        # on the optical axis
+              [0.74, 1.5, 1.5],       # x / z = 0.493
+              [0.76, 1.5, 1.5],       # 0.507: beyond the right edge
+              [0.0, -1.5, 1.5],       # behind the camera
+              [0.0, 1.5, 2.11],       # up 0.61 m: y / z = -0.407, above the top
+              [0.0, 1.5, 1.06]]       # down 0.44 m: y / z = 0.293
+    assert view.sees(camera, points).tolist() == [True, True, False, False, False, True]
+    frame_view = FrameView(camera, view)
+    again = FrameView.from_state(frame_view.state())
+    assert again.sees(points).tolist() == frame_view.sees(points).tolist()
+    with pytest.raises(ValueError, match='x_range'):
+        CameraView((0.5, -0.5), (-1.0, 1.0))
+    with pytest.raises(ValueError, match='16 finite'):
+        FrameView.from_state([0.0] * 15)
+
+
+def drive_with_piece(mapper, piece=(0.3, 1.5, 1.2), in_frame=2):
+    """:func:`drive` with views, and a piece of a flower seen by frame ``in_frame`` alone.
+
+    The piece is 0.1 m from tree 1's flower at x 0.2 (beyond the gate): the frames at x 0, 0.5
+    and 1.0 have it in view.
+    """
+    for i, x in enumerate(np.arange(-0.5, 3.6, 0.5)):
+        camera = camera_at(float(x))
+        seen = FLOWERS[np.abs(FLOWERS[:, 0] - x) < 0.75]
+        if i == in_frame:
+            seen = np.vstack([seen, piece])
+        mapper.add_frame((100 + i, 0, 'camera'), camera, rays_to(camera, seen), view=VIEW)
+
+
+def test_a_piece_seen_in_few_of_the_frames_viewing_it_counts_as_that_share():
+    trees = trees_along_row((0.0, 1.5), 0.0, 1.5, 3)
+    mapper = BloomMapper(trees)
+    drive_with_piece(mapper)
+    positions, observations = mapper.landmark_positions()
+    assert len(positions) == len(FLOWERS) + 1
+    views = mapper.landmarks.views()
+    piece = int(np.argmin(np.linalg.norm(positions - [0.3, 1.5, 1.2], axis=1)))
+    assert (observations[piece], views[piece]) == (1, 3)
+    # Every flower is seen by every frame that has it in view: support 1.
+    flowers = np.arange(len(positions)) != piece
+    np.testing.assert_array_equal(views[flowers], observations[flowers])
+    weights = mapper.landmark_weights()
+    assert weights[piece] == pytest.approx(1 / 3) and (weights[flowers] == 1.0).all()
+    counts, unassigned = mapper.tree_counts()
+    assert counts.tolist() == PER_TREE and unassigned == 0
+    assert mapper.density_grid().counts.sum() == pytest.approx(len(FLOWERS) + 1 / 3)
+    # min_support 0 counts every landmark as one, as frames without a view do.
+    plain = BloomMapper(trees, min_support=0.0)
+    drive_with_piece(plain)
+    assert plain.tree_counts()[0].tolist() == [4, 2, 4]
+    unviewed = BloomMapper(trees)
+    drive(unviewed)
+    unviewed.add_frame((102, 0, 'camera'), camera_at(0.5),
+                       rays_to(camera_at(0.5), np.vstack([FLOWERS[:3], [0.3, 1.5, 1.2]])))
+    assert unviewed.tree_counts()[0].tolist() == [4, 2, 4]
+    with pytest.raises(ValueError, match='min_support'):
+        BloomMapper(trees, min_support=1.5)
+    with pytest.raises(TypeError, match='CameraView'):
+        mapper.add_frame((1, 0, 'camera'), camera_at(0.0), [[0.0, 0.0, 1.0]],
+                         view=(-0.5, 0.5))
+
+
+def test_a_piece_seen_in_half_its_views_counts_whole():
+    trees = trees_along_row((0.0, 1.5), 0.0, 1.5, 3)
+    mapper = BloomMapper(trees)
+    drive_with_piece(mapper)
+    # A second frame sees the piece (frame 3, the camera at 1.0): 2 of 3, a flower.
+    camera = camera_at(1.0)
+    seen = np.vstack([FLOWERS[np.abs(FLOWERS[:, 0] - 1.0) < 0.75], [0.3, 1.5, 1.2]])
+    mapper.add_frame((103, 0, 'camera'), camera, rays_to(camera, seen), view=VIEW)
+    assert mapper.tree_counts()[0].tolist() == [4, 2, 4]
+    # The frame given again without the piece: replaced, the piece back to 1 of 3.
+    mapper.add_frame((103, 0, 'camera'), camera, rays_to(camera, seen[:-1]), view=VIEW)
+    assert mapper.tree_counts()[0].tolist() == PER_TREE
+    positions, _ = mapper.landmark_positions()
+    piece = int(np.argmin(np.linalg.norm(positions - [0.3, 1.5, 1.2], axis=1)))
+    assert mapper.landmarks.views()[piece] == 3
+    # Given again changed and without a view: that frame no longer counts as a view.
+    mapper.add_frame((103, 0, 'camera'), camera, rays_to(camera, seen[:-2]))
+    assert mapper.landmarks.views()[piece] == 2
+
+
+def test_views_survive_sealing_the_state_file_and_the_journal(tmp_path):
+    trees = trees_along_row((0.0, 1.5), 0.0, 1.5, 3)
+    held = BloomMapper(trees, keep_frames=None)
+    drive_with_piece(held)
+    # Three frames held: the oldest six sealed, their views folded into the landmarks.
+    sealed = BloomMapper(trees, keep_frames=3)
+    drive_with_piece(sealed)
+    assert sealed.landmarks.held_frames == 3
+    np.testing.assert_array_equal(sealed.landmarks.views(), held.landmarks.views())
+    path = tmp_path / 'map_state.json'
+    sealed.save(path)
+    assert json.loads(path.read_text())['version'] == 3
+    loaded = BloomMapper(trees, keep_frames=3)
+    loaded.load(path)
+    np.testing.assert_array_equal(loaded.landmarks.views(), held.landmarks.views())
+    np.testing.assert_allclose(loaded.landmark_weights(), held.landmark_weights())
+    # A mapper killed after journaling its frames, without a snapshot, has them back.
+    journaled = BloomMapper(trees, keep_frames=None)
+    journaled.start_journal(tmp_path / 'killed.json')
+    drive_with_piece(journaled)
+    replayed = BloomMapper(trees, keep_frames=None)
+    report = replayed.load(tmp_path / 'killed.json')
+    assert report.journal_frames == 9
+    np.testing.assert_array_equal(replayed.landmarks.views(), held.landmarks.views())
+    assert replayed.tree_counts()[0].tolist() == PER_TREE
 
 
 def test_mapper_save_load_round_trip(tmp_path):

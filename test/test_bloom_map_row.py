@@ -8,6 +8,7 @@ bench-map`` measures the same at full size (docs/bloom-map.md).
 
 from flower_seg_ros import bloom_map_messages
 from flower_seg_ros.core.bloom_map.trees import trees_along_row
+from flower_seg_ros.core.defaults import BLOOM_MAP_MIN_SUPPORT as MIN_SUPPORT
 from flower_seg_ros.core.synthetic.row import RowDrive
 from flower_seg_ros.tools.bench_map import camera_info_of, ideal_rays, map_drive
 import pytest
@@ -18,14 +19,21 @@ def row():
     # 640 px: blossoms of ~6 px, a 2 Hz drive at 1.4 m/s (each flower in ~4 frames).
     drive = RowDrive(trees=20, image_width=640, image_height=480, seed=5)
     c = drive.config
-    model = bloom_map_messages.camera_model(camera_info_of(c))
+    info = camera_info_of(c)
+    model = bloom_map_messages.camera_model(info)
     trees = trees_along_row((0.0, c.camera_range), 0.0, c.tree_spacing, c.trees)
-    return drive, trees, ideal_rays(drive, model)
+    return drive, trees, ideal_rays(drive, model), bloom_map_messages.camera_view(model, info)
 
 
-def test_every_visible_flower_is_counted_once_on_its_tree(row):
-    drive, trees, (rays, counts, ids) = row
-    figures = map_drive(drive, trees, rays, counts, range(len(rays)), 0.0, ids)
+def mapped(row, indices, min_support=MIN_SUPPORT):
+    drive, trees, (rays, counts, ids), view = row
+    return map_drive(drive, trees, rays, counts, indices, 0.0, ids, view, min_support)
+
+
+@pytest.mark.parametrize('min_support', [MIN_SUPPORT, 0.0])
+def test_every_visible_flower_is_counted_once_on_its_tree(row, min_support):
+    drive, trees, (rays, counts, ids), view = row
+    figures = mapped(row, range(len(rays)), min_support)
     _, visible = drive.truth_per_tree()
     assert visible.sum() > 200 and (visible > 0).all()
     assert figures['mape'] <= 3.0, figures
@@ -37,9 +45,9 @@ def test_every_visible_flower_is_counted_once_on_its_tree(row):
 
 
 def test_half_the_frames_give_the_same_counts(row):
-    drive, trees, (rays, counts, ids) = row
-    every = map_drive(drive, trees, rays, counts, range(len(rays)), 0.0, ids)
-    half = map_drive(drive, trees, rays, counts, range(0, len(rays), 2), 0.0, ids)
+    _, _, (rays, _, _), _ = row
+    every = mapped(row, range(len(rays)))
+    half = mapped(row, range(0, len(rays), 2))
     assert half['total'] == pytest.approx(every['total'], abs=5.0)
     assert half['summed'] == pytest.approx(every['summed'] / 2, rel=0.1)
 
@@ -50,15 +58,22 @@ def test_bench_map_maps_the_network_at_the_scale_map_would_choose(tmp_path, caps
 
     from flower_seg_ros import cli
     # A short row of small frames: the bench's whole path, ideal and network, in seconds.
+    # Both countings of the mapper, the weighted one and every landmark one.
     rc = cli.main(['bench-map', '--seeds', '1', '--trees', '2', '--width', '320',
-                   '--network-seeds', '1', '--scale', 'auto', '--json', str(tmp_path / 'r.json')])
+                   '--network-seeds', '1', '--scale', 'auto', '--min-support', '0.5', '0',
+                   '--json', str(tmp_path / 'r.json')])
     captured = capsys.readouterr()
     assert rc == 0, captured.err
     chosen = re.search(r'network: --scale auto: ([0-9.]+) ', captured.err)
     assert chosen, captured.err
     assert f'per frame at scale {chosen.group(1)} (median)' in captured.out
     results = json.loads((tmp_path / 'r.json').read_text())
-    assert set(results['network']) == {'3 km/h, 1 Hz', '3 km/h, 0.5 Hz', '6 km/h, 2 Hz',
-                                       '6 km/h, 1 Hz', '6 km/h, 0.5 Hz'}
+    conditions = {'3 km/h, 1 Hz', '3 km/h, 0.5 Hz', '6 km/h, 2 Hz', '6 km/h, 1 Hz',
+                  '6 km/h, 0.5 Hz'}
+    assert set(results['network']) == {f'{c}, min_support {s}' for c in conditions
+                                       for s in ('0.5', '0')}
+    assert len(results['truth']) == 2 * 8
     for figures in results['network'].values():
         assert 0.0 <= figures[0]['found'] <= 100.0
+    assert '| network | 3 km/h, 1 Hz, min_support 0.5 |' in captured.out
+    assert cli.main(['bench-map', '--min-support', '1.5']) == 2

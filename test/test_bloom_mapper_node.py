@@ -303,7 +303,8 @@ def test_frames_out_of_order_give_the_same_counts(client, mappers):
 
 
 def test_republished_frame_replaces_its_detections(client, mappers):
-    mapper = mappers('republish', **ROW)
+    # Replacement alone: every landmark one flower (min_support 0; the next test weighs them).
+    mapper = mappers('republish', min_support=0.0, **ROW)
     mapper.publish_info()
     frames = drive(client, mapper)
     mapper.wait_values(frames_mapped=3)
@@ -330,6 +331,22 @@ def test_republished_frame_replaces_its_detections(client, mappers):
     values = mapper.wait_values(frames_mapped=7, frames_replaced=4)
     mapper.wait_labels({'1': 3, '2': 2, '3': 0})
     assert values['flowers'] == 5
+
+
+def test_a_flower_seen_in_one_of_the_frames_viewing_it_counts_as_that_share(client, mappers):
+    mapper = mappers('support', **ROW)
+    mapper.publish_info()
+    # Frames at x 0, 0.5 and 1 all have the flower at x 0.4 in view; only the middle one
+    # detects it (a piece of a cluster the others saw whole, say): a third of a flower.
+    for x in (0.0, 0.5, 1.0):
+        stamp = next_stamp(client)
+        client.tf.sendTransform(transform_msg(camera_pose(x), stamp, child='rig_optical'))
+        points = FLOWERS if x == 0.5 else np.delete(FLOWERS, 2, axis=0)
+        mapper.publish(stamp, project(x, points=points), frame_id='rig_optical')
+    values = mapper.wait_values(frames_mapped=3)
+    mapper.wait_labels({'1': 2, '2': 3, '3': 0})
+    assert values['landmarks'] == 6 and values['flowers'] == 5
+    assert values['flowers_on_trees'] == 5
 
 
 def test_without_camera_info_nothing_is_mapped(client, mappers):
@@ -507,13 +524,13 @@ def test_depth_image_of_its_stamp_places_the_flowers_at_its_depth(client, mapper
     mapper.publish_depth(stamp, np.full((240, 320), 1200, np.uint16), encoding='16UC1')
     mapper.publish(stamp, pixels)
     values = mapper.wait_values(frames_mapped=3, frames_mapped_with_depth=2)
-    assert values['detections_at_depth'] == 6 and values['flowers'] == 6
+    assert values['detections_at_depth'] == 6 and values['landmarks'] == 6
     # A depth image that does not decode (mono16 is no depth encoding): the canopy, counted.
     stamp = next_stamp(client)
     mapper.publish_depth(stamp, np.full((480, 640), 1200, np.uint16), encoding='mono16')
     mapper.publish(stamp, pixels)
     values = mapper.wait_values(frames_mapped=4, frames_mapped_on_canopy=2, depth_errors=1)
-    assert values['flowers'] == 6 and 'mono16' in values['last_depth_error']
+    assert values['landmarks'] == 6 and 'mono16' in values['last_depth_error']
     level, message, _ = mapper.wait_diagnostics(
         lambda level, message, values: values['depth_errors'] == '1')
     assert level == b'\x01' and 'depth' in message

@@ -49,6 +49,13 @@ BLOOM_MAP_ROW_OFFSET = 1.5          # m: camera to canopy when no trees file giv
 BLOOM_MAP_MAX_TREE_DISTANCE = 1.5   # m: a landmark farther from every trunk is on no tree
 BLOOM_MAP_MIN_OBSERVATIONS = 1      # frames that must see a landmark before it counts
 BLOOM_MAP_GRID_RESOLUTION = 0.25    # m: cell of the bloom-density grid
+#: A flower seen in fewer than this share of the frames whose view holds it counts as that
+#: share of a flower (a piece of a flower that other frames saw whole, as another landmark);
+#: 0 counts every landmark as one. On simulated rows it holds the network's per-tree counts
+#: within a few points from 0.5 to 2 Hz (docs/bloom-map.md#measured).
+BLOOM_MAP_MIN_SUPPORT = 0.5
+#: px: a flower this close to the image's edge is not counted as in that frame's view.
+BLOOM_MAP_VIEW_MARGIN = 20
 #: Frames whose detections the map holds to replace them when they come again (a frame the
 #: segmenter republishes, one resent after a restart); older ones are sealed into their
 #: flowers, so memory grows with the flowers, not the frames. 200 frames = 100 s at 2 Hz.

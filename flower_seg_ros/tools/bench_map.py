@@ -8,7 +8,8 @@ flowers. Each condition maps its frames with a fresh
 segmenter's ``detections`` message and ``image_geometry`` as in the nodes, the poses from the
 drive's odometry (noise, and a drift where named). Detections are either ideal (each visible
 blossom's pixels in the frame, from the truth: what association alone can do) or the shipped
-network's (``--network-seeds``: the pipeline at ``--scale`` on the 1 Hz frames, as
+network's (``--network-seeds``: the pipeline at ``--scale`` on the 1 Hz frames, or the 2 Hz
+ones with ``--network-hz 2``, as
 ``flower-seg map`` and the launch file's segmenter run it: the node's refinement work scales,
 touching flowers split, ``--split-depth``; ``--scale auto`` chooses the scale as ``map``
 does). Printed per
@@ -17,8 +18,10 @@ the per-frame counts (what summing ``bloom_count`` gives), and by identity (each
 the true blossom most of its pixels show, a landmark the blossom most of its detections are):
 the visible blossoms that have a landmark (found), those with a second one (twice), detected
 blossoms left without one (lost), on the right tree, and the landmarks' median position
-error. For the network, how its regions go wrong: merged, split, empty. Last, the mapper's
-CPU time per frame of 200 detections.
+error. The mapper counts as the nodes do, a landmark seen in few of the frames that had it in
+view weighing less (``--min-support``, 0: each landmark one flower). For the network, how its
+regions go wrong: merged, split, empty. Last, the mapper's CPU time per frame of 200
+detections and per count of the flowers per tree.
 """
 
 import sys
@@ -41,12 +44,24 @@ def add_arguments(parser):
     parser.add_argument('--network-seeds', type=int, default=0,
                         help='rows (of --seeds) also mapped with the network (default 0)')
     from flower_seg_ros.tools.options import scale_or_auto
+    parser.add_argument('--network-hz', type=int, choices=(1, 2), default=1,
+                        help='the network segments the 1 Hz frames (the conditions that '
+                             'are subsets of them: 3 km/h at 1 and 0.5 Hz, 6 km/h at 2, 1 and '
+                             '0.5 Hz) or the 2 Hz ones (every condition, at twice the time; '
+                             'default 1)')
     parser.add_argument('--scale', type=scale_or_auto, default=1.0,
                         help='the network runs at this scale, or auto: chosen from three of '
                              "the first row's frames, as flower-seg map does (default 1.0)")
     # The network counts as flower-seg map and the launch file do.
     add_split_options(parser, map_counting=True)
     add_model_option(parser)
+    from flower_seg_ros.core import defaults
+    parser.add_argument('--min-support', type=float, nargs='+',
+                        default=[defaults.BLOOM_MAP_MIN_SUPPORT], metavar='S',
+                        help="the mapper's min_support; several map every condition with "
+                             'each (default '
+                             f'{defaults.BLOOM_MAP_MIN_SUPPORT:g}; 0: every landmark counts '
+                             'as one)')
     parser.add_argument('--json', default=None, metavar='FILE', help='also write the figures')
 
 
@@ -155,24 +170,25 @@ def _auto_segmenter(drive, segmenter, indices, args):
     return FlowerSegmenter(segmenter.scorer, replace(segmenter.config, scale=args.scale))
 
 
-def map_drive(drive, trees, rays, counts, indices, drift, ids):
+def map_drive(drive, trees, rays, counts, indices, drift, ids, view, min_support):
     """Map frames ``indices`` of ``drive`` with a fresh mapper; return the figures (a dict).
 
     ``rays``/``counts`` per frame (:func:`ideal_rays` or the network's), the poses from the
     drive's odometry with scale ``drift``; ``ids``: the true blossom of each detection of each
     frame (-1: none), which the landmarks are scored by (a detection whose ray missed the
-    canopy is not in the map, and is left out).
+    canopy is not in the map, and is left out); ``view``: the camera's
+    :class:`~flower_seg_ros.core.bloom_map.geometry.CameraView`, ``min_support`` the mapper's.
     """
     from flower_seg_ros.core.bloom_map.mapper import BloomMapper
     from flower_seg_ros.core.bloom_map.scoring import count_errors, identity_matches
     from flower_seg_ros.core.bloom_map.trees import assign_to_trees
 
     odometry = drive.odometry_path(drift)
-    mapper = BloomMapper(trees)
+    mapper = BloomMapper(trees, min_support=min_support)
     placed = {}                    # frame -> the true blossom of each detection in the map
     for index in indices:
         update = mapper.add_frame((index,), drive.odometry_camera_to_map(index, odometry),
-                                  rays[index])
+                                  rays[index], view=view)
         placed[index] = [blossom for blossom, kept in zip(ids[index], update.placed) if kept]
     per_tree, _ = mapper.tree_counts()
     _, visible = drive.truth_per_tree()
@@ -192,8 +208,11 @@ def map_drive(drive, trees, rays, counts, indices, drift, ids):
     return figures
 
 
-def _mapper_cpu(drive, trees, rays, model):
-    """Seconds per frame of 200 detections (rays + association) into a full row's map."""
+def _mapper_cpu(drive, trees, rays, model, view):
+    """Seconds per frame of 200 detections (rays + association) into a full row's map.
+
+    And seconds per count of that map's flowers per tree (their views and weights).
+    """
     import time
 
     import numpy as np
@@ -202,7 +221,7 @@ def _mapper_cpu(drive, trees, rays, model):
     from flower_seg_ros.core.counting import FlowerInstance
     mapper = BloomMapper(trees)
     for index in range(0, len(rays), 2):
-        mapper.add_frame((index,), drive.odometry_camera_to_map(index), rays[index])
+        mapper.add_frame((index,), drive.odometry_camera_to_map(index), rays[index], view=view)
     rng = np.random.default_rng(0)
     c = drive.config
     instances = []
@@ -220,9 +239,14 @@ def _mapper_cpu(drive, trees, rays, model):
         pose = drive.odometry_camera_to_map(index)
         started = time.process_time()
         frame_rays = bloom_map_messages.detection_rays(model, msg)
-        mapper.add_frame(('cpu', repeat), pose, frame_rays)
+        mapper.add_frame(('cpu', repeat), pose, frame_rays, view=view)
         times.append(time.process_time() - started)
-    return float(np.median(times))
+    counting = []
+    for _ in range(5):
+        started = time.process_time()
+        mapper.tree_counts()
+        counting.append(time.process_time() - started)
+    return float(np.median(times)), float(np.median(counting)), len(mapper.landmarks)
 
 
 def run(args):
@@ -234,9 +258,10 @@ def run(args):
     from flower_seg_ros.core.bloom_map.trees import trees_along_row
     from flower_seg_ros.core.synthetic.row import RowDrive
 
-    if args.seeds < 1 or args.trees < 2 or args.network_seeds > args.seeds:
+    if args.seeds < 1 or args.trees < 2 or args.network_seeds > args.seeds \
+            or not all(0.0 <= s <= 1.0 for s in args.min_support):
         print('flower-seg bench-map: need --seeds >= 1, --trees >= 2, --network-seeds <= '
-              '--seeds', file=sys.stderr)
+              '--seeds, --min-support in [0, 1]', file=sys.stderr)
         return 2
     segmenter = None
     if args.network_seeds:
@@ -253,7 +278,9 @@ def run(args):
                          image_height=int(round(args.width * 3 / 4)), speed=3 * KMH,
                          rate=BASE_RATE, seed=seed)
         c = drive.config
-        model = bloom_map_messages.camera_model(camera_info_of(c))
+        info = camera_info_of(c)
+        model = bloom_map_messages.camera_model(info)
+        view = bloom_map_messages.camera_view(model, info)
         trees = trees_along_row((0.0, c.camera_range), 0.0, c.tree_spacing, c.trees)
         flowers, visible = drive.truth_per_tree()
         print(f'seed {seed}: {int(visible.sum())} visible flowers ({int(flowers.sum())} '
@@ -261,24 +288,28 @@ def run(args):
         rays, counts, ids = ideal_rays(drive, model)
         conditions = _conditions(len(rays), np.random.default_rng(seed))
         for name, indices, drift in conditions:
-            results['truth'].setdefault(name, []).append(
-                map_drive(drive, trees, rays, counts, indices, drift, ids))
+            for support in args.min_support:
+                results['truth'].setdefault(_row(name, support, args), []).append(
+                    map_drive(drive, trees, rays, counts, indices, drift, ids, view, support))
         if cpu is None:
-            cpu = _mapper_cpu(drive, trees, rays, model)
+            cpu = _mapper_cpu(drive, trees, rays, model, view)
         if seed < args.network_seeds:
             one_hz = sorted(set(conditions[1][1]))
+            segmented = sorted(set(conditions[0][1])) if args.network_hz == 2 else one_hz
             if args.scale == 'auto':
                 segmenter = _auto_segmenter(drive, segmenter, one_hz, args)
             net_rays, net_counts, net_ids, seconds, tally = _network_rays(
-                drive, model, segmenter, one_hz)
+                drive, model, segmenter, segmented)
             results['network_frames'] = tally
             for name, indices, drift in conditions:
-                if set(indices) <= set(one_hz):
-                    results['network'].setdefault(name, []).append(
+                if not set(indices) <= set(segmented):
+                    continue
+                for support in args.min_support:
+                    results['network'].setdefault(_row(name, support, args), []).append(
                         map_drive(drive, trees, net_rays, net_counts, indices, drift,
-                                  net_ids))
+                                  net_ids, view, support))
             results['network_seconds_per_frame'] = float(np.median(seconds))
-    results['mapper_cpu_s_per_200'] = cpu
+    results['mapper_cpu_s_per_200'], results['counting_cpu_s'], results['counting_flowers'] = cpu
     _print(results, args)
     if args.json:
         with open(args.json, 'w') as handle:
@@ -286,8 +317,15 @@ def run(args):
     return 0
 
 
+def _row(condition, support, args):
+    """Return the row name of ``condition`` mapped at ``support`` (named when several)."""
+    return condition if len(args.min_support) == 1 else f'{condition}, min_support {support:g}'
+
+
 def _print(results, args):
     import numpy as np
+
+    from flower_seg_ros.core import defaults
 
     print(f'bloom map on simulated rows: {args.trees} trees, {args.seeds} seeds, '
           f'{args.width} px; per-tree counts against the visible truth')
@@ -307,11 +345,14 @@ def _print(results, args):
                   f'| {mean("found"):.1f} | {mean("twice"):.1f} | {mean("lost"):.1f} '
                   f'| {mean("right_tree"):.1f} | {100 * mean("median_error"):.1f} |')
     print(f'mapper CPU per frame of 200 detections (rays + association, one core): '
-          f'{1000 * results["mapper_cpu_s_per_200"]:.1f} ms')
+          f'{1000 * results["mapper_cpu_s_per_200"]:.1f} ms; counting the flowers per tree '
+          f'({results["counting_flowers"]} landmarks, their views in the last '
+          f'{defaults.BLOOM_MAP_KEEP_FRAMES} frames): {1000 * results["counting_cpu_s"]:.1f} ms')
     if 'network_frames' in results:
         t = results['network_frames']
         blossoms = max(1, t['blossoms'])
-        print(f'network per frame (1 Hz frames of the first row): {t["regions"]} flowers '
+        print(f'network per frame ({args.network_hz} Hz frames of the first row): '
+              f'{t["regions"]} flowers '
               f'counted for {t["blossoms"]} visible blossoms '
               f'({100 * t["regions"] / blossoms:.0f} %); mask pixel precision '
               f'{100 * t["tp"] / max(1, t["marked"]):.1f} %, recall '

@@ -77,6 +77,11 @@ def add_arguments(parser):
                         default=defaults.BLOOM_MAP_MAX_TREE_DISTANCE,
                         help='a flower farther (m) from every trunk is on no tree (default '
                              f'{defaults.BLOOM_MAP_MAX_TREE_DISTANCE:g})')
+    parser.add_argument('--min-support', type=float, default=defaults.BLOOM_MAP_MIN_SUPPORT,
+                        help='a flower seen in fewer than this share of the frames that had '
+                             'it in view counts as that share (a piece of a flower other '
+                             'frames saw whole); 0: every flower counts as one (default '
+                             f'{defaults.BLOOM_MAP_MIN_SUPPORT:g})')
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
     add_pipeline_arguments(parser, auto_scale='always', map_counting=True)
     parser.add_argument('--chunk-frames', type=int, default=DEFAULT_CHUNK_FRAMES,
@@ -124,7 +129,8 @@ def run(args):
         config = build_config(args)
         trees = read_trees(args.trees)
         mapper = BloomMapper(trees, gate=args.gate, min_observations=args.min_observations,
-                             max_tree_distance=args.max_tree_distance)
+                             max_tree_distance=args.max_tree_distance,
+                             min_support=args.min_support)
         infos, total = [], 0
         for bag in args.bags:
             if args.detections_topic:

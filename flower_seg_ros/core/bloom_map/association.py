@@ -18,10 +18,16 @@ Holding every frame's observations makes the map grow with the frames, not with 
 observations of the last ``keep_frames`` frames only (by when they came): an older frame is
 *sealed*, its observations stay in its landmarks' sums for good and only its key is kept, so
 a sealed frame given again is ignored (it was counted; it can no longer be replaced).
+
+A frame may come with its camera's view (:class:`~.geometry.FrameView`): then the map can say,
+for each landmark, in how many frames it was in view (:meth:`LandmarkMap.views`), which the
+mapper weighs landmarks by (:class:`~.mapper.BloomMapper`'s ``min_support``). A sealed frame's
+view is folded into the landmarks it had in view when it was sealed.
 """
 
 from dataclasses import dataclass
 
+from flower_seg_ros.core.bloom_map.geometry import FrameView
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
@@ -73,6 +79,8 @@ class LandmarkMap:
         self._sealed = set()                     # keys of the sealed frames
         self._sealed_sums = np.zeros((0, 3))     # the sealed frames' part of _sums ...
         self._sealed_counts = np.zeros(0, dtype=np.int64)   # ... and of _counts
+        self._views = {}                         # key -> FrameView, for frames that had one
+        self._sealed_views = np.zeros(0, dtype=np.int64)   # sealed frames that saw each one
 
     def __contains__(self, key):
         """Return whether frame ``key`` has been integrated (held or sealed)."""
@@ -110,10 +118,30 @@ class LandmarkMap:
         """Return the indices of the landmarks (those :meth:`positions` gives, in its order)."""
         return np.flatnonzero(self._counts >= max(1, int(min_observations)))
 
-    def integrate(self, key, points):
+    def views(self, min_observations=1):
+        """Return, per landmark of :meth:`positions`, the frames that had it in view.
+
+        Counted over the frames that came with a view (:meth:`integrate`'s ``view``) at the
+        landmark's position now, plus the sealed frames that had it in view when they were
+        sealed; never fewer than its observations (a frame without a view, or a flower on the
+        view's edge, still saw it).
+        """
+        keep = self.indices(min_observations)
+        positions = self._sums[keep] / self._counts[keep, None]
+        seen = np.zeros(len(keep), dtype=np.int64)
+        grown = np.zeros(len(self._counts), dtype=np.int64)
+        grown[:len(self._sealed_views)] = self._sealed_views
+        seen += grown[keep]
+        for view in self._views.values():
+            seen += view.sees(positions)
+        return np.maximum(seen, self._counts[keep])
+
+    def integrate(self, key, points, view=None):
         """Add the (n, 3) map ``points`` of frame ``key``; return a :class:`FrameUpdate`.
 
         A ``key`` seen before has its earlier points removed first (the frame replaced).
+        ``view``: the frame's :class:`~.geometry.FrameView` (None: the frame counts only where
+        it saw a flower, :meth:`views`).
         """
         key = tuple(key)   # as __contains__ and from_state have it
         points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
@@ -144,6 +172,8 @@ class LandmarkMap:
         np.add.at(self._sums, indices, points)
         np.add.at(self._counts, indices, 1)
         self._frames[key] = (indices, points)
+        if view is not None:
+            self._views[key] = view
         if self.keep_frames is not None:
             while len(self._frames) > self.keep_frames:
                 self._seal(next(iter(self._frames)))
@@ -160,10 +190,18 @@ class LandmarkMap:
                                                   np.zeros(grow, dtype=np.int64)])
         np.add.at(self._sealed_sums, indices, points)
         np.add.at(self._sealed_counts, indices, 1)
+        view = self._views.pop(key, None)
+        if view is not None:
+            grow = len(self._counts) - len(self._sealed_views)
+            self._sealed_views = np.concatenate([self._sealed_views,
+                                                 np.zeros(grow, dtype=np.int64)])
+            live = np.flatnonzero(self._counts)
+            self._sealed_views[live] += view.sees(self._sums[live] / self._counts[live, None])
         self._sealed.add(key)
 
     def _remove(self, key):
         indices, points = self._frames.pop(key)
+        self._views.pop(key, None)
         np.subtract.at(self._sums, indices, points)
         np.subtract.at(self._counts, indices, 1)
         gone = np.unique(indices[self._counts[indices] == 0])
@@ -205,10 +243,14 @@ class LandmarkMap:
     # ----------------------------------------------------------------- state
     def state(self):
         """Return the map as a JSON-able dict (see :meth:`from_state`)."""
-        state = {'gate': self.gate, 'keep_frames': self.keep_frames,
-                 'frames': [{'key': list(key), 'landmarks': indices.tolist(),
-                             'points': points.round(6).tolist()}
-                            for key, (indices, points) in self._frames.items()],
+        frames = []
+        for key, (indices, points) in self._frames.items():
+            frame = {'key': list(key), 'landmarks': indices.tolist(),
+                     'points': points.round(6).tolist()}
+            if key in self._views:
+                frame['view'] = self._views[key].state()
+            frames.append(frame)
+        state = {'gate': self.gate, 'keep_frames': self.keep_frames, 'frames': frames,
                  'landmarks': len(self._counts)}
         if self._sealed:
             # The sealed frames' part of each landmark they saw (sums and count), and their
@@ -219,6 +261,9 @@ class LandmarkMap:
                 'landmarks': seen.tolist(),
                 'sums': self._sealed_sums[seen].round(6).tolist(),
                 'counts': self._sealed_counts[seen].tolist()}
+            viewed = np.flatnonzero(self._sealed_views)
+            state['sealed']['viewed'] = {'landmarks': viewed.tolist(),
+                                         'views': self._sealed_views[viewed].tolist()}
         return state
 
     @classmethod
@@ -246,6 +291,13 @@ class LandmarkMap:
             landmarks._sums += landmarks._sealed_sums
             landmarks._counts += landmarks._sealed_counts
             landmarks._sealed = {tuple(key) for key in sealed['keys']}
+            viewed = sealed.get('viewed', {'landmarks': [], 'views': []})
+            which = np.asarray(viewed['landmarks'], dtype=np.int64)
+            views = np.asarray(viewed['views'], dtype=np.int64)
+            if len(which) != len(views) or (len(which) and which.max() >= n):
+                raise ValueError("state: the sealed frames' views do not match")
+            landmarks._sealed_views = np.zeros(n, dtype=np.int64)
+            landmarks._sealed_views[which] = views
         for frame in state['frames']:
             indices = np.asarray(frame['landmarks'], dtype=np.int64)
             points = np.asarray(frame['points'], dtype=np.float64).reshape(-1, 3)
@@ -254,6 +306,8 @@ class LandmarkMap:
             np.add.at(landmarks._sums, indices, points)
             np.add.at(landmarks._counts, indices, 1)
             landmarks._frames[tuple(frame['key'])] = (indices, points)
+            if 'view' in frame:
+                landmarks._views[tuple(frame['key'])] = FrameView.from_state(frame['view'])
         if landmarks.keep_frames is not None:
             while len(landmarks._frames) > landmarks.keep_frames:
                 landmarks._seal(next(iter(landmarks._frames)))

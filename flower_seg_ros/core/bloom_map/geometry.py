@@ -73,6 +73,65 @@ class Transform:
         return Transform(rotation, -rotation @ self.translation)
 
 
+@dataclass(frozen=True)
+class CameraView:
+    """The part of the world a camera's image shows: a rectangle of normalised coordinates.
+
+    ``x_range`` and ``y_range`` bound ``x / z`` and ``y / z`` of a point in the camera's
+    optical frame (z forward): the rectified image, less a margin. A point in front of the
+    camera (z > 0) within both is in view. The bloom map counts, for each flower, the frames
+    whose view holds it (:meth:`~.association.LandmarkMap.views`).
+    """
+
+    x_range: tuple
+    y_range: tuple
+
+    def __post_init__(self):
+        for name in ('x_range', 'y_range'):
+            low, high = (float(v) for v in getattr(self, name))
+            if not (np.isfinite(low) and np.isfinite(high) and low < high):
+                raise ValueError(f'{name}: expected finite low < high, got {(low, high)!r}')
+            object.__setattr__(self, name, (low, high))
+
+    def sees(self, camera_to_map, points):
+        """Return the (n,) bool: which map ``points`` a camera at ``camera_to_map`` has in view."""
+        camera = camera_to_map.inverse().apply(np.asarray(points, dtype=np.float64)
+                                               .reshape(-1, 3))
+        z = camera[:, 2]
+        ahead = z > 1e-9
+        safe = np.where(ahead, z, 1.0)
+        x, y = camera[:, 0] / safe, camera[:, 1] / safe
+        return (ahead & (x >= self.x_range[0]) & (x <= self.x_range[1])
+                & (y >= self.y_range[0]) & (y <= self.y_range[1]))
+
+
+@dataclass(frozen=True)
+class FrameView:
+    """One frame's view of the map: where its camera was and what its image shows."""
+
+    camera_to_map: Transform
+    view: CameraView
+
+    def sees(self, points):
+        """Return the (n,) bool: which map ``points`` the frame had in view."""
+        return self.view.sees(self.camera_to_map, points)
+
+    def state(self):
+        """Return the view as 16 numbers (rotation row-major, translation, x and y ranges)."""
+        return (self.camera_to_map.rotation.ravel().round(9).tolist()
+                + self.camera_to_map.translation.round(6).tolist()
+                + list(self.view.x_range) + list(self.view.y_range))
+
+    @classmethod
+    def from_state(cls, values):
+        """Return the view of :meth:`state`'s numbers; ValueError if they are not 16 finite."""
+        values = np.asarray(values, dtype=np.float64).reshape(-1)
+        if len(values) != 16 or not np.isfinite(values).all():
+            raise ValueError(f'view: expected 16 finite numbers, got {len(values)}')
+        return cls(Transform(values[:9].reshape(3, 3), values[9:12]),
+                   CameraView(tuple(values[12:14]), tuple(values[14:16])))
+
+
 def ray_plane(origin, directions, point, normal):
     """Intersect rays from ``origin`` with the plane through ``point`` with ``normal``.
 

@@ -6,6 +6,12 @@ the ROS node and ``flower-seg map`` make them with ``image_geometry``), and opti
 depths (:mod:`.depth`, from a depth image). It places each flower at its depth along its ray
 where it has one, else projects the ray onto the canopy (:mod:`.geometry`), matches them to
 the landmarks (:mod:`.association`) and counts the landmarks per tree (:mod:`.trees`).
+Given each frame's view (what its image shows, :class:`~.geometry.CameraView`), it counts a
+landmark seen in fewer than ``min_support`` of the frames that had it in view as that share
+of a flower: the network splits a cluster of blossoms into different pieces in different
+frames, and a piece only some frames showed is mostly a second landmark of a flower the others
+saw whole; the more frames a second, the more such pieces, so without it the counts grow with
+the frame rate (docs/bloom-map.md#measured).
 Its state (the held frames' observations, the sealed frames' part of the landmarks and their
 keys: :class:`~.association.LandmarkMap`) is saved to and reloaded from a JSON file, so a
 restarted mapper goes on where it stopped. With a journal (:meth:`BloomMapper.start_journal`)
@@ -23,7 +29,8 @@ from pathlib import Path
 
 from flower_seg_ros.core import defaults
 from flower_seg_ros.core.bloom_map.association import LandmarkMap
-from flower_seg_ros.core.bloom_map.geometry import OffsetPlane, RowPlanes
+from flower_seg_ros.core.bloom_map.geometry import CameraView, FrameView, OffsetPlane, \
+    RowPlanes
 from flower_seg_ros.core.bloom_map.trees import assign_to_trees
 import numpy as np
 
@@ -35,10 +42,11 @@ DEFAULT_MAX_TREE_DISTANCE = defaults.BLOOM_MAP_MAX_TREE_DISTANCE
 DEFAULT_MIN_OBSERVATIONS = defaults.BLOOM_MAP_MIN_OBSERVATIONS
 DEFAULT_GRID_RESOLUTION = defaults.BLOOM_MAP_GRID_RESOLUTION
 DEFAULT_KEEP_FRAMES = defaults.BLOOM_MAP_KEEP_FRAMES
-#: Version of the state file :meth:`BloomMapper.save` writes (2: sealed frames); version 1
-#: files (every frame held) load too.
-STATE_VERSION = 2
-STATE_VERSIONS = (1, 2)
+DEFAULT_MIN_SUPPORT = defaults.BLOOM_MAP_MIN_SUPPORT
+#: Version of the state file :meth:`BloomMapper.save` writes (3: the frames' views; 2: sealed
+#: frames); version 1 and 2 files load too (their frames add no views).
+STATE_VERSION = 3
+STATE_VERSIONS = (1, 2, 3)
 #: The journal of a state file ``path`` is ``path`` + this (:func:`journal_path`).
 JOURNAL_SUFFIX = '.journal'
 
@@ -63,7 +71,7 @@ class DensityGrid:
 
     origin: tuple          # (x, y) of the grid's lower-left corner, metres
     resolution: float      # metres per cell
-    counts: np.ndarray     # int64 (rows = y, columns = x)
+    counts: np.ndarray     # float64 flowers (landmarks by their weight; rows = y, columns = x)
 
 
 class BloomMapper:
@@ -81,12 +89,15 @@ class BloomMapper:
             replaced), older ones sealed (:class:`~.association.LandmarkMap`); None holds
             every frame's (any frame can be replaced: memory and the state file grow with the
             frames).
+        min_support: a landmark observed in fewer than this share of the frames that had it in
+            view (frames added with a ``view``) weighs that share, the others one
+            (:meth:`landmark_weights`); 0 counts every landmark as one.
     """
 
     def __init__(self, trees=(), row_offset=DEFAULT_ROW_OFFSET, gate=DEFAULT_GATE,
                  min_observations=DEFAULT_MIN_OBSERVATIONS,
                  max_tree_distance=DEFAULT_MAX_TREE_DISTANCE, use_row_planes=True,
-                 keep_frames=DEFAULT_KEEP_FRAMES):
+                 keep_frames=DEFAULT_KEEP_FRAMES, min_support=DEFAULT_MIN_SUPPORT):
         self.trees = list(trees)
         if self.trees and use_row_planes:
             self.canopy = RowPlanes(self.trees)
@@ -96,6 +107,9 @@ class BloomMapper:
         if self.min_observations < 1:
             raise ValueError(f'min_observations: expected >= 1, got {min_observations!r}')
         self.max_tree_distance = float(max_tree_distance)
+        self.min_support = float(min_support)
+        if not 0.0 <= self.min_support <= 1.0:
+            raise ValueError(f'min_support: expected a share in [0, 1], got {min_support!r}')
         self.landmarks = LandmarkMap(gate, keep_frames=keep_frames)
         self.rejected = 0     # detections whose ray met no canopy (and had no depth)
         #: Detections placed at their depth (:meth:`add_frame`'s ``depths``), not on the canopy;
@@ -105,7 +119,7 @@ class BloomMapper:
         self._journal_file = None   # its path
         self._journal_seq = 0       # sequence number of the last frame journaled
 
-    def add_frame(self, key, camera_to_map, rays, depths=None):
+    def add_frame(self, key, camera_to_map, rays, depths=None, view=None):
         """Add one frame's detections; return its :class:`~.association.FrameUpdate`.
 
         Its ``placed`` says which detections are in the map; the others' rays met no canopy
@@ -123,7 +137,11 @@ class BloomMapper:
                 Where a depth is finite and > 0 (and the ray points forward, z > 0), the flower
                 is the camera-frame point ``ray / ray_z * depth`` in the map; elsewhere (NaN,
                 0, inf, or ``depths`` None) the ray is projected onto the canopy as without.
+            view: the :class:`~.geometry.CameraView` of the frame's image, or None (the frame
+                then adds no views: its flowers count as one, :meth:`landmark_weights`).
         """
+        if view is not None and not isinstance(view, CameraView):
+            raise TypeError(f'view: expected a CameraView or None, got {type(view).__name__}')
         rays = np.asarray(rays, dtype=np.float64).reshape(-1, 3)
         points, hit = self.canopy.project(camera_to_map, rays)
         if depths is not None:
@@ -137,21 +155,26 @@ class BloomMapper:
                 hit = hit | placed
             self.depth_placed += int(np.count_nonzero(placed))
         rejected = int(np.count_nonzero(~hit))
-        update = replace(self.landmarks.integrate(tuple(key), points[hit]), placed=hit)
+        frame_view = FrameView(camera_to_map, view) if view is not None else None
+        update = replace(self.landmarks.integrate(tuple(key), points[hit], frame_view),
+                         placed=hit)
         if update.sealed or update.repeated:   # nothing changed: nothing to journal
             return update
         self.rejected += rejected
         if self._journal is not None:
-            self._append(tuple(key), points[hit], rejected)
+            self._append(tuple(key), points[hit], rejected, frame_view)
         return update
 
-    def _append(self, key, points, rejected):
+    def _append(self, key, points, rejected, frame_view):
         """Append one mapped frame to the journal and hand it to the operating system."""
         self._journal_seq += 1
         # The points as integrated (json writes floats as repr: they read back exactly), so a
         # replay puts every flower where the killed mapper had it.
-        line = json.dumps({'seq': self._journal_seq, 'key': list(key),
-                           'points': points.tolist(), 'rejected': rejected})
+        entry = {'seq': self._journal_seq, 'key': list(key), 'points': points.tolist(),
+                 'rejected': rejected}
+        if frame_view is not None:
+            entry['view'] = frame_view.state()
+        line = json.dumps(entry)
         self._journal.write(line + '\n')
         # flush, not fsync: the kernel has the line once write() returns, so a killed process
         # loses nothing; fsync per frame would cost a disk round trip each.
@@ -161,16 +184,41 @@ class BloomMapper:
         """Return the (n, 3) positions and observation counts of the counted landmarks."""
         return self.landmarks.positions(self.min_observations)
 
+    def landmark_weights(self):
+        """Return the weight of each counted landmark (:meth:`landmark_positions`' order).
+
+        A landmark observed in ``o`` of the ``v`` frames that had it in view
+        (:meth:`~.association.LandmarkMap.views`) weighs ``o / v`` when that is below
+        :attr:`min_support`, else one: a flower seen in most of its frames is one flower,
+        a piece seen in few is the share of one it was seen as.
+        """
+        keep = self.landmarks.indices(self.min_observations)
+        if self.min_support <= 0.0 or not len(keep):
+            return np.ones(len(keep))
+        _, observations = self.landmarks.positions(self.min_observations)
+        support = observations / self.landmarks.views(self.min_observations)
+        return np.where(support >= self.min_support, 1.0, support)
+
     def tree_counts(self):
-        """Return ``(counts per tree, unassigned)``: flowers on each of :attr:`trees`, and off."""
+        """Return ``(counts per tree, unassigned)``: flowers on each of :attr:`trees`, and off.
+
+        Sums of the landmarks' weights (:meth:`landmark_weights`), rounded to whole flowers.
+        """
         positions, _ = self.landmark_positions()
+        weights = self.landmark_weights()
         owner = assign_to_trees(positions[:, :2], self.trees, self.max_tree_distance)
-        counts = np.bincount(owner[owner >= 0], minlength=len(self.trees))
-        return counts[:len(self.trees)], int(np.count_nonzero(owner < 0))
+        on = owner >= 0
+        counts = np.bincount(owner[on], weights=weights[on], minlength=len(self.trees))
+        counts = np.rint(counts[:len(self.trees)]).astype(np.int64)
+        return counts, int(np.rint(weights[~on].sum()))
 
     def density_grid(self, resolution=DEFAULT_GRID_RESOLUTION, margin=1.0):
-        """Return the landmarks per ``resolution`` cell over the trees and landmarks (+ margin)."""
+        """Return the flowers per ``resolution`` cell over the trees and landmarks (+ margin).
+
+        Each landmark adds its weight (:meth:`landmark_weights`) to its cell.
+        """
         positions, _ = self.landmark_positions()
+        weights = self.landmark_weights()
         xy = [positions[:, :2]] + ([np.array([(t.x, t.y) for t in self.trees])]
                                    if self.trees else [])
         xy = np.concatenate(xy) if any(len(a) for a in xy) else np.zeros((1, 2))
@@ -178,8 +226,8 @@ class BloomMapper:
         high = xy.max(axis=0) + margin
         shape = np.maximum(1, np.ceil((high - low) / resolution).astype(int))
         cells = np.floor((positions[:, :2] - low) / resolution).astype(int)
-        counts = np.zeros((shape[1], shape[0]), dtype=np.int64)
-        np.add.at(counts, (cells[:, 1], cells[:, 0]), 1)
+        counts = np.zeros((shape[1], shape[0]))
+        np.add.at(counts, (cells[:, 1], cells[:, 0]), weights)
         return DensityGrid((float(low[0]), float(low[1])), float(resolution), counts)
 
     # ----------------------------------------------------------------- state file
@@ -266,6 +314,7 @@ class BloomMapper:
                     key = tuple(entry['key'])
                     points = np.asarray(entry['points'], dtype=np.float64).reshape(-1, 3)
                     entry_rejected = int(entry['rejected'])
+                    view = FrameView.from_state(entry['view']) if 'view' in entry else None
                 except (ValueError, KeyError, TypeError) as error:
                     if number == len(lines):   # no newline after it: written when killed
                         torn = True
@@ -274,7 +323,7 @@ class BloomMapper:
                                      f'frame ({error})') from None
                 if entry_seq <= seq:   # in the snapshot already (see save)
                     continue
-                landmarks.integrate(key, points)
+                landmarks.integrate(key, points, view)
                 rejected += entry_rejected
                 seq = entry_seq
                 replayed += 1

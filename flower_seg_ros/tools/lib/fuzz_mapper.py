@@ -94,8 +94,7 @@ class MapperReplica:
                 timeout=Duration(seconds=0.0))
             if stamped is None:
                 return 'skipped_no_transform', reason
-            key, camera, rays, depths, _ = messages.mapper_frame(msg, model, info, stamped)
-            update = self.mapper.add_frame(key, camera, rays, depths)
+            update = messages.mapper_frame(msg, model, info, stamped).add_to(self.mapper)
             self.detections += update.observations
             return 'frames_mapped', ''
         except Exception as error:  # noqa: B902 - the node counts it in 'errors'
@@ -337,8 +336,8 @@ class MapperFuzz:
                 print(f'    {outcome}: {_counts_text(details[outcome])}')
         print(f'  node counted (fuzz part): {_counts_text(counted, MAPPER_OUTCOMES)}; in all: '
               f'received {v("frames_received")}, camera infos {v("camera_info_received")}, '
-              f'detections integrated {v("detections")}, flowers {v("flowers")} '
-              f'({v("flowers_on_trees")} on trees)')
+              f'detections integrated {v("detections")}, landmarks {v("landmarks")}, flowers '
+              f'{v("flowers")} ({v("flowers_on_trees")} on trees)')
         unaccounted = v('frames_received') - sum(v(k) for k in MAPPER_OUTCOMES) - v('queue')
         lost = frames - (v('frames_received') - sum(base.values()))
         not_placed = v('detections_not_placed') - self.not_placed_base[0]
@@ -363,9 +362,13 @@ class MapperFuzz:
         report.check('mapper: detections integrated as predicted',
                      node_detections == replica_detections,
                      f'node {node_detections}, predicted {replica_detections}')
-        report.check('mapper: flowers as predicted', v('flowers') == len(self.replica.mapper
-                                                                         .landmarks),
-                     f'node {v("flowers")}, predicted {len(self.replica.mapper.landmarks)}')
+        landmarks = len(self.replica.mapper.landmarks)
+        report.check('mapper: landmarks as predicted', v('landmarks') == landmarks,
+                     f'node {v("landmarks")}, predicted {landmarks}')
+        counts, unassigned = self.replica.mapper.tree_counts()
+        flowers = int(counts.sum()) + unassigned
+        report.check('mapper: flowers as predicted', v('flowers') == flowers,
+                     f'node {v("flowers")}, predicted {flowers}')
         report.check('mapper: node alive', self.node.alive())
         report.check('mapper: next good frame mapped', mapped_final,
                      f'frames_mapped {v("frames_mapped")}, detections {v("detections")}')

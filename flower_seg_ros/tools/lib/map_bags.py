@@ -364,11 +364,10 @@ class BagsMapper:
             return
         detections = message()
         depth = geometry.depths.at(stamp) if geometry.depths is not None else None
-        key, camera, rays, depths, depth_error = messages.mapper_frame(
-            detections, model, info, stamped, depth)
-        self.mapper.add_frame(key, camera, rays, depths)
-        self.stats['depth_errors'] += int(bool(depth_error))
-        self.stats['with_depth'] += int(depths is not None)
+        frame = messages.mapper_frame(detections, model, info, stamped, depth)
+        frame.add_to(self.mapper)
+        self.stats['depth_errors'] += int(bool(frame.depth_error))
+        self.stats['with_depth'] += int(frame.depths is not None)
         self.stats['mapped'] += 1
         if self.stats['mapped'] % self.save_every == 0:
             self.save()
