@@ -272,6 +272,7 @@ def run(args):
             scale=DEFAULT_SCALE if args.scale == 'auto' else args.scale,
             split_touching=args.split_touching, split_depth=args.split_depth))
     results = {'truth': {}, 'network': {}}
+    network_seconds = []
     cpu = None
     for seed in range(args.seeds):
         drive = RowDrive(trees=args.trees, image_width=args.width,
@@ -300,7 +301,10 @@ def run(args):
                 segmenter = _auto_segmenter(drive, segmenter, one_hz, args)
             net_rays, net_counts, net_ids, seconds, tally = _network_rays(
                 drive, model, segmenter, segmented)
-            results['network_frames'] = tally
+            totals = results.setdefault('network_frames', dict.fromkeys(tally, 0))
+            for key, value in tally.items():
+                totals[key] += value
+            network_seconds += seconds
             for name, indices, drift in conditions:
                 if not set(indices) <= set(segmented):
                     continue
@@ -308,7 +312,7 @@ def run(args):
                     results['network'].setdefault(_row(name, support, args), []).append(
                         map_drive(drive, trees, net_rays, net_counts, indices, drift,
                                   net_ids, view, support))
-            results['network_seconds_per_frame'] = float(np.median(seconds))
+            results['network_seconds_per_frame'] = float(np.median(network_seconds))
     results['mapper_cpu_s_per_200'], results['counting_cpu_s'], results['counting_flowers'] = cpu
     _print(results, args)
     if args.json:
@@ -351,8 +355,8 @@ def _print(results, args):
     if 'network_frames' in results:
         t = results['network_frames']
         blossoms = max(1, t['blossoms'])
-        print(f'network per frame ({args.network_hz} Hz frames of the first row): '
-              f'{t["regions"]} flowers '
+        print(f'network per frame ({args.network_hz} Hz frames of the {args.network_seeds} '
+              f'network row{"s" if args.network_seeds > 1 else ""}): {t["regions"]} flowers '
               f'counted for {t["blossoms"]} visible blossoms '
               f'({100 * t["regions"] / blossoms:.0f} %); mask pixel precision '
               f'{100 * t["tp"] / max(1, t["marked"]):.1f} %, recall '
