@@ -3,7 +3,7 @@
 Usage: ros2 launch flower_seg_ros bloom_map.launch.py [namespace:=cam0] [image:=image]
        [camera_info:=camera_info] [depth:=depth] [use_sim_time:=false] [trees_file:=trees.csv]
        [output_file:=counts.csv] [state_file:=map_state.json] [row_offset:=1.5]
-       [params_file:=/path/to/segmenter.yaml] [split_touching:=true] [split_depth:=0.5]
+       [params_file:=/path/to/segmenter.yaml] [split_touching:=true] [split_depth:=0.25]
        [auto_scale:=true]
 
 Both nodes run in ``namespace`` (default: none). The segmenter subscribes ``image`` and the

@@ -13,6 +13,7 @@ import re
 import shlex
 import time
 
+from flower_seg_ros.core.defaults import BLOOM_MAP_SPLIT_DEPTH
 import pytest
 import ros_harness as rh
 from time_limits import limit
@@ -76,7 +77,7 @@ def test_launch_runs_both_nodes_in_the_namespace_and_stops_cleanly(ros2_install,
                                      ('/cam0/segmenter', 'split_touching',
                                       'Boolean value is: True'),
                                      ('/cam0/segmenter', 'split_depth',
-                                      'Double value is: 0.5'),
+                                      f'Double value is: {BLOOM_MAP_SPLIT_DEPTH}'),
                                      # and chooses its scale from the frames
                                      ('/cam0/segmenter', 'auto_scale',
                                       'Boolean value is: True')):

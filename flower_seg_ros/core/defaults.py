@@ -61,8 +61,10 @@ BLOOM_MAP_VIEW_MARGIN = 20
 #: flowers, so memory grows with the flowers, not the frames. 200 frames = 100 s at 2 Hz.
 BLOOM_MAP_KEEP_FRAMES = 200
 #: How the segmenter counts for a map (``bloom_map.launch.py``, ``flower-seg map``,
-#: ``bench-map``): touching flowers split at 0.5 px. On a simulated 20-tree row the shipped
-#: network's per-tree R² went 0.52 -> 0.89 against 2 px (docs/bloom-map.md#measured); the
-#: per-frame default stays unsplit, the way the evaluations were measured.
+#: ``bench-map``): touching flowers split at 0.25 px. On three simulated 20-tree rows, with
+#: the map's BLOOM_MAP_MIN_SUPPORT, the shipped network's per-tree R² was 0.89-0.92 against
+#: 0.81-0.85 at 0.5 px, and the counts 94.5-100.1 % of the truth from 0.5 to 2 Hz
+#: (docs/bloom-map.md#measured); the per-frame default stays unsplit, the way the
+#: evaluations were measured.
 BLOOM_MAP_SPLIT_TOUCHING = True
-BLOOM_MAP_SPLIT_DEPTH = 0.5
+BLOOM_MAP_SPLIT_DEPTH = 0.25
