@@ -9,9 +9,9 @@ the landmarks (:mod:`.association`) and counts the landmarks per tree (:mod:`.tr
 Given each frame's view (what its image shows, :class:`~.geometry.CameraView`), it counts a
 landmark seen in fewer than ``min_support`` of the frames that had it in view as that share
 of a flower: the network splits a cluster of blossoms into different pieces in different
-frames, and a piece only some frames showed is mostly a second landmark of a flower the others
-saw whole; the more frames a second, the more such pieces, so without it the counts grow with
-the frame rate (docs/bloom-map.md#measured).
+frames, and a piece only some frames showed is more often a second landmark of a flower the
+others saw whole (or nothing) than a flower of its own; the more frames a second, the more such
+pieces, so without it the counts grow with the frame rate (docs/bloom-map.md#measured).
 Its state (the held frames' observations, the sealed frames' part of the landmarks and their
 keys: :class:`~.association.LandmarkMap`) is saved to and reloaded from a JSON file, so a
 restarted mapper goes on where it stopped. With a journal (:meth:`BloomMapper.start_journal`)
