@@ -564,6 +564,34 @@ def test_a_piece_seen_in_half_its_views_counts_whole():
     assert mapper.landmarks.views()[piece] == 2
 
 
+def test_weights_are_worked_out_once_per_change_of_the_map(tmp_path, monkeypatch):
+    trees = trees_along_row((0.0, 1.5), 0.0, 1.5, 3)
+    mapper = BloomMapper(trees)
+    drive_with_piece(mapper)
+    calls = []
+    views = LandmarkMap.views
+    monkeypatch.setattr(LandmarkMap, 'views', lambda self, *a: calls.append(1) or views(self, *a))
+    counts = mapper.tree_counts()[0].tolist()
+    grid = mapper.density_grid().counts.sum()
+    assert mapper.tree_counts()[0].tolist() == counts == PER_TREE and len(calls) == 1
+    assert grid == pytest.approx(len(FLOWERS) + 1 / 3)
+    # A frame given again unchanged changes nothing; one more frame, the map again.
+    camera = camera_at(0.0)
+    seen = FLOWERS[np.abs(FLOWERS[:, 0]) < 0.75]
+    mapper.add_frame((101, 0, 'camera'), camera, rays_to(camera, seen), view=VIEW)
+    mapper.tree_counts()
+    assert len(calls) == 1
+    mapper.add_frame((200, 0, 'camera'), camera, rays_to(camera, seen), view=VIEW)
+    assert mapper.tree_counts()[0].tolist() == PER_TREE and len(calls) == 2
+    # So do another min_support and a reloaded map.
+    mapper.min_support = 0.0
+    assert mapper.tree_counts()[0].tolist() == [4, 2, 4]
+    mapper.min_support = 0.5
+    mapper.save(tmp_path / 'map_state.json')
+    mapper.load(tmp_path / 'map_state.json')
+    assert mapper.tree_counts()[0].tolist() == PER_TREE and len(calls) == 3
+
+
 def test_views_survive_sealing_the_state_file_and_the_journal(tmp_path):
     trees = trees_along_row((0.0, 1.5), 0.0, 1.5, 3)
     held = BloomMapper(trees, keep_frames=None)

@@ -242,11 +242,16 @@ def _mapper_cpu(drive, trees, rays, model, view):
         mapper.add_frame(('cpu', repeat), pose, frame_rays, view=view)
         times.append(time.process_time() - started)
     counting = []
-    for _ in range(5):
+    for repeat in range(5):
+        # A count works the weights out once per change of the map (later ones reuse them):
+        # each is timed after a frame more.
+        mapper.add_frame(('count', repeat), drive.odometry_camera_to_map(repeat), frame_rays,
+                         view=view)
         started = time.process_time()
         mapper.tree_counts()
         counting.append(time.process_time() - started)
-    return float(np.median(times)), float(np.median(counting)), len(mapper.landmarks)
+    return (float(np.median(times)), float(np.median(counting)), len(mapper.landmarks),
+            mapper.landmarks.held_frames)
 
 
 def run(args):
@@ -313,7 +318,8 @@ def run(args):
                         map_drive(drive, trees, net_rays, net_counts, indices, drift,
                                   net_ids, view, support))
             results['network_seconds_per_frame'] = float(np.median(network_seconds))
-    results['mapper_cpu_s_per_200'], results['counting_cpu_s'], results['counting_flowers'] = cpu
+    (results['mapper_cpu_s_per_200'], results['counting_cpu_s'], results['counting_flowers'],
+     results['counting_frames']) = cpu
     _print(results, args)
     if args.json:
         with open(args.json, 'w') as handle:
@@ -328,8 +334,6 @@ def _row(condition, support, args):
 
 def _print(results, args):
     import numpy as np
-
-    from flower_seg_ros.core import defaults
 
     print(f'bloom map on simulated rows: {args.trees} trees, {args.seeds} seeds, '
           f'{args.width} px; per-tree counts against the visible truth')
@@ -350,8 +354,8 @@ def _print(results, args):
                   f'| {mean("right_tree"):.1f} | {100 * mean("median_error"):.1f} |')
     print(f'mapper CPU per frame of 200 detections (rays + association, one core): '
           f'{1000 * results["mapper_cpu_s_per_200"]:.1f} ms; counting the flowers per tree '
-          f'({results["counting_flowers"]} landmarks, their views in the last '
-          f'{defaults.BLOOM_MAP_KEEP_FRAMES} frames): {1000 * results["counting_cpu_s"]:.1f} ms')
+          f'({results["counting_flowers"]} landmarks, their views in the '
+          f'{results["counting_frames"]} frames held): {1000 * results["counting_cpu_s"]:.1f} ms')
     if 'network_frames' in results:
         t = results['network_frames']
         blossoms = max(1, t['blossoms'])

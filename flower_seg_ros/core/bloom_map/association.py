@@ -79,8 +79,10 @@ class LandmarkMap:
         self._sealed = set()                     # keys of the sealed frames
         self._sealed_sums = np.zeros((0, 3))     # the sealed frames' part of _sums ...
         self._sealed_counts = np.zeros(0, dtype=np.int64)   # ... and of _counts
+        self._sealed_views = np.zeros(0, dtype=np.int64)    # ... and sealed frames viewing it
         self._views = {}                         # key -> FrameView, for frames that had one
-        self._sealed_views = np.zeros(0, dtype=np.int64)   # sealed frames that saw each one
+        #: Goes up with every change to the landmarks (a frame integrated, replaced, sealed).
+        self.revision = 0
 
     def __contains__(self, key):
         """Return whether frame ``key`` has been integrated (held or sealed)."""
@@ -128,10 +130,10 @@ class LandmarkMap:
         """
         keep = self.indices(min_observations)
         positions = self._sums[keep] / self._counts[keep, None]
-        seen = np.zeros(len(keep), dtype=np.int64)
-        grown = np.zeros(len(self._counts), dtype=np.int64)
-        grown[:len(self._sealed_views)] = self._sealed_views
-        seen += grown[keep]
+        # Landmarks started since the last seal have no sealed views yet.
+        sealed = np.zeros(len(self._counts), dtype=np.int64)
+        sealed[:len(self._sealed_views)] = self._sealed_views
+        seen = sealed[keep]
         for view in self._views.values():
             seen += view.sees(positions)
         return np.maximum(seen, self._counts[keep])
@@ -174,6 +176,7 @@ class LandmarkMap:
         self._frames[key] = (indices, points)
         if view is not None:
             self._views[key] = view
+        self.revision += 1
         if self.keep_frames is not None:
             while len(self._frames) > self.keep_frames:
                 self._seal(next(iter(self._frames)))
@@ -188,13 +191,12 @@ class LandmarkMap:
             self._sealed_sums = np.concatenate([self._sealed_sums, np.zeros((grow, 3))])
             self._sealed_counts = np.concatenate([self._sealed_counts,
                                                   np.zeros(grow, dtype=np.int64)])
+            self._sealed_views = np.concatenate([self._sealed_views,
+                                                 np.zeros(grow, dtype=np.int64)])
         np.add.at(self._sealed_sums, indices, points)
         np.add.at(self._sealed_counts, indices, 1)
         view = self._views.pop(key, None)
         if view is not None:
-            grow = len(self._counts) - len(self._sealed_views)
-            self._sealed_views = np.concatenate([self._sealed_views,
-                                                 np.zeros(grow, dtype=np.int64)])
             live = np.flatnonzero(self._counts)
             self._sealed_views[live] += view.sees(self._sums[live] / self._counts[live, None])
         self._sealed.add(key)
@@ -279,6 +281,7 @@ class LandmarkMap:
         landmarks._counts = np.zeros(n, dtype=np.int64)
         landmarks._sealed_sums = np.zeros((n, 3))
         landmarks._sealed_counts = np.zeros(n, dtype=np.int64)
+        landmarks._sealed_views = np.zeros(n, dtype=np.int64)
         sealed = state.get('sealed')
         if sealed:
             seen = np.asarray(sealed['landmarks'], dtype=np.int64)
@@ -296,7 +299,6 @@ class LandmarkMap:
             views = np.asarray(viewed['views'], dtype=np.int64)
             if len(which) != len(views) or (len(which) and which.max() >= n):
                 raise ValueError("state: the sealed frames' views do not match")
-            landmarks._sealed_views = np.zeros(n, dtype=np.int64)
             landmarks._sealed_views[which] = views
         for frame in state['frames']:
             indices = np.asarray(frame['landmarks'], dtype=np.int64)

@@ -111,6 +111,7 @@ class BloomMapper:
         if not 0.0 <= self.min_support <= 1.0:
             raise ValueError(f'min_support: expected a share in [0, 1], got {min_support!r}')
         self.landmarks = LandmarkMap(gate, keep_frames=keep_frames)
+        self._weights = None   # (what they were made for, weights): landmark_weights'
         self.rejected = 0     # detections whose ray met no canopy (and had no depth)
         #: Detections placed at their depth (:meth:`add_frame`'s ``depths``), not on the canopy;
         #: counted since construction (not in the state file).
@@ -192,12 +193,21 @@ class BloomMapper:
         :attr:`min_support`, else one: a flower seen in most of its frames is one flower,
         a piece seen in few is the share of one it was seen as.
         """
+        # The counts, the grid and the diagnostics all ask between two frames: the views (every
+        # landmark into every held frame) are worked out once per change of the map.
+        made_for = (self.landmarks, self.landmarks.revision, self.min_observations,
+                    self.min_support)
+        if self._weights is not None and self._weights[0] == made_for:
+            return self._weights[1].copy()
         keep = self.landmarks.indices(self.min_observations)
         if self.min_support <= 0.0 or not len(keep):
-            return np.ones(len(keep))
-        _, observations = self.landmarks.positions(self.min_observations)
-        support = observations / self.landmarks.views(self.min_observations)
-        return np.where(support >= self.min_support, 1.0, support)
+            weights = np.ones(len(keep))
+        else:
+            _, observations = self.landmarks.positions(self.min_observations)
+            support = observations / self.landmarks.views(self.min_observations)
+            weights = np.where(support >= self.min_support, 1.0, support)
+        self._weights = (made_for, weights)
+        return weights.copy()
 
     def tree_counts(self):
         """Return ``(counts per tree, unassigned)``: flowers on each of :attr:`trees`, and off.
