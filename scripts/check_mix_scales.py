@@ -1,22 +1,27 @@
 #!/usr/bin/env python3
 """The validation mix scored at several network scales: how much the scale is worth.
 
-Usage: ``python scripts/check_mix_scales.py [--follow] [--refinement METHOD] [WEIGHTS [SCALE
-...]]`` (default: the shipped weights, also for an empty ``WEIGHTS``, at 0.5 0.75 1.0 1.5; about
-30 min for all four).
+Usage: ``python scripts/check_mix_scales.py [--follow] [--refinement METHOD] [--mix-scale M]
+[WEIGHTS [SCALE ...]]`` (default: the shipped weights, also for an empty ``WEIGHTS``, at 0.5 0.75
+1.0 1.5; about 30 min for all four).
 The mix is the one ``flower-seg calibrate`` chooses the operating point on: FruitCount's
-held-out blossoms pasted on the flowerless ``real_negatives/val`` tiles, built for scale 0.5,
-so the same composites at every scale. It is scored by the whole pipeline at each scale with
+held-out blossoms pasted on the flowerless ``real_negatives/val`` tiles, built for scale 0.5
+(43 px blossoms typical), so the same composites at every scale; ``--mix-scale 1.0`` builds it
+for scale 1.0 instead: blossoms half as large (29 px typical), as whole trees photographed from
+a few metres show them. It is scored by the whole pipeline at each scale with
 the node's other defaults (RGR and the CRF at their fixed work scales, the weights' own
 operating point), beside the flowerless tiles at the same scale; with ``--follow`` the work
 scales follow the scale as ``flower-seg segment --scale`` has them
-(:func:`~flower_seg_ros.core.scale_choice.scaled_config`); ``--refinement none`` scores the
+(:func:`~flower_seg_ros.core.scale_choice.scaled_config`, the CRF's appearance width
+included); ``--fixed-bilateral`` keeps
+the CRF's appearance width at the default scale's; ``--refinement none`` scores the
 network alone (``S > tau0``). It prints pixel precision,
 recall and F1, the blossoms found per size and the flowerless pixels marked: the table of
 ``docs/evaluation.md#cameras-and-scale``.
 """
 
 import argparse
+from dataclasses import replace
 import sys
 
 from flower_seg_ros.core import datasets
@@ -40,10 +45,16 @@ def main(argv):
                         help='work scales follow the scale, as flower-seg segment has them')
     parser.add_argument('--refinement', choices=METHODS, default=DEFAULT_REFINEMENT,
                         help='refinement (default %(default)s)')
+    parser.add_argument('--fixed-bilateral', action='store_true',
+                        help="with --follow, keep the CRF's appearance width at the default "
+                             "scale's (as before it followed the scale)")
+    parser.add_argument('--mix-scale', type=float, default=MIX_SCALE,
+                        help='the scale the mix is built for (default %(default)g; 1.0: '
+                             'blossoms half as large)')
     args = parser.parse_args(argv[1:])
     tiles = NegativeBank.load(datasets.REAL_NEGATIVES / 'val')
     cutouts, _ = fruitcount_cutouts(datasets.FRUITCOUNT, via_names=('via_val.json',))
-    images, masks = op.validation_mix(tiles.images, cutouts, scale=MIX_SCALE)
+    images, masks = op.validation_mix(tiles.images, cutouts, scale=args.mix_scale)
     print(f'validation mix: {len(images)} composites, blossoms {typical_diameter(masks):.0f} px '
           f'typical; {len(tiles)} flowerless tiles')
     scorer = FlowerSegmenter.from_model_file(args.weights or None).scorer
@@ -55,6 +66,9 @@ def main(argv):
     for scale in args.scales:
         config = (scaled_config(PipelineConfig(refinement=args.refinement), scale) if args.follow
                   else PipelineConfig(scale=scale, refinement=args.refinement))
+        if args.fixed_bilateral:
+            config = replace(config, densecrf=replace(
+                config.densecrf, bilateral_sxy=PipelineConfig().densecrf.bilateral_sxy))
         segmenter = FlowerSegmenter(scorer, config)
         row, = op.pipeline_operating_points(segmenter, images, masks, tiles.images, [0.0])
         found = ' '.join(f'{r["bin"]}: {100 * r["object_recall"]:.0f} %'

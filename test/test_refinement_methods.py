@@ -116,6 +116,27 @@ def test_densecrf_appearance_kernel_does_the_work(scene):
     assert iou(full.mask, truth) >= iou(smooth_only.mask, truth) + 0.05
 
 
+def test_narrower_appearance_kernel_keeps_a_small_blossom_against_a_bright_sky():
+    # A 13 px blossom on an overcast sky a little darker than its petals, voted 0.8: the
+    # shipped 80 px kernel gathers so much similar sky that it outvotes the blossom; the
+    # width the refinement has at scale 1.5 (following_bilateral_sxy, 46 px) keeps it.
+    from flower_seg_ros.core.defaults import following_bilateral_sxy
+
+    image = np.full((320, 320, 3), 225, np.uint8)
+    blossom = np.zeros((320, 320), bool)
+    blossom[disk((160, 160), 6.5)] = True
+    image[blossom] = (250, 248, 245)
+    vote = np.where(blossom, 0.8, 0.02).astype(np.float32)
+    at_scale_1_5 = DenseCRFParams(work_scale=0.75)
+
+    def kept(bilateral_sxy):
+        params = dataclasses.replace(at_scale_1_5, bilateral_sxy=bilateral_sxy)
+        return refine_densecrf(image, vote, params, bg_score=1.0 - vote).mask[blossom].mean()
+
+    assert kept(80.0) < 0.1
+    assert kept(following_bilateral_sxy(80.0, 1.5)) > 0.5
+
+
 def test_densecrf_on_empty_scores_finds_nothing(scene):
     image, _ = scene
     result = refine_densecrf(image, np.zeros(image.shape[:2], np.float32))

@@ -76,7 +76,11 @@ def test_scaled_config_moves_the_refinement_resolutions_with_the_scale():
     config = scaled_config(PipelineConfig(), 1.0)
     assert config.scale == 1.0 and config.rgr.work_scale == 1.0
     assert config.densecrf.work_scale == 0.5
+    # the CRF's appearance width narrows with the blossoms: 80 px / sqrt(2) at twice the scale
+    assert config.densecrf.bilateral_sxy == pytest.approx(80.0 / np.sqrt(2.0))
     assert scaled_config(PipelineConfig(), 0.5) == PipelineConfig()
+    # from the shipped width, whatever the config held: scaling twice is scaling once
+    assert scaled_config(scaled_config(PipelineConfig(), 0.25), 1.0) == config
 
 
 def test_specks_and_clusters_keep_the_blossom_diameter():

@@ -126,6 +126,16 @@ def test_segment_refinement_options_reach_the_config():
         ['x.png', '-o', 'out', '--scale', '0.25', '--rgr-work-scale', '1', '--crf-work-scale',
          '0.5']))
     assert (given.rgr.work_scale, given.densecrf.work_scale) == (1.0, 0.5)
+    # The CRF's appearance width follows --scale where its resolution does: 80 px at the
+    # default scale, 80 / sqrt(2) at 1.0; a given width or CRF resolution keeps it as given.
+    assert default.densecrf.bilateral_sxy == 80.0
+    assert photo.densecrf.bilateral_sxy == pytest.approx(80.0 * np.sqrt(2.0))
+    fine = segment.build_config(parser.parse_args(['x.png', '-o', 'out', '--scale', '1']))
+    assert fine.densecrf.bilateral_sxy == pytest.approx(80.0 / np.sqrt(2.0))
+    assert given.densecrf.bilateral_sxy == 80.0
+    width = segment.build_config(parser.parse_args(
+        ['x.png', '-o', 'out', '--scale', '1', '--crf-bilateral-sxy', '30']))
+    assert width.densecrf.bilateral_sxy == 30.0
 
 
 def test_segment_bad_refinement_options_exit_2(tmp_path, model_path, capsys):

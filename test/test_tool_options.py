@@ -99,6 +99,9 @@ def test_segment_counts_unsplit_and_map_splits_by_default_both_take_the_split_de
     args = _parser('map').parse_args(['row.bag', '--trees', 't.csv', '-o', 'o',
                                       '--no-split-touching'])
     assert not build_config(args).split_touching
+    # a map refines as the node does, whatever --scale: its CRF keeps the node's width
+    args = _parser('map').parse_args(['row.bag', '--trees', 't.csv', '-o', 'o', '--scale', '1.5'])
+    assert build_config(args).densecrf == PipelineConfig().densecrf
     bench = _parser('bench_map').parse_args([])
     assert (bench.split_touching, bench.split_depth) == (
         defaults.BLOOM_MAP_SPLIT_TOUCHING, defaults.BLOOM_MAP_SPLIT_DEPTH)

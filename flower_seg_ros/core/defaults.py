@@ -42,6 +42,25 @@ def refinement_work_scales(scale):
             min(1.0, CRF_WORK_SCALE_PER_SCALE * scale))
 
 
+#: Where the refinement follows the scale, the CRF's appearance kernel (``bilateral_sxy``,
+#: image pixels) narrows with it as ``(DEFAULT_SCALE / scale) ** 0.5``: a finer scale means
+#: smaller blossoms in the image, and an 80 px kernel around a 20 px blossom lets the sky,
+#: grass or pale bark about it outvote it. On validation mixes of real blossoms on flowerless
+#: real tiles, 29 px blossoms at scale 1.5 gained 3.3 points of F1 and 43 px ones at 1.0 kept
+#: theirs (power 1: +3.7 and -1.5); docs/evaluation.md#cameras-and-scale.
+CRF_BILATERAL_SXY_SCALE_POWER = 0.5
+
+
+def following_bilateral_sxy(bilateral_sxy, scale):
+    """Return the CRF's appearance width for a network ``scale``, as the refinement follows it.
+
+    ``bilateral_sxy`` (image px) is the width at the default scale;
+    ``bilateral_sxy * (DEFAULT_SCALE / scale) ** CRF_BILATERAL_SXY_SCALE_POWER``: unchanged at
+    :data:`DEFAULT_SCALE`, ``1 / sqrt(2)`` of it at twice that scale.
+    """
+    return bilateral_sxy * (DEFAULT_SCALE / scale) ** CRF_BILATERAL_SXY_SCALE_POWER
+
+
 #: The bloom map's defaults (:class:`~flower_seg_ros.core.bloom_map.mapper.BloomMapper`, the
 #: ``bloom_mapper`` node's parameters, ``flower-seg map``'s options).
 BLOOM_MAP_GATE = 0.05               # m: a detection this close to a landmark is that flower

@@ -28,7 +28,8 @@ when none does, :func:`choose_scale` says so (``scale`` None) and the caller kee
 from dataclasses import dataclass, replace
 
 import cv2
-from flower_seg_ros.core.defaults import refinement_work_scales
+from flower_seg_ros.core.defaults import following_bilateral_sxy, refinement_work_scales
+from flower_seg_ros.core.refinement.densecrf import DenseCRFParams
 import numpy as np
 
 TARGET_DIAMETER = 40.0
@@ -57,14 +58,17 @@ class ScaleChoice:
 
 
 def scaled_config(config, scale):
-    """Return ``config`` at ``scale``, its refinement resolutions following it.
+    """Return ``config`` at ``scale``, its refinement following it.
 
-    As ``flower-seg segment --scale`` does (:func:`~flower_seg_ros.core.defaults.
-    refinement_work_scales`).
+    As ``flower-seg segment --scale`` does: the resolutions of
+    :func:`~flower_seg_ros.core.defaults.refinement_work_scales` and the CRF's appearance width
+    of :func:`~flower_seg_ros.core.defaults.following_bilateral_sxy`, from the shipped one.
     """
     rgr_work, crf_work = refinement_work_scales(scale)
+    bilateral = following_bilateral_sxy(DenseCRFParams().bilateral_sxy, scale)
     return replace(config, scale=scale, rgr=replace(config.rgr, work_scale=rgr_work),
-                   densecrf=replace(config.densecrf, work_scale=crf_work))
+                   densecrf=replace(config.densecrf, work_scale=crf_work,
+                                    bilateral_sxy=bilateral))
 
 
 def typical_diameter(masks):

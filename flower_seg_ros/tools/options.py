@@ -27,7 +27,8 @@ CRF_OPTIONS = {
     'gaussian-sxy': ('gaussian_sxy', float, 'smoothness kernel width, image pixels (default 3)'),
     'gaussian-compat': ('gaussian_compat', float, 'smoothness kernel weight, 0 = off (default 3)'),
     'bilateral-sxy': ('bilateral_sxy', float,
-                      'appearance kernel width, image pixels (default 80)'),
+                      'appearance kernel width, image pixels (default 80), or 80 x '
+                      'sqrt(0.5 / scale) where the CRF resolution follows --scale'),
     'bilateral-srgb': ('bilateral_srgb', float,
                        'appearance kernel colour width, 8-bit RGB units (default 13)'),
     'bilateral-compat': ('bilateral_compat', float,

@@ -127,11 +127,14 @@ def build_config(args):
 
     Unless ``--rgr-work-scale`` / ``--crf-work-scale`` say otherwise, the refinement's
     resolutions follow ``--scale``
-    (:func:`~flower_seg_ros.core.defaults.refinement_work_scales`): at the default scale they
-    are the shipped ones. Raises ValueError naming the option for a value out of range.
+    (:func:`~flower_seg_ros.core.defaults.refinement_work_scales`), and where the CRF's does,
+    so does its appearance width (:func:`~flower_seg_ros.core.defaults.following_bilateral_sxy`,
+    unless ``--crf-bilateral-sxy`` is given): at the default scale they are the shipped ones.
+    Raises ValueError naming the option for a value out of range.
     """
     import dataclasses
 
+    from flower_seg_ros.core.defaults import following_bilateral_sxy
     from flower_seg_ros.core.pipeline import PipelineConfig, refinement_work_scales
     from flower_seg_ros.core.portraits import check_scale
 
@@ -157,7 +160,12 @@ def build_config(args):
     if args.split_touching:
         changes['split_touching'] = True
     changes['split_depth'] = args.split_depth
-    densecrf = crf_params(args, dataclasses.replace(shipped.densecrf, work_scale=crf_work_scale))
+    crf_changes = {'work_scale': crf_work_scale}
+    if getattr(args, 'crf_work_scale', None) is None:
+        # the CRF follows --scale: its appearance width too (core.defaults)
+        crf_changes['bilateral_sxy'] = following_bilateral_sxy(shipped.densecrf.bilateral_sxy,
+                                                               scale)
+    densecrf = crf_params(args, dataclasses.replace(shipped.densecrf, **crf_changes))
     try:
         return dataclasses.replace(shipped, rgr=rgr, refinement=args.refinement,
                                    densecrf=densecrf, **changes)
