@@ -83,6 +83,22 @@ def test_scaled_config_moves_the_refinement_resolutions_with_the_scale():
     assert scaled_config(scaled_config(PipelineConfig(), 0.25), 1.0) == config
 
 
+def test_probes_refine_at_following_resolutions_with_the_configured_crf_width(monkeypatch):
+    # The blossom size is read with the CRF's own width (a narrower one reads clusters
+    # thicker); only the resolutions follow each probe scale.
+    seen = []
+    segment = FlowerSegmenter.segment
+
+    def recording(self, image):
+        seen.append((self.config.scale, self.config.densecrf.work_scale,
+                     self.config.densecrf.bilateral_sxy))
+        return segment(self, image)
+
+    monkeypatch.setattr(FlowerSegmenter, 'segment', recording)
+    choose_scale(_segmenter(), [discs(30)])
+    assert seen == [(0.25, 0.125, 80.0), (0.5, 0.25, 80.0), (1.0, 0.5, 80.0)]
+
+
 def test_specks_and_clusters_keep_the_blossom_diameter():
     from flower_seg_ros.core.scale_choice import typical_diameter
 

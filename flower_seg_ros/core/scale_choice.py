@@ -110,7 +110,10 @@ def choose_scale(segmenter, images, probe_scales=PROBE_SCALES, min_flowers=MIN_F
     """Return the :class:`ScaleChoice` for ``images`` (uint8 RGB), probing with ``segmenter``.
 
     ``segmenter`` is a :class:`~flower_seg_ros.core.pipeline.FlowerSegmenter`; its scorer and
-    configuration are reused at each probe scale (:func:`scaled_config`).
+    configuration are reused at each probe scale (:func:`scaled_config`), the CRF's appearance
+    width kept as the configuration has it: the narrower width of a fine scale fattens
+    clusters of blossoms, and the reading with it drifts from the truth (the FruitCount tiles
+    ``a``, ``e``, ``i``: 63 px against 52 px with the 80 px width, their polygons 47 px).
     """
     from flower_seg_ros.core.pipeline import FlowerSegmenter
 
@@ -121,7 +124,10 @@ def choose_scale(segmenter, images, probe_scales=PROBE_SCALES, min_flowers=MIN_F
         raise ValueError('probe_scales: no probe scales')
     probes = []
     for probe in probe_scales:
-        at_probe = FlowerSegmenter(segmenter.scorer, scaled_config(segmenter.config, probe))
+        config = scaled_config(segmenter.config, probe)
+        config = replace(config, densecrf=replace(
+            config.densecrf, bilateral_sxy=segmenter.config.densecrf.bilateral_sxy))
+        at_probe = FlowerSegmenter(segmenter.scorer, config)
         results = [at_probe.segment(image) for image in images]
         probes.append({'scale': float(probe),
                        'flowers': sum(r.count.count for r in results),
