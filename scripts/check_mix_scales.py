@@ -21,7 +21,6 @@ recall and F1, the blossoms found per size and the flowerless pixels marked: the
 """
 
 import argparse
-from dataclasses import replace
 import sys
 
 from flower_seg_ros.core import datasets
@@ -64,11 +63,9 @@ def main(argv):
     print('scale  precision  recall   F1      found by diameter (image px)          '
           'flowerless  flowers/tile')
     for scale in args.scales:
-        config = (scaled_config(PipelineConfig(refinement=args.refinement), scale) if args.follow
+        config = (scaled_config(PipelineConfig(refinement=args.refinement), scale,
+                                follow_width=not args.fixed_bilateral) if args.follow
                   else PipelineConfig(scale=scale, refinement=args.refinement))
-        if args.fixed_bilateral:
-            config = replace(config, densecrf=replace(
-                config.densecrf, bilateral_sxy=PipelineConfig().densecrf.bilateral_sxy))
         segmenter = FlowerSegmenter(scorer, config)
         row, = op.pipeline_operating_points(segmenter, images, masks, tiles.images, [0.0])
         found = ' '.join(f'{r["bin"]}: {100 * r["object_recall"]:.0f} %'

@@ -57,15 +57,17 @@ class ScaleChoice:
     probes: tuple
 
 
-def scaled_config(config, scale):
+def scaled_config(config, scale, follow_width=True):
     """Return ``config`` at ``scale``, its refinement following it.
 
     As ``flower-seg segment --scale`` does: the resolutions of
-    :func:`~flower_seg_ros.core.defaults.refinement_work_scales` and the CRF's appearance width
-    of :func:`~flower_seg_ros.core.defaults.following_bilateral_sxy`, from the shipped one.
+    :func:`~flower_seg_ros.core.defaults.refinement_work_scales` and, with ``follow_width``, the
+    CRF's appearance width of :func:`~flower_seg_ros.core.defaults.following_bilateral_sxy`,
+    from the shipped one; without, the width stays the one ``config`` has.
     """
     rgr_work, crf_work = refinement_work_scales(scale)
-    bilateral = following_bilateral_sxy(DenseCRFParams().bilateral_sxy, scale)
+    bilateral = (following_bilateral_sxy(DenseCRFParams().bilateral_sxy, scale) if follow_width
+                 else config.densecrf.bilateral_sxy)
     return replace(config, scale=scale, rgr=replace(config.rgr, work_scale=rgr_work),
                    densecrf=replace(config.densecrf, work_scale=crf_work,
                                     bilateral_sxy=bilateral))
@@ -124,10 +126,8 @@ def choose_scale(segmenter, images, probe_scales=PROBE_SCALES, min_flowers=MIN_F
         raise ValueError('probe_scales: no probe scales')
     probes = []
     for probe in probe_scales:
-        config = scaled_config(segmenter.config, probe)
-        config = replace(config, densecrf=replace(
-            config.densecrf, bilateral_sxy=segmenter.config.densecrf.bilateral_sxy))
-        at_probe = FlowerSegmenter(segmenter.scorer, config)
+        at_probe = FlowerSegmenter(segmenter.scorer,
+                                   scaled_config(segmenter.config, probe, follow_width=False))
         results = [at_probe.segment(image) for image in images]
         probes.append({'scale': float(probe),
                        'flowers': sum(r.count.count for r in results),
