@@ -21,7 +21,7 @@
     crf_gaussian_sxy: 3.0      # smoothness kernel width, image pixels
     crf_gaussian_compat: 3.0   # smoothness kernel weight, 0 = off
     crf_bilateral_sxy: 80.0    # appearance kernel width, image pixels
-    crf_bilateral_srgb: 13.0   # appearance kernel colour width, 8-bit RGB units
+    crf_bilateral_srgb: 8.0    # appearance kernel colour width, 8-bit RGB units
     crf_bilateral_compat: 10.0  # appearance kernel weight, 0 = off
     crf_iterations: 5          # mean-field iterations
     crf_work_scale: 0.25       # CRF resolution as a fraction of the image

@@ -116,18 +116,24 @@ def test_densecrf_appearance_kernel_does_the_work(scene):
     assert iou(full.mask, truth) >= iou(smooth_only.mask, truth) + 0.05
 
 
-def test_narrower_appearance_kernel_keeps_a_small_blossom_against_a_bright_sky():
-    # A 13 px blossom on an overcast sky a little darker than its petals, voted 0.8: the
-    # shipped 80 px kernel gathers so much similar sky that it outvotes the blossom; the
-    # width the refinement has at scale 1.5 (following_bilateral_sxy, 46 px) keeps it.
-    from flower_seg_ros.core.defaults import following_bilateral_sxy
-
-    image = np.full((320, 320, 3), 225, np.uint8)
+def blossom_on_sky(sky, radius):
+    """Return a pale blossom of ``radius`` px on a uniform grey ``sky``, voted 0.8 (sky 0.02)."""
+    image = np.full((320, 320, 3), sky, np.uint8)
     blossom = np.zeros((320, 320), bool)
-    blossom[disk((160, 160), 6.5)] = True
+    blossom[disk((160, 160), radius)] = True
     image[blossom] = (250, 248, 245)
     vote = np.where(blossom, 0.8, 0.02).astype(np.float32)
-    at_scale_1_5 = DenseCRFParams(work_scale=0.75)
+    return image, blossom, vote
+
+
+def test_narrower_appearance_kernel_keeps_a_small_blossom_against_a_bright_sky():
+    # A 13 px blossom on an overcast sky inside the colour width of 13 (25 units darker than
+    # its petals): the 80 px kernel gathers so much similar sky that it outvotes the blossom;
+    # the width the refinement has at scale 1.5 (following_bilateral_sxy, 46 px) keeps it.
+    from flower_seg_ros.core.defaults import following_bilateral_sxy
+
+    image, blossom, vote = blossom_on_sky(225, 6.5)
+    at_scale_1_5 = DenseCRFParams(work_scale=0.75, bilateral_srgb=13.0)
 
     def kept(bilateral_sxy):
         params = dataclasses.replace(at_scale_1_5, bilateral_sxy=bilateral_sxy)
@@ -135,6 +141,23 @@ def test_narrower_appearance_kernel_keeps_a_small_blossom_against_a_bright_sky()
 
     assert kept(80.0) < 0.1
     assert kept(following_bilateral_sxy(80.0, 1.5)) > 0.5
+
+
+@pytest.mark.parametrize('sky', [230, 235])
+def test_default_colour_width_keeps_a_blossom_on_a_pale_sky(sky):
+    # A 20 px blossom 15-20 RGB units brighter than a pale sky, refined as the node does at
+    # scale 0.5 (80 px kernel at 0.25 of the image): with a colour width of 13 the sky counts
+    # as like the petals and outvotes the blossom; the default 8 keeps the two apart.
+    def kept(sky, srgb):
+        image, blossom, vote = blossom_on_sky(sky, 10)
+        params = DenseCRFParams(work_scale=0.25, bilateral_srgb=srgb)
+        return refine_densecrf(image, vote, params, bg_score=1.0 - vote).mask[blossom].mean()
+
+    assert kept(sky, 13.0) < 0.1
+    assert kept(sky, DenseCRFParams().bilateral_srgb) > 0.5
+    # Where the sky is far from the petals in colour (a darker one), both widths keep it.
+    assert kept(150, 13.0) > 0.5
+    assert kept(150, DenseCRFParams().bilateral_srgb) > 0.5
 
 
 def test_densecrf_on_empty_scores_finds_nothing(scene):
@@ -227,7 +250,7 @@ def test_densecrf_params_validation_names_the_field(field, value):
 def test_densecrf_params_defaults_are_the_issue_settings():
     p = DenseCRFParams()
     assert (p.gaussian_sxy, p.gaussian_compat) == (3.0, 3.0)
-    assert (p.bilateral_sxy, p.bilateral_srgb, p.bilateral_compat) == (80.0, 13.0, 10.0)
+    assert (p.bilateral_sxy, p.bilateral_srgb, p.bilateral_compat) == (80.0, 8.0, 10.0)
     assert (p.iterations, p.threshold, p.work_scale) == (5, 0.5, 1.0)
     with pytest.raises(dataclasses.FrozenInstanceError):
         p.iterations = 3

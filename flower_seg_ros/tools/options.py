@@ -30,7 +30,7 @@ CRF_OPTIONS = {
                       'appearance kernel width, image pixels (default 80), or 80 x '
                       'sqrt(0.5 / scale) where the CRF resolution follows --scale'),
     'bilateral-srgb': ('bilateral_srgb', float,
-                       'appearance kernel colour width, 8-bit RGB units (default 13)'),
+                       'appearance kernel colour width, 8-bit RGB units (default 8)'),
     'bilateral-compat': ('bilateral_compat', float,
                          'appearance kernel weight, 0 = off (default 10)'),
     'iterations': ('iterations', int, 'mean-field iterations (default 5)'),

@@ -13,8 +13,10 @@ Inference is not our own code: it is the PyPI package ``pydensecrf2`` (pinned in
 ``requirements.txt``), Philipp Kraehenbuehl's C++ implementation with permutohedral-lattice
 filtering, called with its defaults (diagonal kernels, symmetric normalisation). It runs on
 one thread and holds the Python GIL while it filters. The default weights are the usual
-DeepLab / pydensecrf example settings, untuned for flowers (issue 12): they must follow the
-network's calibration, so measure before relying on them.
+DeepLab / pydensecrf example settings but for the colour width: 8 instead of 13, because a
+wider one counts pale sky, grass and bark as like the petals and lets them outvote small
+blossoms (docs/evaluation.md, "The CRF's colour width"). They must follow the network's
+calibration, so measure before relying on them.
 
 ``DenseCRFParams.work_scale`` runs the CRF on a resized copy of the image and the
 probabilities (``cv2.INTER_AREA``) with the spatial widths ``gaussian_sxy`` and
@@ -78,7 +80,7 @@ class DenseCRFParams:
     gaussian_sxy: float = 3.0
     gaussian_compat: float = 3.0
     bilateral_sxy: float = 80.0
-    bilateral_srgb: float = 13.0
+    bilateral_srgb: float = 8.0
     bilateral_compat: float = 10.0
     iterations: int = 5
     threshold: float = 0.5
