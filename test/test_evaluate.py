@@ -259,17 +259,17 @@ def test_evaluate_several_refinements_and_crf_sweep(tmp_path, model_path, monkey
     assert res['sweep_tau0_independent'] == ['CNN + DenseCRF']
     sweep_rows = _csv_rows(out / 'tau0_sweep.csv')
     assert {r['method'] for r in sweep_rows} == set(names[1:])
-    # CRF sweep: srgb {5, 13, 30} × compat {5, 10} on the first image.
+    # CRF sweep: srgb {5, 8, 30} × compat {5, 10} on the first image.
     crf_rows = _csv_rows(out / 'crf_sweep.csv')
     assert [(r['bilateral_srgb'], r['bilateral_compat']) for r in crf_rows] == [
-        (s, c) for s in ('5', '13', '30') for c in ('5', '10')]
+        (s, c) for s in ('5', '8', '30') for c in ('5', '10')]
     first = next(r for r in rows if r['method'] == 'CNN + DenseCRF')
     for r in crf_rows:
         assert r['set'] == 'AppleB' and r['method'] == 'CNN + DenseCRF' and r['images'] == '1'
         assert int(r['tp']) + int(r['fp']) + int(r['fn']) <= \
             int(first['height']) * int(first['width'])
         assert int(r['tp']) + int(r['fn']) == int(first['tp']) + int(first['fn'])   # truth
-        if (r['bilateral_srgb'], r['bilateral_compat']) == ('13', '10'):        # the defaults
+        if (r['bilateral_srgb'], r['bilateral_compat']) == ('8', '10'):         # the defaults
             assert (r['tp'], r['fp'], r['fn']) == (first['tp'], first['fp'], first['fn'])
     # Real negatives: every source, one row per method.
     sources = results['real_negatives']['sources']

@@ -47,7 +47,7 @@ HELP = ('Evaluate on the synthetic AppleA/AppleB/Peach/Pear validation sets (or 
 
 DEFAULT_SWEEP = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7)
 # The --crf-sweep grid: DenseCRF bilateral colour width (srgb) × bilateral weight (compat).
-DEFAULT_CRF_SWEEP_SRGB = (5.0, 8.0, 13.0, 30.0)
+DEFAULT_CRF_SWEEP_SRGB = (5.0, 8.0, 30.0)
 DEFAULT_CRF_SWEEP_COMPAT = (5.0, 10.0)
 
 
@@ -102,7 +102,7 @@ def add_arguments(parser):
                              'first --sweep-images images of each set (crf_sweep.csv)')
     parser.add_argument('--crf-sweep-srgb', type=float, nargs='+',
                         default=list(DEFAULT_CRF_SWEEP_SRGB), metavar='SRGB',
-                        help='bilateral colour widths of --crf-sweep (default 5 8 13 30)')
+                        help='bilateral colour widths of --crf-sweep (default 5 8 30)')
     parser.add_argument('--crf-sweep-compat', type=float, nargs='+',
                         default=list(DEFAULT_CRF_SWEEP_COMPAT), metavar='COMPAT',
                         help='bilateral weights of --crf-sweep (default 5 10)')
