@@ -4,7 +4,7 @@ Usage: ros2 launch flower_seg_ros bloom_map.launch.py [namespace:=cam0] [image:=
        [camera_info:=camera_info] [depth:=depth] [use_sim_time:=false] [trees_file:=trees.csv]
        [output_file:=counts.csv] [state_file:=map_state.json] [row_offset:=1.5]
        [params_file:=/path/to/segmenter.yaml] [split_touching:=true] [split_depth:=0.25]
-       [auto_scale:=true]
+       [auto_scale:=true] [crf_bilateral_srgb:=13.0]
 
 Both nodes run in ``namespace`` (default: none). The segmenter subscribes ``image`` and the
 mapper ``camera_info`` (relative names resolve in the namespace, so ``image:=color/image_raw``
@@ -18,7 +18,8 @@ installed ``config/segmenter.yaml``), which must be a readable file, as in
 (``core.defaults.BLOOM_MAP_SPLIT_TOUCHING``, ``BLOOM_MAP_SPLIT_DEPTH``) and win over the file;
 and a row camera's blossoms are as large as its range and lens make them, so ``auto_scale``
 (true: the segmenter chooses ``scale`` from the first frames with flowers, as ``flower-seg
-map`` does) wins over it too.
+map`` does) wins over it too, as does ``crf_bilateral_srgb`` (a map's CRF colour width,
+``core.defaults.BLOOM_MAP_CRF_BILATERAL_SRGB``).
 When a node ends the launch ends with it; with an error (a bad start-up input, its one error
 line above) ``ros2 launch`` exits with status 1.
 """
@@ -27,7 +28,8 @@ import os
 
 from ament_index_python.packages import get_package_share_directory
 from flower_seg_ros.bloom_mapper_node import PARAMETERS
-from flower_seg_ros.core.defaults import BLOOM_MAP_SPLIT_DEPTH, BLOOM_MAP_SPLIT_TOUCHING
+from flower_seg_ros.core.defaults import (
+    BLOOM_MAP_CRF_BILATERAL_SRGB, BLOOM_MAP_SPLIT_DEPTH, BLOOM_MAP_SPLIT_TOUCHING)
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction, RegisterEventHandler, Shutdown
 from launch.event_handlers import OnProcessExit
@@ -46,6 +48,8 @@ MAP_SEGMENTER_ARGUMENTS = {
                     'segmenter: px a distance peak must rise above its saddle to split.'),
     'auto_scale': (bool, True, 'segmenter: choose scale from the first frames with flowers '
                                '(false: the scale of params_file).'),
+    'crf_bilateral_srgb': (float, BLOOM_MAP_CRF_BILATERAL_SRGB,
+                           "segmenter: the CRF's colour width for counting clusters."),
 }
 
 

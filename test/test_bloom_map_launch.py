@@ -13,7 +13,7 @@ import re
 import shlex
 import time
 
-from flower_seg_ros.core.defaults import BLOOM_MAP_SPLIT_DEPTH
+from flower_seg_ros.core.defaults import BLOOM_MAP_CRF_BILATERAL_SRGB, BLOOM_MAP_SPLIT_DEPTH
 import pytest
 import ros_harness as rh
 from time_limits import limit
@@ -80,7 +80,10 @@ def test_launch_runs_both_nodes_in_the_namespace_and_stops_cleanly(ros2_install,
                                       f'Double value is: {BLOOM_MAP_SPLIT_DEPTH}'),
                                      # and chooses its scale from the frames
                                      ('/cam0/segmenter', 'auto_scale',
-                                      'Boolean value is: True')):
+                                      'Boolean value is: True'),
+                                     # with a map's CRF colour width
+                                     ('/cam0/segmenter', 'crf_bilateral_srgb',
+                                      f'Double value is: {BLOOM_MAP_CRF_BILATERAL_SRGB}')):
             result = rh.run_ros2(ros2_install, DOMAIN_ID, ['param', 'get', node, name])
             assert result.stdout.strip() == expected, (node, name, result.stdout, result.stderr)
         elapsed, code, log = launch.stop('interrupt')

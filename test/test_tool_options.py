@@ -1,6 +1,7 @@
 """The option groups the ``flower-seg`` tools share (tools/options.py) and their defaults."""
 
 import argparse
+import dataclasses
 import re
 import subprocess
 import sys
@@ -99,9 +100,17 @@ def test_segment_counts_unsplit_and_map_splits_by_default_both_take_the_split_de
     args = _parser('map').parse_args(['row.bag', '--trees', 't.csv', '-o', 'o',
                                       '--no-split-touching'])
     assert not build_config(args).split_touching
-    # a map refines as the node does, whatever --scale: its CRF keeps the node's width
-    args = _parser('map').parse_args(['row.bag', '--trees', 't.csv', '-o', 'o', '--scale', '1.5'])
-    assert build_config(args).densecrf == PipelineConfig().densecrf
+    # a map refines as the node does, whatever --scale: its CRF keeps the node's width, with a
+    # map's colour width unless one is given; segment keeps the pixels' colour width
+    argv = ['row.bag', '--trees', 't.csv', '-o', 'o', '--scale', '1.5']
+    node = PipelineConfig().densecrf
+    assert defaults.BLOOM_MAP_CRF_BILATERAL_SRGB != node.bilateral_srgb
+    assert build_config(_parser('map').parse_args(argv)).densecrf == dataclasses.replace(
+        node, bilateral_srgb=defaults.BLOOM_MAP_CRF_BILATERAL_SRGB)
+    given = build_config(_parser('map').parse_args(argv + ['--crf-bilateral-srgb', '8']))
+    assert given.densecrf == dataclasses.replace(node, bilateral_srgb=8.0)
+    assert build_config(_parser('segment').parse_args(['x.png', '-o', 'out'])).densecrf == node
+    assert '(default 13 for a map)' in _actions(_parser('map'))['--crf-bilateral-srgb'].help
     bench = _parser('bench_map').parse_args([])
     assert (bench.split_touching, bench.split_depth) == (
         defaults.BLOOM_MAP_SPLIT_TOUCHING, defaults.BLOOM_MAP_SPLIT_DEPTH)

@@ -270,11 +270,16 @@ def run(args):
         return 2
     segmenter = None
     if args.network_seeds:
-        from flower_seg_ros.core.defaults import DEFAULT_SCALE
+        import dataclasses
+
+        from flower_seg_ros.core.defaults import BLOOM_MAP_CRF_BILATERAL_SRGB, DEFAULT_SCALE
         from flower_seg_ros.core.pipeline import FlowerSegmenter, PipelineConfig
-        # As flower-seg map and the launch file's segmenter have it: the node's work scales.
+        # As flower-seg map and the launch file's segmenter have it: the node's work scales
+        # and a map's CRF colour width.
+        densecrf = dataclasses.replace(PipelineConfig().densecrf,
+                                       bilateral_srgb=BLOOM_MAP_CRF_BILATERAL_SRGB)
         segmenter = FlowerSegmenter.from_model_file(args.model, config=PipelineConfig(
-            scale=DEFAULT_SCALE if args.scale == 'auto' else args.scale,
+            scale=DEFAULT_SCALE if args.scale == 'auto' else args.scale, densecrf=densecrf,
             split_touching=args.split_touching, split_depth=args.split_depth))
     results = {'truth': {}, 'network': {}}
     network_seconds = []

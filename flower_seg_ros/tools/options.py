@@ -17,9 +17,9 @@ every sub-command's parser at each call.
 import argparse
 
 from flower_seg_ros.core.defaults import (
-    BLOOM_MAP_SPLIT_DEPTH, BLOOM_MAP_SPLIT_TOUCHING, CRF_WORK_SCALE_PER_SCALE,
-    DEFAULT_REFINEMENT, DEFAULT_SCALE, DEFAULT_SPLIT_DEPTH, METHODS, refinement_work_scales,
-    RGR_WORK_SCALE_PER_SCALE)
+    BLOOM_MAP_CRF_BILATERAL_SRGB, BLOOM_MAP_SPLIT_DEPTH, BLOOM_MAP_SPLIT_TOUCHING,
+    CRF_WORK_SCALE_PER_SCALE, DEFAULT_REFINEMENT, DEFAULT_SCALE, DEFAULT_SPLIT_DEPTH, METHODS,
+    refinement_work_scales, RGR_WORK_SCALE_PER_SCALE)
 
 #: ``--crf-*`` weight options: option suffix -> (DenseCRFParams field, type, help). The defaults
 #: the helps name are DenseCRFParams's (test/test_tool_options.py checks them).
@@ -74,7 +74,7 @@ def add_scale_option(parser, default=None, text=None, auto=False):
 
 
 def add_refinement_options(parser, refinement=True, rgr_work_scale=True, crf_weights=True,
-                           crf_work_scale=True, work_scales='follow-scale'):
+                           crf_work_scale=True, work_scales='follow-scale', map_counting=False):
     """Add ``--refinement``, ``--rgr-work-scale``, the ``--crf-*`` weights, ``--crf-work-scale``.
 
     ``refinement`` ... ``crf_work_scale`` choose which. ``work_scales`` (one of
@@ -82,6 +82,8 @@ def add_refinement_options(parser, refinement=True, rgr_work_scale=True, crf_wei
     the tool follows ``--scale`` (:func:`~flower_seg_ros.core.defaults.refinement_work_scales`,
     what ``segment`` does); ``shipped``: the shipped pipeline's numbers; ``paper``: None, the
     parameter classes' full resolution (the Table 4 comparisons of ``evaluate``).
+    ``map_counting``: the CRF's colour width defaults to a map's
+    (:data:`~flower_seg_ros.core.defaults.BLOOM_MAP_CRF_BILATERAL_SRGB`).
     """
     if work_scales not in WORK_SCALE_DEFAULTS:
         raise ValueError(f'work_scales: expected one of {WORK_SCALE_DEFAULTS}, '
@@ -101,7 +103,11 @@ def add_refinement_options(parser, refinement=True, rgr_work_scale=True, crf_wei
                             help=text)
     if crf_weights:
         for suffix, (_, kind, text) in CRF_OPTIONS.items():
-            parser.add_argument(f'--crf-{suffix}', type=kind, default=None,
+            default = None
+            if suffix == 'bilateral-srgb' and map_counting:
+                default = BLOOM_MAP_CRF_BILATERAL_SRGB
+                text = text.replace('(default 8)', f'(default {default:g} for a map)')
+            parser.add_argument(f'--crf-{suffix}', type=kind, default=default,
                                 help=f'DenseCRF {text}')
     if crf_work_scale:
         text = 'DenseCRF resolution, as a fraction of the image in (0, 1] (default: '

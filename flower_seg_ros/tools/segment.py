@@ -49,8 +49,9 @@ def add_pipeline_arguments(parser, auto_scale=None, map_counting=False):
     default for image files, bags at the node's scale (``segment``); ``'always'``, the default
     for every input (``map``). ``map_counting``: the counting defaults are a map's
     (:data:`~flower_seg_ros.core.defaults.BLOOM_MAP_SPLIT_TOUCHING`,
-    ``BLOOM_MAP_SPLIT_DEPTH``), with ``--no-split-touching`` to count unsplit, and the
-    refinement's work scales default to the node's instead of following the scale.
+    ``BLOOM_MAP_SPLIT_DEPTH``), with ``--no-split-touching`` to count unsplit, the
+    refinement's work scales default to the node's instead of following the scale, and the
+    CRF's colour width to a map's (``BLOOM_MAP_CRF_BILATERAL_SRGB``).
     """
     if auto_scale not in (None, 'files', 'always'):
         raise ValueError(f"auto_scale: expected None, 'files' or 'always', got {auto_scale!r}")
@@ -81,7 +82,8 @@ def add_pipeline_arguments(parser, auto_scale=None, map_counting=False):
     # The refinement's resolutions follow --scale (core.defaults.refinement_work_scales); a
     # map's are the segmenter node's, as bloom_map.launch.py runs it: at scale 1.5 on a
     # simulated row they counted better (docs/bloom-map.md#measured).
-    add_refinement_options(parser, work_scales='shipped' if map_counting else 'follow-scale')
+    add_refinement_options(parser, work_scales='shipped' if map_counting else 'follow-scale',
+                           map_counting=map_counting)
     parser.add_argument('--min-area', type=int, default=None,
                         help='smallest flower counted, in image pixels (default 30)')
     add_split_options(parser, map_counting)
