@@ -88,7 +88,7 @@ BLOOM_MAP_KEEP_FRAMES = 200
 BLOOM_MAP_SPLIT_TOUCHING = True
 BLOOM_MAP_SPLIT_DEPTH = 0.25
 #: The CRF's colour width for a map (the same three): 13, where a frame's pixels use 8
-#: (``DenseCRFParams``). The narrower width finds more of the small blossoms' pixels, and on the
-#: simulated rows more of the odd pieces of clusters that start landmarks: per-tree MAPE
-#: 15.9-16.1 % at 13 against 17.4-19.0 % at 8 at 0.5-2 Hz (docs/bloom-map.md#measured).
+#: (``DenseCRFParams``). The narrower width marks more of each cluster; on the simulated rows
+#: it counted closer to the truth in total but per tree worse: MAPE 15.9-16.1 % at 13 against
+#: 17.4-19.0 % at 8 at 0.5-2 Hz (docs/bloom-map.md#measured).
 BLOOM_MAP_CRF_BILATERAL_SRGB = 13.0
