@@ -127,53 +127,48 @@ def _add_output_arguments(parser):
 def build_config(args):
     """Return the PipelineConfig of the parsed arguments: ``PipelineConfig()`` changed by them.
 
-    Unless ``--rgr-work-scale`` / ``--crf-work-scale`` say otherwise, the refinement's
-    resolutions follow ``--scale``
-    (:func:`~flower_seg_ros.core.defaults.refinement_work_scales`), and where the CRF's does,
-    so does its appearance width (:func:`~flower_seg_ros.core.defaults.following_bilateral_sxy`,
-    unless ``--crf-bilateral-sxy`` is given): at the default scale they are the shipped ones.
+    Unless ``--rgr-work-scale`` / ``--crf-work-scale`` say otherwise, the refinement follows
+    ``--scale`` as :func:`~flower_seg_ros.core.scale_choice.scaled_config` has it (its
+    resolutions and, where the CRF's follows, its appearance width, unless
+    ``--crf-bilateral-sxy`` is given): at the default scale they are the shipped ones.
     Raises ValueError naming the option for a value out of range.
     """
     import dataclasses
 
-    from flower_seg_ros.core.defaults import following_bilateral_sxy
-    from flower_seg_ros.core.pipeline import PipelineConfig, refinement_work_scales
+    from flower_seg_ros.core.pipeline import PipelineConfig
     from flower_seg_ros.core.portraits import check_scale
+    from flower_seg_ros.core.scale_choice import scaled_config
 
     shipped = PipelineConfig()
     if args.scale == 'auto':
         raise ValueError('--scale auto: the scale must be chosen first (choose_scale)')
     scale = check_scale(shipped.scale if args.scale is None else args.scale)
-    rgr_work_scale, crf_work_scale = refinement_work_scales(scale)
-    if args.rgr_work_scale is not None:
-        rgr_work_scale = args.rgr_work_scale
+    # The refinement follows the scale; a given --crf-work-scale stops its width following too.
+    following = scaled_config(shipped, scale,
+                              follow_width=getattr(args, 'crf_work_scale', None) is None)
     rgr_changes = {name: value for name, value in (
-        ('tau0', args.tau0), ('n_sets', args.sets), ('seed', args.seed)) if value is not None}
+        ('work_scale', args.rgr_work_scale), ('tau0', args.tau0), ('n_sets', args.sets),
+        ('seed', args.seed)) if value is not None}
     try:
-        rgr = dataclasses.replace(shipped.rgr, work_scale=rgr_work_scale, **rgr_changes)
+        rgr = dataclasses.replace(following.rgr, **rgr_changes)
     except ValueError as error:
         # tau_F is 1.25 tau0: a tau0 that puts it below tau_B is the option at fault.
         options = {'work_scale': '--rgr-work-scale', 'n_sets': '--sets', 'tau0': '--tau0',
                    'tau_f': '--tau0', 'seed': '--seed'}
         raise option_error(error, options) from None
     changes = {name: value for name, value in (
-        ('portrait_size', args.portrait_size), ('overlap', args.overlap), ('scale', args.scale),
+        ('portrait_size', args.portrait_size), ('overlap', args.overlap),
         ('batch_size', args.batch_size), ('min_flower_area', args.min_area)) if value is not None}
     if args.split_touching:
         changes['split_touching'] = True
     changes['split_depth'] = args.split_depth
-    crf_changes = {'work_scale': crf_work_scale}
-    if getattr(args, 'crf_work_scale', None) is None:
-        # the CRF follows --scale: its appearance width too (core.defaults)
-        crf_changes['bilateral_sxy'] = following_bilateral_sxy(shipped.densecrf.bilateral_sxy,
-                                                               scale)
-    densecrf = crf_params(args, dataclasses.replace(shipped.densecrf, **crf_changes))
+    densecrf = crf_params(args, following.densecrf)
     try:
-        return dataclasses.replace(shipped, rgr=rgr, refinement=args.refinement,
+        return dataclasses.replace(following, rgr=rgr, refinement=args.refinement,
                                    densecrf=densecrf, **changes)
     except ValueError as error:
         options = {'portrait_size': '--portrait-size', 'overlap': '--overlap',
-                   'scale': '--scale', 'batch_size': '--batch-size',
+                   'batch_size': '--batch-size',
                    'min_flower_area': '--min-area', 'split_depth': '--split-depth'}
         raise option_error(error, options) from None
 
