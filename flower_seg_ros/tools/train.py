@@ -114,6 +114,11 @@ def add_arguments(parser):
                         help='probability that a fine-tuning crop gets real-orchard flower '
                              'look-alikes (stones, sky gaps, hail nets, posts, buildings, weeds, '
                              'pale fruit) painted on its background (default: %(default)s)')
+    parser.add_argument('--small-blossom-weight', type=float, metavar='W',
+                        help='synthetic recipe: weigh the fine-tuning loss of a blossom under '
+                             "40 px by sqrt(a 40 px disc's area / its area), at most W, so "
+                             'small blossoms count as much as large ones (1: off; default: '
+                             "the recipe's, RecipeConfig.small_blossom_weight)")
     parser.add_argument('--mine-every', type=int, default=300,
                         help='steps between hard-negative mining rounds (default: %(default)s)')
     parser.add_argument('--checkpoint-every', type=int, default=50)
@@ -206,6 +211,9 @@ def run(args):
             raise ValueError(f'--mix: expected four non-negative shares, got {args.mix}')
         if not 0.0 <= args.calibrate_fp < 1.0:
             raise ValueError(f'--calibrate-fp: must lie in [0, 1), got {args.calibrate_fp}')
+        if args.small_blossom_weight is not None and not args.small_blossom_weight >= 1.0:
+            raise ValueError(f'--small-blossom-weight: must be >= 1, got '
+                             f'{args.small_blossom_weight}')
         if not args.lr > 0:
             raise ValueError(f'--lr: must be positive, got {args.lr}')
         if args.encoder and (args.data or args.init):
@@ -239,6 +247,9 @@ def run(args):
                 negatives_per_source=args.negatives_per_source or 0,
                 mine_every=args.mine_every, calibrate_fp=args.calibrate_fp,
                 distractors=args.distractors,
+                small_blossom_weight=(training.RecipeConfig.small_blossom_weight
+                                      if args.small_blossom_weight is None
+                                      else args.small_blossom_weight),
                 scene_shape=tuple(args.scene_size) if args.scene_size
                 else training.APPLEA_NET_SHAPE)
             report = training.run_recipe(cfg, resume=not args.no_resume, final_path=final)

@@ -7,11 +7,16 @@ import time
 
 from flower_seg_ros.core import network as net_mod
 import numpy as np
+from scipy import ndimage
 import torch
 import torch.nn.functional as F
 
 #: Target value left out of the loss (pixels of a partly labelled photograph nobody marked).
 IGNORE = 255
+
+#: Blossoms at least this many pixels across keep weight 1 in the size-balanced loss: about
+#: the size the network segments best (blossoms ~40 network px, docs/evaluation.md).
+SIZE_BALANCE_DIAMETER = 40.0
 
 
 def poly_lr(base_lr, step, total, power=0.9):
@@ -70,6 +75,37 @@ def to_batch(images, targets):
     return x, y
 
 
+def blossom_size_weights(targets, max_weight, diameter=SIZE_BALANCE_DIAMETER):
+    """Per-pixel loss weights that make a small blossom count as much as a large one.
+
+    Cross-entropy averaged over pixels gives a blossom a say in proportion to its area, so a
+    10 px blossom weighs a sixteenth of a 40 px one and the network learns to let small ones
+    go. Here every flower pixel (label 1) of a connected blossom of area ``A`` is weighted by
+    ``sqrt(A_ref / A)``, ``A_ref`` the area of a disc ``diameter`` px across, clipped to
+    ``[1, max_weight]``; every other pixel weighs 1. ``targets`` is a ``(B, H, W)`` integer
+    array or tensor (0 background, 1 flower, :data:`IGNORE`); returns float32 weights of the
+    same shape (a tensor for a tensor). ``max_weight`` 1 gives all ones.
+    """
+    if not max_weight >= 1.0:
+        raise ValueError(f'max_weight: expected a weight >= 1, got {max_weight}')
+    is_tensor = torch.is_tensor(targets)
+    y = targets.numpy() if is_tensor else np.asarray(targets)
+    if y.ndim != 3:
+        raise ValueError(f'targets: expected (B, H, W) labels, got shape {y.shape}')
+    weights = np.ones(y.shape, np.float32)
+    if max_weight > 1.0:
+        reference = np.pi * (diameter / 2.0) ** 2
+        for b in range(y.shape[0]):
+            labels, n = ndimage.label(y[b] == 1)
+            if not n:
+                continue
+            areas = np.bincount(labels.ravel())[1:].astype(np.float64)
+            w = np.clip(np.sqrt(reference / areas), 1.0, max_weight).astype(np.float32)
+            flower = labels > 0
+            weights[b][flower] = w[labels[flower] - 1]
+    return torch.from_numpy(weights) if is_tensor else weights
+
+
 class Logger:
     """Append lines to a log file (and print them) and JSON records to a metrics file."""
 
@@ -93,7 +129,7 @@ class Logger:
 
 def run_phase(name, model, opt, batch_fn, steps, base_lr, ckpt_path, logger, power=0.9,
               checkpoint_every=50, resume=True, stop_at=None, on_step=None, progress=True,
-              class_weights=None, deadline=None):
+              class_weights=None, deadline=None, small_blossom_weight=1.0):
     """Train ``model`` for ``steps`` optimiser steps with the polynomial LR schedule.
 
     ``batch_fn(step)`` returns ``(x, y)`` for that step (deterministic per step, so a resumed
@@ -104,7 +140,9 @@ def run_phase(name, model, opt, batch_fn, steps, base_lr, ckpt_path, logger, pow
     between a checkpoint and that step's ``on_step`` (a mining round, an evaluation) would
     otherwise skip it, so ``on_step`` must leave a step it has already done alone.
     ``deadline`` (a ``time.time()`` value) stops the phase after the step that passes it
-    (``model.stopped_early`` is then the step). Returns the list of per-step losses.
+    (``model.stopped_early`` is then the step). ``small_blossom_weight`` > 1 weighs the
+    pixels of small blossoms up to that much (:func:`blossom_size_weights`). Returns the list
+    of per-step losses.
     """
     from tqdm import tqdm
     ckpt_path = pathlib.Path(ckpt_path)
@@ -138,7 +176,14 @@ def run_phase(name, model, opt, batch_fn, steps, base_lr, ckpt_path, logger, pow
         _set_lr(opt, lr)
         x, y = batch_fn(step)
         logits = model(x)
-        loss = F.cross_entropy(logits, y, weight=weight, ignore_index=IGNORE)
+        if small_blossom_weight > 1.0:
+            pixel_loss = F.cross_entropy(logits, y, ignore_index=IGNORE, reduction='none')
+            w = blossom_size_weights(y, small_blossom_weight) * (y != IGNORE)
+            if weight is not None:
+                w = w * weight[y.clamp(max=len(weight) - 1)]
+            loss = (pixel_loss * w).sum() / w.sum().clamp(min=1e-6)
+        else:
+            loss = F.cross_entropy(logits, y, weight=weight, ignore_index=IGNORE)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()

@@ -103,6 +103,7 @@ class RecipeConfig:
     looks: tuple = (0.55, 0.35, 0.10)  # composites' clusters lit diffuse, sunlit, backlit
     sky_clusters: float = 0.2          # composites' clusters centred on sky-like pixels
     sunlit: float = 0.2                # crops whose flowers the sun lights (augmentation)
+    small_blossom_weight: float = 1.0  # fine-tuning loss: small blossoms' pixels up to this
     extra: dict = field(default_factory=dict)
 
 
@@ -310,7 +311,8 @@ def _finetune(cfg, run, model, batch_fn, val_sets, real, init_model, final_run):
     losses = run_phase('finetune', model, opt, batch_fn, steps,
                        cfg.finetune_lr, run.out / 'finetune.ckpt', run.logger, cfg.power,
                        cfg.checkpoint_every, run.resume, on_step=on_step,
-                       progress=cfg.progress, deadline=run.deadline)
+                       progress=cfg.progress, deadline=run.deadline,
+                       small_blossom_weight=cfg.small_blossom_weight)
     m_steps = min(cfg.compare_steps, len(losses))
     if m_steps and 'surgery' in run.compare:
         run.compare['surgery']['losses_every_10'] = _every(losses[:m_steps], 10)
@@ -361,6 +363,7 @@ def _training_info(cfg, report, steps, steps_done, with_real, init_model):
                 'batch_size': cfg.batch_size, 'seed': cfg.seed,
                 'finetune_portraits': report['finetune_portraits'],
                 'optimizer': 'AdamW', 'lr': f'{cfg.finetune_lr}*(1-i/N)^{cfg.power}',
+                'small_blossom_weight': cfg.small_blossom_weight,
                 'date': time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}
     if with_real:
         training['recipe'] += ' mixed with real flowerless tiles and real-tile composites'
