@@ -98,6 +98,53 @@ def test_training_steps_reduce_loss_on_fixed_batch(tmp_path):
                            ref['encoder._blocks.10._project_conv.weight'])
 
 
+def test_blossom_size_weights_give_small_blossoms_a_share_by_diameter():
+    y = np.zeros((2, 120, 120), np.int64)
+    y[0, 10:20, 10:20] = 1       # 10 x 10 px: area 100
+    y[0, 50:110, 50:110] = 1     # 60 x 60 px: larger than a 40 px disc
+    y[0, 0, 119] = training.IGNORE
+    y[1, 30:32, 30:32] = 1       # 4 px: the weight is clipped
+    w = training.blossom_size_weights(y, 4.0)
+    assert w.shape == y.shape and w.dtype == np.float32
+    reference = np.pi * 20.0 ** 2
+    np.testing.assert_allclose(w[0, 10:20, 10:20], np.sqrt(reference / 100.0), rtol=1e-6)
+    assert (w[0, 50:110, 50:110] == 1).all()
+    assert (w[1, 30:32, 30:32] == 4).all()
+    # background and ignored pixels keep their weight
+    assert w[0, 0, 0] == 1 and w[0, 0, 119] == 1 and w[1, 0, 0] == 1
+    # the small blossom's share of the loss grows with its diameter, not its area
+    assert w[0, 10:20, 10:20].sum() == pytest.approx(np.sqrt(100.0 * reference), rel=1e-6)
+    assert (training.blossom_size_weights(y, 1.0) == 1).all()
+    as_tensor = training.blossom_size_weights(torch.from_numpy(y), 4.0)
+    assert torch.is_tensor(as_tensor) and np.array_equal(as_tensor.numpy(), w)
+    with pytest.raises(ValueError, match='max_weight'):
+        training.blossom_size_weights(y, 0.5)
+    with pytest.raises(ValueError, match='targets'):
+        training.blossom_size_weights(y[0], 4.0)
+
+
+def test_size_balanced_loss_is_the_weighted_mean_of_the_pixel_losses(tmp_path):
+    model, _, batch_fn = _tiny_setup()
+    x, y = batch_fn(0)
+    y = y.clone()
+    y[:, :3] = training.IGNORE              # ignored pixels stay out of the loss
+    training.train_mode(model)
+    with torch.no_grad():
+        pixel = torch.nn.functional.cross_entropy(model(x), y, ignore_index=training.IGNORE,
+                                                  reduction='none')
+    w = training.blossom_size_weights(y, 3.0) * (y != training.IGNORE)
+    assert (w > 1).any()
+    expected = float((pixel * w).sum() / w.sum())
+    plain = float(pixel.sum() / (y != training.IGNORE).sum())
+    opt = training.make_optimizer(model, 1e-3, 0.0)
+    logger = training.Logger(tmp_path, echo=False)
+    (loss,) = training.run_phase('w', model, opt, lambda step: (x, y), 1, 1e-3,
+                                 tmp_path / 'w.ckpt', logger, progress=False,
+                                 small_blossom_weight=3.0)
+    assert loss == pytest.approx(expected, rel=1e-4)
+    assert abs(loss - plain) > 1e-3 * plain
+
+
 def test_checkpoint_and_resume_continue_the_schedule(tmp_path):
     logger = training.Logger(tmp_path, echo=False)
     model, opt, batch_fn = _tiny_setup()
@@ -198,7 +245,7 @@ def test_recipe_continues_from_two_branch_weights(tmp_path):
         out_dir=str(tmp_path / 'run'), batch_size=2, finetune_scenes=2, finetune_steps=2,
         compare_steps=1, val_scenes=1, eval_every=100, checkpoint_every=1,
         scene_shape=(64, 96), portrait_size=65, val_shape=(64, 96), render_workers=1,
-        threads=2, progress=False, init=str(init), negatives='none')
+        threads=2, progress=False, init=str(init), negatives='none', small_blossom_weight=3.0)
     report = training.run_recipe(cfg)
     run = tmp_path / 'run'
     assert not (run / 'pretrain.pt').exists() and not (run / 'cache' / 'pretrain').exists()
@@ -207,9 +254,17 @@ def test_recipe_continues_from_two_branch_weights(tmp_path):
     info = model.training_info
     assert info['continued_from']['training'] == {'recipe': 'earlier run'}
     assert info['finetune_steps_done'] == 2
+    assert info['small_blossom_weight'] == 3.0     # the weights say how they were trained
     changed = [k for k, v in model.state_dict().items()
                if v.is_floating_point() and not torch.allclose(v.float(), start[k].float())]
     assert any(k.startswith('classifier') for k in changed)
+
+
+def test_train_refuses_a_small_blossom_weight_below_one(tmp_path, capsys):
+    from flower_seg_ros.cli import main
+    assert main(['train', '--out', str(tmp_path / 'run'), '--small-blossom-weight', '0.5']) == 2
+    assert '--small-blossom-weight: must be >= 1, got 0.5' in capsys.readouterr().err
+    assert not (tmp_path / 'run').exists()
 
 
 def test_recipe_refuses_multi_class_init(tmp_path):

@@ -116,8 +116,8 @@ def add_arguments(parser):
                              'pale fruit) painted on its background (default: %(default)s)')
     parser.add_argument('--small-blossom-weight', type=float, metavar='W',
                         help='synthetic recipe: weigh the fine-tuning loss of a blossom under '
-                             "40 px by sqrt(a 40 px disc's area / its area), at most W, so "
-                             'small blossoms count as much as large ones (1: off; default: '
+                             "40 px by sqrt(a 40 px disc's area / its area), at most W, so a "
+                             'blossom weighs by its diameter, not its area (1: off; default: '
                              "the recipe's, RecipeConfig.small_blossom_weight)")
     parser.add_argument('--mine-every', type=int, default=300,
                         help='steps between hard-negative mining rounds (default: %(default)s)')

@@ -34,7 +34,8 @@ from flower_seg_ros.core.training.evaluation import (
 from flower_seg_ros.core.training.fewshot import (
     card_paths, few_shot_config, FEW_SHOT_MIX, finetune_few_shot, holdout_folds, write_card)
 from flower_seg_ros.core.training.loop import (
-    IGNORE, Logger, make_optimizer, poly_lr, run_phase, set_trainable, to_batch, train_mode)
+    blossom_size_weights, IGNORE, Logger, make_optimizer, poly_lr, run_phase, set_trainable,
+    to_batch, train_mode)
 from flower_seg_ros.core.training.mining import HardNegativeMiner
 from flower_seg_ros.core.training.pseudo_labels import PseudoLabelParams
 from flower_seg_ros.core.training.recipe import (
@@ -49,7 +50,7 @@ from flower_seg_ros.core.training.sources import (
 
 __all__ = [
     'ADAPT_MIX', 'adapt_to_orchard', 'AdaptConfig', 'PseudoLabelParams', 'APPLEA_NET_SHAPE',
-    'augment_photometric', 'calibrate_flower_bias', 'card_paths',
+    'augment_photometric', 'blossom_size_weights', 'calibrate_flower_bias', 'card_paths',
     'composite_blossoms', 'Cutout', 'default_scale_for', 'extract_portrait',
     'FEW_SHOT_MIX', 'few_shot_config', 'finetune_few_shot', 'FINETUNE_SEED_BASE',
     '_finetune_steps', 'fresh_head', 'fruitcount_cutouts', 'GOPRO_NET_SCALE',

@@ -76,15 +76,17 @@ def to_batch(images, targets):
 
 
 def blossom_size_weights(targets, max_weight, diameter=SIZE_BALANCE_DIAMETER):
-    """Per-pixel loss weights that make a small blossom count as much as a large one.
+    """Per-pixel loss weights that give a small blossom a say by its diameter, not its area.
 
     Cross-entropy averaged over pixels gives a blossom a say in proportion to its area, so a
     10 px blossom weighs a sixteenth of a 40 px one and the network learns to let small ones
     go. Here every flower pixel (label 1) of a connected blossom of area ``A`` is weighted by
     ``sqrt(A_ref / A)``, ``A_ref`` the area of a disc ``diameter`` px across, clipped to
-    ``[1, max_weight]``; every other pixel weighs 1. ``targets`` is a ``(B, H, W)`` integer
-    array or tensor (0 background, 1 flower, :data:`IGNORE`); returns float32 weights of the
-    same shape (a tensor for a tensor). ``max_weight`` 1 gives all ones.
+    ``[1, max_weight]``; every other pixel weighs 1. A blossom under ``diameter`` then weighs
+    ``sqrt(A * A_ref)`` in all: a 10 px one a quarter of a 40 px one (at ``max_weight`` 4).
+    ``targets`` is a ``(B, H, W)`` integer array or tensor (0 background, 1 flower,
+    :data:`IGNORE`); returns float32 weights of the same shape (a tensor for a tensor).
+    ``max_weight`` 1 gives all ones.
     """
     if not max_weight >= 1.0:
         raise ValueError(f'max_weight: expected a weight >= 1, got {max_weight}')
