@@ -195,13 +195,15 @@ def test_train_cli_on_an_annotated_folder_and_bad_input(tmp_path, usda_masks, in
               '--batch-size', '2', '--finetune-scenes', '1', '--scene-size', '64', '96',
               '--scale', '1.0', '--negatives', 'none', '--cutouts', 'none', '--threads', '2',
               '--no-progress', '--check-runs', '0']
-    assert main(common + ['--out', str(tmp_path / 'run'),
+    assert main(common + ['--out', str(tmp_path / 'run'), '--small-blossom-weight', '3',
                           '--output', str(tmp_path / 'w.pt')]) == 0
     out = capsys.readouterr().out                  # the log lines, then the summary
     printed = json.loads(out[out.index('\n{\n') + 1:])
     assert 'wrote' in out
     assert printed['steps_done'] == 1 and printed['check'] is None
-    assert network.load_flower_net(tmp_path / 'w.pt').num_classes == 2
+    tuned = network.load_flower_net(tmp_path / 'w.pt')
+    assert tuned.num_classes == 2
+    assert tuned.training_info['few_shot']['small_blossom_weight'] == 3.0
     assert training.card_paths(tmp_path / 'w.pt')[0].is_file()
     for i in range(2):                                      # nothing usable left
         _write(root / 'masks' / f'p{i}.png', np.zeros((10, 10), np.uint8))

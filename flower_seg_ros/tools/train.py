@@ -115,7 +115,7 @@ def add_arguments(parser):
                              'look-alikes (stones, sky gaps, hail nets, posts, buildings, weeds, '
                              'pale fruit) painted on its background (default: %(default)s)')
     parser.add_argument('--small-blossom-weight', type=float, metavar='W',
-                        help='synthetic recipe: weigh the fine-tuning loss of a blossom under '
+                        help='weigh the fine-tuning loss of a blossom under '
                              "40 px by sqrt(a 40 px disc's area / its area), at most W, so a "
                              'blossom weighs by its diameter, not its area (1: off; default: '
                              "the recipe's, RecipeConfig.small_blossom_weight)")
@@ -181,6 +181,8 @@ def _few_shot(args, final):
         changes['finetune_scenes'] = args.finetune_scenes
     if args.negatives_per_source is not None:
         changes['negatives_per_source'] = args.negatives_per_source
+    if args.small_blossom_weight is not None:
+        changes['small_blossom_weight'] = args.small_blossom_weight
     cfg = training.few_shot_config(
         out_dir=args.out, seed=args.seed, batch_size=args.batch_size,
         finetune_steps=args.steps or 500, finetune_lr=args.lr,

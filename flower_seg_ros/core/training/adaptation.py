@@ -293,7 +293,8 @@ def _student(folder, init_path, batch_fn, steps, recipe, deadline, real, target_
     t = time.time()
     losses = run_phase(folder.name, model, opt, batch_fn, steps, recipe.finetune_lr,
                        folder / 'finetune.ckpt', logger, recipe.power,
-                       recipe.checkpoint_every, resume, progress=progress, deadline=deadline)
+                       recipe.checkpoint_every, resume, progress=progress, deadline=deadline,
+                       small_blossom_weight=recipe.small_blossom_weight)
     info = {'steps': steps, 'steps_done': len(losses), 'stopped_early': model.stopped_early,
             'first10': float(np.mean(losses[:10])), 'last10': float(np.mean(losses[-10:])),
             'train_s': time.time() - t}

@@ -271,7 +271,8 @@ def _train_run(name, run_dir, init_path, batch_fn, steps, cfg, deadline, real, l
     t = time.time()
     losses = run_phase(name, model, opt, batch_fn, steps, cfg.finetune_lr,
                        run_dir / 'finetune.ckpt', logger, cfg.power, cfg.checkpoint_every,
-                       resume, progress=cfg.progress, deadline=deadline)
+                       resume, progress=cfg.progress, deadline=deadline,
+                       small_blossom_weight=cfg.small_blossom_weight)
     info = {'steps': steps, 'steps_done': len(losses), 'stopped_early': model.stopped_early,
             'first10': float(np.mean(losses[:10])), 'last10': float(np.mean(losses[-10:])),
             'train_s': time.time() - t, 'elapsed_s': model.phase_elapsed}
@@ -302,7 +303,7 @@ def _card(report, info, cfg, init_path, base, bank, photos, scale, steps, minute
         'stopped_early': info['stopped_early'],
         'minutes_budget': minutes or None, 'minutes': (time.time() - started) / 60.0,
         'batch_size': cfg.batch_size, 'lr': f'{cfg.finetune_lr}*(1-i/N)^{cfg.power}',
-        'seed': cfg.seed,
+        'seed': cfg.seed, 'small_blossom_weight': cfg.small_blossom_weight,
         'mix': {'rendered': cfg.mix[0], 'negatives': cfg.mix[1], 'composites': cfg.mix[2],
                 'photos': cfg.mix[3]},
         'rendered_scenes': cfg.finetune_scenes, 'real_data': real['summary'],
