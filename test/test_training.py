@@ -143,6 +143,10 @@ def test_size_balanced_loss_is_the_weighted_mean_of_the_pixel_losses(tmp_path):
                                  small_blossom_weight=3.0)
     assert loss == pytest.approx(expected, rel=1e-4)
     assert abs(loss - plain) > 1e-3 * plain
+    with pytest.raises(ValueError, match='max_weight'):     # not silently off
+        training.run_phase('v', model, opt, lambda step: (x, y), 1, 1e-3,
+                           tmp_path / 'v.ckpt', logger, progress=False,
+                           small_blossom_weight=0.5)
 
 
 def test_checkpoint_and_resume_continue_the_schedule(tmp_path):

@@ -178,7 +178,7 @@ def run_phase(name, model, opt, batch_fn, steps, base_lr, ckpt_path, logger, pow
         _set_lr(opt, lr)
         x, y = batch_fn(step)
         logits = model(x)
-        if small_blossom_weight > 1.0:
+        if small_blossom_weight != 1.0:     # blossom_size_weights refuses one below 1
             pixel_loss = F.cross_entropy(logits, y, ignore_index=IGNORE, reduction='none')
             w = blossom_size_weights(y, small_blossom_weight) * (y != IGNORE)
             if weight is not None:
