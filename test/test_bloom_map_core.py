@@ -798,6 +798,42 @@ def test_region_blossoms_majority_and_merges_on_known_squares():
         region_blossoms(labels, instances[:10])
 
 
+def test_count_errors_sparse_and_dense_thirds():
+    from flower_seg_ros.core.bloom_map.scoring import count_errors
+    truth = [10, 20, 30, 40, 50, 60, 0]
+    # The two sparsest trees counted 50 % over, the two densest 10 % under; the empty tree
+    # is in neither third.
+    counts = [15, 30, 30, 40, 45, 54, 3]
+    out = count_errors(counts, truth)
+    assert out['sparse_error'] == pytest.approx(50.0)
+    assert out['dense_error'] == pytest.approx(-10.0)
+    assert out['total'] == pytest.approx(100 * 217 / 210)
+    assert np.isnan(count_errors([1, 2], [1, 2])['sparse_error'])
+
+
+def test_count_budget_adds_up_to_the_count():
+    from flower_seg_ros.core.bloom_map.scoring import count_budget
+    visible = [True, True, True, False]
+    # Landmark 0 and 1 are blossom 0 (1 the lighter: a second), 2 is blossom 3 (not visible:
+    # hidden), 3 shows none (empty); blossoms 1 and 2 have no landmark (missed).
+    observations = [(0, 0), (0, 0), (1, 0), (1, -1), (1, 0), (2, 3), (3, -1), (3, -1), (3, 2)]
+    landmarks, weights = [0, 1, 2, 3], [1.0, 0.5, 1.0, 0.25]
+    out = count_budget(observations, landmarks, weights, visible)
+    assert out['own'] == pytest.approx(100 / 3)
+    assert out['second'] == pytest.approx(50 / 3)
+    assert out['hidden'] == pytest.approx(100 / 3)
+    assert out['empty'] == pytest.approx(25 / 3)
+    assert out['missed'] == pytest.approx(200 / 3)
+    assert sum(out[k] for k in ('own', 'second', 'hidden', 'empty')) == pytest.approx(
+        100 * sum(weights) / 3)
+    # The heavier landmark of a blossom is its own, whichever came first.
+    swapped = count_budget(observations, landmarks, [0.5, 1.0, 1.0, 0.25], visible)
+    assert swapped['own'] == pytest.approx(100 / 3) and swapped['second'] == pytest.approx(
+        50 / 3)
+    with pytest.raises(ValueError, match='^weights'):
+        count_budget(observations, landmarks, weights[:2], visible)
+
+
 def test_identity_matches_twice_lost_and_found():
     from flower_seg_ros.core.bloom_map.scoring import identity_matches
     blossoms = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 1.0], [2.0, 0.0, 1.0], [3.0, 0.0, 1.0]])

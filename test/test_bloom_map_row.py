@@ -42,6 +42,13 @@ def test_every_visible_flower_is_counted_once_on_its_tree(row, min_support):
     assert figures['median_error'] <= 0.05, figures
     # The sum of the per-frame counts counts a flower once per frame that sees it.
     assert figures['summed'] > 250.0
+    # Where the count comes from: ideal detections show visible blossoms only, and the parts
+    # add up to the per-tree counts (each rounded: at most half a flower a tree apart).
+    assert figures['budget_hidden'] == figures['budget_empty'] == 0.0, figures
+    assert figures['budget_own'] == pytest.approx(figures['found'], abs=0.5), figures
+    parts = sum(figures[f'budget_{key}'] for key in ('own', 'second', 'hidden', 'empty'))
+    assert parts == pytest.approx(figures['total'], abs=100 * 0.5 * len(trees) / visible.sum())
+    assert figures['budget_missed'] == pytest.approx(100.0 - figures['found'], abs=0.5)
 
 
 def test_half_the_frames_give_the_same_counts(row):
@@ -76,4 +83,9 @@ def test_bench_map_maps_the_network_at_the_scale_map_would_choose(tmp_path, caps
     for figures in results['network'].values():
         assert 0.0 <= figures[0]['found'] <= 100.0
     assert '| network | 3 km/h, 1 Hz, min_support 0.5 |' in captured.out
+    # The budget table: one row per condition, its first figure the counted share.
+    budget = captured.out.split('where the counts come from')[1]
+    for name, figures in results['network'].items():
+        counted = figures[0]['total']
+        assert f'| network | {name} | {counted:.1f} |' in budget
     assert cli.main(['bench-map', '--min-support', '1.5']) == 2

@@ -180,7 +180,8 @@ def map_drive(drive, trees, rays, counts, indices, drift, ids, view, min_support
     :class:`~flower_seg_ros.core.bloom_map.geometry.CameraView`, ``min_support`` the mapper's.
     """
     from flower_seg_ros.core.bloom_map.mapper import BloomMapper
-    from flower_seg_ros.core.bloom_map.scoring import count_errors, identity_matches
+    from flower_seg_ros.core.bloom_map.scoring import (count_budget, count_errors,
+                                                       identity_matches)
     from flower_seg_ros.core.bloom_map.trees import assign_to_trees
 
     odometry = drive.odometry_path(drift)
@@ -200,10 +201,17 @@ def map_drive(drive, trees, rays, counts, indices, drift, ids, view, min_support
     live = mapper.landmarks.indices(mapper.min_observations)
     observations = [(int(landmark), blossom) for index in indices
                     for landmark, blossom in zip(mapper.landmarks.frame_landmarks((index,)),
-                                                 placed[index]) if blossom >= 0]
+                                                 placed[index])]
     figures.update(identity_matches(
-        observations, dict(zip(live.tolist(), positions)), dict(zip(live.tolist(), owner)),
-        drive.blossom_xyz, drive.blossom_tree, visible=drive.visible))
+        [pair for pair in observations if pair[1] >= 0], dict(zip(live.tolist(), positions)),
+        dict(zip(live.tolist(), owner)), drive.blossom_xyz, drive.blossom_tree,
+        visible=drive.visible))
+    # The per-tree counts hold the landmarks on a tree, the truth the visible blossoms on one:
+    # so does the budget (its parts add up to the counts, before their rounding).
+    on = owner >= 0
+    budget = count_budget(observations, live[on], mapper.landmark_weights()[on],
+                          drive.visible & (drive.blossom_tree >= 0))
+    figures.update({f'budget_{key}': value for key, value in budget.items()})
     figures['per_tree'] = per_tree.tolist()
     return figures
 
@@ -337,26 +345,43 @@ def _row(condition, support, args):
     return condition if len(args.min_support) == 1 else f'{condition}, min_support {support:g}'
 
 
-def _print(results, args):
+def _means(runs):
+    """Return ``mean(key)``: a figure's mean over ``runs`` (the seeds of one condition)."""
     import numpy as np
 
+    def mean(key):
+        # A figure with nothing to measure in every run (R² of a row of trees with equal
+        # counts) is NaN, printed as such.
+        values = [r[key] for r in runs if not np.isnan(r[key])]
+        return float(np.mean(values)) if values else float('nan')
+    return mean
+
+
+def _print(results, args):
     print(f'bloom map on simulated rows: {args.trees} trees, {args.seeds} seeds, '
           f'{args.width} px; per-tree counts against the visible truth')
     header = ('| detections | condition | MAPE % | R² | counted % of truth | summed bloom_count '
               '% | found % | twice % | lost % | right tree % | median error cm |')
     print(header)
     print('|' + '---|' * 11)
-    for kind in ('truth', 'network'):
-        for name, runs in results[kind].items():
-            def mean(key, runs=runs):
-                # A figure with nothing to measure in every run (R² of a row of trees with
-                # equal counts) is NaN, printed as such.
-                values = [r[key] for r in runs if not np.isnan(r[key])]
-                return float(np.mean(values)) if values else float('nan')
-            print(f'| {"ideal" if kind == "truth" else "network"} | {name} | {mean("mape"):.1f} '
-                  f'| {mean("r2"):.3f} | {mean("total"):.1f} | {mean("summed"):.0f} '
-                  f'| {mean("found"):.1f} | {mean("twice"):.1f} | {mean("lost"):.1f} '
-                  f'| {mean("right_tree"):.1f} | {100 * mean("median_error"):.1f} |')
+    rows = [('ideal' if kind == 'truth' else 'network', name, _means(runs))
+            for kind in ('truth', 'network') for name, runs in results[kind].items()]
+    for kind, name, mean in rows:
+        print(f'| {kind} | {name} | {mean("mape"):.1f} '
+              f'| {mean("r2"):.3f} | {mean("total"):.1f} | {mean("summed"):.0f} '
+              f'| {mean("found"):.1f} | {mean("twice"):.1f} | {mean("lost"):.1f} '
+              f'| {mean("right_tree"):.1f} | {100 * mean("median_error"):.1f} |')
+    print('where the counts come from, percent of the visible truth (own + second + hidden + '
+          "empty = counted); the trees' signed error, the third with the fewest visible "
+          'flowers and the third with the most')
+    print('| detections | condition | counted % | own % | second % | hidden % | empty % '
+          '| missed % | sparse trees % | dense trees % |')
+    print('|' + '---|' * 10)
+    for kind, name, mean in rows:
+        print(f'| {kind} | {name} | {mean("total"):.1f} | {mean("budget_own"):.1f} '
+              f'| {mean("budget_second"):.1f} | {mean("budget_hidden"):.1f} '
+              f'| {mean("budget_empty"):.1f} | {mean("budget_missed"):.1f} '
+              f'| {mean("sparse_error"):+.1f} | {mean("dense_error"):+.1f} |')
     print(f'mapper CPU per frame of 200 detections (rays + association, one core): '
           f'{1000 * results["mapper_cpu_s_per_200"]:.1f} ms; counting the flowers per tree '
           f'({results["counting_flowers"]} landmarks, their views in the '

@@ -13,7 +13,10 @@ def count_errors(counts, truth):
     ``mape``: mean of ``|count - truth| / truth`` over the trees with ``truth > 0``, percent;
     ``r2``: coefficient of determination of the counts as predictions of the truth (1 is
     perfect, 0 is no better than the mean; NaN when the truth does not vary);
-    ``total``: sum of the counts over the sum of the truth, percent.
+    ``total``: sum of the counts over the sum of the truth, percent; ``sparse_error`` and
+    ``dense_error``: the mean signed ``(count - truth) / truth``, percent, over the third of the
+    trees with the least truth and over the third with the most (of those with ``truth > 0``;
+    NaN with fewer than three): whether the counts lean with the trees' bloom.
     """
     counts = np.asarray(counts, dtype=np.float64)
     truth = np.asarray(truth, dtype=np.float64)
@@ -25,7 +28,15 @@ def count_errors(counts, truth):
     spread = float(np.sum((truth - truth.mean()) ** 2))
     r2 = 1.0 - float(np.sum((counts - truth) ** 2)) / spread if spread > 0 else float('nan')
     total = float(counts.sum() / truth.sum() * 100) if truth.sum() > 0 else float('nan')
-    return {'mape': mape, 'r2': r2, 'total': total}
+    out = {'mape': mape, 'r2': r2, 'total': total, 'sparse_error': float('nan'),
+           'dense_error': float('nan')}
+    third = int(np.count_nonzero(some)) // 3
+    if third:
+        signed = (counts[some] - truth[some]) / truth[some] * 100
+        order = np.argsort(truth[some], kind='stable')
+        out['sparse_error'] = float(np.mean(signed[order[:third]]))
+        out['dense_error'] = float(np.mean(signed[order[-third:]]))
+    return out
 
 
 def region_blossoms(labels, instances, min_pixels=30):
@@ -57,6 +68,48 @@ def region_blossoms(labels, instances, min_pixels=30):
     last = np.r_[region[order][1:] != region[order][:-1], True]
     blossom[region[order][last]] = shown[order][last]
     return blossom, covers
+
+
+def count_budget(observations, landmarks, weights, visible):
+    """Return where a map's count comes from, as percentages of the visible truth.
+
+    ``observations``: (landmark index, blossom id) of every detection the map took, the blossom
+    -1 where the detection shows none (:func:`region_blossoms`); ``landmarks``: the counted
+    landmarks' indices and ``weights`` their weights in the count, in the same order;
+    ``visible``: bool per blossom. A landmark is the blossom most of its detections show (-1:
+    none). Its weight goes to ``own`` when it is the heaviest landmark of a visible blossom (the
+    first, in order, among equals), to ``second`` for a visible blossom's other landmarks, to
+    ``hidden`` for a blossom that is not visible (too occluded to be in the truth), to
+    ``empty`` for none. The four add up to the count (the sum of ``weights``); ``missed``: the
+    visible blossoms with no landmark. All are percentages of the visible blossoms.
+    """
+    visible = np.asarray(visible, dtype=bool)
+    weights = np.asarray(weights, dtype=np.float64)
+    landmarks = [int(landmark) for landmark in landmarks]
+    if len(weights) != len(landmarks):
+        raise ValueError(f'weights: {len(weights)} for {len(landmarks)} landmarks')
+    seen = {}
+    for landmark, blossom in observations:
+        seen.setdefault(int(landmark), []).append(int(blossom))
+    budget = dict.fromkeys(('own', 'second', 'hidden', 'empty'), 0.0)
+    heaviest = {}   # visible blossom -> (weight, landmark position) of its heaviest landmark
+    for k, (landmark, weight) in enumerate(zip(landmarks, weights)):
+        values, counts = np.unique(seen.get(landmark, [-1]), return_counts=True)
+        blossom = int(values[counts.argmax()])
+        if blossom < 0:
+            budget['empty'] += weight
+        elif not visible[blossom]:
+            budget['hidden'] += weight
+        else:
+            budget['second'] += weight
+            if blossom not in heaviest or weight > heaviest[blossom][0]:
+                heaviest[blossom] = (weight, k)
+    own = sum(weight for weight, _ in heaviest.values())
+    budget['own'], budget['second'] = own, budget['second'] - own
+    truth = max(1, int(np.count_nonzero(visible)))
+    out = {key: 100.0 * value / truth for key, value in budget.items()}
+    out['missed'] = 100.0 * (int(np.count_nonzero(visible)) - len(heaviest)) / truth
+    return out
 
 
 def identity_matches(observations, landmarks, landmark_tree, blossoms, blossom_tree,
