@@ -798,6 +798,30 @@ def test_region_blossoms_majority_and_merges_on_known_squares():
         region_blossoms(labels, instances[:10])
 
 
+def test_truth_split_gives_one_region_per_kept_blossom():
+    from flower_seg_ros.core.bloom_map.scoring import truth_split
+    instances = np.zeros((40, 60), np.int32)
+    instances[0:10, 0:10] = 1      # blossom 0
+    instances[0:10, 10:20] = 2     # blossom 1, touching 0: one region in the mask
+    instances[20:30, 0:10] = 3     # blossom 2: not kept (occluded)
+    instances[20:30, 30:40] = 4    # blossom 3, cut in two by a leaf (column 35)
+    mask = instances > 0
+    mask[:, 35] = False
+    mask[30:40, 50:60] = True      # 100 px on no blossom: a region of its own
+    mask[0:3, 40:45] = True        # 15 px on no blossom: below min_area
+    count = truth_split(mask, instances, [True, True, False, True], min_area=30)
+    assert count.count == 4
+    assert sorted(count.areas.tolist()) == [90, 100, 100, 100]
+    rows = sorted(round(r) for r, _ in count.centroids.tolist())
+    assert rows == [4, 4, 24, 34]   # blossoms 0, 1; both halves of 3 as one; the stray region
+    assert (count.labels[20:30, 0:10] == 0).all()
+    assert count.labels.dtype == np.int32 and count.labels.max() == 4
+    none = truth_split(np.zeros((5, 5), bool), np.zeros((5, 5), np.int32), [])
+    assert none.count == 0
+    with pytest.raises(ValueError, match='^mask'):
+        truth_split(mask[:10], instances, [True] * 4)
+
+
 def test_count_errors_sparse_and_dense_thirds():
     from flower_seg_ros.core.bloom_map.scoring import count_errors
     truth = [10, 20, 30, 40, 50, 60, 0]

@@ -82,6 +82,9 @@ def test_bench_map_maps_the_network_at_the_scale_map_would_choose(tmp_path, caps
     assert len(results['truth']) == 2 * 8
     for figures in results['network'].values():
         assert 0.0 <= figures[0]['found'] <= 100.0
+    # The masks split by the true blossoms are mapped in every network condition.
+    assert set(results['split_by_truth']) == set(results['network'])
+    assert '| network, split by truth | 3 km/h, 1 Hz, min_support 0.5 |' in captured.out
     assert '| network | 3 km/h, 1 Hz, min_support 0.5 |' in captured.out
     # The budget table: one row per condition, its first figure the counted share.
     budget = captured.out.split('where the counts come from')[1]

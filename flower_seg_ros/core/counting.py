@@ -160,7 +160,7 @@ def count_flowers(mask, min_area=30, split_touching=False, split_depth=DEFAULT_S
         labels = _split_touching(labels, min_area, split_depth)
     elif markers is not None:
         labels = _split_at_markers(labels, markers, min_area)
-    return _describe(labels, where)
+    return describe_labels(labels, where)
 
 
 def _split_at_markers(labels, markers, min_area):
@@ -241,9 +241,10 @@ def _split_touching(labels, min_area, depth):
     return out
 
 
-def _describe(labels, where=None):
-    """Return the :class:`FlowerCount` of a label image numbered 1..n without gaps.
+def describe_labels(labels, where=None):
+    """Return the :class:`FlowerCount` of an int32 label image numbered 1..n without gaps.
 
+    Every label ``1..n`` must have pixels (0 = background); instance ``i`` is label ``i + 1``.
     ``where``: the flat indices of the labelled pixels, when already known.
     """
     flat = labels.reshape(-1)

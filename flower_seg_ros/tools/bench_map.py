@@ -20,7 +20,11 @@ the visible blossoms that have a landmark (found), those with a second one (twic
 blossoms left without one (lost), on the right tree, and the landmarks' median position
 error. The mapper counts as the nodes do, a landmark seen in few of the frames that had it in
 view weighing less (``--min-support``, 0: each landmark one flower). For the network, how its
-regions go wrong: merged, split, empty. Last, the mapper's CPU time per frame of 200
+regions go wrong: merged, split, empty; and its masks split by the true blossoms (the occluded
+ones left out, :func:`~flower_seg_ros.core.bloom_map.scoring.truth_split`): what a perfect
+separation of touching flowers would give. A second table says where each condition's count
+comes from (:func:`~flower_seg_ros.core.bloom_map.scoring.count_budget`) and how the sparse
+and the dense trees lean. Last, the mapper's CPU time per frame of 200
 detections and per count of the flowers per tree.
 """
 
@@ -122,7 +126,11 @@ def _network_rays(drive, model, segmenter, indices):
     from flower_seg_ros.core.bloom_map.scoring import region_blossoms
     from flower_seg_ros.core.counting import instance_means
     from flower_seg_ros.core.synthetic.row import frame_detections
+    from flower_seg_ros.core.bloom_map.scoring import truth_split
     rays, counts, ids, seconds = {}, {}, {}, []
+    # The same masks split by the true blossoms, the occluded ones left out: what a perfect
+    # separation of touching flowers would count (rays, counts, ids as for the network's).
+    split = ({}, {}, {})
     # Where the counts go: regions counted against visible blossoms in the frame, the mask's
     # pixels against the blossoms' pixels, blossoms whose centre the mask covers; regions that
     # cover two or more blossoms (merged), show no blossom (empty), or show a blossom another
@@ -151,9 +159,14 @@ def _network_rays(drive, model, segmenter, indices):
         rays[frame.index] = _rays(model, _header(frame.stamp_ns), result.count.instances,
                                   instance_means(result.count, result.scores.fg))
         counts[frame.index] = result.count.count
+        perfect = truth_split(result.mask, frame.instances, drive.visible)
+        split[0][frame.index] = _rays(model, _header(frame.stamp_ns), perfect.instances,
+                                      [1.0] * perfect.count)
+        split[1][frame.index] = perfect.count
+        split[2][frame.index] = region_blossoms(perfect.labels, frame.instances)[0].tolist()
         print(f'  network: frame {frame.index}: {result.count.count} flowers, '
               f'{seconds[-1]:.1f} s', file=sys.stderr)
-    return rays, counts, ids, seconds, tally
+    return rays, counts, ids, seconds, tally, split
 
 
 def _auto_segmenter(drive, segmenter, indices, args):
@@ -289,7 +302,7 @@ def run(args):
         segmenter = FlowerSegmenter.from_model_file(args.model, config=PipelineConfig(
             scale=DEFAULT_SCALE if args.scale == 'auto' else args.scale, densecrf=densecrf,
             split_touching=args.split_touching, split_depth=args.split_depth))
-    results = {'truth': {}, 'network': {}}
+    results = {'truth': {}, 'network': {}, 'split_by_truth': {}}
     network_seconds = []
     cpu = None
     for seed in range(args.seeds):
@@ -317,7 +330,7 @@ def run(args):
             segmented = sorted(set(conditions[0][1])) if args.network_hz == 2 else one_hz
             if args.scale == 'auto':
                 segmenter = _auto_segmenter(drive, segmenter, one_hz, args)
-            net_rays, net_counts, net_ids, seconds, tally = _network_rays(
+            net_rays, net_counts, net_ids, seconds, tally, split = _network_rays(
                 drive, model, segmenter, segmented)
             totals = results.setdefault('network_frames', dict.fromkeys(tally, 0))
             for key, value in tally.items():
@@ -330,6 +343,9 @@ def run(args):
                     results['network'].setdefault(_row(name, support, args), []).append(
                         map_drive(drive, trees, net_rays, net_counts, indices, drift,
                                   net_ids, view, support))
+                    results['split_by_truth'].setdefault(_row(name, support, args), []).append(
+                        map_drive(drive, trees, *split[:2], indices, drift, split[2], view,
+                                  support))
             results['network_seconds_per_frame'] = float(np.median(network_seconds))
     (results['mapper_cpu_s_per_200'], results['counting_cpu_s'], results['counting_flowers'],
      results['counting_frames']) = cpu
@@ -343,6 +359,11 @@ def run(args):
 def _row(condition, support, args):
     """Return the row name of ``condition`` mapped at ``support`` (named when several)."""
     return condition if len(args.min_support) == 1 else f'{condition}, min_support {support:g}'
+
+
+#: The rows of the tables: the kinds of detections, in order.
+DETECTIONS = {'truth': 'ideal', 'network': 'network',
+              'split_by_truth': 'network, split by truth'}
 
 
 def _means(runs):
@@ -364,8 +385,8 @@ def _print(results, args):
               '% | found % | twice % | lost % | right tree % | median error cm |')
     print(header)
     print('|' + '---|' * 11)
-    rows = [('ideal' if kind == 'truth' else 'network', name, _means(runs))
-            for kind in ('truth', 'network') for name, runs in results[kind].items()]
+    rows = [(DETECTIONS[kind], name, _means(runs))
+            for kind in DETECTIONS for name, runs in results.get(kind, {}).items()]
     for kind, name, mean in rows:
         print(f'| {kind} | {name} | {mean("mape"):.1f} '
               f'| {mean("r2"):.3f} | {mean("total"):.1f} | {mean("summed"):.0f} '

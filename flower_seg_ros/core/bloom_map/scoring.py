@@ -70,6 +70,39 @@ def region_blossoms(labels, instances, min_pixels=30):
     return blossom, covers
 
 
+def truth_split(mask, instances, keep, min_area=30):
+    """Return the flowers of ``mask`` split by the truth, a ``FlowerCount``.
+
+    What a perfect separation of touching flowers would make of a segmenter's mask
+    (:class:`~flower_seg_ros.core.counting.FlowerCount`, as the counting returns it): the
+    mask's pixels on blossom ``b`` (``instances`` holds ``b + 1``) are one region when
+    ``keep[b]`` (e.g. the visible blossoms), and left out when not; its pixels on no blossom
+    are regions of their own (8-connected), as the segmenter counts them. Regions of fewer
+    than ``min_area`` pixels are left out, as the counting leaves them.
+    """
+    from flower_seg_ros.core.counting import describe_labels
+    from scipy import ndimage
+
+    mask = np.asarray(mask, dtype=bool)
+    instances = np.asarray(instances)
+    keep = np.r_[False, np.asarray(keep, dtype=bool)]
+    if mask.shape != instances.shape:
+        raise ValueError(f'mask: shape {mask.shape}, instances {instances.shape}')
+    blossom = np.where(mask & keep[instances], instances, 0).astype(np.int64)
+    off, _ = ndimage.label(mask & (instances == 0), structure=np.ones((3, 3), bool))
+    labels = np.where(off > 0, off + int(instances.max()) + 1, blossom)
+    _, dense = np.unique(labels, return_inverse=True)   # 0 stays 0: it is the smallest
+    dense = dense.reshape(labels.shape)
+    if not labels.min() == 0:
+        dense += 1
+    areas = np.bincount(dense.ravel())
+    big = areas >= min_area
+    big[0] = False
+    lut = np.zeros(len(areas), dtype=np.int32)
+    lut[big] = np.arange(1, int(big.sum()) + 1, dtype=np.int32)
+    return describe_labels(lut[dense])
+
+
 def count_budget(observations, landmarks, weights, visible):
     """Return where a map's count comes from, as percentages of the visible truth.
 
