@@ -806,15 +806,18 @@ def test_truth_split_gives_one_region_per_kept_blossom():
     instances[20:30, 0:10] = 3     # blossom 2: not kept (occluded)
     instances[20:30, 30:40] = 4    # blossom 3, cut in two by a leaf (column 35)
     mask = instances > 0
+    mask[10, 0:20] = True          # a halo under blossoms 0 and 1: 10 px to each
+    mask[30, 0:10] = True          # ... and under blossom 2: left out with it
     mask[:, 35] = False
     mask[30:40, 50:60] = True      # 100 px on no blossom: a region of its own
     mask[0:3, 40:45] = True        # 15 px on no blossom: below min_area
     count = truth_split(mask, instances, [True, True, False, True], min_area=30)
     assert count.count == 4
-    assert sorted(count.areas.tolist()) == [90, 100, 100, 100]
-    rows = sorted(round(r) for r, _ in count.centroids.tolist())
-    assert rows == [4, 4, 24, 34]   # blossoms 0, 1; both halves of 3 as one; the stray region
-    assert (count.labels[20:30, 0:10] == 0).all()
+    # Blossoms 0 and 1 with their halves of the halo; both halves of 3, one flower; the stray
+    # region.
+    assert sorted(count.areas.tolist()) == [90, 100, 110, 110]
+    assert (count.labels[20:31, 0:10] == 0).all()
+    assert len(np.unique(count.labels[0:11, 0:10])) == 1
     assert count.labels.dtype == np.int32 and count.labels.max() == 4
     none = truth_split(np.zeros((5, 5), bool), np.zeros((5, 5), np.int32), [])
     assert none.count == 0

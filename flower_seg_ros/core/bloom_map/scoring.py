@@ -74,27 +74,36 @@ def truth_split(mask, instances, keep, min_area=30):
     """Return the flowers of ``mask`` split by the truth, a ``FlowerCount``.
 
     What a perfect separation of touching flowers would make of a segmenter's mask
-    (:class:`~flower_seg_ros.core.counting.FlowerCount`, as the counting returns it): the
-    mask's pixels on blossom ``b`` (``instances`` holds ``b + 1``) are one region when
-    ``keep[b]`` (e.g. the visible blossoms), and left out when not; its pixels on no blossom
-    are regions of their own (8-connected), as the segmenter counts them. Regions of fewer
-    than ``min_area`` pixels are left out, as the counting leaves them.
+    (:class:`~flower_seg_ros.core.counting.FlowerCount`, as the counting returns it). Each
+    8-connected region of ``mask`` that shows blossoms (``instances`` holds ``b + 1`` on the
+    pixels of blossom ``b``) is divided among them, every pixel to the nearest blossom pixel
+    of the region (a mask reaches a little past its blossoms); a blossom's part is one flower
+    when ``keep[b]`` (e.g. the visible blossoms) and is left out when not. A region that
+    shows no blossom stays whole, as the segmenter counts it. Parts of fewer than
+    ``min_area`` pixels are left out, as the counting leaves them.
     """
     from flower_seg_ros.core.counting import describe_labels
     from scipy import ndimage
 
     mask = np.asarray(mask, dtype=bool)
     instances = np.asarray(instances)
-    keep = np.r_[False, np.asarray(keep, dtype=bool)]
     if mask.shape != instances.shape:
         raise ValueError(f'mask: shape {mask.shape}, instances {instances.shape}')
-    blossom = np.where(mask & keep[instances], instances, 0).astype(np.int64)
-    off, _ = ndimage.label(mask & (instances == 0), structure=np.ones((3, 3), bool))
-    labels = np.where(off > 0, off + int(instances.max()) + 1, blossom)
-    _, dense = np.unique(labels, return_inverse=True)   # 0 stays 0: it is the smallest
-    dense = dense.reshape(labels.shape)
-    if not labels.min() == 0:
-        dense += 1
+    keep = np.r_[False, np.asarray(keep, dtype=bool)]
+    regions, _ = ndimage.label(mask, structure=np.ones((3, 3), bool))
+    shown = mask & (instances > 0)
+    labels = np.zeros(mask.shape, dtype=np.int64)
+    if shown.any():
+        # The nearest blossom pixel of the mask, taken where it lies in the same region.
+        _, (rows, cols) = ndimage.distance_transform_edt(~shown, return_indices=True)
+        same = mask & (regions[rows, cols] == regions)
+        labels[same] = instances[rows[same], cols[same]]
+        labels[~keep[labels]] = 0
+        mask = mask & ~same
+    # Regions (or what is left of them) that show no blossom: one flower each.
+    labels = np.where(mask, regions + int(instances.max()) + 1, labels)
+    values, dense = np.unique(labels, return_inverse=True)
+    dense = dense.reshape(labels.shape) + (1 if values[0] != 0 else 0)
     areas = np.bincount(dense.ravel())
     big = areas >= min_area
     big[0] = False
