@@ -123,10 +123,9 @@ def _network_rays(drive, model, segmenter, indices):
 
     import numpy as np
 
-    from flower_seg_ros.core.bloom_map.scoring import region_blossoms
+    from flower_seg_ros.core.bloom_map.scoring import region_blossoms, truth_split
     from flower_seg_ros.core.counting import instance_means
     from flower_seg_ros.core.synthetic.row import frame_detections
-    from flower_seg_ros.core.bloom_map.scoring import truth_split
     rays, counts, ids, seconds = {}, {}, {}, []
     # The same masks split by the true blossoms, the occluded ones left out: what a perfect
     # separation of touching flowers would count (rays, counts, ids as for the network's).

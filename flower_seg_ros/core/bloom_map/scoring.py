@@ -134,8 +134,8 @@ def count_budget(observations, landmarks, weights, visible):
     for landmark, blossom in observations:
         seen.setdefault(int(landmark), []).append(int(blossom))
     budget = dict.fromkeys(('own', 'second', 'hidden', 'empty'), 0.0)
-    heaviest = {}   # visible blossom -> (weight, landmark position) of its heaviest landmark
-    for k, (landmark, weight) in enumerate(zip(landmarks, weights)):
+    heaviest = {}   # visible blossom -> the weight of its heaviest landmark
+    for landmark, weight in zip(landmarks, weights):
         values, counts = np.unique(seen.get(landmark, [-1]), return_counts=True)
         blossom = int(values[counts.argmax()])
         if blossom < 0:
@@ -144,9 +144,8 @@ def count_budget(observations, landmarks, weights, visible):
             budget['hidden'] += weight
         else:
             budget['second'] += weight
-            if blossom not in heaviest or weight > heaviest[blossom][0]:
-                heaviest[blossom] = (weight, k)
-    own = sum(weight for weight, _ in heaviest.values())
+            heaviest[blossom] = max(weight, heaviest.get(blossom, weight))
+    own = sum(heaviest.values())
     budget['own'], budget['second'] = own, budget['second'] - own
     truth = max(1, int(np.count_nonzero(visible)))
     out = {key: 100.0 * value / truth for key, value in budget.items()}
