@@ -1,6 +1,8 @@
-"""The bloom map's ROS-free core on known scenes: transforms, rays, association, trees, mapper."""
+"""The bloom map's ROS-free core on known scenes: transforms, rays, association, mapper, depth.
 
-import csv
+Trees files: test_bloom_map_trees.py; scores against the truth: test_bloom_map_scoring.py.
+"""
+
 import json
 import math
 
@@ -9,8 +11,7 @@ from flower_seg_ros.core.bloom_map.depth import detection_depths
 from flower_seg_ros.core.bloom_map.geometry import (CameraView, FrameView, OffsetPlane,
                                                     ray_plane, RowPlanes, Transform)
 from flower_seg_ros.core.bloom_map.mapper import BloomMapper
-from flower_seg_ros.core.bloom_map.trees import (assign_to_trees, read_trees, Tree,
-                                                 trees_along_row, TreesFileError, write_trees)
+from flower_seg_ros.core.bloom_map.trees import Tree, trees_along_row
 import numpy as np
 import pytest
 
@@ -250,120 +251,6 @@ def test_landmarks_state_round_trip():
     state['frames'][0]['landmarks'] = state['frames'][0]['landmarks'][:-1]
     with pytest.raises(ValueError, match='do not match'):
         LandmarkMap.from_state(state)
-
-
-# ----------------------------------------------------------------- trees
-
-def write_text(path, text):
-    path.write_text(text, encoding='utf-8')
-    return path
-
-
-def test_read_trees_csv_and_geojson(tmp_path):
-    expected = [Tree('t1', 'r1', 0.0, 1.5), Tree('t2', 'r1', 1.5, 1.5), Tree('7', '', -2.0, 3.25)]
-    csv_path = write_text(tmp_path / 'trees.csv', 'tree_id,variety,row_id,x,y\n'
-                          't1,Gala,r1,0,1.5\nt2,Gala,r1,1.5,1.5\n7,Fuji,,-2,3.25\n')
-    assert read_trees(csv_path) == expected
-    # A spreadsheet's UTF-8 byte order mark before the header.
-    bom = tmp_path / 'bom.csv'
-    bom.write_bytes(b'\xef\xbb\xbf' + csv_path.read_bytes())
-    assert read_trees(bom) == expected
-    features = [{'type': 'Feature', 'properties': {'tree_id': t.tree_id, 'row_id': t.row_id},
-                 'geometry': {'type': 'Point', 'coordinates': [t.x, t.y]}} for t in expected]
-    features[2]['properties'] = {'tree_id': 7}     # a number id, no row
-    geojson = write_text(tmp_path / 'trees.geojson',
-                         json.dumps({'type': 'FeatureCollection', 'features': features}))
-    assert read_trees(geojson) == expected
-
-
-@pytest.mark.parametrize('name, text, match', [
-    ('empty.csv', '', 'empty'),
-    ('blank.csv', '\n  \n', 'empty'),
-    ('header.csv', 'tree_id,row_id,x,y\n', 'no trees'),
-    ('no_y.csv', 'tree_id,row_id,x\n1,a,0\n', 'no column y'),
-    ('text_x.csv', 'tree_id,row_id,x,y\n1,a,0,1\n2,a,two,1\n', r'line 3: x .two. is not a n'),
-    ('inf_y.csv', 'tree_id,row_id,x,y\n1,a,0,inf\n', 'line 2: y .* not finite'),
-    ('short.csv', 'tree_id,row_id,x,y\n1,a,0\n', 'line 2: y None is not a number'),
-    ('no_id.csv', 'tree_id,row_id,x,y\n,a,0,1\n', 'line 2: empty tree_id'),
-    ('twice.csv', 'tree_id,row_id,x,y\n1,a,0,1\n2,a,1,1\n1,b,2,1\n', "'1' appears twice"),
-    ('bad.geojson', '{"type": "FeatureCollection", "features": [', 'not valid JSON'),
-    ('kind.geojson', '{"type": "Feature"}', 'FeatureCollection'),
-    ('none.geojson', '{"type": "FeatureCollection", "features": []}', 'no trees'),
-    ('line.geojson', '{"type": "FeatureCollection", "features": [{"type": "Feature", '
-     '"properties": {"tree_id": 1}, "geometry": {"type": "LineString", "coordinates": '
-     '[[0, 0], [1, 1]]}}]}', 'feature 0: not a Point'),
-    ('noid.geojson', '{"type": "FeatureCollection", "features": [{"type": "Feature", '
-     '"properties": {}, "geometry": {"type": "Point", "coordinates": [0, 0]}}]}',
-     'feature 0: no tree_id'),
-    ('nan.geojson', '{"type": "FeatureCollection", "features": [{"type": "Feature", '
-     '"properties": {"tree_id": 1}, "geometry": {"type": "Point", "coordinates": ["a", 0]}}]}',
-     'feature 0: x .a. is not a number'),
-])
-def test_read_trees_errors_say_what_and_where(tmp_path, name, text, match):
-    path = write_text(tmp_path / name, text)
-    with pytest.raises(TreesFileError, match=match) as error:
-        read_trees(path)
-    assert str(path) in str(error.value)
-
-
-def test_read_trees_missing_file(tmp_path):
-    with pytest.raises(TreesFileError, match='cannot be read') as error:
-        read_trees(tmp_path / 'nowhere.csv')
-    assert 'nowhere.csv' in str(error.value)
-    assert isinstance(error.value, ValueError)
-
-
-def test_trees_along_row():
-    trees = trees_along_row((1.0, 2.0), math.pi / 2, 1.5, 3, row_id=4, first_id=10)
-    assert [t.tree_id for t in trees] == ['10', '11', '12']
-    assert {t.row_id for t in trees} == {'4'}
-    np.testing.assert_allclose([(t.x, t.y) for t in trees], [(1, 2), (1, 3.5), (1, 5)],
-                               atol=1e-12)
-    for spacing, count in ((0, 3), (-1, 3), (1.5, 0)):
-        with pytest.raises(ValueError):
-            trees_along_row((0, 0), 0.0, spacing, count)
-
-
-def test_assign_to_trees_nearest_within_max_distance():
-    trees = trees_along_row((0.0, 1.5), 0.0, 1.5, 3)
-    points = np.array([[0.1, 1.5, 1.0], [0.74, 1.5, 2.0], [0.76, 1.4, 0.5], [3.2, 1.0, 1.0],
-                       [5.0, 1.5, 1.0], [1.5, 4.0, 1.0]])
-    np.testing.assert_array_equal(assign_to_trees(points, trees, max_distance=1.5),
-                                  [0, 0, 1, 2, -1, -1])
-    np.testing.assert_array_equal(assign_to_trees(points[:, :2], trees, max_distance=3.0),
-                                  [0, 0, 1, 2, 2, 1])
-    assert assign_to_trees(np.zeros((0, 3)), trees).shape == (0,)
-    np.testing.assert_array_equal(assign_to_trees(points, []), [-1] * 6)
-
-
-@pytest.mark.parametrize('suffix', ['.csv', '.geojson'])
-def test_write_trees_and_read_back(tmp_path, suffix):
-    trees = [Tree('a1', 'north', 0.12345, 1.5), Tree('a2', 'north', 1.5, 1.5),
-             Tree('b1', 'south', 0.0, -3.0)]
-    plain = tmp_path / f'plain{suffix}'
-    write_trees(plain, trees)
-    counted = tmp_path / f'counted{suffix}'
-    write_trees(counted, trees, counts=np.array([3, 0, 12]))
-    assert not list(tmp_path.glob('*.tmp'))
-    for path in (plain, counted):
-        back = read_trees(path)
-        assert [(t.tree_id, t.row_id) for t in back] == [(t.tree_id, t.row_id) for t in trees]
-        np.testing.assert_allclose([(t.x, t.y) for t in back], [(t.x, t.y) for t in trees],
-                                   atol=1e-4)
-    if suffix == '.csv':
-        with open(plain, newline='') as handle:
-            assert next(csv.reader(handle)) == ['tree_id', 'row_id', 'x', 'y']
-        with open(counted, newline='') as handle:
-            rows = list(csv.DictReader(handle))
-        assert [int(r['flowers']) for r in rows] == [3, 0, 12]
-    else:
-        features = json.loads(plain.read_text())['features']
-        assert all('flowers' not in f['properties'] for f in features)
-        features = json.loads(counted.read_text())['features']
-        assert [f['properties']['flowers'] for f in features] == [3, 0, 12]
-    # Writing again replaces the file.
-    write_trees(counted, trees[:1], counts=[5])
-    assert [t.tree_id for t in read_trees(counted)] == ['a1']
 
 
 # ----------------------------------------------------------------- mapper
@@ -647,7 +534,8 @@ def test_mapper_save_load_round_trip(tmp_path):
                                   '"frames": [{"key": [1], "landmarks": [4], '
                                   '"points": [[0, 0, 0]]}]}}', ''])
 def test_mapper_load_corrupt_state_is_a_value_error(tmp_path, text):
-    path = write_text(tmp_path / 'map_state.json', text)
+    path = tmp_path / 'map_state.json'
+    path.write_text(text, encoding='utf-8')
     mapper = BloomMapper()
     drive(mapper)
     before = mapper.landmarks.frames
@@ -775,109 +663,3 @@ def test_mapper_invalid_depth_falls_back_to_the_canopy():
     assert update.observations == 1 and placed.rejected == 0
     with pytest.raises(ValueError, match='depths'):
         placed.add_frame((2, 0, 'camera'), camera, rays, [1.0])
-
-
-# ----------------------------------------------------------------- scoring against the truth
-def test_region_blossoms_majority_and_merges_on_known_squares():
-    from flower_seg_ros.core.bloom_map.scoring import region_blossoms
-    instances = np.zeros((40, 40), np.int32)
-    instances[0:10, 0:10] = 1      # blossom 0, 100 px
-    instances[0:10, 10:20] = 2     # blossom 1, 100 px
-    instances[20:30, 0:10] = 3     # blossom 2, 100 px
-    labels = np.zeros_like(instances)
-    labels[0:10, 0:14] = 1         # all of blossom 0 and 40 px of blossom 1: merged
-    labels[0:10, 14:20] = 2        # the other 60 px of blossom 1
-    labels[30:40, 30:40] = 3       # no blossom
-    labels[20:22, 0:10] = 4        # 20 px of blossom 2: below min_pixels
-    blossom, covers = region_blossoms(labels, instances, min_pixels=30)
-    assert blossom.tolist() == [0, 1, -1, 2]
-    assert covers.tolist() == [2, 1, 0, 0]
-    empty, none = region_blossoms(np.zeros((5, 5), int), np.ones((5, 5), int))
-    assert empty.shape == none.shape == (0,)
-    with pytest.raises(ValueError, match='^labels'):
-        region_blossoms(labels, instances[:10])
-
-
-def test_truth_split_gives_one_region_per_kept_blossom():
-    from flower_seg_ros.core.bloom_map.scoring import truth_split
-    instances = np.zeros((40, 60), np.int32)
-    instances[0:10, 0:10] = 1      # blossom 0
-    instances[0:10, 10:20] = 2     # blossom 1, touching 0: one region in the mask
-    instances[20:30, 0:10] = 3     # blossom 2: not kept (occluded)
-    instances[20:30, 30:40] = 4    # blossom 3, cut in two by a leaf (column 35)
-    mask = instances > 0
-    mask[10, 0:20] = True          # a halo under blossoms 0 and 1: 10 px to each
-    mask[30, 0:10] = True          # ... and under blossom 2: left out with it
-    mask[:, 35] = False
-    mask[30:40, 50:60] = True      # 100 px on no blossom: a region of its own
-    mask[0:3, 40:45] = True        # 15 px on no blossom: below min_area
-    count = truth_split(mask, instances, [True, True, False, True], min_area=30)
-    assert count.count == 4
-    # Blossoms 0 and 1 with their halves of the halo; both halves of 3, one flower; the stray
-    # region.
-    assert sorted(count.areas.tolist()) == [90, 100, 110, 110]
-    assert (count.labels[20:31, 0:10] == 0).all()
-    assert len(np.unique(count.labels[0:11, 0:10])) == 1
-    assert count.labels.dtype == np.int32 and count.labels.max() == 4
-    none = truth_split(np.zeros((5, 5), bool), np.zeros((5, 5), np.int32), [])
-    assert none.count == 0
-    with pytest.raises(ValueError, match='^mask'):
-        truth_split(mask[:10], instances, [True] * 4)
-
-
-def test_count_errors_sparse_and_dense_thirds():
-    from flower_seg_ros.core.bloom_map.scoring import count_errors
-    truth = [10, 20, 30, 40, 50, 60, 0]
-    # The two sparsest trees counted 50 % over, the two densest 10 % under; the empty tree
-    # is in neither third.
-    counts = [15, 30, 30, 40, 45, 54, 3]
-    out = count_errors(counts, truth)
-    assert out['sparse_error'] == pytest.approx(50.0)
-    assert out['dense_error'] == pytest.approx(-10.0)
-    assert out['total'] == pytest.approx(100 * 217 / 210)
-    assert np.isnan(count_errors([1, 2], [1, 2])['sparse_error'])
-
-
-def test_count_budget_adds_up_to_the_count():
-    from flower_seg_ros.core.bloom_map.scoring import count_budget
-    visible = [True, True, True, False]
-    # Landmark 0 and 1 are blossom 0 (1 the lighter: a second), 2 is blossom 3 (not visible:
-    # hidden), 3 shows none (empty); blossoms 1 and 2 have no landmark (missed).
-    observations = [(0, 0), (0, 0), (1, 0), (1, -1), (1, 0), (2, 3), (3, -1), (3, -1), (3, 2)]
-    landmarks, weights = [0, 1, 2, 3], [1.0, 0.5, 1.0, 0.25]
-    out = count_budget(observations, landmarks, weights, visible)
-    assert out['own'] == pytest.approx(100 / 3)
-    assert out['second'] == pytest.approx(50 / 3)
-    assert out['hidden'] == pytest.approx(100 / 3)
-    assert out['empty'] == pytest.approx(25 / 3)
-    assert out['missed'] == pytest.approx(200 / 3)
-    assert sum(out[k] for k in ('own', 'second', 'hidden', 'empty')) == pytest.approx(
-        100 * sum(weights) / 3)
-    # The heavier landmark of a blossom is its own, whichever came first.
-    swapped = count_budget(observations, landmarks, [0.5, 1.0, 1.0, 0.25], visible)
-    assert swapped['own'] == pytest.approx(100 / 3) and swapped['second'] == pytest.approx(
-        50 / 3)
-    with pytest.raises(ValueError, match='^weights'):
-        count_budget(observations, landmarks, weights[:2], visible)
-
-
-def test_identity_matches_twice_lost_and_found():
-    from flower_seg_ros.core.bloom_map.scoring import identity_matches
-    blossoms = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 1.0], [2.0, 0.0, 1.0], [3.0, 0.0, 1.0]])
-    blossom_tree = np.array([0, 0, 1, 1])
-    # Blossom 0 has two landmarks (0 and 1); blossom 2 one (2), on the wrong tree; blossom 3
-    # was detected once, into blossom 2's landmark, so it has none.
-    observations = [(0, 0), (0, 0), (1, 0), (2, 2), (2, 2), (2, 3)]
-    landmarks = {0: blossoms[0] + [0.01, 0, 0], 1: blossoms[0] - 0.03, 2: blossoms[2]}
-    landmark_tree = {0: 0, 1: 0, 2: 0}
-    out = identity_matches(observations, landmarks, landmark_tree, blossoms, blossom_tree,
-                           visible=[True, True, True, False])
-    assert out['claimed'] == 2
-    assert out['twice'] == pytest.approx(50.0)
-    assert out['lost'] == pytest.approx(100 / 3)      # 3 of the detected 0, 2, 3
-    assert out['swapped'] == pytest.approx(100 / 6)
-    assert out['right_tree'] == pytest.approx(50.0)
-    assert out['median_error'] == pytest.approx(0.005)
-    assert out['found'] == pytest.approx(200 / 3)     # 0 and 2 of the visible 0, 1, 2
-    assert 'found' not in identity_matches(observations, landmarks, landmark_tree, blossoms,
-                                           blossom_tree)
