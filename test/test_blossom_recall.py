@@ -72,3 +72,38 @@ def test_labelled_polygons_that_touch_stay_separate_blossoms():
     blossoms = describe_blossoms([left, right], left, image)
     assert [b['marked'] for b in blossoms] == [400, 0]
     assert describe_blossoms([], left, image) == []
+
+
+def square(top, left, size=10, shape=(40, 60)):
+    mask = np.zeros(shape, bool)
+    mask[top:top + size, left:left + size] = True
+    return mask
+
+
+def test_blossom_separation_on_known_squares():
+    from flower_seg_ros.core.blossom_recall import blossom_separation
+    blossoms = [square(0, 0), square(0, 10),      # two touching blossoms, counted as one
+                square(20, 0),                    # alone
+                square(20, 20),                   # cut in half by the counting
+                square(20, 40),                   # a region covers 20 % of it: missed
+                square(0, 40)]                    # not marked at all
+    labels = np.zeros((40, 60), np.int32)
+    labels[0:10, 0:20] = 1
+    labels[20:30, 0:10] = 2
+    labels[20:30, 20:25] = 3
+    labels[20:30, 25:30] = 4
+    labels[20:22, 40:50] = 5
+    assert blossom_separation(labels, blossoms) == {
+        'blossoms': 6, 'alone': 1, 'merged': 2, 'split': 1, 'missed': 2}
+    # A region must cover min_cover of a blossom to hold it: at 0.6 the halves hold nothing.
+    assert blossom_separation(labels, blossoms, min_cover=0.6)['missed'] == 3
+    # An unlabelled neighbour in the same region does not make a labelled blossom merged.
+    assert blossom_separation(labels, blossoms[:1])['alone'] == 1
+    assert blossom_separation(labels, []) == {
+        'blossoms': 0, 'alone': 0, 'merged': 0, 'split': 0, 'missed': 0}
+    with pytest.raises(ValueError, match='^labels'):
+        blossom_separation(labels > 0, blossoms)
+    with pytest.raises(ValueError, match='^min_cover'):
+        blossom_separation(labels, blossoms, min_cover=0)
+    with pytest.raises(ValueError, match='^blossoms'):
+        blossom_separation(labels, [square(0, 0, shape=(10, 10))])

@@ -137,7 +137,8 @@ def test_evaluate_tiny_synthetic_set_plumbing(tmp_path, model_path, monkeypatch)
             '--sets', '2', '--sweep', '0.2', '0.4', '--sweep-images', '1',
             '--hsv-train-images', '1', '--overlays', '1', '--real-photos', str(photos),
             '--real-overlays', '1', '--no-progress', '--cache-dir', str(tmp_path / 'cache'),
-            '--real-traces', str(traces_dir), '--real-looks']
+            '--real-traces', str(traces_dir), '--real-looks', '--split-touching',
+            '--split-depth', '0.5']
     assert _run(['-o', str(out), *argv]) == 0
     with open(out / 'per_image.csv', newline='') as stream:
         rows = list(csv.DictReader(stream))
@@ -174,6 +175,15 @@ def test_evaluate_tiny_synthetic_set_plumbing(tmp_path, model_path, monkeypatch)
     assert traced['background_pixels'] == 60 and 0 <= traced['background_marked'] <= 1
     assert traced['recall'] == pytest.approx(real['pixel_recall'])
     assert 'F1 on traced pixels' in real_section
+    # How the counted flowers separate the two labelled blossoms, counted as asked.
+    separation = results['real_photos']['separation']
+    assert separation['split_touching'] and separation['split_depth'] == 0.5
+    for group in ('all', 'held_out'):                   # p.png is in via_val.json
+        tally = separation[group]
+        assert tally['blossoms'] == 2 and sum(
+            tally[k] for k in ('alone', 'merged', 'split', 'missed')) == 2
+    assert 'touching flowers split at 0.5 px' in real_section
+    assert f'| all | 2 | {separation["all"]["alone"]} |' in real_section
     assert (out / 'real_photos.csv').is_file() and (out / 'real_p.png').is_file()
     looks = results['real_photos']['looks']
     assert looks['refinement'] == 'rgr' and looks['scale'] == 0.5

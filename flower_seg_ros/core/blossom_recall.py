@@ -13,6 +13,9 @@ A blossom is **found** when at least ``min_cover`` of its pixels are marked. The
 per bin, the number of blossoms, the share found (object recall) and the share of their pixels
 marked (pixel recall). Pixels outside ``valid`` (unlabelled) are left out of the area, the
 brightness and the recall; a blossom with no valid pixel is skipped.
+
+:func:`blossom_separation` asks the counting's question of the same labels: is each labelled
+blossom a counted region of its own, or merged with a neighbour, or cut in pieces?
 """
 
 from dataclasses import dataclass, field
@@ -26,6 +29,8 @@ import numpy as np
 DIAMETER_EDGES = (0.0, 10.0, 20.0, 30.0, 50.0, math.inf)
 BRIGHTNESS_EDGES = (0.0, 150.0, 200.0, 230.0, 256.0)
 MIN_COVER = 0.5
+#: A counted region *holds* a blossom when it covers this share of it (blossom_separation).
+SEPARATION_MIN_COVER = 0.3
 
 
 def describe_blossoms(truth, pred, image, valid=None):
@@ -137,3 +142,57 @@ class BlossomRecall:
                              f'{100 * row["pixel_recall"]:6.1f}%')
         lines.append(f"found: at least {100 * self.min_cover:g} % of a blossom's pixels marked")
         return '\n'.join(lines)
+
+
+def blossom_separation(labels, blossoms, min_cover=SEPARATION_MIN_COVER):
+    """Tally how the counted regions ``labels`` separate the labelled ``blossoms``.
+
+    A region *holds* a blossom when it covers at least ``min_cover`` of the blossom's pixels.
+    Each blossom is then
+
+    * **alone**: held by one region that holds no other labelled blossom;
+    * **merged**: held by one region that holds another labelled blossom too (counted as one
+      flower with it);
+    * **split**: held by two or more regions (counted more than once);
+    * **missed**: held by none (unmarked, or spread over regions that each cover too little).
+
+    With sparse labels a region may also hold blossoms that carry no label, so *alone* is an
+    upper bound of the blossoms counted as exactly one flower.
+
+    Args:
+        labels: int H×W label image of the counted flowers (0: none), e.g.
+            :attr:`~flower_seg_ros.core.counting.FlowerCount.labels`.
+        blossoms: list of bool H×W masks, one per labelled blossom (polygons may touch).
+        min_cover: the share in (0, 1] of a blossom a region must cover to hold it.
+
+    Returns:
+        dict with ``blossoms`` (how many were given), ``alone``, ``merged``, ``split`` and
+        ``missed``, which add up to ``blossoms``.
+    """
+    labels = np.asarray(labels)
+    if labels.ndim != 2 or not np.issubdtype(labels.dtype, np.integer):
+        raise ValueError(f'labels: expected an integer H×W label image, got {labels.dtype} '
+                         f'{labels.shape}')
+    if not 0.0 < float(min_cover) <= 1.0:
+        raise ValueError(f'min_cover: must be in (0, 1], got {min_cover!r}')
+    holders = []
+    for blossom in blossoms:
+        blossom = check_binary_mask(blossom, labels.shape, 'blossoms')
+        regions, pixels = np.unique(labels[blossom], return_counts=True)
+        need = min_cover * int(blossom.sum())
+        holders.append({int(r) for r, n in zip(regions, pixels) if r > 0 and n >= need})
+    out = {'blossoms': len(holders), 'alone': 0, 'merged': 0, 'split': 0, 'missed': 0}
+    held_by = {}
+    for regions in holders:
+        for region in regions:
+            held_by[region] = held_by.get(region, 0) + 1
+    for regions in holders:
+        if not regions:
+            out['missed'] += 1
+        elif len(regions) > 1:
+            out['split'] += 1
+        elif held_by[next(iter(regions))] > 1:
+            out['merged'] += 1
+        else:
+            out['alone'] += 1
+    return out

@@ -40,7 +40,8 @@ from flower_seg_ros.tools.lib import evaluate_tables
 from flower_seg_ros.tools.lib.evaluate_real import (
     DEFAULT_REAL_NEGATIVES, DEFAULT_REAL_PHOTOS, DEFAULT_REAL_TRACES, REFINEMENTS)
 from flower_seg_ros.tools.lib.evaluate_sets import default_cache_dir, EXTRA_SET_SIZES, SET_SIZES
-from flower_seg_ros.tools.options import add_model_option, add_refinement_options, add_scale_option
+from flower_seg_ros.tools.options import (add_model_option, add_refinement_options,
+                                          add_scale_option, add_split_options)
 
 HELP = ('Evaluate on the synthetic AppleA/AppleB/Peach/Pear validation sets (or --data ROOT): '
         'Table 4, count error, τ0 sweep plot, overlays, real-photo recall.')
@@ -109,8 +110,7 @@ def add_arguments(parser):
     parser.add_argument('--min-area', type=int, default=None,
                         help='smallest counted flower in native-resolution pixels (default '
                              "the pipeline's 30; scaled by F² with --resolution-scale)")
-    parser.add_argument('--split-touching', action='store_true',
-                        help='split touching flowers when counting (predictions and truth)')
+    add_split_options(parser)    # counts predictions and truth alike
     parser.add_argument('--hsv-train-images', type=int, default=12, metavar='N',
                         help='synthetic AppleA training scenes for the HSV grid search (12)')
     parser.add_argument('--overlays', type=int, default=2, metavar='N',

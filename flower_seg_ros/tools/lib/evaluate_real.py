@@ -182,11 +182,16 @@ def evaluate_real_photos(folder, segmenter, hsv_mask, tau0, overlay_count, out_d
     ``traces_dir`` (a folder of ``<stem>.traces.png``, e.g. :data:`DEFAULT_REAL_TRACES`) adds,
     for the photographs traced there, the confusion on the traced pixels: precision, F1 and
     the fraction of the background traces marked (:func:`traced_confusion`).
+
+    ``separation`` tells, for the first method, how its flowers counted as the segmenter counts
+    them (its ``split_touching`` / ``split_depth``) separate the labelled blossoms
+    (:func:`~flower_seg_ros.core.blossom_recall.blossom_separation`).
     """
     import numpy as np
     from tqdm import tqdm
 
-    from flower_seg_ros.core.blossom_recall import BlossomRecall
+    from flower_seg_ros.core.blossom_recall import (
+        blossom_separation, BlossomRecall, SEPARATION_MIN_COVER)
     from flower_seg_ros.core.counting import count_flowers
     from flower_seg_ros.core.datasets import parse_via
     from flower_seg_ros.core.metrics import Confusion, segmentation_scores
@@ -207,12 +212,23 @@ def evaluate_real_photos(folder, segmenter, hsv_mask, tau0, overlay_count, out_d
                        'flower_fraction': [], 'traced': Confusion(), 'traced_images': 0}
               for g in groups for m in methods}
     blossoms = {group: BlossomRecall(min_cover=REAL_MIN_COVER) for group in groups}
+    separation = {group: {} for group in groups}
+    config = segmenter.config
     for name in tqdm(names, desc='real photos', disable=not progress, file=sys.stderr):
         image, labels, traces = photos.load(name)
         masks, refined = _method_masks(segmenter, image, hsv_mask, tau0, refinements, timer,
                                        'real photos')
+        if primary in refined:
+            counted = refined[primary].count
+        else:
+            counted = count_flowers(masks[primary], min_area=config.min_flower_area,
+                                    split_touching=config.split_touching,
+                                    split_depth=config.split_depth)
+        tally = blossom_separation(counted.labels, labels)
         for group in groups if name in held_out else groups[:1]:
             blossoms[group].add(labels, masks[primary], image)
+            for key, value in tally.items():
+                separation[group][key] = separation[group].get(key, 0) + value
         for method in methods:
             stats = labelled_recall(masks[method], labels)
             fraction = float(masks[method].mean())
@@ -238,13 +254,8 @@ def evaluate_real_photos(folder, segmenter, hsv_mask, tau0, overlay_count, out_d
             rows.append(row)
         if len(overlays) < overlay_count:
             union = np.logical_or.reduce(labels)
-            if primary in refined:
-                instances = refined[primary].count.instances
-            else:
-                instances = count_flowers(masks[primary],
-                                          min_area=segmenter.config.min_flower_area).instances
             panel = detection_overlay(image, masks[primary],
-                                      [inst.centroid for inst in instances])
+                                      [inst.centroid for inst in counted.instances])
             outline(panel, union, colour=(0, 255, 0))
             short = METHOD_NAMES[primary].replace(' + ', '+')
             add_caption(panel, f'{name}: {short} (yellow), labels (green)')
@@ -275,7 +286,12 @@ def evaluate_real_photos(folder, segmenter, hsv_mask, tau0, overlay_count, out_d
             'scale': segmenter.config.scale, 'summary': summary['all'],
             'summary_held_out': summary['held_out'], 'overlays': overlays,
             'blossom_recall': {'method': METHOD_NAMES[primary],
-                               **{group: blossoms[group].summary() for group in groups}}}, rows
+                               **{group: blossoms[group].summary() for group in groups}},
+            'separation': {'method': METHOD_NAMES[primary],
+                           'split_touching': bool(config.split_touching),
+                           'split_depth': float(config.split_depth),
+                           'split_at_detections': bool(config.split_at_detections),
+                           'min_cover': SEPARATION_MIN_COVER, **separation}}, rows
 
 
 def evaluate_negatives(folder, segmenter, hsv_mask, tau0, out_dir, timer, progress=True,

@@ -384,6 +384,8 @@ def _real_photos_section(real):
                   'fraction of image |', '|---|---:|---:|---:|']
         lines += _recall_rows(real['summary_held_out'])
         lines.append('')
+    if real.get('separation'):
+        lines += _separation_lines(real['separation'])
     if real.get('traced_images'):
         lines += _traced_table(real)
     if real.get('looks'):
@@ -398,6 +400,29 @@ def _recall_rows(summary):
     return [f'| {method} | {_pct(s["pixel_recall"])} | {s["detected"]}/'
             f'{s["labelled"]} ({_pct(s["detected_fraction"])}) | '
             f'{_pct(s["mean_predicted_flower_fraction"])} |' for method, s in summary.items()]
+
+
+def _separation_lines(separation):
+    """Return how the counted flowers separate the labelled blossoms (all and held out)."""
+    if separation['split_touching']:
+        counting = f'touching flowers split at {separation["split_depth"]:g} px'
+    elif separation['split_at_detections']:
+        counting = "a region split at its separate CNN detections, the segmenter's default"
+    else:
+        counting = 'touching flowers not split'
+    lines = [f'How the counting separates the labelled blossoms ({separation["method"]}, '
+             f'{counting}; a counted region holds a blossom when it covers '
+             f'{100 * separation["min_cover"]:.0f} % of it; unlabelled blossoms in the same '
+             'region are not seen, so *alone* is an upper bound):', '',
+             '| photographs | labelled blossoms | alone in their region | merged with another '
+             'labelled one | split over two or more | in no region |',
+             '|---|---:|---:|---:|---:|---:|']
+    for group, label in (('all', 'all'), ('held_out', 'held out')):
+        tally = separation.get(group)
+        if tally:
+            lines.append(f'| {label} | {tally["blossoms"]} | {tally["alone"]} | '
+                         f'{tally["merged"]} | {tally["split"]} | {tally["missed"]} |')
+    return lines + ['']
 
 
 def _traced_table(real):

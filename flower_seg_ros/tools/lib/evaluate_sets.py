@@ -18,6 +18,7 @@ from pathlib import Path
 import sys
 import time
 
+from flower_seg_ros.core.defaults import DEFAULT_SPLIT_DEPTH
 from flower_seg_ros.tools.lib.evaluate_real import (
     method_keys, METHOD_NAMES, refinement_keys, REFINEMENT_LABELS)
 
@@ -326,7 +327,8 @@ def _count_summary(predicted, true):
 
 def evaluate_sets(sets, segmenter_for, hsv_thresholds, tau0, sweep, sweep_images, rgr_base,
                   split_touching, overlay_count, out_dir, timer, progress=True, cache=None,
-                  score_key='', refinements=('rgr',), crf_sweep=()):
+                  score_key='', refinements=('rgr',), crf_sweep=(),
+                  split_depth=DEFAULT_SPLIT_DEPTH):
     """Score every image of every set with every method (and the τ0 and CRF sweeps).
 
     The methods are the HSV baseline, the thresholded CNN and one per name of
@@ -335,6 +337,8 @@ def evaluate_sets(sets, segmenter_for, hsv_thresholds, tau0, sweep, sweep_images
     on τ0; a DenseCRF row (:data:`TAU0_INDEPENDENT`) is computed once and holds the same
     figures at every τ0. ``crf_sweep`` lists ``(bilateral_srgb, bilateral_compat)`` pairs,
     run on the sweep images with each CRF refinement (``densecrf`` when none is chosen).
+    ``split_touching`` / ``split_depth`` count predictions and truth alike
+    (:func:`~flower_seg_ros.core.counting.count_flowers`).
 
     Returns (results per set, per-image rows).
     """
@@ -431,10 +435,12 @@ def evaluate_sets(sets, segmenter_for, hsv_thresholds, tau0, sweep, sweep_images
                 timer.add('CRF sweep', time.perf_counter() - start)
             start = time.perf_counter()
             true_count = count_flowers(truth, min_area=eval_set.min_area,
-                                       split_touching=split_touching).count
+                                       split_touching=split_touching,
+                                       split_depth=split_depth).count
             for method in ('hsv', 'cnn'):
                 method_counts[method] = count_flowers(masks[method], min_area=eval_set.min_area,
-                                                      split_touching=split_touching).count
+                                                      split_touching=split_touching,
+                                                      split_depth=split_depth).count
             timer.add('counting', time.perf_counter() - start)
             true_counts.append(true_count)
             blossoms.add(truth, masks[primary], image)

@@ -42,7 +42,8 @@ def run(args):
         return _usage_error(error)
     scorer = network.TorchPortraitScorer(model, device=args.device,
                                          batch_size=options.base_config.batch_size)
-    segmenter_for = _segmenter_factory(scorer, options, args.split_touching)
+    segmenter_for = _segmenter_factory(scorer, options, args.split_touching,
+                                       args.split_depth)
     out_dir = Path(args.output)
     out_dir.mkdir(parents=True, exist_ok=True)
     cache = EvalCache(None if args.no_cache else args.cache_dir)
@@ -57,7 +58,8 @@ def run(args):
     results, rows = evaluate_sets(sets, segmenter_for, hsv.thresholds, args.tau0, args.sweep,
                                   args.sweep_images, options.rgr_base, args.split_touching,
                                   args.overlays, out_dir, timer, progress, cache,
-                                  f'model={model_sha}', options.refinements, options.crf_grid)
+                                  f'model={model_sha}', options.refinements, options.crf_grid,
+                                  split_depth=args.split_depth)
     if args.sweep:
         plot_sweep(results, out_dir / 'tau0_sweep.png', args.tau0)
     try:
@@ -187,7 +189,7 @@ def _load_model(args):
     return model_path, load_flower_net(model_path, device=args.device)
 
 
-def _segmenter_factory(scorer, options, split_touching):
+def _segmenter_factory(scorer, options, split_touching, split_depth):
     """Return ``segmenter_for(scale, min_area)``: one FlowerSegmenter per pair, made once."""
     from flower_seg_ros.core.pipeline import FlowerSegmenter
 
@@ -198,7 +200,8 @@ def _segmenter_factory(scorer, options, split_touching):
         if key not in segmenters:
             config = dataclasses.replace(options.base_config, scale=scale,
                                          rgr=options.rgr_base, min_flower_area=set_min_area,
-                                         split_touching=split_touching)
+                                         split_touching=split_touching,
+                                         split_depth=split_depth)
             segmenters[key] = FlowerSegmenter(scorer, config)
         return segmenters[key]
 
@@ -389,7 +392,8 @@ def _run_info(args, mode, data_description, model_path, model_sha, options, hsv,
         'tau_b': options.rgr_base.tau_b,
         'hsv_description': hsv.description, 'hsv_thresholds': str(hsv.thresholds),
         'hsv_train_f1': hsv.train_f1,
-        'split_touching': args.split_touching, 'resolution_scale': args.resolution_scale,
+        'split_touching': args.split_touching, 'split_depth': args.split_depth,
+        'resolution_scale': args.resolution_scale,
         'refinements': options.refinements, 'densecrf': dataclasses.asdict(options.densecrf),
         'crf_sweep': [list(point) for point in options.crf_grid], 'notes': notes}
 
