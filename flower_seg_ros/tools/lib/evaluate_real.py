@@ -290,7 +290,9 @@ def evaluate_real_photos(folder, segmenter, hsv_mask, tau0, overlay_count, out_d
             'separation': {'method': METHOD_NAMES[primary],
                            'split_touching': bool(config.split_touching),
                            'split_depth': float(config.split_depth),
-                           'split_at_detections': bool(config.split_at_detections),
+                           # The thresholded CNN's regions are its detections: nothing to split.
+                           'split_at_detections': bool(config.split_at_detections
+                                                       and primary in refinements),
                            'min_cover': SEPARATION_MIN_COVER, **separation}}, rows
 
 
