@@ -86,6 +86,11 @@ def test_bench_map_maps_the_network_at_the_scale_map_would_choose(tmp_path, caps
     assert set(results['split_by_truth']) == set(results['network'])
     assert '| network, split by truth | 3 km/h, 1 Hz, min_support 0.5 |' in captured.out
     assert '| network | 3 km/h, 1 Hz, min_support 0.5 |' in captured.out
+    # Every visible blossom of the network's frames is alone, merged, split or in no region.
+    frames = results['network_frames']
+    assert frames['blossoms'] > 0 and frames['blossoms'] == frames['alone'] + sum(
+        frames[f'blossoms_{key}'] for key in ('merged', 'split', 'missed'))
+    assert 'network blossoms (as evaluate tallies real ones): ' in captured.out
     # The budget table: one row per condition, its first figure the counted share.
     budget = captured.out.split('where the counts come from')[1]
     for name, figures in results['network'].items():

@@ -99,6 +99,14 @@ def test_blossom_separation_on_known_squares():
     assert blossom_separation(labels, blossoms, min_cover=0.6)['missed'] == 3
     # An unlabelled neighbour in the same region does not make a labelled blossom merged.
     assert blossom_separation(labels, blossoms[:1])['alone'] == 1
+    # The same blossoms as an instance image (they do not overlap): the same tally.
+    instances = np.zeros((40, 60), np.int32)
+    for k, blossom in enumerate(blossoms, start=1):
+        instances[blossom] = 7 * k                    # ids need not be consecutive
+    assert blossom_separation(labels, instances) == blossom_separation(labels, blossoms)
+    assert blossom_separation(labels, np.zeros_like(instances))['blossoms'] == 0
+    with pytest.raises(ValueError, match='^blossoms'):
+        blossom_separation(labels, instances[:10])
     assert blossom_separation(labels, []) == {
         'blossoms': 0, 'alone': 0, 'merged': 0, 'split': 0, 'missed': 0}
     with pytest.raises(ValueError, match='^labels'):

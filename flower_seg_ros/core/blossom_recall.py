@@ -162,7 +162,8 @@ def blossom_separation(labels, blossoms, min_cover=SEPARATION_MIN_COVER):
     Args:
         labels: int H×W label image of the counted flowers (0: none), e.g.
             :attr:`~flower_seg_ros.core.counting.FlowerCount.labels`.
-        blossoms: list of bool H×W masks, one per labelled blossom (polygons may touch).
+        blossoms: list of bool H×W masks, one per labelled blossom (polygons may touch); or
+            an int H×W instance image, each positive id one blossom (0: none).
         min_cover: the share in (0, 1] of a blossom a region must cover to hold it.
 
     Returns:
@@ -175,12 +176,15 @@ def blossom_separation(labels, blossoms, min_cover=SEPARATION_MIN_COVER):
                          f'{labels.shape}')
     if not 0.0 < float(min_cover) <= 1.0:
         raise ValueError(f'min_cover: must be in (0, 1], got {min_cover!r}')
-    holders = []
-    for blossom in blossoms:
-        blossom = check_binary_mask(blossom, labels.shape, 'blossoms')
-        regions, pixels = np.unique(labels[blossom], return_counts=True)
-        need = min_cover * int(blossom.sum())
-        holders.append({int(r) for r, n in zip(regions, pixels) if r > 0 and n >= need})
+    if isinstance(blossoms, np.ndarray) and np.issubdtype(blossoms.dtype, np.integer):
+        holders = _instance_holders(labels, blossoms, min_cover)
+    else:
+        holders = []
+        for blossom in blossoms:
+            blossom = check_binary_mask(blossom, labels.shape, 'blossoms')
+            regions, pixels = np.unique(labels[blossom], return_counts=True)
+            need = min_cover * int(blossom.sum())
+            holders.append({int(r) for r, n in zip(regions, pixels) if r > 0 and n >= need})
     out = {'blossoms': len(holders), 'alone': 0, 'merged': 0, 'split': 0, 'missed': 0}
     held_by = {}
     for regions in holders:
@@ -196,3 +200,24 @@ def blossom_separation(labels, blossoms, min_cover=SEPARATION_MIN_COVER):
         else:
             out['alone'] += 1
     return out
+
+
+def _instance_holders(labels, instances, min_cover):
+    """Return the regions holding each blossom of an instance image, in blossom-id order."""
+    if instances.shape != labels.shape:
+        raise ValueError(f'blossoms: expected an instance image of shape {labels.shape}, got '
+                         f'{instances.shape}')
+    inside = instances > 0
+    blossom = instances[inside].astype(np.int64)
+    region = labels[inside].astype(np.int64)
+    ids, size = np.unique(blossom, return_counts=True)
+    # One key per (blossom, region) pair: the pixels each region covers of each blossom.
+    pairs, pixels = np.unique(blossom * (int(region.max(initial=0)) + 1) + region,
+                              return_counts=True)
+    which = np.searchsorted(ids, pairs // (int(region.max(initial=0)) + 1))
+    regions = pairs % (int(region.max(initial=0)) + 1)
+    holders = [set() for _ in ids]
+    for k, r, n in zip(which, regions, pixels):
+        if r > 0 and n >= min_cover * size[k]:
+            holders[k].add(int(r))
+    return holders

@@ -124,6 +124,7 @@ def _network_rays(drive, model, segmenter, indices):
     import numpy as np
 
     from flower_seg_ros.core.bloom_map.scoring import region_blossoms, truth_split
+    from flower_seg_ros.core.blossom_recall import blossom_separation
     from flower_seg_ros.core.counting import instance_means
     from flower_seg_ros.core.synthetic.row import frame_detections
     rays, counts, ids, seconds = {}, {}, {}, []
@@ -134,8 +135,11 @@ def _network_rays(drive, model, segmenter, indices):
     # pixels against the blossoms' pixels, blossoms whose centre the mask covers; regions that
     # cover two or more blossoms (merged), show no blossom (empty), or show a blossom another
     # region of the frame shows more of (split).
+    # And the visible blossoms as flower-seg evaluate tallies real ones (blossom_separation):
+    # alone in their region, merged with another, split over several, in none.
     tally = dict.fromkeys(('regions', 'blossoms', 'touched', 'tp', 'marked', 'truth', 'merged',
-                           'empty', 'split'), 0)
+                           'empty', 'split', 'alone', 'blossoms_merged', 'blossoms_split',
+                           'blossoms_missed'), 0)
     for frame in drive.frames(indices):
         started = time.perf_counter()
         result = segmenter.segment(frame.image)
@@ -154,6 +158,12 @@ def _network_rays(drive, model, segmenter, indices):
         tally['merged'] += int(np.count_nonzero(covers >= 2))
         tally['empty'] += int(np.count_nonzero(blossom < 0))
         tally['split'] += len(shown) - len(np.unique(shown))
+        shown_ids = np.array([d[0] + 1 for d in visible], dtype=frame.instances.dtype)
+        separation = blossom_separation(
+            result.count.labels, np.where(np.isin(frame.instances, shown_ids), frame.instances, 0))
+        tally['alone'] += separation['alone']
+        for key in ('merged', 'split', 'missed'):
+            tally[f'blossoms_{key}'] += separation[key]
         ids[frame.index] = blossom.tolist()
         rays[frame.index] = _rays(model, _header(frame.stamp_ns), result.count.instances,
                                   instance_means(result.count, result.scores.fg))
@@ -421,6 +431,11 @@ def _print(results, args):
         print(f'network regions: {100 * t["merged"] / regions:.0f} % cover two or more '
               f'blossoms, {100 * t["split"] / regions:.0f} % show a blossom another region of the '
               f'frame shows more of, {100 * t["empty"] / regions:.0f} % show none')
+        print(f'network blossoms (as evaluate tallies real ones): '
+              f'{100 * t["alone"] / blossoms:.0f} % alone in their region, '
+              f'{100 * t["blossoms_merged"] / blossoms:.0f} % merged with another, '
+              f'{100 * t["blossoms_split"] / blossoms:.0f} % split, '
+              f'{100 * t["blossoms_missed"] / blossoms:.0f} % in none')
     if 'network_seconds_per_frame' in results:
         print(f'network: {results["network_seconds_per_frame"]:.1f} s per frame at scale '
               f'{args.scale:g} (median)')
