@@ -212,10 +212,10 @@ def _instance_holders(labels, instances, min_cover):
     region = labels[inside].astype(np.int64)
     ids, size = np.unique(blossom, return_counts=True)
     # One key per (blossom, region) pair: the pixels each region covers of each blossom.
-    pairs, pixels = np.unique(blossom * (int(region.max(initial=0)) + 1) + region,
-                              return_counts=True)
-    which = np.searchsorted(ids, pairs // (int(region.max(initial=0)) + 1))
-    regions = pairs % (int(region.max(initial=0)) + 1)
+    base = int(region.max(initial=0)) + 1
+    pairs, pixels = np.unique(blossom * base + region, return_counts=True)
+    which = np.searchsorted(ids, pairs // base)
+    regions = pairs % base
     holders = [set() for _ in ids]
     for k, r, n in zip(which, regions, pixels):
         if r > 0 and n >= min_cover * size[k]:
