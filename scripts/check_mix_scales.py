@@ -2,8 +2,8 @@
 """The validation mix scored at several network scales: how much the scale is worth.
 
 Usage: ``python scripts/check_mix_scales.py [--follow] [--refinement METHOD] [--mix-scale M]
-[WEIGHTS [SCALE ...]]`` (default: the shipped weights, also for an empty ``WEIGHTS``, at 0.5 0.75
-1.0 1.5; about 30 min for all four).
+[--extra-scales F ...] [WEIGHTS [SCALE ...]]`` (default: the shipped weights, also for an empty
+``WEIGHTS``, at 0.5 0.75 1.0 1.5; about 30 min for all four).
 The mix is the one ``flower-seg calibrate`` chooses the operating point on: FruitCount's
 held-out blossoms pasted on the flowerless ``real_negatives/val`` tiles, built for scale 0.5
 (43 px blossoms typical), so the same composites at every scale; ``--mix-scale 1.0`` builds it
@@ -15,12 +15,14 @@ scales follow the scale as ``flower-seg segment --scale`` has them
 (:func:`~flower_seg_ros.core.scale_choice.scaled_config`, the CRF's appearance width
 included); ``--fixed-bilateral`` keeps
 the CRF's appearance width at the default scale's; ``--refinement none`` scores the
-network alone (``S > tau0``). It prints pixel precision,
+network alone (``S > tau0``); ``--extra-scales`` scores each image at those multiples of the
+scale too and averages the scores (multi-scale inference). It prints pixel precision,
 recall and F1, the blossoms found per size and the flowerless pixels marked: the table of
 ``docs/evaluation.md#cameras-and-scale``.
 """
 
 import argparse
+from dataclasses import replace
 import sys
 
 from flower_seg_ros.core import datasets
@@ -47,6 +49,8 @@ def main(argv):
     parser.add_argument('--fixed-bilateral', action='store_true',
                         help="with --follow, keep the CRF's appearance width at the default "
                              "scale's (as before it followed the scale)")
+    parser.add_argument('--extra-scales', type=float, nargs='+', default=(), metavar='F',
+                        help='also score at these multiples of each scale, the scores averaged')
     parser.add_argument('--mix-scale', type=float, default=MIX_SCALE,
                         help='the scale the mix is built for (default %(default)g; 1.0: '
                              'blossoms half as large)')
@@ -59,13 +63,15 @@ def main(argv):
     scorer = FlowerSegmenter.from_model_file(args.weights or None).scorer
     work = ('work scales follow the scale (as segment)' if args.follow
             else "work scales fixed (the node's defaults)")
-    print(f'refinement {args.refinement}; {work}')
+    extra = (' and at ' + ', '.join(f'{f:g}' for f in args.extra_scales) + ' x the scale, '
+             'scores averaged' if args.extra_scales else '')
+    print(f'refinement {args.refinement}; {work}{extra}')
     print('scale  precision  recall   F1      found by diameter (image px)          '
           'flowerless  flowers/tile')
     for scale in args.scales:
-        config = (scaled_config(PipelineConfig(refinement=args.refinement), scale,
-                                follow_width=not args.fixed_bilateral) if args.follow
-                  else PipelineConfig(scale=scale, refinement=args.refinement))
+        base = PipelineConfig(refinement=args.refinement, extra_scales=tuple(args.extra_scales))
+        config = (scaled_config(base, scale, follow_width=not args.fixed_bilateral)
+                  if args.follow else replace(base, scale=scale))
         segmenter = FlowerSegmenter(scorer, config)
         row, = op.pipeline_operating_points(segmenter, images, masks, tiles.images, [0.0])
         found = ' '.join(f'{r["bin"]}: {100 * r["object_recall"]:.0f} %'

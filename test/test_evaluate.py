@@ -200,6 +200,12 @@ def test_evaluate_tiny_synthetic_set_plumbing(tmp_path, model_path, monkeypatch)
     assert _run(['-o', str(again), *argv]) == 0
     assert json.loads((again / 'results.json').read_text())['sets'] == results['sets']
     assert ': 9 hits, 0 misses' in (again / 'report.md').read_text()   # + 1 HSV scene
+    # Scored at a second scale too, the same scenes are read but their scores are not.
+    fused = tmp_path / 'fused'
+    assert _run(['-o', str(fused), *argv, '--extra-scales', '2']) == 0
+    report = (fused / 'report.md').read_text()
+    assert ': 5 hits, 4 misses' in report
+    assert 'also scored at 2 times its network scale' in report
 
 
 def test_refinement_choices_follow_core_refinement():
@@ -308,7 +314,8 @@ def test_evaluate_bad_crf_values(tmp_path, model_path, capsys):
     for argv, option in ((['--crf-bilateral-srgb', '-1'], '--crf-bilateral-srgb'),
                          (['--crf-iterations', '0'], '--crf-iterations'),
                          (['--crf-work-scale', '1.5'], '--crf-work-scale'),
-                         (['--crf-sweep', '--crf-sweep-compat', '-2'], '--crf-sweep-compat')):
+                         (['--crf-sweep', '--crf-sweep-compat', '-2'], '--crf-sweep-compat'),
+                         (['--extra-scales', '0'], '--extra-scales')):
         assert _run(base + argv) == 2
         assert capsys.readouterr().err.startswith(f'flower-seg evaluate: {option}:')
     # AppleB's network scale 0.5 / resolution scale 0.1 = 5 is out of range: a clear error

@@ -105,6 +105,47 @@ def test_refine_with_other_rgr_params_reuses_scores():
     np.testing.assert_array_equal(a.mask, again.mask)  # deterministic for a seed
 
 
+def test_extra_scales_average_the_raw_scores_of_every_scale():
+    image, _ = scene()
+    fused = FlowerSegmenter(whiteness_scorer, small_config(scale=0.5, extra_scales=(2.0,)))
+    scores = fused.score(image)
+    at_half = FlowerSegmenter(whiteness_scorer, small_config(scale=0.5)).score(image)
+    at_one = FlowerSegmenter(whiteness_scorer, small_config(scale=1.0)).score(image)
+    np.testing.assert_allclose(scores.m_f, (at_half.m_f + at_one.m_f) / 2, atol=1e-5)
+    np.testing.assert_allclose(scores.m_b, (at_half.m_b + at_one.m_b) / 2, atol=1e-5)
+    np.testing.assert_allclose(scores.bg + scores.fg, 1.0, atol=1e-6)
+    # one timing per stage, the passes of both scales summed in it
+    assert list(scores.timings) == ['resize', 'split', 'network', 'fuse', 'resize_back',
+                                    'softmax']
+    # the second frame reuses each scale's work arrays without touching the first result
+    saved = scores.fg.copy()
+    fused.score(scene(seed=3, discs=DISCS[:2])[0])
+    np.testing.assert_array_equal(scores.fg, saved)
+
+
+def thin_white_scorer(portraits):
+    """Score white only where it is at least 7 px thick: smaller blossoms are not seen."""
+    p = portraits.astype(np.float32) / 255.0
+    white = np.stack([cv2.erode(w, np.ones((7, 7), np.uint8)) for w in p.min(axis=3)])
+    m_f = 30.0 * (white - 0.3)
+    return np.stack([np.zeros_like(m_f), m_f], axis=1)
+
+
+def test_a_finer_extra_scale_finds_blossoms_too_small_for_the_scale():
+    # Discs 13 px across are 6.5 network px at scale 0.5, too thin for the scorer; scored
+    # also at twice the scale, the finer pass sees them and the mean keeps them.
+    small = [(60, 80, 6), (70, 300, 6), (200, 150, 6), (250, 420, 6)]
+    image, truth = scene(discs=small)
+    config = small_config(scale=0.5, refinement='none', min_flower_area=5)
+    alone = FlowerSegmenter(thin_white_scorer, config).segment(image)
+    both = FlowerSegmenter(thin_white_scorer,
+                           small_config(scale=0.5, refinement='none', min_flower_area=5,
+                                        extra_scales=(2.0,))).segment(image)
+    assert alone.count.count == 0
+    assert both.count.count == len(small)
+    assert segmentation_scores(confusion(both.mask, truth))['precision'] > 0.95
+
+
 @pytest.mark.parametrize('scale', [0.5, 1.0])
 def test_repeated_frames_do_not_overwrite_earlier_results(scale):
     # The segmenter reuses work arrays between same-sized frames; results must stay intact.
@@ -215,7 +256,9 @@ def test_bad_scorer_output_raises():
     ('scale', 0.0), ('scale', -1.0), ('batch_size', 0), ('rgr', None),
     ('min_flower_area', 0), ('split_touching', 1), ('split_depth', 0.0),
     ('split_depth', float('nan')), ('refinement', 'crf'),
-    ('refinement', None), ('densecrf', None), ('densecrf', RGRParams())])
+    ('refinement', None), ('densecrf', None), ('densecrf', RGRParams()),
+    ('extra_scales', 1.5), ('extra_scales', (0.0,)), ('extra_scales', (float('nan'),)),
+    ('extra_scales', (9.0,))])
 def test_config_validation_names_the_field(field, value):
     with pytest.raises(ValueError, match=f'^{field}'):
         PipelineConfig(**{field: value})

@@ -1,5 +1,7 @@
 """Choosing the scale from the blossoms a first pass finds, with a size-selective test scorer."""
 
+import dataclasses
+
 import cv2
 from flower_seg_ros.core.pipeline import FlowerSegmenter, PipelineConfig
 from flower_seg_ros.core.refinement import RGRParams
@@ -97,6 +99,22 @@ def test_probes_refine_at_following_resolutions_with_the_configured_crf_width(mo
     monkeypatch.setattr(FlowerSegmenter, 'segment', recording)
     choose_scale(_segmenter(), [discs(30)])
     assert seen == [(0.25, 0.125, 80.0), (0.5, 0.25, 80.0), (1.0, 0.5, 80.0)]
+
+
+def test_probes_read_the_blossoms_at_their_own_scale_alone(monkeypatch):
+    # A segmenter with extra scales probes each scale in one pass: the reading is that scale's.
+    seen = []
+    segment = FlowerSegmenter.segment
+
+    def recording(self, image):
+        seen.append(self.config.extra_scales)
+        return segment(self, image)
+
+    monkeypatch.setattr(FlowerSegmenter, 'segment', recording)
+    fused = FlowerSegmenter(_segmenter().scorer,
+                            dataclasses.replace(_segmenter().config, extra_scales=(1.5,)))
+    assert choose_scale(fused, [discs(30)]) == choose_scale(_segmenter(), [discs(30)])
+    assert seen and set(seen) == {()}
 
 
 def test_specks_and_clusters_keep_the_blossom_diameter():

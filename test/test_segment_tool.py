@@ -136,6 +136,10 @@ def test_segment_refinement_options_reach_the_config():
     width = segment.build_config(parser.parse_args(
         ['x.png', '-o', 'out', '--scale', '1', '--crf-bilateral-sxy', '30']))
     assert width.densecrf.bilateral_sxy == 30.0
+    assert default.extra_scales == ()
+    fused = segment.build_config(parser.parse_args(
+        ['x.png', '-o', 'out', '--scale', '0.75', '--extra-scales', '1.5', '2']))
+    assert fused.scale == 0.75 and fused.extra_scales == (1.5, 2.0)
 
 
 def test_segment_bad_refinement_options_exit_2(tmp_path, model_path, capsys):
@@ -149,7 +153,7 @@ def test_segment_bad_refinement_options_exit_2(tmp_path, model_path, capsys):
     assert '--refinement' in err and "invalid choice: 'crf'" in err
     for option, value in (('--crf-work-scale', '0'), ('--crf-bilateral-sxy', '-1'),
                           ('--crf-iterations', '0'), ('--crf-bilateral-compat', '-2'),
-                          ('--rgr-work-scale', '1.5')):
+                          ('--rgr-work-scale', '1.5'), ('--extra-scales', '0')):
         rc = main(['segment', str(good), '-o', str(out), '--model', str(model_path),
                    '--refinement', 'densecrf', option, value])
         assert rc == 2

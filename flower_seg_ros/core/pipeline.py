@@ -5,6 +5,10 @@ Data flows one way::
     image -> resize by ``scale`` -> portraits -> scorer (CNN) -> fusion (Eq. 1)
           -> resize back to the image size -> softmax (Eq. 2) -> refinement -> counting
 
+With ``extra_scales`` the image is also scored at those multiples of ``scale`` and the raw
+scores of every scale are averaged before the softmax (multi-scale inference: each blossom
+seen at more than one size; measured in ``docs/evaluation.md``, "Multi-scale inference").
+
 ``PipelineConfig()`` holds the shipped defaults (its numbers and names in
 :mod:`flower_seg_ros.core.defaults`), the one home of the values the ``segmenter`` node declares
 (and ``config/segmenter.yaml`` repeats), ``flower-seg segment`` and the benchmark tools start
@@ -57,6 +61,11 @@ class PipelineConfig:
 
     ``scale`` is the linear factor from image pixels to network pixels (0.5 for
     2704×1520 GoPro-like frames, 0.25 for 5184×3456 AppleA-like ones).
+    ``extra_scales``: multiples of ``scale`` at which the image is scored too, the raw scores
+    (m_B, m_F) of all the scales averaged at image resolution; ``()`` (the default) scores at
+    ``scale`` alone. ``(1.5,)`` adds one pass 1.5× finer, 3.25× the network's work. The
+    refinement works at ``scale``'s resolutions; a bias on m_F shifts the mean as it shifts
+    each scale's scores, so an operating point carries over.
     ``split_at_detections``: count a refined region that holds several separate CNN
     detections (``S > tau0`` components) as that many flowers (see
     :func:`~flower_seg_ros.core.counting.count_flowers` ``markers``); ignored when
@@ -77,6 +86,7 @@ class PipelineConfig:
     portrait_size: int = 321
     overlap: float = 0.10
     scale: float = DEFAULT_SCALE
+    extra_scales: tuple = ()
     batch_size: int = 8
     rgr: RGRParams = field(default_factory=default_rgr)
     min_flower_area: int = 30
@@ -102,6 +112,16 @@ class PipelineConfig:
         check_portrait_size(self.portrait_size, 'portrait_size')
         check_overlap(self.overlap, 'overlap')
         check_scale(self.scale, 'scale')
+        if not isinstance(self.extra_scales, (tuple, list)):
+            raise ValueError(f'extra_scales: expected a tuple of factors, got '
+                             f'{self.extra_scales!r}')
+        self.extra_scales = tuple(
+            check_range(f, 'extra_scales', 0.0, np.inf, low_open=True)
+            for f in self.extra_scales)
+        for factor in self.extra_scales:
+            if self.scale * factor > 4.0:
+                raise ValueError(f'extra_scales: {factor:g} x scale {self.scale:g} = '
+                                 f'{self.scale * factor:g}, above the largest scale 4')
         check_int(self.batch_size, 'batch_size', 1)
         if not isinstance(self.rgr, RGRParams):
             raise ValueError(f'rgr: expected an RGRParams, got {type(self.rgr).__name__}')
@@ -208,33 +228,49 @@ class FlowerSegmenter:
         def lap(name):
             nonlocal clock
             now = time.perf_counter()
-            timings[name] = now - clock
+            timings[name] = timings.get(name, 0.0) + now - clock
             clock = now
 
-        scaled = resize_image(image, cfg.scale)
+        scales = (cfg.scale,) + tuple(cfg.scale * f for f in cfg.extra_scales)
+        total = None
+        for index, scale in enumerate(scales):
+            fused = self._score_at(image, scale, f'{index}', lap)
+            if total is None:
+                total = fused
+            else:
+                total += fused
+        if len(scales) > 1:
+            total /= np.float32(len(scales))
+            lap('fuse')
+        bg, fg = softmax_scores(total[0], total[1])
+        lap('softmax')
+        return ScoreMaps(m_b=total[0], m_f=total[1], bg=bg, fg=fg, timings=timings)
+
+    def _score_at(self, image, scale, key, lap):
+        """Return the fused raw scores 2×H×W of ``image`` scored at ``scale``, a new array."""
+        cfg = self.config
+        scaled = resize_image(image, scale)
         lap('resize')
         layout = make_layout(scaled.shape, cfg.portrait_size, cfg.overlap)
         r = layout.size
         portraits, _ = split_portraits(
             scaled, r, cfg.overlap,
-            out=self._buffer('portraits', (layout.count, r, r, 3), np.uint8))
+            out=self._buffer('portraits' + key, (layout.count, r, r, 3), np.uint8))
         lap('split')
         raw = score_portraits(portraits, self.scorer, cfg.batch_size,
-                              out=self._buffer('raw', (layout.count, 2, r, r), np.float32))
+                              out=self._buffer('raw' + key, (layout.count, 2, r, r), np.float32))
         lap('network')
         if not np.isfinite(raw).all():
             raise ValueError('scorer: returned NaN or inf scores')
         resized = scaled.shape[:2] != image.shape[:2]
         # The fused maps become the result unless they are resized back: reuse only then.
-        fused_out = (self._buffer('fused', (2,) + scaled.shape[:2], np.float32)
+        fused_out = (self._buffer('fused' + key, (2,) + scaled.shape[:2], np.float32)
                      if resized else None)
         fused = fuse_portraits(raw, layout, out=fused_out)
         lap('fuse')
         fused = resize_scores(fused, image.shape[:2])
         lap('resize_back')
-        bg, fg = softmax_scores(fused[0], fused[1])
-        lap('softmax')
-        return ScoreMaps(m_b=fused[0], m_f=fused[1], bg=bg, fg=fg, timings=timings)
+        return fused
 
     def refine(self, image, scores, rgr=None, refinement=None, densecrf=None):
         """Refine ``scores`` of ``image`` and count the flowers.

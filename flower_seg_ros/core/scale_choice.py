@@ -126,8 +126,10 @@ def choose_scale(segmenter, images, probe_scales=PROBE_SCALES, min_flowers=MIN_F
         raise ValueError('probe_scales: no probe scales')
     probes = []
     for probe in probe_scales:
+        # A probe reads the blossoms' size at its own scale: one pass, no extra scales.
+        single = replace(segmenter.config, extra_scales=())
         at_probe = FlowerSegmenter(segmenter.scorer,
-                                   scaled_config(segmenter.config, probe, follow_width=False))
+                                   scaled_config(single, probe, follow_width=False))
         results = [at_probe.segment(image) for image in images]
         probes.append({'scale': float(probe),
                        'flowers': sum(r.count.count for r in results),

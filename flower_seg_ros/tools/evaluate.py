@@ -40,8 +40,9 @@ from flower_seg_ros.tools.lib import evaluate_tables
 from flower_seg_ros.tools.lib.evaluate_real import (
     DEFAULT_REAL_NEGATIVES, DEFAULT_REAL_PHOTOS, DEFAULT_REAL_TRACES, REFINEMENTS)
 from flower_seg_ros.tools.lib.evaluate_sets import default_cache_dir, EXTRA_SET_SIZES, SET_SIZES
-from flower_seg_ros.tools.options import (add_model_option, add_refinement_options,
-                                          add_scale_option, add_split_options)
+from flower_seg_ros.tools.options import (add_extra_scales_option, add_model_option,
+                                          add_refinement_options, add_scale_option,
+                                          add_split_options)
 
 HELP = ('Evaluate on the synthetic AppleA/AppleB/Peach/Pear validation sets (or --data ROOT): '
         'Table 4, count error, τ0 sweep plot, overlays, real-photo recall.')
@@ -80,6 +81,7 @@ def add_arguments(parser):
     add_scale_option(parser, text='image-to-network scale for every set, overriding the default '
                                   '(AppleA 0.25, the 2704×1520 sets 0.5, divided by the '
                                   'resolution scale; a plain images/+masks/ --data set 0.5)')
+    add_extra_scales_option(parser)
     parser.add_argument('--portrait-size', type=int, default=None,
                         help='portrait side in network pixels (default 321)')
     parser.add_argument('--tau0', type=float, default=0.3, help='τ0 of the main table (0.3)')

@@ -1,7 +1,8 @@
 """The command-line options several ``flower-seg`` sub-commands share, defined once.
 
 * :func:`add_model_option`: ``--model PATH``, the network weights (default: the shipped ones);
-* :func:`add_scale_option`: ``--scale``, image -> network pixels;
+* :func:`add_scale_option`: ``--scale``, image -> network pixels; :func:`add_extra_scales_option`:
+  ``--extra-scales``, multi-scale inference;
 * :func:`add_refinement_options`: ``--refinement`` (one of
   :data:`~flower_seg_ros.core.defaults.METHODS`), ``--rgr-work-scale`` and the DenseCRF
   options ``--crf-*`` (:data:`CRF_OPTIONS`, ``--crf-work-scale``);
@@ -71,6 +72,14 @@ def add_scale_option(parser, default=None, text=None, auto=False):
                 'vehicle frames; 0.75 for phone photos, 0.25 for 5184x3456 photographs)')
     parser.add_argument('--scale', type=scale_or_auto if auto else float, default=default,
                         help=text)
+
+
+def add_extra_scales_option(parser):
+    """Add ``--extra-scales F [F ...]``: multiples of the scale the image is also scored at."""
+    parser.add_argument('--extra-scales', type=float, nargs='+', default=None, metavar='F',
+                        help='also score each image at these multiples of --scale and average '
+                             'the scores of all the scales (multi-scale inference; 1.5: one '
+                             'pass 1.5x finer, 3.25x the network time; default: --scale alone)')
 
 
 def add_refinement_options(parser, refinement=True, rgr_work_scale=True, crf_weights=True,

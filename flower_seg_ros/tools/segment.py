@@ -24,8 +24,8 @@ import sys
 
 from flower_seg_ros.core.defaults import DEFAULT_SCALE
 from flower_seg_ros.tools.options import (
-    add_model_option, add_ray_options, add_refinement_options, add_scale_option,
-    add_split_options, check_ray_options, crf_params, option_error)
+    add_extra_scales_option, add_model_option, add_ray_options, add_refinement_options,
+    add_scale_option, add_split_options, check_ray_options, crf_params, option_error)
 
 HELP = ('Segment and count flowers in image files or folders, or in a camera topic of rosbag2 '
         'bags (--topic; --ray for a Ray cluster); writes masks or a result bag + CSV.')
@@ -72,6 +72,7 @@ def add_pipeline_arguments(parser, auto_scale=None, map_counting=False):
         add_scale_option(parser, text=(
             f'image-to-network scale factor (default {DEFAULT_SCALE:g}, the node default); '
             'choose it so that blossoms are about 40 network px across'))
+    add_extra_scales_option(parser)
     parser.add_argument('--portrait-size', type=int, default=None,
                         help='portrait side r in network pixels (default 321)')
     parser.add_argument('--overlap', type=float, default=None,
@@ -158,7 +159,8 @@ def build_config(args):
         raise option_error(error, options) from None
     changes = {name: value for name, value in (
         ('portrait_size', args.portrait_size), ('overlap', args.overlap),
-        ('batch_size', args.batch_size), ('min_flower_area', args.min_area)) if value is not None}
+        ('batch_size', args.batch_size), ('min_flower_area', args.min_area),
+        ('extra_scales', args.extra_scales)) if value is not None}
     if args.split_touching:
         changes['split_touching'] = True
     changes['split_depth'] = args.split_depth
@@ -168,7 +170,7 @@ def build_config(args):
                                    densecrf=densecrf, **changes)
     except ValueError as error:
         options = {'portrait_size': '--portrait-size', 'overlap': '--overlap',
-                   'batch_size': '--batch-size',
+                   'batch_size': '--batch-size', 'extra_scales': '--extra-scales',
                    'min_flower_area': '--min-area', 'split_depth': '--split-depth'}
         raise option_error(error, options) from None
 

@@ -382,7 +382,8 @@ def evaluate_sets(sets, segmenter_for, hsv_thresholds, tau0, sweep, sweep_images
             start = time.perf_counter()
             key = None if item.key is None else (
                 f'{item.key}/{score_key}/scale={segmenter.config.scale}/'
-                f'r={segmenter.config.portrait_size}/s={segmenter.config.overlap}')
+                f'r={segmenter.config.portrait_size}/s={segmenter.config.overlap}'
+                + ''.join(f'/x{f:g}' for f in segmenter.config.extra_scales))
             scores = cache.scores(key, lambda: segmenter.score(image))
             timer.add('network scores (incl. resize, fuse, softmax)',
                       time.perf_counter() - start)

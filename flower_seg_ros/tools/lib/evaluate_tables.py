@@ -116,6 +116,11 @@ def _table_options(args):
         base_config = dataclasses.replace(base_config, batch_size=args.batch_size)
     if args.portrait_size is not None:
         base_config = dataclasses.replace(base_config, portrait_size=args.portrait_size)
+    if args.extra_scales is not None:
+        try:
+            base_config = dataclasses.replace(base_config, extra_scales=tuple(args.extra_scales))
+        except ValueError as error:
+            raise option_error(error, {'extra_scales': '--extra-scales'}) from None
     _check_scales(args)
     min_area = base_config.min_flower_area if args.min_area is None else args.min_area
     return _TableOptions(rgr_base, refinements, densecrf, crf_grid, base_config, min_area)
@@ -362,6 +367,10 @@ def _option_notes(args):
                      'reduced images.')
     elif args.scale is not None:
         notes.append(f'Network scale set to {args.scale:g} for every set (--scale).')
+    if args.extra_scales:
+        factors = ', '.join(f'{f:g}' for f in args.extra_scales)
+        notes.append(f'Every image was also scored at {factors} times its network scale and '
+                     'the raw scores of all the scales averaged (--extra-scales).')
     if 'none' in args.refinements:
         notes.append('`--refinements none` (plain fg > τ0) is the CNN (fg > τ0) row, reported '
                      'in every table anyway; it has no row of its own.')
