@@ -2,7 +2,7 @@
 """The validation mix scored at several network scales: how much the scale is worth.
 
 Usage: ``python scripts/check_mix_scales.py [--follow] [--refinement METHOD] [--mix-scale M]
-[--extra-scales F ...] [WEIGHTS [SCALE ...]]`` (default: the shipped weights, also for an empty
+[WEIGHTS [SCALE ...]] [--extra-scales F ...]`` (default: the shipped weights, also for an empty
 ``WEIGHTS``, at 0.5 0.75 1.0 1.5; about 30 min for all four).
 The mix is the one ``flower-seg calibrate`` chooses the operating point on: FruitCount's
 held-out blossoms pasted on the flowerless ``real_negatives/val`` tiles, built for scale 0.5

@@ -63,7 +63,7 @@ class PipelineConfig:
     2704×1520 GoPro-like frames, 0.25 for 5184×3456 AppleA-like ones).
     ``extra_scales``: multiples of ``scale`` at which the image is scored too, the raw scores
     (m_B, m_F) of all the scales averaged at image resolution; ``()`` (the default) scores at
-    ``scale`` alone. ``(1.5,)`` adds one pass 1.5× finer, 3.25× the network's work. The
+    ``scale`` alone. ``(1.5,)`` adds one pass 1.5× finer, 3.25× the network's pixels. The
     refinement works at ``scale``'s resolutions; a bias on m_F shifts the mean as it shifts
     each scale's scores, so an operating point carries over.
     ``split_at_detections``: count a refined region that holds several separate CNN

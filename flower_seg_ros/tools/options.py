@@ -79,7 +79,8 @@ def add_extra_scales_option(parser):
     parser.add_argument('--extra-scales', type=float, nargs='+', default=None, metavar='F',
                         help='also score each image at these multiples of --scale and average '
                              'the scores of all the scales (multi-scale inference; 1.5: one '
-                             'pass 1.5x finer, 3.25x the network time; default: --scale alone)')
+                             'pass 1.5x finer, about 3.5x the network time; default: --scale '
+                             'alone)')
 
 
 def add_refinement_options(parser, refinement=True, rgr_work_scale=True, crf_weights=True,
