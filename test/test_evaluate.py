@@ -322,6 +322,14 @@ def test_evaluate_bad_crf_values(tmp_path, model_path, capsys):
     assert _run(base + ['--species', 'AppleB', '--images', '1', '--resolution-scale', '0.1',
                         '--cache-dir', str(tmp_path / 'cache')]) == 2
     assert 'AppleB: network scale 5' in capsys.readouterr().err
+    # ... and so is an extra scale that takes a set's or the real photos' scale past 4
+    assert _run(base + ['--species', 'AppleB', '--images', '1', '--resolution-scale', '0.2',
+                        '--extra-scales', '2', '--cache-dir', str(tmp_path / 'cache')]) == 2
+    assert capsys.readouterr().err.startswith(
+        'flower-seg evaluate: --extra-scales: 2 x scale 2.5 = 5, above the largest scale 4 '
+        "(at AppleB's network scale 2.5)")
+    assert _run(base + ['--real-scale', '3', '--extra-scales', '2']) == 2
+    assert '--extra-scales: 2 x scale 3 = 6' in capsys.readouterr().err
     with pytest.raises(SystemExit) as exit_info:            # argparse: unknown refinement
         _run(base + ['--refinements', 'crf'])
     assert exit_info.value.code == 2

@@ -51,7 +51,7 @@ def run(args):
     timer = _Timer()
     try:
         mode, sets, data_description = _evaluation_sets(args, options.min_area, cache)
-        _check_network_scales(sets, args.resolution_scale)
+        _check_network_scales(sets, args.resolution_scale, options.base_config)
         hsv = _tune_hsv_baseline(args, sets, progress, cache, timer)
     except ValueError as error:
         return _usage_error(error)
@@ -121,7 +121,7 @@ def _table_options(args):
             base_config = dataclasses.replace(base_config, extra_scales=tuple(args.extra_scales))
         except ValueError as error:
             raise option_error(error, {'extra_scales': '--extra-scales'}) from None
-    _check_scales(args)
+    _check_scales(args, base_config)
     min_area = base_config.min_flower_area if args.min_area is None else args.min_area
     return _TableOptions(rgr_base, refinements, densecrf, crf_grid, base_config, min_area)
 
@@ -176,14 +176,24 @@ def _check_pydensecrf():
                          f'{error}') from None
 
 
-def _check_scales(args):
-    """Check the network scales given on the command line: in (0, 4] (ValueError)."""
+def _check_scales(args, config):
+    """Check the scales given on the command line: in (0, 4], at ``config``'s extras too."""
     from flower_seg_ros.core.validation import check_range
 
     for value, name in ((args.scale, 'scale'), (args.real_scale, 'real_scale'),
                         (args.negatives_scale, 'negatives_scale')):
         if value is not None:
             check_range(value, name, 0.0, 4.0, low_open=True)
+            _check_extra_scales(config, value, f'--{name.replace("_", "-")} {value:g}')
+
+
+def _check_extra_scales(config, scale, where):
+    """Raise ValueError naming ``--extra-scales`` when ``config`` at ``scale`` is invalid."""
+    try:
+        dataclasses.replace(config, scale=scale)
+    except ValueError as error:
+        raise ValueError(f'{option_error(error, {"extra_scales": "--extra-scales"})} '
+                         f'(at {where})') from None
 
 
 def _load_model(args):
@@ -252,13 +262,15 @@ def _synthetic_description(sets, resolution_scale):
             ', '.join(f'{s.name} {s.network_scale:g}' for s in sets))
 
 
-def _check_network_scales(sets, resolution_scale):
-    """Raise ValueError for a set whose network scale is outside (0, 4]."""
+def _check_network_scales(sets, resolution_scale, config):
+    """Raise ValueError for a set scored outside (0, 4]: at its scale or an extra scale."""
     for eval_set in sets:
         if not 0.0 < eval_set.network_scale <= 4.0:
             raise ValueError(f'{eval_set.name}: network scale {eval_set.network_scale:g} '
                              f'(after --resolution-scale {resolution_scale:g}) is outside '
                              '(0, 4]; use a larger --resolution-scale or set --scale')
+        _check_extra_scales(config, eval_set.network_scale,
+                            f"{eval_set.name}'s network scale {eval_set.network_scale:g}")
 
 
 @dataclasses.dataclass(frozen=True)
