@@ -1,7 +1,9 @@
 """Zero-label adaptation: pseudo-labels on known maps, teacher views, runs, budget, the tool."""
 
+import dataclasses
 import json
 
+import cv2
 from flower_seg_ros.cli import main
 from flower_seg_ros.core import network, training
 from flower_seg_ros.core.pipeline import FlowerSegmenter, PipelineConfig
@@ -103,6 +105,34 @@ def test_teacher_views_mirror_back_and_change_the_exposure():
         pseudo.teacher_views(_MarkBright(), image, ('sideways',))
 
 
+class _MarkWide:
+    """Stand-in segmenter: marks bright pixels of regions at least 5 px wide (an opening)."""
+
+    def score(self, image):
+        bright = (image[..., 0] > 100).astype(np.uint8)
+        wide = cv2.dilate(cv2.erode(bright, np.ones((5, 5), np.uint8)), np.ones((5, 5), np.uint8))
+
+        class Maps:
+            pass
+        maps = Maps()
+        maps.fg = wide.astype(np.float32)
+        return maps
+
+
+def test_the_finer_view_sees_what_is_too_thin_at_the_photographs_scale():
+    image = np.zeros((40, 40, 3), np.uint8)
+    image[:, 10:14] = 200                          # 4 px wide: gone under a 5 px opening
+    image[:, 24:34] = 200                          # 10 px wide: seen at any scale
+    plain = pseudo.teacher_views(_MarkWide(), image, ('identity',))
+    assert plain.high[:, 10:14].max() == 0.0 and plain.high[20, 26:32].min() == 1.0
+    finer = pseudo.teacher_views(_MarkWide(), image, ('identity', 'finer'))
+    assert finer.mean.shape == image.shape[:2]     # mapped back to the photograph's pixels
+    assert finer.high[20, 11:13].min() > 0.9       # 6 px wide when enlarged 1.5 times
+    assert finer.low[20, 11:13].max() == 0.0       # the plain view still disagrees there
+    assert finer.mean[20, 26:32].min() == pytest.approx(1.0)
+    assert pseudo.DEFAULT_VIEWS == ('identity', 'mirror', 'exposure')
+
+
 def _recipe(tmp_path, init, negatives, **changes):
     base = {'out_dir': str(tmp_path / 'run'), 'init': str(init), 'batch_size': 4,
             'finetune_scenes': 2, 'scene_shape': (64, 96), 'portrait_size': 65,
@@ -149,6 +179,13 @@ def test_adaptation_writes_weights_the_pipeline_loads_and_a_card_and_resumes(
     assert 'labels: reusing' in new_log and 'round_1: reusing' in new_log
     assert [r['calibration'] for r in again['rounds']] == [
         r['calibration'] for r in card['rounds']]
+    # resumed with other teacher views, the first round labels the photographs again
+    other = dataclasses.replace(cfg, views=('identity',), rounds=1)
+    log = (tmp_path / 'run' / 'train.log').read_text()
+    relabelled = training.adapt_to_orchard(photos, tmp_path / 'run', other, recipe)
+    new_log = (tmp_path / 'run' / 'train.log').read_text()[len(log):]
+    assert 'labels: reusing' not in new_log
+    assert relabelled['rounds'][0]['labels']['views'] == ['identity']
 
 
 def test_a_teacher_sure_of_nothing_trains_on_the_source_mix_alone(
@@ -191,6 +228,9 @@ def test_adapt_cli_bad_input_is_named_and_writes_nothing(tmp_path, capsys):
     assert '--max-growth' in capsys.readouterr().err
     assert main(['adapt', str(empty), '--out', str(out), '--model', str(tmp_path / 'no.pt')]) == 2
     assert 'no such file' in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exited:
+        main(['adapt', str(empty), '--out', str(out), '--views', 'identity', 'sideways'])
+    assert exited.value.code == 2 and '--views' in capsys.readouterr().err
     assert not (out / 'flower_net.pt').exists()
 
 

@@ -3,9 +3,9 @@
 INPUT are photographs or folders of them, or with ``--topic`` rosbag2 bags of a drive (their
 camera frames, ``--max-photos`` of them evenly spread over each bag). The weights are
 self-trained on them (:mod:`flower_seg_ros.core.training.adaptation`): the current weights'
-sure flower and background pixels under mirrored and re-exposed views become labels, the
-rest is ignored, and the recipe's rendered, flowerless and composite crops stay in every
-batch. Writes ``DIR/flower_net.pt`` (the node loads it with ``model_path``, ``segment`` with
+sure flower and background pixels under mirrored and re-exposed views (``--views``) become
+labels, the rest is ignored, and the recipe's rendered, flowerless and composite crops stay in
+every batch. Writes ``DIR/flower_net.pt`` (the node loads it with ``model_path``, ``segment`` with
 ``--model``) and its model card ``DIR/flower_net.card.json`` / ``.md`` beside it.
 
 Bad input -- nothing to read, unreadable files, a bag without the topic -- is reported with
@@ -48,6 +48,12 @@ def add_arguments(parser):
                         help='use at most N photographs or frames, evenly spread '
                              '(default: %(default)s)')
     parser.add_argument('--recursive', action='store_true', help='search folders recursively')
+    from flower_seg_ros.core.training.pseudo_labels import DEFAULT_VIEWS, VIEWS
+    parser.add_argument('--views', nargs='+', choices=VIEWS, default=list(DEFAULT_VIEWS),
+                        metavar='VIEW',
+                        help="the teacher's views whose agreement makes a label: "
+                             f"{', '.join(VIEWS)} (finer: 1.5x enlarged, about 2.25x a view's "
+                             'time; default: ' + ' '.join(DEFAULT_VIEWS) + ')')
     parser.add_argument('--max-growth', type=float, default=2.0, metavar='G',
                         help='the adapted weights may mark at most G times the share of the '
                              'photographs the base weights mark (the guard against '
@@ -160,7 +166,8 @@ def run(args):
             out_dir=args.out, mix=training.ADAPT_MIX, seed=args.seed, threads=args.threads,
             progress=not args.no_progress, init=args.model or '', cutouts=args.cutouts)
         cfg = AdaptConfig(scale=args.scale, minutes=args.minutes, rounds=args.rounds,
-                          steps=args.steps, max_growth=args.max_growth or None)
+                          steps=args.steps, max_growth=args.max_growth or None,
+                          views=tuple(dict.fromkeys(args.views)))
         card = adapt_to_orchard(images, args.out, cfg, recipe, resume=not args.no_resume,
                                 command=_command(), progress=not args.no_progress,
                                 names=names)

@@ -6,7 +6,8 @@ the way self-training does it in domain adaptation (class-balanced pseudo-labels
 ECCV 2018; consistency under flips and colour changes, FixMatch, Sohn et al. 2020):
 
 1. **Teacher views** (:func:`teacher_views`): the current weights score every photograph at
-   network resolution as it is, mirrored and with another exposure; the views' flower
+   network resolution as it is, mirrored and with another exposure (optionally also enlarged
+   1.5 times, the ``'finer'`` view, where blossoms too small at that scale show); the views' flower
    probabilities are averaged (``mean``) and their extremes kept (``low``, ``high``).
 2. **Pseudo-labels** (:func:`pseudo_labels`), per pixel, ``IGNORE`` unless sure:
    *flower* where the mean probability passes the operating point τ0 and lies in the most
@@ -52,7 +53,7 @@ from flower_seg_ros.core.training.evaluation import calibrate_flower_bias, flowe
 from flower_seg_ros.core.training.fewshot import copy_weights, few_shot_config, finished_run
 from flower_seg_ros.core.training.loop import IGNORE, Logger, make_optimizer, run_phase
 from flower_seg_ros.core.training.pseudo_labels import (
-    flower_threshold, pseudo_labels, PseudoLabelParams, teacher_views, VIEWS)
+    DEFAULT_VIEWS, flower_threshold, pseudo_labels, PseudoLabelParams, teacher_views)
 from flower_seg_ros.core.training.real_data import real_sources as _real_sources
 from flower_seg_ros.core.training.recipe import _finetune_steps, _freeze_blocks, _scene_jobs
 from flower_seg_ros.core.training.scenes import render_cache, SceneBank
@@ -74,7 +75,7 @@ class AdaptConfig:
     minutes: float = 20.0            # budget of the whole call (0: none, ``steps`` per round)
     rounds: int = 2                  # teacher -> student rounds
     steps: int = 400                 # at most this many optimiser steps per round
-    views: tuple = VIEWS
+    views: tuple = DEFAULT_VIEWS
     labels: PseudoLabelParams = field(default_factory=PseudoLabelParams)
     labelled_anywhere: float = 0.5   # photograph crops centred on any labelled pixel
     calibrate_fp: float = None       # None: what the base weights were calibrated to
@@ -96,7 +97,10 @@ def _teacher(model):
 
 
 def _label_round(model, photos, cfg, folder, logger, progress):
-    """Teacher views and pseudo-labels of every photograph; cached in ``folder``."""
+    """Teacher views and pseudo-labels of every photograph; cached in ``folder``.
+
+    Returns ``(labels, summary, reused)``: ``reused`` when the cached labels were taken.
+    """
     from tqdm import tqdm
     folder.mkdir(parents=True, exist_ok=True)
     summary_path = folder / 'labels.json'
@@ -104,9 +108,11 @@ def _label_round(model, photos, cfg, folder, logger, progress):
         summary = json.loads(summary_path.read_text())
         labels = [cv2.imread(str(folder / f'{k:04d}.png'), cv2.IMREAD_UNCHANGED)
                   for k in range(len(photos))]
-        if all(lab is not None and lab.shape == p.shape[:2] for lab, p in zip(labels, photos)):
+        # Labels of other views (a run resumed with --views changed) are made again.
+        if summary.get('views') == list(cfg.views) and all(
+                lab is not None and lab.shape == p.shape[:2] for lab, p in zip(labels, photos)):
             logger.line(f'labels: reusing {folder}')
-            return labels, summary
+            return labels, summary, True
     t = time.time()
     segmenter = _teacher(model)
     scores = [teacher_views(segmenter, p, cfg.views)
@@ -124,7 +130,7 @@ def _label_round(model, photos, cfg, folder, logger, progress):
         'ignored_fraction': float(sum(np.sum(lab == IGNORE) for lab in labels) / pixels),
         'views': list(cfg.views), 'seconds': time.time() - t}
     summary_path.write_text(json.dumps(summary, indent=1))
-    return labels, summary
+    return labels, summary, False
 
 
 def adapt_to_orchard(photos, out_dir, cfg=None, recipe=None, final_path=None, resume=True,
@@ -195,8 +201,13 @@ def adapt_to_orchard(photos, out_dir, cfg=None, recipe=None, final_path=None, re
                 time.time() + 1.5 * label_s + CALIBRATION_S + 120.0 > deadline):
             _say(logger, f'round {k}: skipped, the budget is spent')
             break
-        labels, summary = _label_round(teacher, images, cfg, folder / 'labels', logger,
-                                       progress)
+        labels, summary, reused = _label_round(teacher, images, cfg, folder / 'labels',
+                                               logger, progress)
+        if not reused:
+            # A round's training belongs to its labels: what an earlier run trained on
+            # other labels (other views) is not resumed.
+            for stale in (folder / 'finetune.ckpt', folder / 'flower_net.pt'):
+                stale.unlink(missing_ok=True)
         label_s = label_s or summary['seconds']
         _say(logger, f'round {k}: teacher marks {100 * summary["marked_fraction"]:.2f} % of '
                      f'the photographs; labels: flower {100 * summary["flower_fraction"]:.2f} %'

@@ -1,7 +1,8 @@
 """Pseudo-labels of ``flower-seg adapt``: the teacher's views and the pixels it is sure of.
 
 Steps 1 and 2 of :mod:`flower_seg_ros.core.training.adaptation` (see its docstring for the
-method): :func:`teacher_views` scores a photograph as it is, mirrored and re-exposed;
+method): :func:`teacher_views` scores a photograph as it is, mirrored, re-exposed and (optionally)
+finer;
 :func:`flower_threshold` is the class-balanced flower threshold over all the photographs;
 :func:`pseudo_labels` turns one photograph's :class:`TeacherScores` into flower, background
 and ``IGNORE`` pixels by the rules of :class:`PseudoLabelParams`.
@@ -14,8 +15,12 @@ from flower_seg_ros.core.training.loop import IGNORE
 from flower_seg_ros.core.validation import check_int
 import numpy as np
 
-#: The teacher's views of a photograph (:func:`teacher_views`).
-VIEWS = ('identity', 'mirror', 'exposure')
+#: The teacher's views of a photograph (:func:`teacher_views`), and those it takes by default.
+VIEWS = ('identity', 'mirror', 'exposure', 'finer')
+DEFAULT_VIEWS = ('identity', 'mirror', 'exposure')
+#: The ``'finer'`` view scores the photograph this many times finer: the factor multi-scale
+#: inference was measured best at (docs/evaluation.md#multi-scale-inference---extra-scales).
+FINER_FACTOR = 1.5
 
 
 @dataclass
@@ -60,12 +65,14 @@ def _exposure(image):
     return cv2.LUT(image, lut)
 
 
-def teacher_views(segmenter, image, views=VIEWS):
+def teacher_views(segmenter, image, views=DEFAULT_VIEWS):
     """Score ``image`` (uint8 RGB at network resolution) under each of ``views``.
 
     ``segmenter`` is a :class:`FlowerSegmenter` at scale 1; ``'identity'`` scores the image,
     ``'mirror'`` its left-right mirror (the map mirrored back), ``'exposure'`` a darker copy
-    (:func:`_exposure`). Returns :class:`TeacherScores`.
+    (:func:`_exposure`), ``'finer'`` the image enlarged :data:`FINER_FACTOR` times (the map
+    averaged back down to the image's size), where blossoms too small at the photographs'
+    scale are seen. Returns :class:`TeacherScores`.
     """
     if not views or any(v not in VIEWS for v in views):
         raise ValueError(f'views: expected some of {VIEWS}, got {views!r}')
@@ -75,6 +82,12 @@ def teacher_views(segmenter, image, views=VIEWS):
             maps.append(segmenter.score(np.ascontiguousarray(image[:, ::-1])).fg[:, ::-1])
         elif view == 'exposure':
             maps.append(segmenter.score(_exposure(image)).fg)
+        elif view == 'finer':
+            h, w = image.shape[:2]
+            size = (int(round(w * FINER_FACTOR)), int(round(h * FINER_FACTOR)))
+            finer = cv2.resize(image, size, interpolation=cv2.INTER_LINEAR)
+            maps.append(cv2.resize(np.asarray(segmenter.score(finer).fg, np.float32), (w, h),
+                                   interpolation=cv2.INTER_AREA))
         else:
             maps.append(segmenter.score(image).fg)
     stack = np.stack([np.asarray(m, np.float32) for m in maps])
