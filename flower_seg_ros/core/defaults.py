@@ -92,3 +92,10 @@ BLOOM_MAP_SPLIT_DEPTH = 0.25
 #: it counted closer to the truth in total but per tree worse: MAPE 15.9-16.1 % at 13 against
 #: 17.4-19.0 % at 8 at 0.5-2 Hz (docs/bloom-map.md#measured).
 BLOOM_MAP_CRF_BILATERAL_SRGB = 13.0
+
+#: The teacher views ``flower-seg adapt`` can label with
+#: (:func:`flower_seg_ros.core.training.pseudo_labels.teacher_views`), and those it takes by
+#: default; ``finer`` (the photograph enlarged 1.5 times) costs about half as much labelling
+#: time again (docs/fine-tuning.md#what-adapting-did-on-an-orchard-the-weights-had-not-seen).
+ADAPT_VIEWS = ('identity', 'mirror', 'exposure', 'finer')
+ADAPT_DEFAULT_VIEWS = ('identity', 'mirror', 'exposure')

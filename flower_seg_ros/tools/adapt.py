@@ -48,12 +48,13 @@ def add_arguments(parser):
                         help='use at most N photographs or frames, evenly spread '
                              '(default: %(default)s)')
     parser.add_argument('--recursive', action='store_true', help='search folders recursively')
-    from flower_seg_ros.core.training.pseudo_labels import DEFAULT_VIEWS, VIEWS
-    parser.add_argument('--views', nargs='+', choices=VIEWS, default=list(DEFAULT_VIEWS),
+    from flower_seg_ros.core.defaults import ADAPT_DEFAULT_VIEWS, ADAPT_VIEWS
+    parser.add_argument('--views', nargs='+', choices=ADAPT_VIEWS,
+                        default=list(ADAPT_DEFAULT_VIEWS),
                         metavar='VIEW',
                         help="the teacher's views whose agreement makes a label: "
-                             f"{', '.join(VIEWS)} (finer: 1.5x enlarged, about 2.25x a view's "
-                             'time; default: ' + ' '.join(DEFAULT_VIEWS) + ')')
+                             f"{', '.join(ADAPT_VIEWS)} (finer: 1.5x enlarged, about 2.25x a "
+                             "view's time; default: " + ' '.join(ADAPT_DEFAULT_VIEWS) + ')')
     parser.add_argument('--max-growth', type=float, default=2.0, metavar='G',
                         help='the adapted weights may mark at most G times the share of the '
                              'photographs the base weights mark (the guard against '

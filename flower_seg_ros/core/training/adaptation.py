@@ -7,8 +7,8 @@ ECCV 2018; consistency under flips and colour changes, FixMatch, Sohn et al. 202
 
 1. **Teacher views** (:func:`teacher_views`): the current weights score every photograph at
    network resolution as it is, mirrored and with another exposure (optionally also enlarged
-   1.5 times, the ``'finer'`` view, where blossoms too small at that scale show); the views' flower
-   probabilities are averaged (``mean``) and their extremes kept (``low``, ``high``).
+   1.5 times, the ``'finer'`` view, where blossoms too small at that scale show); the views'
+   flower probabilities are averaged (``mean``) and their extremes kept (``low``, ``high``).
 2. **Pseudo-labels** (:func:`pseudo_labels`), per pixel, ``IGNORE`` unless sure:
    *flower* where the mean probability passes the operating point τ0 and lies in the most
    confident ``flower_keep`` share of the pixels that do (a class-balanced threshold, taken

@@ -1,23 +1,25 @@
 """Pseudo-labels of ``flower-seg adapt``: the teacher's views and the pixels it is sure of.
 
 Steps 1 and 2 of :mod:`flower_seg_ros.core.training.adaptation` (see its docstring for the
-method): :func:`teacher_views` scores a photograph as it is, mirrored, re-exposed and (optionally)
-finer;
-:func:`flower_threshold` is the class-balanced flower threshold over all the photographs;
-:func:`pseudo_labels` turns one photograph's :class:`TeacherScores` into flower, background
-and ``IGNORE`` pixels by the rules of :class:`PseudoLabelParams`.
+method): :func:`teacher_views` scores a photograph as it is, mirrored, re-exposed and
+(optionally) enlarged; :func:`flower_threshold` is the class-balanced flower threshold over
+all the photographs; :func:`pseudo_labels` turns one photograph's :class:`TeacherScores` into
+flower, background and ``IGNORE`` pixels by the rules of :class:`PseudoLabelParams`.
 """
 
 from dataclasses import dataclass, field
 
 import cv2
+from flower_seg_ros.core import defaults
 from flower_seg_ros.core.training.loop import IGNORE
 from flower_seg_ros.core.validation import check_int
 import numpy as np
 
-#: The teacher's views of a photograph (:func:`teacher_views`), and those it takes by default.
-VIEWS = ('identity', 'mirror', 'exposure', 'finer')
-DEFAULT_VIEWS = ('identity', 'mirror', 'exposure')
+#: The teacher's views of a photograph (:func:`teacher_views`), and those it takes by default;
+#: their home is :mod:`flower_seg_ros.core.defaults` (``flower-seg adapt --views`` reads them
+#: there without importing torch).
+VIEWS = defaults.ADAPT_VIEWS
+DEFAULT_VIEWS = defaults.ADAPT_DEFAULT_VIEWS
 #: The ``'finer'`` view scores the photograph this many times finer: the factor multi-scale
 #: inference was measured best at (docs/evaluation.md#multi-scale-inference---extra-scales).
 FINER_FACTOR = 1.5
