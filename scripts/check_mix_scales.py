@@ -31,6 +31,7 @@ from flower_seg_ros.core.pipeline import FlowerSegmenter, PipelineConfig
 from flower_seg_ros.core.scale_choice import scaled_config, typical_diameter
 from flower_seg_ros.core.training import fruitcount_cutouts, NegativeBank
 from flower_seg_ros.core.training import operating_point as op
+from flower_seg_ros.tools.options import add_extra_scales_option
 
 MIX_SCALE = 0.5
 SCALES = (0.5, 0.75, 1.0, 1.5)
@@ -49,8 +50,7 @@ def main(argv):
     parser.add_argument('--fixed-bilateral', action='store_true',
                         help="with --follow, keep the CRF's appearance width at the default "
                              "scale's (as before it followed the scale)")
-    parser.add_argument('--extra-scales', type=float, nargs='+', default=(), metavar='F',
-                        help='also score at these multiples of each scale, the scores averaged')
+    add_extra_scales_option(parser)
     parser.add_argument('--mix-scale', type=float, default=MIX_SCALE,
                         help='the scale the mix is built for (default %(default)g; 1.0: '
                              'blossoms half as large)')
@@ -63,13 +63,14 @@ def main(argv):
     scorer = FlowerSegmenter.from_model_file(args.weights or None).scorer
     work = ('work scales follow the scale (as segment)' if args.follow
             else "work scales fixed (the node's defaults)")
-    extra = (' and at ' + ', '.join(f'{f:g}' for f in args.extra_scales) + ' x the scale, '
-             'scores averaged' if args.extra_scales else '')
+    extra_scales = tuple(args.extra_scales or ())
+    extra = (' and at ' + ', '.join(f'{f:g}' for f in extra_scales) + ' x the scale, '
+             'scores averaged' if extra_scales else '')
     print(f'refinement {args.refinement}; {work}{extra}')
     print('scale  precision  recall   F1      found by diameter (image px)          '
           'flowerless  flowers/tile')
     for scale in args.scales:
-        base = PipelineConfig(refinement=args.refinement, extra_scales=tuple(args.extra_scales))
+        base = PipelineConfig(refinement=args.refinement, extra_scales=extra_scales)
         config = (scaled_config(base, scale, follow_width=not args.fixed_bilateral)
                   if args.follow else replace(base, scale=scale))
         segmenter = FlowerSegmenter(scorer, config)

@@ -186,6 +186,9 @@ def test_adaptation_writes_weights_the_pipeline_loads_and_a_card_and_resumes(
     new_log = (tmp_path / 'run' / 'train.log').read_text()[len(log):]
     assert 'labels: reusing' not in new_log
     assert relabelled['rounds'][0]['labels']['views'] == ['identity']
+    # the labels name the teacher that made them: round 0's is the base weights
+    assert relabelled['rounds'][0]['labels']['teacher_sha256'] == network.model_file_sha256(
+        init_weights)
 
 
 def test_a_teacher_sure_of_nothing_trains_on_the_source_mix_alone(

@@ -16,7 +16,7 @@ import json
 from pathlib import Path
 import sys
 
-from flower_seg_ros.core.defaults import DEFAULT_SCALE
+from flower_seg_ros.core.defaults import ADAPT_DEFAULT_VIEWS, ADAPT_VIEWS, DEFAULT_SCALE
 from flower_seg_ros.tools import options
 
 HELP = ('Adapt the flower network to an orchard from its unlabelled photographs or bags '
@@ -48,7 +48,6 @@ def add_arguments(parser):
                         help='use at most N photographs or frames, evenly spread '
                              '(default: %(default)s)')
     parser.add_argument('--recursive', action='store_true', help='search folders recursively')
-    from flower_seg_ros.core.defaults import ADAPT_DEFAULT_VIEWS, ADAPT_VIEWS
     parser.add_argument('--views', nargs='+', choices=ADAPT_VIEWS,
                         default=list(ADAPT_DEFAULT_VIEWS),
                         metavar='VIEW',

@@ -96,20 +96,24 @@ def _teacher(model):
     return FlowerSegmenter(scorer, PipelineConfig(scale=1.0))
 
 
-def _label_round(model, photos, cfg, folder, logger, progress):
+def _label_round(model, model_path, photos, cfg, folder, logger, progress):
     """Teacher views and pseudo-labels of every photograph; cached in ``folder``.
 
-    Returns ``(labels, summary, reused)``: ``reused`` when the cached labels were taken.
+    The cache is taken only when the same teacher (``model_path``'s SHA-256) labelled with the
+    same views. Returns ``(labels, summary, reused)``: ``reused`` when it was taken.
     """
     from tqdm import tqdm
     folder.mkdir(parents=True, exist_ok=True)
     summary_path = folder / 'labels.json'
+    teacher_sha256 = net_mod.model_file_sha256(model_path)
     if summary_path.is_file():
         summary = json.loads(summary_path.read_text())
         labels = [cv2.imread(str(folder / f'{k:04d}.png'), cv2.IMREAD_UNCHANGED)
                   for k in range(len(photos))]
-        # Labels of other views (a run resumed with --views changed) are made again.
-        if summary.get('views') == list(cfg.views) and all(
+        # Labels of another teacher (an earlier round trained again) or of other views (a run
+        # resumed with --views changed) are made again.
+        if summary.get('teacher_sha256') == teacher_sha256 \
+                and summary.get('views') == list(cfg.views) and all(
                 lab is not None and lab.shape == p.shape[:2] for lab, p in zip(labels, photos)):
             logger.line(f'labels: reusing {folder}')
             return labels, summary, True
@@ -128,7 +132,8 @@ def _label_round(model, photos, cfg, folder, logger, progress):
         'flower_fraction': float(sum(np.sum(lab == 1) for lab in labels) / pixels),
         'background_fraction': float(sum(np.sum(lab == 0) for lab in labels) / pixels),
         'ignored_fraction': float(sum(np.sum(lab == IGNORE) for lab in labels) / pixels),
-        'views': list(cfg.views), 'seconds': time.time() - t}
+        'views': list(cfg.views), 'teacher_sha256': teacher_sha256,
+        'seconds': time.time() - t}
     summary_path.write_text(json.dumps(summary, indent=1))
     return labels, summary, False
 
@@ -201,11 +206,11 @@ def adapt_to_orchard(photos, out_dir, cfg=None, recipe=None, final_path=None, re
                 time.time() + 1.5 * label_s + CALIBRATION_S + 120.0 > deadline):
             _say(logger, f'round {k}: skipped, the budget is spent')
             break
-        labels, summary, reused = _label_round(teacher, images, cfg, folder / 'labels',
-                                               logger, progress)
+        labels, summary, reused = _label_round(teacher, teacher_path, images, cfg,
+                                               folder / 'labels', logger, progress)
         if not reused:
             # A round's training belongs to its labels: what an earlier run trained on
-            # other labels (other views) is not resumed.
+            # other labels (another teacher, other views) is not resumed.
             for stale in (folder / 'finetune.ckpt', folder / 'flower_net.pt'):
                 stale.unlink(missing_ok=True)
         label_s = label_s or summary['seconds']
