@@ -4,7 +4,7 @@ import dataclasses
 import json
 
 import cv2
-from flower_seg_ros.cli import main
+from flower_seg_ros.cli import build_parser, main
 from flower_seg_ros.core import network, training
 from flower_seg_ros.core.pipeline import FlowerSegmenter, PipelineConfig
 from flower_seg_ros.core.training import adaptation
@@ -235,6 +235,15 @@ def test_adapt_cli_bad_input_is_named_and_writes_nothing(tmp_path, capsys):
         main(['adapt', str(empty), '--out', str(out), '--views', 'identity', 'sideways'])
     assert exited.value.code == 2 and '--views' in capsys.readouterr().err
     assert not (out / 'flower_net.pt').exists()
+
+
+def test_adapt_cli_runs_the_core_defaults():
+    # `flower-seg adapt` with no options is AdaptConfig(): budget, rounds, steps, views, cap
+    args = build_parser().parse_args(['adapt', 'photos', '--out', 'run'])
+    cfg = training.AdaptConfig()
+    assert (args.minutes, args.rounds, args.steps, args.max_growth, args.scale) == (
+        cfg.minutes, cfg.rounds, cfg.steps, cfg.max_growth, None)
+    assert tuple(args.views) == cfg.views
 
 
 def test_adapt_cli_on_a_bag_needs_its_camera_topic(tmp_path, capsys):

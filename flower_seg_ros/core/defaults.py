@@ -99,3 +99,16 @@ BLOOM_MAP_CRF_BILATERAL_SRGB = 13.0
 #: time again (docs/fine-tuning.md#what-adapting-did-on-an-orchard-the-weights-had-not-seen).
 ADAPT_VIEWS = ('identity', 'mirror', 'exposure', 'finer')
 ADAPT_DEFAULT_VIEWS = ('identity', 'mirror', 'exposure')
+#: ``flower-seg adapt``'s budget of the whole run (minutes), its teacher -> student rounds and
+#: the most optimiser steps a round takes
+#: (:class:`~flower_seg_ros.core.training.adaptation.AdaptConfig`).
+ADAPT_MINUTES = 20.0
+ADAPT_ROUNDS = 2
+ADAPT_STEPS = 400
+#: The guard against self-training's runaway ("everything is flower"): the adapted weights may
+#: mark at most this many times the share of the photographs that the base weights mark. 5
+#: rather than 2: for a base blind to most of the photographs' blossoms (FruitCount) and for
+#: rendered young trees adapted at a coarser scale than the one they are segmented at, 2 held
+#: the default pipeline's F1 at 44 and 77 %, and 5 gave 76 and 84 %
+#: (docs/fine-tuning.md#how-far-the-adapted-weights-may-grow).
+ADAPT_MAX_GROWTH = 5.0

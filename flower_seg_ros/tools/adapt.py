@@ -16,7 +16,9 @@ import json
 from pathlib import Path
 import sys
 
-from flower_seg_ros.core.defaults import ADAPT_DEFAULT_VIEWS, ADAPT_VIEWS, DEFAULT_SCALE
+from flower_seg_ros.core.defaults import (
+    ADAPT_DEFAULT_VIEWS, ADAPT_MAX_GROWTH, ADAPT_MINUTES, ADAPT_ROUNDS, ADAPT_STEPS, ADAPT_VIEWS,
+    DEFAULT_SCALE)
 from flower_seg_ros.tools import options
 
 HELP = ('Adapt the flower network to an orchard from its unlabelled photographs or bags '
@@ -33,12 +35,12 @@ def add_arguments(parser):
                      f"(default {DEFAULT_SCALE:g}, the pipeline's; rendered phone photos adapted "
                      'best at it even where segment chose a finer scale: '
                      'docs/fine-tuning.md)')
-    parser.add_argument('--minutes', type=float, default=20.0, metavar='M',
+    parser.add_argument('--minutes', type=float, default=ADAPT_MINUTES, metavar='M',
                         help='budget of the whole run; steps are chosen to fit '
                              '(0: no budget, --steps per round; default: %(default)s)')
-    parser.add_argument('--rounds', type=int, default=2,
+    parser.add_argument('--rounds', type=int, default=ADAPT_ROUNDS,
                         help='teacher -> student rounds (default: %(default)s)')
-    parser.add_argument('--steps', type=int, default=400,
+    parser.add_argument('--steps', type=int, default=ADAPT_STEPS,
                         help='at most this many optimiser steps per round (default: %(default)s)')
     options.add_model_option(parser, 'weights to adapt')
     parser.add_argument('--topic', default=None,
@@ -54,7 +56,7 @@ def add_arguments(parser):
                         help="the teacher's views whose agreement makes a label: "
                              f"{', '.join(ADAPT_VIEWS)} (finer: 1.5x enlarged, about 2.25x a "
                              "view's time; default: " + ' '.join(ADAPT_DEFAULT_VIEWS) + ')')
-    parser.add_argument('--max-growth', type=float, default=2.0, metavar='G',
+    parser.add_argument('--max-growth', type=float, default=ADAPT_MAX_GROWTH, metavar='G',
                         help='the adapted weights may mark at most G times the share of the '
                              'photographs the base weights mark (the guard against '
                              "self-training's runaway; 0: no cap; default: %(default)s)")

@@ -44,7 +44,8 @@ import time
 
 import cv2
 from flower_seg_ros.core import network as net_mod
-from flower_seg_ros.core.defaults import DEFAULT_SCALE
+from flower_seg_ros.core.defaults import (
+    ADAPT_MAX_GROWTH, ADAPT_MINUTES, ADAPT_ROUNDS, ADAPT_STEPS, DEFAULT_SCALE)
 from flower_seg_ros.core.pipeline import FlowerSegmenter, PipelineConfig
 from flower_seg_ros.core.portraits import resize_image
 from flower_seg_ros.core.training.batches import mixed_batches
@@ -72,15 +73,15 @@ class AdaptConfig:
     """Settings of :func:`adapt_to_orchard` beyond the recipe's (``recipe``)."""
 
     scale: float = DEFAULT_SCALE     # image-to-network scale of the photographs
-    minutes: float = 20.0            # budget of the whole call (0: none, ``steps`` per round)
-    rounds: int = 2                  # teacher -> student rounds
-    steps: int = 400                 # at most this many optimiser steps per round
+    minutes: float = ADAPT_MINUTES   # budget of the whole call (0: none, ``steps`` per round)
+    rounds: int = ADAPT_ROUNDS       # teacher -> student rounds
+    steps: int = ADAPT_STEPS         # at most this many optimiser steps per round
     views: tuple = DEFAULT_VIEWS
     labels: PseudoLabelParams = field(default_factory=PseudoLabelParams)
     labelled_anywhere: float = 0.5   # photograph crops centred on any labelled pixel
     calibrate_fp: float = None       # None: what the base weights were calibrated to
-    max_growth: float = 2.0          # marked share of the photographs: at most this x the
-    #                                  base's (None: no cap)
+    max_growth: float = ADAPT_MAX_GROWTH  # marked share of the photographs: at most this x
+    #                                       the base's (None: no cap)
 
 
 def _say(logger, text):
