@@ -109,6 +109,6 @@ ADAPT_STEPS = 400
 #: mark at most this many times the share of the photographs that the base weights mark. 5
 #: rather than 2: for a base blind to most of the photographs' blossoms (FruitCount) and for
 #: rendered young trees adapted at a coarser scale than the one they are segmented at, 2 held
-#: the default pipeline's F1 at 44 and 77 %, and 5 gave 76 and 84 %
-#: (docs/fine-tuning.md#how-far-the-adapted-weights-may-grow).
+#: the default pipeline's F1 at 45.5 and 74.6 %, and 5 gave 76.1 and 84.2 %, flowerless tiles
+#: at most 0.18 % (docs/fine-tuning.md#how-far-the-adapted-weights-may-grow).
 ADAPT_MAX_GROWTH = 5.0
