@@ -278,3 +278,12 @@ def test_the_marked_share_is_capped_by_lowering_the_flower_bias(init_weights):
     assert capped['after'] <= free['before'] / 2 + 1e-3
     assert adaptation._marked_fraction(model, images, 0.3) == pytest.approx(
         capped['after'], abs=0.02)
+
+
+def test_the_user_is_told_when_the_cap_held_a_student_back():
+    held = {'share': 0.10, 'before': 0.25, 'after': 0.10, 'shift': -1.7}
+    note = adaptation.cap_note(held, 5.0)
+    assert '25.00 %' in note and '10.00 %' in note and '-1.70' in note and '5 x' in note
+    assert '--max-growth' in note
+    assert adaptation.cap_note({'share': 0.10, 'before': 0.05, 'after': 0.05, 'shift': 0.0},
+                               5.0) == ''

@@ -266,6 +266,9 @@ def adapt_to_orchard(photos, out_dir, cfg=None, recipe=None, final_path=None, re
                      f'{info["calibration"]["bias"]:+.3f} (flowerless tiles '
                      f'{100 * info["calibration"]["fp_after"]:.2f} % at τ0 '
                      f'{info["calibration"]["tau0"]:g})')
+        note = cap_note(info['share_cap'], cfg.max_growth)
+        if note:
+            _say(logger, f'round {k}: {note}')
         teacher, teacher_path = model, weights
 
     if not rounds:
@@ -344,6 +347,21 @@ def cap_marked_share(model, images, share, tau0):
             model.classifier.bias[1] += shift
     return {'share': share, 'before': before, 'after': float(np.mean(margins + shift > cut)),
             'shift': shift}
+
+
+def cap_note(cap, max_growth):
+    """Say what the cap of :func:`cap_marked_share` did to a student; '' when it did nothing.
+
+    ``cap`` is its result. A cap that binds may hold back a student that only found the
+    blossoms its base missed (docs/fine-tuning.md#how-far-the-adapted-weights-may-grow), so the
+    user is told how much the student marked and what it was allowed.
+    """
+    if max_growth is None or not cap['shift'] < 0.0:
+        return ''
+    return (f'capped: the student marked {100 * cap["before"]:.2f} % of the photographs, '
+            f'{max_growth:g} x the base allows {100 * cap["share"]:.2f} %; flower score '
+            f'{cap["shift"]:+.2f}. A base that missed most of the blossoms may need a larger '
+            'max_growth (flower-seg adapt --max-growth)')
 
 
 def _marked_fraction(model, images, tau0):
