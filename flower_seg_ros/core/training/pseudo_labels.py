@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 
 import cv2
 from flower_seg_ros.core import defaults
+from flower_seg_ros.core.portraits import resize_image
 from flower_seg_ros.core.training.loop import IGNORE
 from flower_seg_ros.core.validation import check_int
 import numpy as np
@@ -85,10 +86,9 @@ def teacher_views(segmenter, image, views=DEFAULT_VIEWS):
         elif view == 'exposure':
             maps.append(segmenter.score(_exposure(image)).fg)
         elif view == 'finer':
-            h, w = image.shape[:2]
-            size = (int(round(w * FINER_FACTOR)), int(round(h * FINER_FACTOR)))
-            finer = cv2.resize(image, size, interpolation=cv2.INTER_LINEAR)
-            maps.append(cv2.resize(np.asarray(segmenter.score(finer).fg, np.float32), (w, h),
+            # the map is area-averaged back down: a pixel keeps the mean of what it became
+            fg = segmenter.score(resize_image(image, FINER_FACTOR)).fg
+            maps.append(cv2.resize(np.asarray(fg, np.float32), image.shape[1::-1],
                                    interpolation=cv2.INTER_AREA))
         else:
             maps.append(segmenter.score(image).fg)
